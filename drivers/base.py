@@ -1,0 +1,135 @@
+"""The one arm-driver interface, in SI units, that every backend implements (python-can's `BusABC` is the model).
+
+Joint angles are URDF-compatible radians (for the JACO they equal the raw Kinova angles in radians), velocities
+rad/s, fingers 0 (open) .. 1 (closed), poses `[x, y, z, qx, qy, qz, qw]` in metres in the arm's base frame with
+scalar-last quaternions. Firmware units (Kinova degrees, finger counts, its half-value velocity report) never
+cross this interface.
+
+Command semantics are the JACO firmware's, so that the controller behaves the same on every backend:
+- `send_joint_velocity` holds for one control period; with no new command within `command_timeout_s` the arm
+  stops by itself (the driver-side watchdog).
+- `send_joint_position` and `home` start a motion the driver finishes on its own, at the driver's default speed.
+- `stop` always works, from any state, and never raises.
+- Faults are reported in `ArmState.faults`; methods called from the control loop never raise for a fault of the
+  arm or the link: they record it and the state shows it. `reconnect` clears what can be cleared.
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+
+class ControlMode(str, enum.Enum):
+    """What the arm is doing, as the driver sees it."""
+
+    DISCONNECTED = "disconnected"
+    IDLE = "idle"                    # connected, holding still
+    JOINT_VELOCITY = "joint_velocity"
+    JOINT_POSITION = "joint_position"  # a position motion or homing is under way
+    STOPPING = "stopping"
+    FAULT = "fault"
+
+
+class StopKind(str, enum.Enum):
+    SOFT = "soft"            # decelerate within the acceleration limit
+    QUICK = "quick"          # decelerate as fast as the arm allows
+    EMERGENCY = "emergency"  # zero velocity at once and drop the trajectory queue
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits; continuous joints have lower = -inf and upper = +inf."""
+
+    lower_rad: np.ndarray
+    upper_rad: np.ndarray
+    speed_max_rad_s: np.ndarray      # what the hardware can do
+    speed_default_rad_s: np.ndarray  # the conservative default user profile
+    accel_max_rad_s2: np.ndarray
+
+
+@dataclass(frozen=True)
+class ArmInfo:
+    model: str                       # e.g. "j2n6s300"
+    dof: int
+    n_fingers: int
+    limits: JointLimits
+    home_rad: np.ndarray
+    capabilities: frozenset[str] = frozenset()  # e.g. {"joint_velocity", "joint_position", "fingers", "camera"}
+    serial: str = ""
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """One snapshot of the arm. `stamp_s` is on the driver's clock: wall time (unix seconds) for real arms and
+    the real-time simulator, simulated time for batch simulation. `seq` increases by one per state read."""
+
+    stamp_s: float
+    seq: int
+    q_rad: np.ndarray
+    dq_rad_s: np.ndarray
+    ee_pose: np.ndarray              # [x, y, z, qx, qy, qz, qw]
+    fingers: np.ndarray              # 0 open .. 1 closed, one per finger
+    mode: ControlMode
+    faults: tuple[str, ...] = field(default=())
+
+    @property
+    def faulted(self) -> bool:
+        return bool(self.faults)
+
+
+class ArmDriver(ABC):
+    """Base class of every arm backend. Subclasses set `name` and are found through `drivers.registry`."""
+
+    name: ClassVar[str] = ""
+
+    @abstractmethod
+    def connect(self) -> None:
+        """Open the link and take control. Idempotent. Never moves the arm."""
+
+    @abstractmethod
+    def disconnect(self) -> None:
+        """Stop any motion and release the link. Idempotent; never raises."""
+
+    @property
+    @abstractmethod
+    def info(self) -> ArmInfo: ...
+
+    @abstractmethod
+    def read_state(self) -> ArmState:
+        """The latest state. When the link is down it returns the last known state with a fault set."""
+
+    @abstractmethod
+    def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
+        """Command joint velocities for the next control period (the latest command wins)."""
+
+    @abstractmethod
+    def send_joint_position(self, q_rad: np.ndarray) -> None:
+        """Start a motion to joint positions at the default speed; returns at once."""
+
+    @abstractmethod
+    def send_fingers(self, position: np.ndarray) -> None:
+        """Move the fingers towards targets 0 (open) .. 1 (closed), one per finger; returns at once."""
+
+    @abstractmethod
+    def home(self) -> None:
+        """Start a motion to the home configuration; returns at once."""
+
+    @abstractmethod
+    def stop(self, kind: StopKind = StopKind.SOFT) -> None:
+        """Stop the arm. Works in every state, never raises."""
+
+    @abstractmethod
+    def reconnect(self) -> None:
+        """Clear faults and re-establish the link after a fault. Never moves the arm."""
+
+    def __enter__(self) -> "ArmDriver":
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
