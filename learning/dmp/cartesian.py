@@ -1,0 +1,53 @@
+"""CartesianDMP: a pose (position + unit-quaternion orientation) plus n_extra channels (e.g. the fingers), all
+on one phase so that hand and fingers stay in step.
+
+Position and extra channels follow Pastor et al. (2009) exactly as `DMP`; the orientation follows Ude, Nemec,
+Petric, Morimoto (2014), "Orientation in Cartesian space dynamic movement primitives", ICRA, Eq. 17-18, with the
+goal error 2 log(g * conj(q)) (quaternion.py), the same start term and gate as the linear channels, and the
+exponential-map integration of transformation.py.
+
+Columns (scalar-last, the project's convention): x y z qx qy qz qw e0 .. e{n_extra-1}. Quaternions given as
+input (Y, start, goal, y_measured) must have norm 1 within quaternion.UNIT_NORM_TOLERANCE; they are
+renormalised, and Y's rows are made sign-continuous before learning (q and -q are the same orientation).
+step's yd columns: vx vy vz wx wy wz e0' .. (world-frame angular velocity in rad/s in place of q').
+"""
+
+from __future__ import annotations
+
+from learning.dmp import arguments, io
+from learning.dmp.primitive import MovementPrimitive
+
+
+class CartesianDMP(MovementPrimitive):
+    """A pose DMP with n_extra extra channels; see the module docstring for the columns."""
+
+    _kind = "CartesianDMP"
+
+    def __init__(self, n_basis=50, n_extra=0, K=100.0, D=20.0, *, phase_stop_gain=1000.0):
+        n_extra = arguments.count(n_extra, "n_extra", 0)
+        super().__init__(3 + n_extra, True, n_basis, K, D, phase_stop_gain)
+
+    @property
+    def n_extra(self) -> int:
+        return self._n_lin - 3
+
+    def _channel_names(self) -> tuple[str, ...]:
+        return ("x", "y", "z", "orientation") + tuple(f"extra{j}" for j in range(self.n_extra))
+
+    def _record(self) -> dict:
+        return {"n_extra": self.n_extra, **super()._record()}
+
+    @classmethod
+    def _from_record(cls, record: dict, where: str) -> "CartesianDMP":
+        try:
+            dmp = cls(
+                io.field(record, "n_basis", where),
+                io.field(record, "n_extra", where),
+                io.field(record, "K", where),
+                io.field(record, "D", where),
+                phase_stop_gain=io.field(record, "phase_stop_gain", where),
+            )
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
+        dmp._restore(record, where)
+        return dmp

@@ -1,0 +1,52 @@
+"""DMP: any number of linear dimensions sharing one phase (Pastor, Hoffmann, Asfour, Schaal, ICRA 2009).
+
+    tau v' = K (g - x) - D v - K (g - x0) gate(s) + K f(s),   tau x' = v,   tau s' = -alpha s
+
+K = 100, D = 20 (critically damped, D^2 = 4K) as in the seed paper. No term divides by (g - x0): start equal to
+goal is an ordinary case. The integration is in transformation.py, the forcing term and LWR in forcing.py, the
+phase and its gate (forcing exactly zero from t = tau on) in canonical.py.
+"""
+
+from __future__ import annotations
+
+from learning.dmp import arguments, io
+from learning.dmp.primitive import MovementPrimitive
+
+
+class DMP(MovementPrimitive):
+    """A DMP over n_dims linear dimensions (columns of Y, start, goal, rollouts, step's y and yd).
+
+    phase_stop_gain: how strongly a lagging measured state slows the phase, per squared unit of the position
+    error (canonical.py); 0 disables phase stopping.
+    """
+
+    _kind = "DMP"
+
+    def __init__(self, n_dims, n_basis=50, K=100.0, D=20.0, *, phase_stop_gain=1000.0):
+        n_dims = arguments.count(n_dims, "n_dims", 1)
+        super().__init__(n_dims, False, n_basis, K, D, phase_stop_gain)
+
+    @property
+    def n_dims(self) -> int:
+        return self._n_lin
+
+    def _channel_names(self) -> tuple[str, ...]:
+        return tuple(f"y{j}" for j in range(self._n_lin))
+
+    def _record(self) -> dict:
+        return {"n_dims": self._n_lin, **super()._record()}
+
+    @classmethod
+    def _from_record(cls, record: dict, where: str) -> "DMP":
+        try:
+            dmp = cls(
+                io.field(record, "n_dims", where),
+                io.field(record, "n_basis", where),
+                io.field(record, "K", where),
+                io.field(record, "D", where),
+                phase_stop_gain=io.field(record, "phase_stop_gain", where),
+            )
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
+        dmp._restore(record, where)
+        return dmp
