@@ -1,0 +1,173 @@
+"""Coordinate-frame inference for motion primitives (seed paper, "Learning from demonstration": each segment's
+final point is expressed in every object's frame and the robot's, the points are clustered per frame, singleton
+clusters are discarded, and the primitive belongs to the frame holding its largest cluster; after Niekum et al.).
+
+Method, as documented in the README:
+- End points are the segment's final end-effector pose, expressed in frame F as T_F^-1 T_ee, where T_F is the
+  object's pose at the start of that demonstration (objects are assumed not to move while demonstrated) and the
+  identity for `robot`. Only frames present in every demonstration of the primitive are candidates.
+- Clustering: single linkage on the end positions with a distance threshold (default 0.03 m): two end points
+  closer than the threshold are in one cluster, and so is any chain of them (scipy's hierarchical clustering).
+- Clusters of one point are discarded. The frame with the largest cluster wins. Ties on size go to the tighter
+  cluster (smaller RMS spread), unless the tied frames cannot be told apart (their clusters hold the same end
+  points and their spreads differ by less than `tie_spread_m`): then an object beats the robot (so the plan
+  follows an object that never moved while demonstrated if it moves later), and the tie is reported.
+- No cluster in any frame (a primitive seen once, or scattered ends): the object whose origin is nearest the
+  mean end position wins if it lies within `nearest_object_max_m`, else the robot frame; reported as such.
+The goal in the chosen frame is the mean of the winning cluster (positions averaged, orientations by the chordal
+mean), replayed by `goal_in_base`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.spatial.transform import Rotation
+
+ROBOT_FRAME = "robot"
+
+
+@dataclass(frozen=True)
+class FrameSettings:
+    cluster_distance_m: float = 0.03
+    tie_spread_m: float = 0.002
+    nearest_object_max_m: float = 0.15
+
+
+@dataclass(frozen=True)
+class SegmentEnd:
+    """A segment's final pose in the base frame with the object poses of its demonstration."""
+
+    pose: np.ndarray                       # x y z qx qy qz qw, base frame
+    objects: Mapping[str, np.ndarray]      # name -> pose at the demonstration's start, base frame
+    demo: str = ""
+
+
+@dataclass(frozen=True)
+class FrameCandidate:
+    frame: str
+    largest_cluster: int                   # points in the largest cluster (1 when every cluster is a singleton)
+    spread_m: float                        # RMS distance of that cluster's points from its mean
+    members: tuple[int, ...]               # indices into the primitive's end points
+
+
+@dataclass(frozen=True)
+class FrameChoice:
+    """The frame of one primitive, its goal in that frame, and how it was decided."""
+
+    frame: str
+    goal_in_frame: np.ndarray              # x y z qx qy qz qw in `frame`
+    method: str                            # "largest-cluster", "tie-to-object", "nearest-object", "robot-default"
+    tied_with: tuple[str, ...] = ()        # frames the demonstrations cannot tell apart from `frame`
+    candidates: tuple[FrameCandidate, ...] = field(default=())
+
+    def to_json_dict(self) -> dict:
+        return {"frame": self.frame, "goal_in_frame": [float(v) for v in self.goal_in_frame],
+                "method": self.method, "tied_with": list(self.tied_with),
+                "candidates": [{"frame": c.frame, "largest_cluster": c.largest_cluster,
+                                "spread_m": c.spread_m, "members": list(c.members)} for c in self.candidates]}
+
+    @classmethod
+    def from_json_dict(cls, d: Mapping) -> "FrameChoice":
+        return cls(frame=d["frame"], goal_in_frame=np.asarray(d["goal_in_frame"], dtype=float), method=d["method"],
+                   tied_with=tuple(d.get("tied_with", ())),
+                   candidates=tuple(FrameCandidate(c["frame"], int(c["largest_cluster"]), float(c["spread_m"]),
+                                                   tuple(c["members"])) for c in d.get("candidates", ())))
+
+
+def pose_inverse_apply(frame_pose: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """`pose` (base frame) expressed in the frame whose base-frame pose is `frame_pose`: T_F^-1 T."""
+    rf = Rotation.from_quat(frame_pose[3:7])
+    p = rf.inv().apply(pose[:3] - frame_pose[:3])
+    q = (rf.inv() * Rotation.from_quat(pose[3:7])).as_quat()
+    return np.concatenate([p, q])
+
+
+def pose_apply(frame_pose: np.ndarray, pose_in_frame: np.ndarray) -> np.ndarray:
+    """A pose given in frame F, expressed in the base frame: T_F T."""
+    rf = Rotation.from_quat(frame_pose[3:7])
+    p = rf.apply(pose_in_frame[:3]) + frame_pose[:3]
+    q = (rf * Rotation.from_quat(pose_in_frame[3:7])).as_quat()
+    return np.concatenate([p, q])
+
+
+def _largest_cluster(points: np.ndarray, threshold_m: float) -> tuple[tuple[int, ...], float]:
+    if points.shape[0] < 2:
+        return (0,), 0.0
+    labels = fcluster(linkage(points, method="single"), t=threshold_m, criterion="distance")
+    ids, counts = np.unique(labels, return_counts=True)
+    best = None
+    for cid, count in zip(ids, counts):
+        members = np.flatnonzero(labels == cid)
+        spread = float(np.sqrt(np.mean(np.sum((points[members] - points[members].mean(0)) ** 2, axis=1))))
+        key = (-int(count), spread, int(members[0]))
+        if best is None or key < best[0]:
+            best = (key, tuple(int(m) for m in members), spread)
+    return best[1], best[2]
+
+
+def candidate_frames(ends: Sequence[SegmentEnd]) -> list[str]:
+    """The robot frame and every object present in all of the primitive's demonstrations, sorted."""
+    common = set(ends[0].objects) if ends else set()
+    for e in ends[1:]:
+        common &= set(e.objects)
+    return [ROBOT_FRAME] + sorted(common)
+
+
+def _in_frame(end: SegmentEnd, frame: str) -> np.ndarray:
+    return end.pose.copy() if frame == ROBOT_FRAME else pose_inverse_apply(end.objects[frame], end.pose)
+
+
+def _mean_pose(poses: np.ndarray) -> np.ndarray:
+    return np.concatenate([poses[:, :3].mean(0), Rotation.from_quat(poses[:, 3:7]).mean().as_quat()])
+
+
+def infer_frame(ends: Sequence[SegmentEnd], settings: FrameSettings = FrameSettings()) -> FrameChoice:
+    """Choose the frame of one primitive from its segments' end points (see the module docstring)."""
+    if not ends:
+        raise ValueError("infer_frame: a primitive needs at least one segment end point")
+    frames = candidate_frames(ends)
+    in_frame = {f: np.array([_in_frame(e, f) for e in ends]) for f in frames}
+    candidates = []
+    for f in frames:
+        members, spread = _largest_cluster(in_frame[f][:, :3], settings.cluster_distance_m)
+        candidates.append(FrameCandidate(f, len(members), spread, members))
+    best_size = max(c.largest_cluster for c in candidates)
+
+    if best_size < 2:
+        objects = [f for f in frames if f != ROBOT_FRAME]
+        if objects:
+            dist = {f: float(np.mean([np.linalg.norm(e.objects[f][:3] - e.pose[:3]) for e in ends]))
+                    for f in objects}
+            nearest = min(objects, key=lambda f: (dist[f], f))
+            if dist[nearest] <= settings.nearest_object_max_m:
+                return FrameChoice(nearest, _mean_pose(in_frame[nearest]), "nearest-object",
+                                   candidates=tuple(candidates))
+        return FrameChoice(ROBOT_FRAME, _mean_pose(in_frame[ROBOT_FRAME]), "robot-default",
+                           candidates=tuple(candidates))
+
+    top = sorted((c for c in candidates if c.largest_cluster == best_size), key=lambda c: (c.spread_m, c.frame))
+    winner = top[0]
+    # Frames the demonstrations cannot tell apart: same members, practically the same spread.
+    tied = [c for c in top if c.members == winner.members
+            and abs(c.spread_m - winner.spread_m) <= settings.tie_spread_m]
+    method = "largest-cluster"
+    if len(tied) > 1:
+        # Every tied frame holds the same end points: at least one is an object, which wins over the robot.
+        winner = next(c for c in tied if c.frame != ROBOT_FRAME)
+        method = "tie-to-object"
+    tied_with = tuple(c.frame for c in tied if c.frame != winner.frame)
+    goal = _mean_pose(in_frame[winner.frame][list(winner.members)])
+    return FrameChoice(winner.frame, goal, method, tied_with=tied_with, candidates=tuple(candidates))
+
+
+def goal_in_base(choice: FrameChoice, objects: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The primitive's goal for the given object poses (a robot-frame goal is returned unchanged)."""
+    if choice.frame == ROBOT_FRAME:
+        return np.asarray(choice.goal_in_frame, dtype=float).copy()
+    if choice.frame not in objects:
+        raise KeyError(choice.frame)
+    return pose_apply(np.asarray(objects[choice.frame], dtype=float), choice.goal_in_frame)

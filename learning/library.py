@@ -1,0 +1,543 @@
+"""The motion-primitive and task library: one SQLite file (seed paper, "Learning from demonstration", Figure 4:
+a task library of ordered primitive ids and a motion primitive library), plus export/import as plain files.
+
+Safety of the store:
+- The file is recognised by SQLite's `application_id` (0x574D5241, "WMRA") and its schema by `user_version`
+  (`SCHEMA_VERSION`). Anything else - not SQLite, another application's database, a newer schema, a failed
+  integrity check - is reported with the path and never written to.
+- A new library is built in a temporary file next to the target and renamed into place; an update replaces the
+  content in one transaction (rollback journal), so a crash or SIGKILL at any point leaves either the previous
+  library or the new one, never a mix.
+
+Schema (version 1):
+  meta(key, value)                       JSON values: format, schema_version, created_at, updated_at, settings,
+                                         orientation_reference, next_primitive_id
+  demonstrations(id, name, task, csv, metadata, sha256, added_at)   the raw files, verbatim
+  segments(demonstration_id, position, start_row, end_row, t_start, t_end, primitive_id)
+  primitives(id, frame, frame_choice, dmp_format, dmp, stats)       the DMP as its serialized file (JSON text)
+  tasks(id, name, phrases, start, info)  task_primitives(task_id, position, primitive_id)
+  learn_runs(id, at, settings, summary)  one row per learn, with the primitive id mapping it applied
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import json
+import os
+import sqlite3
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from learning.frames import FrameChoice
+
+SCHEMA_VERSION = 1
+APPLICATION_ID = 0x574D5241  # "WMRA"
+FORMAT_NAME = "wmra-library"
+EXPORT_FORMAT = "wmra-library-export"
+EXPORT_MANIFEST = "library.json"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+_SCHEMA = """
+CREATE TABLE meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE demonstrations(
+    id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, task TEXT NOT NULL, csv TEXT NOT NULL,
+    metadata TEXT NOT NULL, sha256 TEXT NOT NULL UNIQUE, added_at TEXT NOT NULL);
+CREATE TABLE primitives(
+    id INTEGER PRIMARY KEY, frame TEXT NOT NULL, frame_choice TEXT NOT NULL, dmp_format TEXT NOT NULL,
+    dmp BLOB NOT NULL, stats TEXT NOT NULL);
+CREATE TABLE segments(
+    demonstration_id INTEGER NOT NULL REFERENCES demonstrations(id), position INTEGER NOT NULL,
+    start_row INTEGER NOT NULL, end_row INTEGER NOT NULL, t_start REAL NOT NULL, t_end REAL NOT NULL,
+    primitive_id INTEGER NOT NULL REFERENCES primitives(id), PRIMARY KEY(demonstration_id, position));
+CREATE TABLE tasks(id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, phrases TEXT NOT NULL, start TEXT NOT NULL,
+    info TEXT NOT NULL);
+CREATE TABLE task_primitives(
+    task_id INTEGER NOT NULL REFERENCES tasks(id), position INTEGER NOT NULL,
+    primitive_id INTEGER NOT NULL REFERENCES primitives(id), PRIMARY KEY(task_id, position));
+CREATE TABLE learn_runs(id INTEGER PRIMARY KEY, at TEXT NOT NULL, settings TEXT NOT NULL, summary TEXT NOT NULL);
+"""
+
+
+class LibraryError(ValueError):
+    """A library file that is missing, foreign, corrupt, of another schema, or inconsistent; names the path."""
+
+
+def sha256_of(csv_text: str, metadata_text: str) -> str:
+    h = hashlib.sha256()
+    h.update(csv_text.encode())
+    h.update(b"\0")
+    h.update(metadata_text.encode())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class StoredDemonstration:
+    """A demonstration as stored: its two files verbatim."""
+
+    name: str
+    task: str
+    csv_text: str
+    metadata_text: str
+
+    @property
+    def sha256(self) -> str:
+        return sha256_of(self.csv_text, self.metadata_text)
+
+
+@dataclass(frozen=True)
+class StoredSegment:
+    demonstration: str       # StoredDemonstration.name
+    start_row: int           # rows of the demonstration resampled at the library's rate, end exclusive
+    end_row: int
+    t_start: float           # s, the demonstration's own clock
+    t_end: float
+    primitive_id: int
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """A motion primitive: its DMP (serialized as learning.dmp saves it), frame, and statistics."""
+
+    id: int
+    frame: FrameChoice
+    dmp_format: str          # the file suffix learning.dmp reads: "json" or "npz"
+    dmp_data: bytes
+    stats: Mapping[str, Any] = field(default_factory=dict)  # duration_s, n_segments, fit residual, fingers goal
+
+
+@dataclass(frozen=True)
+class Task:
+    """A task: name, phrases, and its ordered primitives (seed paper Figure 4)."""
+
+    name: str
+    phrases: tuple[str, ...]
+    primitives: tuple[int, ...]
+    start: np.ndarray        # demonstrated start: x y z qx qy qz qw fingers (mean over its demonstrations)
+    info: Mapping[str, Any] = field(default_factory=dict)  # objects, variants of the order, n_demonstrations
+
+    @property
+    def objects(self) -> tuple[str, ...]:
+        return tuple(self.info.get("objects", ()))
+
+
+@dataclass
+class LibraryContent:
+    demonstrations: list[StoredDemonstration] = field(default_factory=list)
+    segments: list[StoredSegment] = field(default_factory=list)
+    primitives: dict[int, Primitive] = field(default_factory=dict)
+    tasks: dict[str, Task] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)   # rate_hz, segmentation, frames, dmp settings
+    orientation_reference: np.ndarray | None = None
+    next_primitive_id: int = 0
+    last_run: dict[str, Any] = field(default_factory=dict)  # the summary of the learn that wrote this content
+
+    def check(self, where: str = "library") -> None:
+        """Internal consistency: every reference resolves."""
+        names = {d.name for d in self.demonstrations}
+        if len(names) != len(self.demonstrations):
+            raise LibraryError(f"{where}: duplicate demonstration names")
+        for s in self.segments:
+            if s.demonstration not in names:
+                raise LibraryError(f"{where}: a segment refers to unknown demonstration '{s.demonstration}'")
+            if s.primitive_id not in self.primitives:
+                raise LibraryError(f"{where}: a segment refers to unknown primitive {s.primitive_id}")
+        for t in self.tasks.values():
+            for p in t.primitives:
+                if p not in self.primitives:
+                    raise LibraryError(f"{where}: task '{t.name}' refers to unknown primitive {p}")
+        if self.primitives and self.next_primitive_id <= max(self.primitives):
+            raise LibraryError(f"{where}: next_primitive_id {self.next_primitive_id} is not above every id")
+
+    def segments_of(self, demonstration: str) -> list[StoredSegment]:
+        return [s for s in self.segments if s.demonstration == demonstration]
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+# ----------------------------------------------------------------------------------------------- the file
+
+def _check_file(path: Path) -> None:
+    """Refuse anything that is not a wmra library of a schema this code reads (never modifies the file)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(100)
+    except IsADirectoryError:
+        raise LibraryError(f"{path}: is a directory, not a library file") from None
+    except OSError as e:
+        raise LibraryError(f"{path}: cannot read: {e.strerror}") from None
+    if len(head) == 0:
+        raise LibraryError(f"{path}: empty file, not a wmra library (left untouched)")
+    if not head.startswith(SQLITE_MAGIC):
+        raise LibraryError(f"{path}: not a wmra library (not an SQLite database; left untouched)")
+    if len(head) < 100:
+        raise LibraryError(f"{path}: corrupt SQLite file (truncated header; left untouched)")
+    app_id = int.from_bytes(head[68:72], "big")
+    if app_id != APPLICATION_ID:
+        raise LibraryError(f"{path}: an SQLite database of another application (application_id {app_id:#x}), "
+                           f"not a wmra library; left untouched")
+
+
+class Library:
+    """An open library file. `Library.open` for an existing one, `Library.create` for a new one."""
+
+    def __init__(self, path: Path, conn: sqlite3.Connection) -> None:
+        self.path = path
+        self._conn = conn
+
+    # -- opening
+
+    @classmethod
+    def open(cls, path: str | os.PathLike) -> "Library":
+        path = Path(path)
+        if not path.exists():
+            raise LibraryError(f"{path}: no such library (create one with `wmra learn DEMO_DIR --library {path}`)")
+        _check_file(path)
+        conn = None
+        try:
+            # isolation_level=None: transactions are explicit (BEGIN IMMEDIATE ... COMMIT) in `transaction`.
+            conn = sqlite3.connect(path, isolation_level=None, timeout=30.0)
+            conn.execute("PRAGMA foreign_keys = ON")
+            conn.execute("PRAGMA journal_mode = DELETE")
+            conn.execute("PRAGMA synchronous = FULL")
+            version = conn.execute("PRAGMA user_version").fetchone()[0]
+            if version != SCHEMA_VERSION:
+                newer = "newer" if version > SCHEMA_VERSION else "older"
+                raise LibraryError(f"{path}: library schema version {version} ({newer}); this wmra reads version "
+                                   f"{SCHEMA_VERSION}; left untouched")
+            result = conn.execute("PRAGMA quick_check").fetchone()[0]
+            if result != "ok":
+                raise LibraryError(f"{path}: corrupt library (SQLite quick_check: {result}); left untouched")
+            fmt = conn.execute("SELECT value FROM meta WHERE key = 'format'").fetchone()
+            if fmt is None or json.loads(fmt[0]) != FORMAT_NAME:
+                raise LibraryError(f"{path}: not a wmra library (no format marker); left untouched")
+        except sqlite3.DatabaseError as e:
+            if conn is not None:
+                conn.close()
+            raise LibraryError(f"{path}: corrupt library ({e}); left untouched") from None
+        except LibraryError:
+            conn.close()
+            raise
+        return cls(path, conn)
+
+    @classmethod
+    def create(cls, path: str | os.PathLike, content: LibraryContent) -> "Library":
+        """Write a new library file holding `content`; refuses an existing path of any kind."""
+        path = Path(path)
+        if path.exists():
+            raise LibraryError(f"{path}: exists; a new library is never written over an existing file")
+        content.check(str(path))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        if tmp.exists():
+            tmp.unlink()
+        conn = sqlite3.connect(tmp, isolation_level=None)
+        try:
+            conn.execute("PRAGMA journal_mode = DELETE")
+            conn.execute("PRAGMA foreign_keys = ON")
+            conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+            conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            conn.execute("BEGIN IMMEDIATE")
+            for statement in _SCHEMA.split(";"):
+                if statement.strip():
+                    conn.execute(statement)
+            _write_meta(conn, "format", FORMAT_NAME)
+            _write_meta(conn, "schema_version", SCHEMA_VERSION)
+            _write_meta(conn, "created_at", _now())
+            _write_content(conn, content)
+            conn.execute("COMMIT")
+        except BaseException:
+            conn.close()
+            tmp.unlink(missing_ok=True)
+            raise
+        conn.close()
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        # A link, not a rename: it fails if someone created the target meanwhile instead of replacing it.
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            raise LibraryError(f"{path}: appeared while the library was being written; left untouched") from None
+        finally:
+            tmp.unlink(missing_ok=True)
+        return cls.open(path)
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> "Library":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- transactions
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction: everything inside is committed together or not at all."""
+        self._conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield self._conn
+        except BaseException:
+            self._conn.execute("ROLLBACK")
+            raise
+        self._conn.execute("COMMIT")
+
+    def replace(self, content: LibraryContent) -> None:
+        """Replace the whole content in one transaction (the previous content survives any crash before commit)."""
+        content.check(str(self.path))
+        with self.transaction() as conn:
+            for table in ("task_primitives", "tasks", "segments", "primitives", "demonstrations"):
+                conn.execute(f"DELETE FROM {table}")
+            _write_content(conn, content)
+
+    # -- reading
+
+    def read(self) -> LibraryContent:
+        try:
+            return self._read()
+        except (sqlite3.DatabaseError, KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
+            if isinstance(e, LibraryError):
+                raise
+            raise LibraryError(f"{self.path}: corrupt library content ({type(e).__name__}: {e})") from None
+
+    def _read(self) -> LibraryContent:
+        c = self._conn
+        meta = {k: json.loads(v) for k, v in c.execute("SELECT key, value FROM meta")}
+        demos, names = [], {}
+        for did, name, task, csv_text, metadata in c.execute(
+                "SELECT id, name, task, csv, metadata FROM demonstrations ORDER BY id"):
+            demos.append(StoredDemonstration(name, task, csv_text, metadata))
+            names[did] = name
+        segments = [StoredSegment(names[d], s, e, ts, te, p) for d, s, e, ts, te, p in c.execute(
+            "SELECT demonstration_id, start_row, end_row, t_start, t_end, primitive_id FROM segments "
+            "ORDER BY demonstration_id, position")]
+        primitives = {}
+        for pid, choice, fmt, blob, stats in c.execute(
+                "SELECT id, frame_choice, dmp_format, dmp, stats FROM primitives ORDER BY id"):
+            primitives[pid] = Primitive(pid, FrameChoice.from_json_dict(json.loads(choice)), fmt, bytes(blob),
+                                        json.loads(stats))
+        tasks = {}
+        for tid, name, phrases, start, info in c.execute(
+                "SELECT id, name, phrases, start, info FROM tasks ORDER BY id"):
+            order = tuple(p for (p,) in c.execute(
+                "SELECT primitive_id FROM task_primitives WHERE task_id = ? ORDER BY position", (tid,)))
+            tasks[name] = Task(name, tuple(json.loads(phrases)), order, np.asarray(json.loads(start), dtype=float),
+                               json.loads(info))
+        ref = meta.get("orientation_reference")
+        content = LibraryContent(demos, segments, primitives, tasks, dict(meta.get("settings", {})),
+                                 None if ref is None else np.asarray(ref, dtype=float),
+                                 int(meta.get("next_primitive_id", 0)), dict(meta.get("last_run", {})))
+        content.check(str(self.path))
+        return content
+
+
+def _write_meta(conn: sqlite3.Connection, key: str, value: Any) -> None:
+    conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, json.dumps(value)))
+
+
+def _write_content(conn: sqlite3.Connection, content: LibraryContent) -> None:
+    now = _now()
+    demo_ids = {}
+    for d in content.demonstrations:
+        cur = conn.execute("INSERT INTO demonstrations(name, task, csv, metadata, sha256, added_at) "
+                           "VALUES (?, ?, ?, ?, ?, ?)", (d.name, d.task, d.csv_text, d.metadata_text, d.sha256, now))
+        demo_ids[d.name] = cur.lastrowid
+    for p in content.primitives.values():
+        conn.execute("INSERT INTO primitives(id, frame, frame_choice, dmp_format, dmp, stats) "
+                     "VALUES (?, ?, ?, ?, ?, ?)",
+                     (p.id, p.frame.frame, json.dumps(p.frame.to_json_dict()), p.dmp_format,
+                      sqlite3.Binary(p.dmp_data), json.dumps(_plain(p.stats))))
+    position: dict[str, int] = {}
+    for s in content.segments:
+        k = position.get(s.demonstration, 0)
+        position[s.demonstration] = k + 1
+        conn.execute("INSERT INTO segments VALUES (?, ?, ?, ?, ?, ?, ?)",
+                     (demo_ids[s.demonstration], k, s.start_row, s.end_row, s.t_start, s.t_end, s.primitive_id))
+    for t in content.tasks.values():
+        cur = conn.execute("INSERT INTO tasks(name, phrases, start, info) VALUES (?, ?, ?, ?)",
+                           (t.name, json.dumps(list(t.phrases)), json.dumps([float(v) for v in t.start]),
+                            json.dumps(_plain(t.info))))
+        for k, pid in enumerate(t.primitives):
+            conn.execute("INSERT INTO task_primitives VALUES (?, ?, ?)", (cur.lastrowid, k, pid))
+    _write_meta(conn, "settings", _plain(content.settings))
+    _write_meta(conn, "orientation_reference",
+                None if content.orientation_reference is None else [float(v) for v in content.orientation_reference])
+    _write_meta(conn, "next_primitive_id", int(content.next_primitive_id))
+    _write_meta(conn, "last_run", _plain(content.last_run))
+    _write_meta(conn, "updated_at", now)
+    if content.last_run:
+        conn.execute("INSERT INTO learn_runs(at, settings, summary) VALUES (?, ?, ?)",
+                     (now, json.dumps(_plain(content.settings)), json.dumps(_plain(content.last_run))))
+
+
+def _plain(value: Any) -> Any:
+    """JSON-ready copy: numpy scalars and arrays become Python numbers and lists."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def read_library(path: str | os.PathLike) -> LibraryContent:
+    with Library.open(path) as lib:
+        return lib.read()
+
+
+def write_library(path: str | os.PathLike, content: LibraryContent) -> None:
+    """Create `path` with `content`, or replace the content of the wmra library already there (one transaction)."""
+    path = Path(path)
+    if path.exists():
+        with Library.open(path) as lib:
+            lib.replace(content)
+    else:
+        Library.create(path, content).close()
+
+
+# ----------------------------------------------------------------------------------------------- export / import
+
+def _safe_file_name(name: str) -> str:
+    if not name or name.startswith(".") or any(ch in name for ch in "/\\\0") or name != name.strip():
+        raise LibraryError(f"demonstration name {name!r} cannot be a file name")
+    return name
+
+
+def export_library(content: LibraryContent, directory: str | os.PathLike) -> Path:
+    """Write a library as plain files: `library.json` (manifest: tasks, primitives with frames, segments,
+    settings), `demonstrations/NAME.csv` + `.json` (the demonstration format, verbatim) and
+    `primitives/ID.dmp.FORMAT` (each DMP as learning.dmp saves it). The directory must be new or empty."""
+    root = Path(directory)
+    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        raise LibraryError(f"{root}: exists and is not an empty directory; export writes only into a new one")
+    (root / "demonstrations").mkdir(parents=True, exist_ok=True)
+    (root / "primitives").mkdir(exist_ok=True)
+    demos = []
+    for d in content.demonstrations:
+        stem = _safe_file_name(d.name)
+        (root / "demonstrations" / f"{stem}.csv").write_text(d.csv_text)
+        (root / "demonstrations" / f"{stem}.json").write_text(d.metadata_text)
+        demos.append({"name": d.name, "task": d.task, "csv": f"demonstrations/{stem}.csv",
+                      "json": f"demonstrations/{stem}.json", "sha256": d.sha256})
+    prims = []
+    for p in content.primitives.values():
+        rel = f"primitives/{p.id}.dmp.{p.dmp_format}"
+        (root / rel).write_bytes(p.dmp_data)
+        prims.append({"id": p.id, "frame_choice": p.frame.to_json_dict(), "dmp_format": p.dmp_format, "dmp": rel,
+                      "dmp_sha256": hashlib.sha256(p.dmp_data).hexdigest(), "stats": _plain(p.stats)})
+    manifest = {
+        "format": EXPORT_FORMAT, "schema_version": SCHEMA_VERSION, "exported_at": _now(),
+        "settings": _plain(content.settings), "next_primitive_id": content.next_primitive_id,
+        "orientation_reference": None if content.orientation_reference is None
+        else [float(v) for v in content.orientation_reference],
+        "last_run": _plain(content.last_run),
+        "demonstrations": demos, "primitives": prims,
+        "segments": [{"demonstration": s.demonstration, "start_row": s.start_row, "end_row": s.end_row,
+                      "t_start": s.t_start, "t_end": s.t_end, "primitive": s.primitive_id} for s in content.segments],
+        "tasks": [{"name": t.name, "phrases": list(t.phrases), "primitives": list(t.primitives),
+                   "start": [float(v) for v in t.start], "info": _plain(t.info)} for t in content.tasks.values()],
+    }
+    (root / EXPORT_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    return root
+
+
+def import_library(directory: str | os.PathLike) -> LibraryContent:
+    """Read an exported library directory back (checksums verified); errors name the file and key."""
+    root = Path(directory)
+    mpath = root / EXPORT_MANIFEST
+    try:
+        manifest = json.loads(mpath.read_text())
+    except FileNotFoundError:
+        raise LibraryError(f"{root}: not an exported wmra library (no {EXPORT_MANIFEST})") from None
+    except json.JSONDecodeError as e:
+        raise LibraryError(f"{mpath}: line {e.lineno}: not valid JSON: {e.msg}") from None
+    except OSError as e:
+        raise LibraryError(f"{mpath}: cannot read: {e.strerror}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != EXPORT_FORMAT:
+        raise LibraryError(f"{mpath}: key 'format' must be '{EXPORT_FORMAT}'")
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise LibraryError(f"{mpath}: schema_version {manifest.get('schema_version')!r}; this wmra reads "
+                           f"{SCHEMA_VERSION}")
+
+    def read(rel: str, key: str, binary: bool = False):
+        p = (root / rel).resolve()
+        if root.resolve() not in p.parents:
+            raise LibraryError(f"{mpath}: {key} path {rel!r} leaves the export directory")
+        try:
+            return p.read_bytes() if binary else p.read_text()
+        except OSError as e:
+            raise LibraryError(f"{p}: cannot read ({key}): {e.strerror}") from None
+
+    try:
+        demos = []
+        for i, d in enumerate(manifest["demonstrations"]):
+            sd = StoredDemonstration(d["name"], d["task"], read(d["csv"], f"demonstrations[{i}].csv"),
+                                     read(d["json"], f"demonstrations[{i}].json"))
+            if sd.sha256 != d["sha256"]:
+                raise LibraryError(f"{root / d['csv']}: content differs from the exported checksum")
+            demos.append(sd)
+        prims = {}
+        for i, p in enumerate(manifest["primitives"]):
+            data = read(p["dmp"], f"primitives[{i}].dmp", binary=True)
+            if hashlib.sha256(data).hexdigest() != p["dmp_sha256"]:
+                raise LibraryError(f"{root / p['dmp']}: content differs from the exported checksum")
+            pid = int(p["id"])
+            prims[pid] = Primitive(pid, FrameChoice.from_json_dict(p["frame_choice"]), str(p["dmp_format"]), data,
+                                   dict(p.get("stats", {})))
+        segments = [StoredSegment(s["demonstration"], int(s["start_row"]), int(s["end_row"]), float(s["t_start"]),
+                                  float(s["t_end"]), int(s["primitive"])) for s in manifest["segments"]]
+        tasks = {t["name"]: Task(t["name"], tuple(t["phrases"]), tuple(int(p) for p in t["primitives"]),
+                                 np.asarray(t["start"], dtype=float), dict(t.get("info", {})))
+                 for t in manifest["tasks"]}
+        ref = manifest.get("orientation_reference")
+        content = LibraryContent(demos, segments, prims, tasks, dict(manifest.get("settings", {})),
+                                 None if ref is None else np.asarray(ref, dtype=float),
+                                 int(manifest["next_primitive_id"]), dict(manifest.get("last_run", {})))
+    except (KeyError, TypeError, ValueError) as e:
+        if isinstance(e, LibraryError):
+            raise
+        raise LibraryError(f"{mpath}: malformed manifest ({type(e).__name__}: {e})") from None
+    content.check(str(mpath))
+    return content
+
+
+def find_task(content: LibraryContent, instruction: str) -> Task:
+    """The task an instruction names: its name or one of its phrases (case, spacing and punctuation ignored),
+    else the one task whose name or a phrase appears in the instruction as whole words."""
+    want = normalise_phrase(instruction)
+    if not want:
+        raise LibraryError("empty task instruction")
+    exact = [t for t in content.tasks.values() if want in {normalise_phrase(p) for p in (t.name, *t.phrases)}]
+    if len(exact) == 1:
+        return exact[0]
+    padded = f" {want} "
+    contained = [t for t in content.tasks.values()
+                 if any(f" {normalise_phrase(p)} " in padded for p in (t.name, *t.phrases))]
+    matches = exact or contained
+    known = ", ".join(repr(t.name) for t in content.tasks.values()) or "none"
+    if len(matches) > 1:
+        raise LibraryError(f"task instruction {instruction!r} is ambiguous: it matches "
+                           f"{', '.join(repr(t.name) for t in matches)}")
+    if not matches:
+        raise LibraryError(f"unknown task {instruction!r} (tasks in the library: {known})")
+    return matches[0]
+
+
+def normalise_phrase(text: str) -> str:
+    kept = "".join(ch if ch.isalnum() else " " for ch in text.casefold())
+    return " ".join(kept.split())
+
+
+def primitive_ids_in_use(tasks: Sequence[Task]) -> set[int]:
+    return {p for t in tasks for p in t.primitives}

@@ -1,0 +1,170 @@
+"""The SQLite library: round trip, schema version, foreign and corrupt files reported and left untouched,
+transactions that survive SIGKILL, export/import as plain files, task lookup by name or phrase."""
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from learning.frames import FrameChoice
+from learning.library import (APPLICATION_ID, Library, LibraryContent, LibraryError, Primitive, StoredDemonstration,
+                              StoredSegment, Task, export_library, find_task, import_library, read_library,
+                              write_library)
+
+
+def content(n_prims=2, tag="v1"):
+    demo = StoredDemonstration("demo_00", "drink water", "t,x\n0,1\n", json.dumps({"task": "drink water"}))
+    prims = {i: Primitive(i, FrameChoice("bottle" if i else "robot", np.array([0.1 * i, 0, 0, 0, 0, 0, 1.0]),
+                                         "largest-cluster"), "json", f"{tag}-dmp-{i}".encode(),
+                          {"duration_s": 1.0 + i, "fingers_goal": 0.5})
+             for i in range(n_prims)}
+    segs = [StoredSegment("demo_00", 0, 5, 0.0, 0.5, 0), StoredSegment("demo_00", 5, 9, 0.5, 0.9, n_prims - 1)]
+    tasks = {"drink water": Task("drink water", ("drink", "I am thirsty!"), tuple(range(n_prims)),
+                                 np.array([0.3, 0, 0.4, 0, 0, 0, 1, 0.0]), {"objects": ["bottle"]}),
+             "pour water": Task("pour water", ("pour",), (0,), np.zeros(8), {"objects": []})}
+    return LibraryContent([demo], segs, prims, tasks, {"rate_hz": 10.0, "tag": tag}, np.array([0, 0, 0, 1.0]),
+                          n_prims, {"tag": tag})
+
+
+def test_create_read_replace_roundtrip(tmp_path):
+    path = tmp_path / "lib.sqlite"
+    write_library(path, content())
+    got = read_library(path)
+    assert sorted(got.primitives) == [0, 1] and got.primitives[1].dmp_data == b"v1-dmp-1"
+    assert got.primitives[1].frame.frame == "bottle" and got.tasks["drink water"].primitives == (0, 1)
+    assert got.settings["tag"] == "v1" and got.next_primitive_id == 2
+    assert got.segments[1].primitive_id == 1 and got.demonstrations[0].csv_text == "t,x\n0,1\n"
+    write_library(path, content(n_prims=3, tag="v2"))
+    got = read_library(path)
+    assert sorted(got.primitives) == [0, 1, 2] and got.settings["tag"] == "v2"
+    with sqlite3.connect(path) as conn:
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == 1
+        assert conn.execute("SELECT COUNT(*) FROM learn_runs").fetchone()[0] == 2
+    with pytest.raises(LibraryError, match="exists"):
+        Library.create(path, content())
+
+
+def test_inconsistent_content_is_refused(tmp_path):
+    bad = content()
+    bad.segments.append(StoredSegment("demo_00", 9, 10, 0.9, 1.0, 7))
+    with pytest.raises(LibraryError, match="unknown primitive 7"):
+        write_library(tmp_path / "lib.sqlite", bad)
+
+
+def _sqlite_of_another_app(path):
+    with sqlite3.connect(path) as conn:
+        conn.execute("CREATE TABLE notes(x)")
+
+
+def _newer_schema(path):
+    write_library(path, content())
+    with sqlite3.connect(path) as conn:
+        conn.execute("PRAGMA user_version = 99")
+
+
+def _corrupt_pages(path):
+    write_library(path, content())
+    data = bytearray(path.read_bytes())
+    data[100:] = b"\xff" * (len(data) - 100)
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("make,needle", [
+    (lambda p: p.write_text("x,y\n1,2\n"), "not an SQLite database"),
+    (lambda p: p.write_bytes(b""), "empty file"),
+    (_sqlite_of_another_app, "another application"),
+    (_newer_schema, "schema version 99 (newer)"),
+    (_corrupt_pages, "corrupt"),
+])
+def test_foreign_or_corrupt_files_are_reported_and_never_overwritten(tmp_path, make, needle):
+    path = tmp_path / "lib.sqlite"
+    make(path)
+    before = path.read_bytes()
+    with pytest.raises(LibraryError) as e:
+        read_library(path)
+    assert needle in str(e.value) and str(path) in str(e.value)
+    with pytest.raises(LibraryError):
+        write_library(path, content())
+    assert path.read_bytes() == before
+    with pytest.raises(LibraryError, match="no such library"):
+        read_library(tmp_path / "missing.sqlite")
+
+
+def test_sigkill_inside_a_write_transaction_leaves_the_old_library(tmp_path):
+    path = tmp_path / "lib.sqlite"
+    write_library(path, content(tag="old"))
+    script = textwrap.dedent(f"""
+        import sys, time
+        from learning.library import Library
+        lib = Library.open({str(path)!r})
+        with lib.transaction() as conn:
+            conn.execute("DELETE FROM task_primitives")
+            conn.execute("DELETE FROM tasks")
+            conn.execute("UPDATE meta SET value = '\\"new\\"' WHERE key = 'updated_at'")
+            for i in range(2000):
+                conn.execute("INSERT INTO learn_runs(at, settings, summary) VALUES ('x', ?, '{{}}')", ("y" * 500,))
+            print("inside", flush=True)
+            time.sleep(60)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "inside"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    got = read_library(path)
+    assert got.settings["tag"] == "old" and set(got.tasks) == {"drink water", "pour water"}
+    with sqlite3.connect(path) as conn:
+        assert conn.execute("SELECT COUNT(*) FROM learn_runs").fetchone()[0] == 1
+
+
+def test_export_import_roundtrip_and_checks(tmp_path):
+    lib = tmp_path / "lib.sqlite"
+    write_library(lib, content())
+    out = export_library(read_library(lib), tmp_path / "export")
+    assert (out / "library.json").exists() and (out / "demonstrations" / "demo_00.csv").read_text() == "t,x\n0,1\n"
+    assert (out / "primitives" / "1.dmp.json").read_bytes() == b"v1-dmp-1"
+    back = import_library(out)
+    assert back.tasks["drink water"].phrases == ("drink", "I am thirsty!")
+    assert back.primitives[1].frame.frame == "bottle" and back.next_primitive_id == 2
+    write_library(tmp_path / "lib2.sqlite", back)
+    assert read_library(tmp_path / "lib2.sqlite").primitives[0].dmp_data == b"v1-dmp-0"
+    with pytest.raises(LibraryError, match="not an empty directory"):
+        export_library(back, out)
+    (out / "primitives" / "1.dmp.json").write_bytes(b"tampered")
+    with pytest.raises(LibraryError, match="1.dmp.json: content differs"):
+        import_library(out)
+    with pytest.raises(LibraryError, match="no library.json"):
+        import_library(tmp_path)
+    manifest = json.loads((out / "library.json").read_text())
+    manifest["schema_version"] = 7
+    (out / "library.json").write_text(json.dumps(manifest))
+    with pytest.raises(LibraryError, match="schema_version 7"):
+        import_library(out)
+
+
+def test_find_task_by_name_phrase_or_contained_phrase():
+    c = content()
+    assert find_task(c, "drink water").name == "drink water"
+    assert find_task(c, "  I AM thirsty ").name == "drink water"
+    assert find_task(c, "please pour, now").name == "pour water"
+    with pytest.raises(LibraryError, match="unknown task 'dance'.*'drink water'"):
+        find_task(c, "dance")
+    with pytest.raises(LibraryError, match="ambiguous"):
+        find_task(c, "drink and pour")
+    with pytest.raises(LibraryError, match="empty"):
+        find_task(c, " ? ")
+
+
+def test_application_id_marks_the_file(tmp_path):
+    path = tmp_path / "lib.sqlite"
+    write_library(path, content())
+    assert int.from_bytes(path.read_bytes()[68:72], "big") == APPLICATION_ID
