@@ -1,10 +1,13 @@
 """The canonical system: one phase s shared by every channel of a primitive (Pastor et al. 2009, Eq. 3).
 
-    tau s' = -alpha s / (1 + gain * |y_measured - y|^2),   s(0) = 1
+    tau_eff s' = -alpha s,   s(0) = 1,   tau_eff = tau (1 + gain |y_measured - y|^2)
 
-The denominator is phase stopping (Ijspeert et al. 2013, Neural Computation 25(2), Sec. 3.3 / Eq. 24): when the
-measured state lags the DMP, the phase (and with it the forcing term) slows down and waits for the arm. Without
-a measurement the factor is 1 and s(t) = exp(-alpha t / tau).
+tau_eff is phase stopping (after Ijspeert et al. 2013, Neural Computation 25(2), Sec. 3.3, where the factor
+divides the phase velocity): when the measured state lags the DMP, the phase slows down and waits for the arm.
+Unlike Ijspeert et al., who slow only the phase, the same tau_eff is used by the transformation system
+(transformation.py) for that step, so the whole DMP slows along its own path instead of its spring pulling
+ahead to the equilibrium of the stopped phase. |y_measured - y| is the Euclidean norm over the linear channels
+plus the orientation error angle (rad). Without a measurement tau_eff = tau and s(t) = exp(-alpha t / tau).
 
 alpha is chosen so that s(tau) = 0.01, as in the seed paper and movement_primitives. That alone leaves the
 forcing term at 1 % of its scale at t = tau, and every step after tau keeps pushing (the drift the reference
@@ -40,6 +43,6 @@ def gate(s):
 
 
 @njit(cache=True, inline="always")
-def phase_after(s, dt, tau, slow_down):
-    """Exact solution of tau s' = -alpha s / slow_down over dt, with slow_down >= 1 held over the step."""
-    return s * math.exp(-ALPHA * dt / (tau * slow_down))
+def phase_after(s, dt, tau):
+    """Exact solution of tau s' = -alpha s over dt (tau held over the step)."""
+    return s * math.exp(-ALPHA * dt / tau)

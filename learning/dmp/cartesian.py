@@ -19,11 +19,14 @@ from learning.dmp.primitive import MovementPrimitive
 
 
 class CartesianDMP(MovementPrimitive):
-    """A pose DMP with n_extra extra channels; see the module docstring for the columns."""
+    """A pose DMP with n_extra extra channels; see the module docstring for the columns.
+
+    phase_stop_gain: as for DMP, per m^2 of position error plus rad^2 of orientation error (and the extra
+    channels' squared units): the default 2500 halves the speed at 2 cm or 1.15 degrees of error."""
 
     _kind = "CartesianDMP"
 
-    def __init__(self, n_basis=50, n_extra=0, K=100.0, D=20.0, *, phase_stop_gain=1000.0):
+    def __init__(self, n_basis=50, n_extra=0, K=100.0, D=20.0, *, phase_stop_gain=2500.0):
         n_extra = arguments.count(n_extra, "n_extra", 0)
         super().__init__(3 + n_extra, True, n_basis, K, D, phase_stop_gain)
 

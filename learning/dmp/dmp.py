@@ -16,13 +16,14 @@ from learning.dmp.primitive import MovementPrimitive
 class DMP(MovementPrimitive):
     """A DMP over n_dims linear dimensions (columns of Y, start, goal, rollouts, step's y and yd).
 
-    phase_stop_gain: how strongly a lagging measured state slows the phase, per squared unit of the position
-    error (canonical.py); 0 disables phase stopping.
+    phase_stop_gain: how strongly a lagging measured state slows the DMP, per squared unit of the position error
+    (canonical.py): tau_eff = tau (1 + gain |e|^2); the default 2500 halves the speed at 0.02 (2 cm) of error.
+    0 disables phase stopping.
     """
 
     _kind = "DMP"
 
-    def __init__(self, n_dims, n_basis=50, K=100.0, D=20.0, *, phase_stop_gain=1000.0):
+    def __init__(self, n_dims, n_basis=50, K=100.0, D=20.0, *, phase_stop_gain=2500.0):
         n_dims = arguments.count(n_dims, "n_dims", 1)
         super().__init__(n_dims, False, n_basis, K, D, phase_stop_gain)
 

@@ -10,6 +10,9 @@ channels: no jump at t = 0, the plain spring-damper after tau):
     tau eta' = K 2 log(g * conj(q)) - D eta - K 2 log(g * conj(q0)) gate(s) + K f_o(s),
     tau q'   = 1/2 eta * q                      (eta = tau omega, omega the world-frame angular velocity)
 
+Phase stopping (canonical.py) stretches tau by the factor slow_down >= 1 in both the canonical and the
+transformation system for the step, so a lagging arm makes the DMP wait *on its path*.
+
 One call integrates one dt from the state in `state`: classical RK4 on (x, v), with the phase solved exactly
 over the step (canonical.phase_after); for the orientation the same four stages with each stage's quaternion
 reached through the exponential map from q (a Runge-Kutta-Munthe-Kaas scheme without the commutator
@@ -45,13 +48,13 @@ OK, MEASURED_NOT_FINITE, MEASURED_NOT_UNIT = 0, 1, 2
 
 @njit(cache=True)
 def _advance(state, params, weights, centres, widths, h, slow_down, n_lin, has_quat, work):
-    """One RK4 step of length h (see the module docstring)."""
+    """One RK4 step of length h (see the module docstring); slow_down >= 1 stretches tau (phase stopping)."""
     K = params[P_K]
     D = params[P_D]
-    tau = params[P_TAU]
+    tau = params[P_TAU] * slow_down
     s0 = state[S_PHASE]
-    s_half = canonical.phase_after(s0, 0.5 * h, tau, slow_down)
-    s1 = canonical.phase_after(s0, h, tau, slow_down)
+    s_half = canonical.phase_after(s0, 0.5 * h, tau)
+    s1 = canonical.phase_after(s0, h, tau)
     f0 = work[0]
     fh = work[1]
     f1 = work[2]
@@ -175,6 +178,7 @@ def _write_position(state, n_lin, quat_col, out):
 
 @njit(cache=True)
 def _write_velocity(state, tau, n_lin, quat_col, out):
+    """Velocities x' = v / tau and omega = eta / tau, with tau the effective (phase-stopped) one."""
     vi = S_VECTORS + n_lin
     if quat_col < 0:
         for j in range(n_lin):
@@ -223,7 +227,7 @@ def step(state, params, weights, centres, widths, dt, measured, has_measured, qu
     work = np.empty((3, weights.shape[0]))
     _integrate(state, params, weights, centres, widths, dt, slow_down, n_lin, has_quat, work)
     _write_position(state, n_lin, quat_col, y_out)
-    _write_velocity(state, params[P_TAU], n_lin, quat_col, yd_out)
+    _write_velocity(state, params[P_TAU] * slow_down, n_lin, quat_col, yd_out)
     return OK
 
 
