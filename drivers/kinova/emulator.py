@@ -127,6 +127,8 @@ class EmulatedArm:
         self.finger_target = None
 
     def erase(self, decel: float = ACCEL_DEG_S2) -> None:
+        # Emulator's choice: a stop also stops the fingers where they are (the firmware's is undocumented).
+        self.finger_target = None
         self.fifo.clear()
         self.current = None
         self.current_left_s = 0.0
@@ -142,8 +144,6 @@ class EmulatedArm:
     def joystick(self, axes: list[float]) -> None:
         if not any(axes):
             self.erase(QUICK_DECEL_DEG_S2)
-            self.finger_velocity = [0.0] * 3
-            self.finger_target = None
             return
         if self.api_control:
             self.joystick_axes = [max(-1.0, min(1.0, a)) for a in axes]

@@ -1,0 +1,210 @@
+"""KinovaDriver against the in-process emulated JACO on python-can's virtual bus: state, units, commands, pacing,
+stops. (Fault handling is in test_kinova_faults.py.)"""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from drivers.base import ControlMode, StopKind
+from drivers.jaco.kinematics import ee_pose
+from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
+from drivers.kinova.driver import KinovaDriver
+from drivers.kinova.emulator import SERIAL
+from drivers.registry import create_driver
+
+
+def wait_until(predicate, timeout_s: float, period_s: float = 0.01) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(period_s)
+    return predicate()
+
+
+def stream(driver, dq, duration_s: float, rate_hz: float = 100.0) -> None:
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        driver.send_joint_velocity(np.asarray(dq, dtype=float))
+        time.sleep(1.0 / rate_hz)
+
+
+@pytest.fixture
+def driver():
+    d = KinovaDriver("emulator")
+    d.connect()
+    try:
+        yield d
+    finally:
+        d.disconnect()
+
+
+def test_registry_creates_it_from_the_config_section_keys():
+    from controller.config import load_config
+    options = dict(load_config()["kinova"], transport="emulator")
+    d = create_driver("kinova", **options)
+    assert isinstance(d, KinovaDriver) and d.name == "kinova"
+    with pytest.raises(ValueError, match="transport 'serial'"):
+        KinovaDriver("serial")
+    with pytest.raises(ValueError, match="rate_hz"):
+        KinovaDriver("emulator", rate_hz=0)
+
+
+def test_state_after_connect_is_si_and_matches_the_arm(driver):
+    s1 = driver.read_state()
+    s2 = driver.read_state()
+    assert s1.mode == ControlMode.IDLE and not s1.faulted
+    assert s2.seq == s1.seq + 1
+    assert abs(s1.stamp_s - time.time()) < 1.0
+    assert np.allclose(s1.q_rad, HOME_RAD, atol=1e-6)          # the emulator starts at home (in degrees)
+    assert np.allclose(s1.ee_pose, ee_pose(s1.q_rad))
+    assert np.allclose(s1.fingers, 0.0) and np.allclose(s1.dq_rad_s, 0.0)
+    assert driver.info.serial == SERIAL and driver.info.dof == 6 and "joint_velocity" in driver.info.capabilities
+    assert driver.emulator.snapshot().api_control               # connect took API control ...
+    assert driver.emulator.snapshot().fifo_depth == 0           # ... and moved nothing
+
+
+def test_velocity_command_moves_and_the_half_value_report_is_doubled(driver):
+    stream(driver, [0, 0, 0, 0, 0, 0.3], 0.5)
+    state = driver.read_state()
+    assert state.mode == ControlMode.JOINT_VELOCITY
+    truth = math.radians(driver.emulator.snapshot().dq_deg_s[5])
+    assert truth == pytest.approx(0.3, abs=0.01)
+    assert state.dq_rad_s[5] == pytest.approx(truth, abs=0.02)  # not half of it
+    assert state.q_rad[5] > 0.08
+
+
+def test_velocity_over_the_hardware_maximum_is_scaled_keeping_direction(driver):
+    big = np.array([0, 0, 0, 0, 2.0, 1.0])   # joint 5 max 48 deg/s = 0.838 rad/s
+    stream(driver, big, 0.6)
+    dq = np.radians(driver.emulator.snapshot().dq_deg_s)
+    assert dq[4] == pytest.approx(JACO_LIMITS.speed_max_rad_s[4], rel=0.02)
+    assert dq[5] == pytest.approx(dq[4] / 2, rel=0.05)
+
+
+def test_command_timeout_stops_the_arm(driver):
+    stream(driver, [0.3, 0, 0, 0, 0, 0], 0.4)
+    assert driver.read_state().dq_rad_s[0] > 0.2
+    # no more commands: after command_timeout_s (0.1 s) the watchdog stops it (decelerating at 200 deg/s^2)
+    assert wait_until(lambda: driver.read_state().mode == ControlMode.IDLE, 1.0)
+    assert abs(driver.read_state().dq_rad_s[0]) < 0.01
+    assert driver.emulator.snapshot().dq_deg_s[0] == 0.0
+
+
+def test_stream_to_the_arm_is_paced_at_the_control_rate(driver):
+    """The emulator round trip at 100 Hz: however fast the caller sends, the arm gets one velocity point per
+    10 ms period (a faster stream would fill the firmware FIFO), and the state is refreshed every period."""
+    log = driver.emulator.motion_log
+    before = len(log)
+    seq_stamps = set()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.0:
+        driver.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.1]))
+        seq_stamps.add(driver.read_state().stamp_s)
+        time.sleep(0.0005)           # the caller sends at about 1-2 kHz
+    elapsed = time.monotonic() - t0
+    points = len(log) - before
+    assert points <= 100 * elapsed + 3
+    assert points >= 50 * elapsed    # a loose floor: the cores are shared with the rest of the suite
+    assert len(seq_stamps) >= 50 * elapsed
+    assert driver.emulator.snapshot().fifo_depth <= 5   # at most a few periods queued: no growing backlog
+
+
+def test_position_command_reaches_the_goal_then_idles(driver):
+    goal = HOME_RAD.copy()
+    goal[5] += 0.1                   # joint 6 at its default 20 deg/s: about 0.4 s
+    driver.send_joint_position(goal)
+    assert driver.read_state().mode == ControlMode.JOINT_POSITION
+    assert wait_until(lambda: driver.read_state().mode == ControlMode.IDLE, 3.0)
+    assert np.allclose(driver.read_state().q_rad, goal, atol=math.radians(0.05))
+
+
+def test_home_returns_to_the_home_pose(driver):
+    stream(driver, [0, 0, 0, 0.3, 0, 0], 0.3)
+    driver.home()
+    assert wait_until(lambda: driver.read_state().mode == ControlMode.IDLE, 3.0)
+    assert np.allclose(driver.read_state().q_rad, HOME_RAD, atol=math.radians(0.05))
+
+
+@pytest.mark.parametrize("bad, words", [
+    ([0, 2.9, 1.3, 4.2, 1.4], "expected 6 numbers"),
+    ([0, 2.9, math.nan, 4.2, 1.4, 0], "finite"),
+    ([0, 0.1, 1.3, 4.2, 1.4, 0], "joint 2 target 0.1000 rad is outside its limits"),
+])
+def test_bad_position_commands_never_reach_the_arm(driver, bad, words):
+    before = len(driver.emulator.motion_log)
+    with pytest.raises(ValueError, match=words):
+        driver.send_joint_position(np.array(bad, dtype=float))
+    with pytest.raises(ValueError, match="finite"):
+        driver.send_joint_velocity(np.array([0, 0, np.inf, 0, 0, 0]))
+    with pytest.raises(ValueError, match="0 \\(open\\) .. 1"):
+        driver.send_fingers(np.array([0.5, 1.5, 0.0]))
+    time.sleep(0.05)
+    assert len(driver.emulator.motion_log) == before
+    assert driver.read_state().mode == ControlMode.IDLE
+
+
+def test_fingers_close_in_about_a_second_and_open(driver):
+    driver.send_fingers(np.ones(3))
+    time.sleep(0.5)
+    half = driver.read_state().fingers
+    assert np.all((half > 0.2) & (half < 0.8))
+    assert wait_until(lambda: np.allclose(driver.read_state().fingers, 1.0, atol=0.01), 1.5)
+    driver.send_fingers(np.array([0.0, 0.5, 0.0]))
+    assert wait_until(lambda: np.allclose(driver.read_state().fingers, [0, 0.5, 0], atol=0.01), 1.5)
+
+
+def test_fingers_move_while_velocity_streaming(driver):
+    driver.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.1]))
+    driver.send_fingers(np.array([0.6, 0.6, 0.6]))
+    stream(driver, [0, 0, 0, 0, 0, 0.1], 1.2)
+    assert np.allclose(driver.read_state().fingers, 0.6, atol=0.02)
+    assert driver.read_state().mode == ControlMode.JOINT_VELOCITY
+
+
+def _stopping_time(driver, kind) -> float:
+    stream(driver, [0, 0, 0, 0, 0, 0.6], 0.5)
+    assert math.radians(driver.emulator.snapshot().dq_deg_s[5]) > 0.5
+    t0 = time.monotonic()
+    driver.stop(kind)
+    assert wait_until(lambda: driver.emulator.snapshot().dq_deg_s[5] == 0.0, 2.0, period_s=0.002)
+    elapsed = time.monotonic() - t0
+    assert wait_until(lambda: driver.read_state().mode == ControlMode.IDLE, 1.0)
+    return elapsed
+
+
+def test_stop_kinds_soft_quick_emergency(driver):
+    soft = _stopping_time(driver, StopKind.SOFT)         # 0.6 rad/s at 200 deg/s^2: about 0.17 s
+    quick = _stopping_time(driver, StopKind.QUICK)
+    assert driver.emulator.snapshot().api_control
+    emergency = _stopping_time(driver, StopKind.EMERGENCY)
+    assert not driver.emulator.snapshot().api_control     # emergency drops API control ...
+    assert soft > quick > emergency
+    assert soft > 0.1 and emergency < 0.05
+    stream(driver, [0, 0, 0, 0, 0, 0.2], 0.3)             # ... and a new command takes it again
+    assert driver.emulator.snapshot().api_control and driver.read_state().dq_rad_s[5] > 0.1
+
+
+def test_stop_wins_over_a_queued_command(driver):
+    driver.send_joint_velocity(np.array([0.3, 0, 0, 0, 0, 0]))
+    driver.stop(StopKind.SOFT)
+    time.sleep(0.1)
+    assert driver.emulator.snapshot().dq_deg_s[0] == 0.0
+    assert driver.read_state().mode == ControlMode.IDLE
+
+
+def test_disconnect_releases_control_and_is_idempotent():
+    d = KinovaDriver("emulator")
+    d.connect()
+    d.connect()
+    emulator = d.emulator
+    d.disconnect()
+    d.disconnect()
+    state = d.read_state()
+    assert state.mode == ControlMode.DISCONNECTED and "disconnected" in state.faults
+    assert np.allclose(state.q_rad, HOME_RAD, atol=1e-6)   # the last known state
+    assert emulator.arm.api_control is False
+    d.stop(StopKind.EMERGENCY)                              # still never raises
+    d.send_joint_velocity(np.zeros(6))                      # dropped: the state says why
