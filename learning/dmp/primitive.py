@@ -376,7 +376,10 @@ class MovementPrimitive:
 
     def _position(self, value, name: str) -> np.ndarray:
         """One position (n_columns,): finite, with a unit quaternion (renormalised)."""
-        return self._positions(arguments.finite_array(value, name, (self._n_columns,))[None, :], name)[0]
+        y = arguments.finite_array(value, name, (self._n_columns,))
+        if self._quat_col >= 0:
+            y[3:7] = arguments.unit_quaternions(y[3:7], name, 3, quaternion.UNIT_NORM_TOLERANCE)
+        return y
 
     def _positions(self, Y: np.ndarray, name: str) -> np.ndarray:
         """Rows of positions (already finite and shaped): unit quaternions normalised and made sign-continuous."""

@@ -1,0 +1,105 @@
+"""learning.dmp save/load: a versioned JSON file whose reload reproduces rollouts exactly."""
+
+import json
+
+import numpy as np
+import pytest
+
+from learning.dmp import DMP, CartesianDMP
+from learning.dmp import io
+
+
+def demo(n=500):
+    t = np.linspace(0.0, 1.3, n)
+    p = t / t[-1]
+    u = p**3 * (10 - 15 * p + 6 * p**2)
+    return t, np.stack([0.21 * u, -0.13 * np.sin(np.pi * u), 0.07 * u**2, 0.5 * u], axis=1)
+
+
+def pose_demo(n=500):
+    t, Y = demo(n)
+    angle = 0.7 * Y[:, 3] / 0.5
+    Q = np.stack([np.sin(angle / 2) * 0.6, np.zeros_like(angle), np.sin(angle / 2) * 0.8, np.cos(angle / 2)], axis=1)
+    return t, np.concatenate([Y[:, :3], Q, Y[:, 3:]], axis=1)
+
+
+@pytest.mark.parametrize("make, data", [(lambda: DMP(4, n_basis=30), demo), (lambda: CartesianDMP(n_extra=1), pose_demo)])
+def test_reload_reproduces_rollouts_and_steps_exactly(tmp_path, make, data):
+    dmp = make()
+    dmp.fit(*data())
+    path = tmp_path / "primitive.json"
+    dmp.save(path)
+    loaded = type(dmp).load(path)
+    assert type(loaded) is type(dmp)
+    for kwargs in [{}, {"tau": 3.1, "dt": 0.01}, {"goal": dmp.demo_goal * 0.9 + 0.01 * (type(dmp) is DMP)}]:
+        if type(dmp) is CartesianDMP and "goal" in kwargs:
+            kwargs = {"goal": np.r_[dmp.demo_goal[:3] + 0.05, dmp.demo_goal[3:]]}
+        a, b = dmp.rollout(**kwargs), loaded.rollout(**kwargs)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    dmp.reset()
+    loaded.reset()
+    for _ in range(50):
+        assert all(np.array_equal(x, y) for x, y in zip(dmp.step(0.01), loaded.step(0.01)))
+    assert np.array_equal(loaded.fit_residual.rmse, dmp.fit_residual.rmse)
+    assert loaded.fit_residual.channels == dmp.fit_residual.channels
+    assert (loaded.K, loaded.D, loaded.n_basis, loaded.phase_stop_gain) == (dmp.K, dmp.D, dmp.n_basis, dmp.phase_stop_gain)
+
+
+def test_file_states_its_format_and_version(tmp_path):
+    dmp = DMP(4, n_basis=20)
+    dmp.fit(*demo())
+    dmp.save(tmp_path / "a.json")
+    document = json.loads((tmp_path / "a.json").read_text())
+    assert document["format"] == "wmra.dmp" and document["format_version"] == io.FORMAT_VERSION == 1
+    assert document["kind"] == "DMP" and document["n_dims"] == 4
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+def edit(path, change):
+    document = json.loads(path.read_text())
+    change(document)
+    path.write_text(json.dumps(document))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda d: d.update(format_version=2), "format_version 2"),
+        (lambda d: d.update(format="other"), "not a wmra.dmp file"),
+        (lambda d: d.update(kind="CartesianDMP"), "holds a 'CartesianDMP'"),
+        (lambda d: d.pop("weights"), "missing field 'weights'"),
+        (lambda d: d.update(weights=[[1.0, 2.0]]), "weights: shape"),
+        (lambda d: d["demo_goal"].__setitem__(0, "x"), "demo_goal"),
+        (lambda d: d.update(demo_duration=-1.0), "demo_duration"),
+        (lambda d: d.update(n_basis=1), "n_basis"),
+    ],
+)
+def test_a_bad_file_is_refused_naming_the_file_and_field(tmp_path, change, message):
+    dmp = DMP(4, n_basis=20)
+    dmp.fit(*demo())
+    path = tmp_path / "bad.json"
+    dmp.save(path)
+    edit(path, change)
+    with pytest.raises(ValueError, match=message) as error:
+        DMP.load(path)
+    assert str(path) in str(error.value)
+
+
+def test_unreadable_and_non_json_files(tmp_path):
+    with pytest.raises(ValueError, match="cannot read"):
+        DMP.load(tmp_path / "missing.json")
+    (tmp_path / "junk.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not JSON"):
+        DMP.load(tmp_path / "junk.json")
+
+
+def test_a_failed_save_keeps_the_old_file(tmp_path):
+    dmp = DMP(4, n_basis=20)
+    dmp.fit(*demo())
+    path = tmp_path / "keep.json"
+    dmp.save(path)
+    before = path.read_text()
+    with pytest.raises(TypeError):
+        io.write(path, "DMP", {"weights": object()})
+    assert path.read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.json"]
