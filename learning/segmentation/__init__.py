@@ -1,0 +1,76 @@
+"""Motion segmentation with the beta-process autoregressive HMM (BP-AR-HMM; Fox et al. 2009, AOAS 2014, with the
+corrections of BPARHMM.md): demonstrations become sequences of motion primitives shared across demonstrations.
+
+    result = segment(series, SegmentationSettings(chains=15, iterations=1500, seed=0))
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from learning.segmentation.result import Segment, SegmentationResult, compact_labels, segments_of
+from learning.segmentation.settings import SegmentationSettings
+
+__all__ = ["SegmentationSettings", "SegmentationResult", "Segment", "segment"]
+
+
+def _check_series(series: list[np.ndarray], ar_order: int) -> list[np.ndarray]:
+    if len(series) == 0:
+        raise ValueError("segment: no series given")
+    out = []
+    d = None
+    for i, y in enumerate(series):
+        y = np.asarray(y, dtype=np.float64)
+        if y.ndim != 2:
+            raise ValueError(f"segment: series {i} must be a (T, d) array, got shape {y.shape}")
+        if d is None:
+            d = y.shape[1]
+        if y.shape[1] != d:
+            raise ValueError(f"segment: series {i} has {y.shape[1]} channels, series 0 has {d}")
+        if y.shape[0] < ar_order + 2:
+            raise ValueError(f"segment: series {i} has {y.shape[0]} rows; at least {ar_order + 2} are needed")
+        if not np.isfinite(y).all():
+            r, c = np.argwhere(~np.isfinite(y))[0]
+            raise ValueError(f"segment: series {i}, row {r}, channel {c}: not a finite number")
+        out.append(y)
+    return out
+
+
+def segment(series: list[np.ndarray], settings: SegmentationSettings | None = None,
+            progress: Callable[[str], None] | None = None) -> SegmentationResult:
+    """Segment raw (unscaled) series (each (T_i, d)) into shared primitives; progress(str) gets per-chain lines."""
+    from learning.segmentation.chains import run_chains, select_chain
+    from learning.segmentation.preprocess import fit_preprocessing
+
+    settings = settings or SegmentationSettings()
+    series = _check_series(series, settings.ar_order)
+    pre = fit_preprocessing(series, settings.smooth_radius)
+    scaled = pre.apply(series)
+    outputs = run_chains(scaled, settings, progress)
+    best, which = select_chain(outputs, settings.select)
+    out = outputs[best]
+    z = out.best_z if which == "best" else out.final_z
+    labels = compact_labels(z, settings.ar_order)
+    segs = [segments_of(lab) for lab in labels]
+    n_primitives = len({int(v) for lab in labels for v in lab})
+    log_joint = out.best_log_joint if which == "best" else out.final_log_joint
+    it = out.best_iteration if which == "best" else settings.iterations - 1
+    log_lik = out.traces.log_likelihood[it]
+    chains = [{"chain": o.chain, "final_log_joint": o.final_log_joint,
+               "final_log_likelihood": o.final_log_likelihood, "best_log_joint": o.best_log_joint,
+               "best_iteration": o.best_iteration, "final_n_features": int(o.final_F.shape[1]),
+               "final_state": {"F": o.final_F.astype(int).tolist(), "z": [zz.tolist() for zz in o.final_z],
+                               "hyperparameters": o.final_hyper},
+               "rng_state": o.rng_state} for o in outputs]
+    selected = {"rule": settings.select, "chain": best,
+                "sample": "best post-annealing sample by collapsed joint" if which == "best" else "final sample",
+                "iteration": int(it), "annealing_ended_at_iteration": int(settings.anneal_iterations),
+                "initialisation": (f"{settings.init_blocks} contiguous unique blocks per series"
+                                   if settings.init == "blocks" else "one shared feature"),
+                "min_segment_length": 1}
+    return SegmentationResult(labels=labels, segments=segs, n_primitives=n_primitives, log_likelihood=float(log_lik),
+                              log_joint=float(log_joint), best_chain=best, seed=settings.seed,
+                              preprocessing=pre.to_dict(), settings=settings.to_dict(),
+                              traces=[o.traces.to_dict() for o in outputs], chains=chains, selected=selected)

@@ -1,0 +1,268 @@
+"""HMM kernels for one series, in numba (cache=True), explicit loops in log space (BPARHMM.md sections 3 and 5).
+
+Conventions shared by every kernel:
+- `ll` (T, K): emission log-likelihoods of each step under every feature (columns are global feature ids);
+- `act` (K_i,): the active features of the series, global ids; the kernels work on the restriction to them;
+- `eta` (K, K): unnormalised transition weights; row j restricted to `act` and normalised gives pi_j;
+- the initial state is uniform over the K_i active features (BPARHMM.md section 1);
+- forward recursions subtract each step's maximum log-likelihood and renormalise (scaled recursion).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+@njit(cache=True)
+def emission_loglik(Y, X, A, Lsig, out):
+    """out[t, k] = log N(y_t; A_k x_t, Sigma_k) for every step t and feature k, Sigma_k = Lsig_k Lsig_k^T.
+    Y (T, d), X (T, dr), A (K, d, dr), Lsig (K, d, d) lower triangular, out (T, K)."""
+    T, d = Y.shape
+    dr = X.shape[1]
+    K = A.shape[0]
+    e = np.empty(d)
+    for k in range(K):
+        logdet = 0.0
+        for a in range(d):
+            logdet += math.log(Lsig[k, a, a])
+        c = -0.5 * d * LOG_2PI - logdet
+        for t in range(T):
+            for a in range(d):
+                s = Y[t, a]
+                for b in range(dr):
+                    s -= A[k, a, b] * X[t, b]
+                e[a] = s
+            # forward substitution Lsig v = e, accumulate |v|^2
+            q = 0.0
+            for a in range(d):
+                s = e[a]
+                for b in range(a):
+                    s -= Lsig[k, a, b] * e[b]
+                v = s / Lsig[k, a, a]
+                e[a] = v
+                q += v * v
+            out[t, k] = c - 0.5 * q
+
+
+@njit(cache=True)
+def _transition_matrix(eta, act):
+    Ka = act.shape[0]
+    P = np.empty((Ka, Ka))
+    for a in range(Ka):
+        s = 0.0
+        for b in range(Ka):
+            s += eta[act[a], act[b]]
+        for b in range(Ka):
+            P[a, b] = eta[act[a], act[b]] / s
+    return P
+
+
+@njit(cache=True)
+def forward_loglik(ll, act, eta):
+    """log p(y_{1:T} | f, eta, theta) with z summed out by the scaled forward recursion."""
+    T = ll.shape[0]
+    Ka = act.shape[0]
+    P = _transition_matrix(eta, act)
+    alpha = np.empty(Ka)
+    new = np.empty(Ka)
+    total = 0.0
+    for t in range(T):
+        m = -np.inf
+        for a in range(Ka):
+            v = ll[t, act[a]]
+            if v > m:
+                m = v
+        if m == -np.inf:
+            return -np.inf
+        s = 0.0
+        if t == 0:
+            for a in range(Ka):
+                new[a] = math.exp(ll[t, act[a]] - m) / Ka
+                s += new[a]
+        else:
+            for b in range(Ka):
+                acc = 0.0
+                for a in range(Ka):
+                    acc += alpha[a] * P[a, b]
+                new[b] = acc * math.exp(ll[t, act[b]] - m)
+                s += new[b]
+        if not (s > 0.0):
+            return -np.inf
+        for a in range(Ka):
+            alpha[a] = new[a] / s
+        total += math.log(s) + m
+    return total
+
+
+@njit(cache=True)
+def ffbs(ll, act, eta, u, z, sample):
+    """Forward filtering, backward sampling of z_{1:T} (AOAS eq. 16: the same distribution as backward messages
+    with forward sampling), returning log q(z), the probability of the sequence under this proposal.
+    sample=True: draw z (global ids written into z) using the uniforms u (T,); sample=False ("target" mode):
+    score the given z instead (log q = -inf if it uses a feature outside act).
+    Returns (log q(z), log p(y | f, eta, theta))."""
+    T = ll.shape[0]
+    Ka = act.shape[0]
+    P = _transition_matrix(eta, act)
+    alpha = np.empty((T, Ka))
+    total = 0.0
+    for t in range(T):
+        m = -np.inf
+        for a in range(Ka):
+            v = ll[t, act[a]]
+            if v > m:
+                m = v
+        s = 0.0
+        for b in range(Ka):
+            if t == 0:
+                acc = 1.0 / Ka
+            else:
+                acc = 0.0
+                for a in range(Ka):
+                    acc += alpha[t - 1, a] * P[a, b]
+            alpha[t, b] = acc * math.exp(ll[t, act[b]] - m)
+            s += alpha[t, b]
+        for b in range(Ka):
+            alpha[t, b] /= s
+        total += math.log(s) + m
+    local = np.full(ll.shape[1], -1, dtype=np.int64)
+    for a in range(Ka):
+        local[act[a]] = a
+    logq = 0.0
+    w = np.empty(Ka)
+    nxt = -1
+    for t in range(T - 1, -1, -1):
+        s = 0.0
+        for a in range(Ka):
+            if nxt < 0:
+                w[a] = alpha[t, a]
+            else:
+                w[a] = alpha[t, a] * P[a, nxt]
+            s += w[a]
+        if sample:
+            r = u[t] * s
+            c = 0.0
+            pick = Ka - 1
+            for a in range(Ka):
+                c += w[a]
+                if r < c:
+                    pick = a
+                    break
+            # guard against picking a zero-probability state through rounding at the end of the cumulative sum
+            while w[pick] <= 0.0 and pick > 0:
+                pick -= 1
+            z[t] = act[pick]
+        else:
+            if z[t] < 0 or z[t] >= local.shape[0] or local[z[t]] < 0:
+                return -np.inf, total
+            pick = local[z[t]]
+        if w[pick] <= 0.0:
+            return -np.inf, total
+        logq += math.log(w[pick] / s)
+        nxt = pick
+    return logq, total
+
+
+@njit(cache=True)
+def dirichlet_multinomial(z, act, trans_alpha, sticky_kappa):
+    """log p(z | f) with eta integrated out (BPARHMM.md section 4): per active j a Dirichlet-multinomial over the
+    active k with weights b_jk = trans_alpha + sticky_kappa [j = k], times the uniform initial state 1/K_i."""
+    Ka = act.shape[0]
+    Kall = 0
+    for a in range(Ka):
+        if act[a] + 1 > Kall:
+            Kall = act[a] + 1
+    for t in range(z.shape[0]):
+        if z[t] + 1 > Kall:
+            Kall = z[t] + 1
+    local = np.full(Kall, -1, dtype=np.int64)
+    for a in range(Ka):
+        local[act[a]] = a
+    counts = np.zeros((Ka, Ka))
+    T = z.shape[0]
+    for t in range(T):
+        if local[z[t]] < 0:
+            return -np.inf
+    for t in range(1, T):
+        counts[local[z[t - 1]], local[z[t]]] += 1.0
+    total = -math.log(Ka)
+    bsum = Ka * trans_alpha + sticky_kappa
+    lg_bsum = math.lgamma(bsum)
+    lg_a = math.lgamma(trans_alpha)
+    lg_ak = math.lgamma(trans_alpha + sticky_kappa)
+    for j in range(Ka):
+        nj = 0.0
+        row = 0.0
+        for k in range(Ka):
+            c = counts[j, k]
+            if c > 0.0:
+                nj += c
+                b = trans_alpha + (sticky_kappa if j == k else 0.0)
+                row += math.lgamma(c + b) - (lg_ak if j == k else lg_a)
+        if nj > 0.0:
+            total += lg_bsum - math.lgamma(nj + bsum) + row
+    return total
+
+
+@njit(cache=True)
+def shared_flips(ll, eta, f_row, m_minus, u, n_series, ibp_conc):
+    """Metropolis-Hastings flips of f_ik for every feature k owned by another series (BPARHMM.md section 3 step 2):
+    target p(f_ik | F_-ik) p(y_i | f_i, eta, theta), p(f_ik = 1 | F_-ik) = m_-ik / (N - 1 + c), z summed out by a
+    forward pass; accepted flips are kept for the next proposals; the series keeps at least one feature.
+    f_row (K,) bool is updated in place; u (K,) uniforms. Returns (accepted, proposed, final log-likelihood)."""
+    K = f_row.shape[0]
+    n_act = 0
+    for k in range(K):
+        if f_row[k]:
+            n_act += 1
+    act = np.empty(n_act, dtype=np.int64)
+    j = 0
+    for k in range(K):
+        if f_row[k]:
+            act[j] = k
+            j += 1
+    current = forward_loglik(ll, act, eta)
+    accepted = 0
+    proposed = 0
+    for k in range(K):
+        m = m_minus[k]
+        if m == 0:
+            continue
+        if f_row[k] and n_act == 1:
+            continue
+        proposed += 1
+        turn_on = not f_row[k]
+        n_new = n_act + 1 if turn_on else n_act - 1
+        cand = np.empty(n_new, dtype=np.int64)
+        j = 0
+        for kk in range(K):
+            on = f_row[kk] if kk != k else turn_on
+            if on:
+                cand[j] = kk
+                j += 1
+        log_prior = math.log(m) - math.log(n_series - 1.0 + ibp_conc - m)
+        if not turn_on:
+            log_prior = -log_prior
+        new = forward_loglik(ll, cand, eta)
+        log_r = log_prior + new - current
+        if math.log(u[k]) < log_r:
+            f_row[k] = turn_on
+            act = cand
+            n_act = n_new
+            current = new
+            accepted += 1
+    return accepted, proposed, current
+
+
+@njit(cache=True)
+def transition_counts(z, K):
+    """n_jk: number of transitions j -> k within one series."""
+    counts = np.zeros((K, K))
+    for t in range(1, z.shape[0]):
+        counts[z[t - 1], z[t]] += 1.0
+    return counts

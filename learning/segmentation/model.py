@@ -1,0 +1,183 @@
+"""The BP-AR-HMM state of one chain and its collapsed scores (BPARHMM.md sections 1 and 4).
+
+The state is (F, z, hyperparameters); theta and eta are instantiated only inside the moves that need them and
+redrawn from their full conditionals before use, so the chain itself lives on the collapsed space. Features carry
+identities (columns of F), so the feature prior is the labelled two-parameter IBP p*(F) (no 1 / prod K_h!).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import betaln, gammaln
+
+from learning.segmentation import hmm, mniw
+from learning.segmentation.preprocess import lagged
+
+
+@dataclass
+class Hyperparameters:
+    ibp_mass: float
+    ibp_conc: float
+    trans_alpha: float
+    sticky_kappa: float
+
+    def as_dict(self) -> dict:
+        return {"ibp_mass": self.ibp_mass, "ibp_conc": self.ibp_conc, "trans_alpha": self.trans_alpha,
+                "sticky_kappa": self.sticky_kappa}
+
+
+def harmonic(n_series: int, ibp_conc: float) -> float:
+    """sum_{n=1..N} c / (c + n - 1): the expected total number of features per unit ibp_mass."""
+    return float(sum(ibp_conc / (ibp_conc + n) for n in range(n_series)))
+
+
+def log_ibp_labelled(F: np.ndarray, ibp_mass: float, ibp_conc: float) -> float:
+    """log p*(F) = K+ log(mass c) - mass sum_n c/(c + n - 1) + sum_k log B(m_k, N - m_k + c) (BPARHMM.md sec. 1)."""
+    N = F.shape[0]
+    m = F.sum(axis=0)
+    m = m[m > 0]
+    return float(m.size * math.log(ibp_mass * ibp_conc) - ibp_mass * harmonic(N, ibp_conc)
+                 + betaln(m, N - m + ibp_conc).sum())
+
+
+def log_gamma_density(x: float, shape: float, rate: float) -> float:
+    return float(shape * math.log(rate) - gammaln(shape) + (shape - 1.0) * math.log(x) - rate * x)
+
+
+@dataclass
+class SeriesData:
+    """The model's view of the data: per series Y_i (T_i - r, d), X_i (T_i - r, dr), W_i = [X_i, Y_i]."""
+
+    Y: list[np.ndarray]
+    X: list[np.ndarray]
+    W: list[np.ndarray]
+    W_all: np.ndarray
+    offsets: np.ndarray
+
+    @classmethod
+    def from_scaled(cls, series: list[np.ndarray], ar_order: int) -> "SeriesData":
+        Ys, Xs, Ws = [], [], []
+        for y in series:
+            Y, X = lagged(np.asarray(y, dtype=np.float64), ar_order)
+            Ys.append(Y)
+            Xs.append(X)
+            Ws.append(np.ascontiguousarray(np.hstack([X, Y])))
+        lengths = [w.shape[0] for w in Ws]
+        offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+        return cls(Ys, Xs, Ws, np.ascontiguousarray(np.vstack(Ws)), offsets)
+
+    @property
+    def n_series(self) -> int:
+        return len(self.Y)
+
+    def length(self, i: int) -> int:
+        return self.Y[i].shape[0]
+
+
+class ChainState:
+    """F (N, K) bool, z (all steps, global feature ids), hyperparameters, and cached statistics / scores."""
+
+    def __init__(self, data: SeriesData, prior: mniw.MNIWPrior, F: np.ndarray, z_all: np.ndarray,
+                 hyper: Hyperparameters):
+        self.data = data
+        self.prior = prior
+        self.P0 = prior.block()
+        self.const = prior.constants()
+        self.F = np.ascontiguousarray(F, dtype=np.bool_)
+        self.z_all = np.ascontiguousarray(z_all, dtype=np.int64)
+        self.hyper = hyper
+        self.recompute_stats()
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def K(self) -> int:
+        return self.F.shape[1]
+
+    def z(self, i: int) -> np.ndarray:
+        o = self.data.offsets
+        return self.z_all[o[i]:o[i + 1]]
+
+    def active(self, i: int) -> np.ndarray:
+        return np.flatnonzero(self.F[i]).astype(np.int64)
+
+    def owners(self) -> np.ndarray:
+        return self.F.sum(axis=0).astype(np.int64)
+
+    def recompute_stats(self) -> None:
+        """Statistics from scratch (also stops the drift of running sums) and the cached log m(Y_k)."""
+        D = self.P0.shape[0]
+        self.raw = np.zeros((self.K, D, D))
+        self.counts = np.zeros(self.K, dtype=np.int64)
+        mniw.accumulate_stats(self.data.W_all, self.z_all, self.K, self.raw, self.counts)
+        self.logm = np.zeros(self.K)
+        mniw.log_marginal_all(self.raw, self.counts, self.P0, self.const, self.logm)
+
+    def series_stats(self, i: int, z_i: np.ndarray, feats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Statistics of series i's steps under labels z_i, per feature of `feats` (global ids)."""
+        local = np.full(max(int(feats.max()), int(z_i.max())) + 1, -1, dtype=np.int64)
+        local[feats] = np.arange(feats.size)
+        zl = local[z_i]
+        if (zl < 0).any():
+            raise AssertionError("series labels outside the features given")
+        D = self.P0.shape[0]
+        raw = np.zeros((feats.size, D, D))
+        counts = np.zeros(feats.size, dtype=np.int64)
+        mniw.accumulate_stats(self.data.W[i], zl, feats.size, raw, counts)
+        return raw, counts
+
+    def add_feature(self) -> int:
+        """Append an empty column; returns its id."""
+        D = self.P0.shape[0]
+        self.F = np.ascontiguousarray(np.hstack([self.F, np.zeros((self.F.shape[0], 1), dtype=np.bool_)]))
+        self.raw = np.concatenate([self.raw, np.zeros((1, D, D))])
+        self.counts = np.concatenate([self.counts, [0]])
+        self.logm = np.concatenate([self.logm, [0.0]])
+        return self.K - 1
+
+    def drop_unowned(self) -> None:
+        """Remove features no series owns and relabel z compactly (no step can use an unowned feature)."""
+        keep = self.F.any(axis=0)
+        if keep.all():
+            return
+        newid = np.cumsum(keep) - 1
+        if (~keep[self.z_all]).any():
+            raise AssertionError("a step uses a feature that no series owns")
+        self.z_all = np.ascontiguousarray(newid[self.z_all].astype(np.int64))
+        self.F = np.ascontiguousarray(self.F[:, keep])
+        self.raw = np.ascontiguousarray(self.raw[keep])
+        self.counts = np.ascontiguousarray(self.counts[keep])
+        self.logm = np.ascontiguousarray(self.logm[keep])
+
+    # ------------------------------------------------------------------ scores
+    def log_pz(self, i: int, z_i: np.ndarray | None = None, act: np.ndarray | None = None,
+               trans_alpha: float | None = None, sticky_kappa: float | None = None) -> float:
+        h = self.hyper
+        return float(hmm.dirichlet_multinomial(self.z(i) if z_i is None else z_i,
+                                               self.active(i) if act is None else act,
+                                               h.trans_alpha if trans_alpha is None else trans_alpha,
+                                               h.sticky_kappa if sticky_kappa is None else sticky_kappa))
+
+    def log_pF(self, F: np.ndarray | None = None) -> float:
+        return log_ibp_labelled(self.F if F is None else F, self.hyper.ibp_mass, self.hyper.ibp_conc)
+
+    def log_joint(self) -> float:
+        """Collapsed log p(y, F, z | hyperparameters) of BPARHMM.md section 4."""
+        return (self.log_pF() + sum(self.log_pz(i) for i in range(self.data.n_series))
+                + float(self.logm.sum()))
+
+    def log_marginal_of(self, raw: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        out = np.zeros(raw.shape[0])
+        mniw.log_marginal_all(np.ascontiguousarray(raw), np.ascontiguousarray(counts, dtype=np.int64), self.P0,
+                              self.const, out)
+        return out
+
+    def check(self) -> None:
+        """Invariants (used by tests): every series owns a feature; z uses only features its series owns."""
+        if not self.F.any(axis=1).all():
+            raise AssertionError("a series owns no feature")
+        for i in range(self.data.n_series):
+            if not self.F[i, self.z(i)].all():
+                raise AssertionError(f"series {i} uses a feature it does not own")

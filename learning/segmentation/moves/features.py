@@ -1,0 +1,81 @@
+"""Steps 1-3 of a sweep (BPARHMM.md section 3): instantiate theta and eta from their full conditionals, flip
+shared features by Metropolis-Hastings with z summed out, then block-sample every z^(i)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from learning.segmentation import hmm, mniw
+from learning.segmentation.model import ChainState
+
+
+@dataclass
+class Instantiated:
+    """theta for every feature and eta per series, with the emission log-likelihood matrices (T_i, K)."""
+
+    A: np.ndarray
+    Lsig: np.ndarray
+    eta: list[np.ndarray]
+    ll: list[np.ndarray]
+
+
+def draw_eta(state: ChainState, i: int, rng: np.random.Generator, size: int) -> np.ndarray:
+    """eta^(i) (size x size): for active j, pi_j ~ Dirichlet(trans_alpha + sticky_kappa [j = k] + n_jk) over the
+    active k, scaled by C_j ~ Gamma(K_i trans_alpha + sticky_kappa, 1) (AOAS eqs. 19-20, the exact update);
+    every other entry from the prior Gamma(trans_alpha + sticky_kappa [j = k], 1)."""
+    h = state.hyper
+    base = np.full((size, size), h.trans_alpha) + h.sticky_kappa * np.eye(size)
+    eta = rng.gamma(base)
+    act = state.active(i)
+    Ka = act.size
+    counts = hmm.transition_counts(state.z(i), state.K)[np.ix_(act, act)]
+    g = rng.gamma(base[:Ka, :Ka] + counts)
+    C = rng.gamma(np.full(Ka, Ka * h.trans_alpha + h.sticky_kappa))
+    eta[np.ix_(act, act)] = g / g.sum(axis=1, keepdims=True) * C[:, None]
+    return np.maximum(eta, 1e-300)
+
+
+def instantiate(state: ChainState, rng: np.random.Generator, extra: int = 0) -> Instantiated:
+    """Step 1, plus the per-sweep emission matrices; `extra` spare columns for features born in this block."""
+    A, Lsig = mniw.draw_posterior(state.raw, state.counts, state.prior, rng)
+    size = state.K + extra
+    eta, ll = [], []
+    for i in range(state.data.n_series):
+        eta.append(draw_eta(state, i, rng, size))
+        out = np.full((state.data.length(i), size), -np.inf)
+        hmm.emission_loglik(state.data.Y[i], state.data.X[i], A, Lsig, out)
+        ll.append(out)
+    return Instantiated(A, Lsig, eta, ll)
+
+
+def flip_shared(state: ChainState, inst: Instantiated, rng: np.random.Generator) -> tuple[int, int]:
+    """Step 2: MH flips of f_ik for features owned by other series, series in order, accepted flips kept."""
+    accepted = proposed = 0
+    N = state.data.n_series
+    if N < 2:
+        return 0, 0
+    for i in range(N):
+        m_minus = (state.F.sum(axis=0) - state.F[i]).astype(np.int64)
+        u = rng.random(state.K)
+        row = np.ascontiguousarray(state.F[i])
+        a, p, _ = hmm.shared_flips(inst.ll[i][:, :state.K], inst.eta[i], row, m_minus, u, N,
+                                   state.hyper.ibp_conc)
+        state.F[i] = row
+        accepted += a
+        proposed += p
+    return accepted, proposed
+
+
+def sample_states(state: ChainState, inst: Instantiated, rng: np.random.Generator) -> float:
+    """Step 3: block-sample z^(i) for every series; returns the seed paper's score
+    sum_i log p(y_i | f_i, eta, theta) (z summed out) under the instantiated parameters."""
+    total = 0.0
+    for i in range(state.data.n_series):
+        act = state.active(i)
+        u = rng.random(state.data.length(i))
+        z_i = state.z(i)
+        _, loglik = hmm.ffbs(inst.ll[i], act, inst.eta[i], u, z_i, True)
+        total += loglik
+    return total

@@ -1,0 +1,191 @@
+"""One chain of the BP-AR-HMM sampler: initialisation, the sweep of BPARHMM.md section 3, traces.
+
+A sweep (one iteration) = instantiate theta, eta -> shared-feature flips -> [prior births] -> block-sample z ->
+drop eta, theta -> hyperparameters -> data-driven birth/death per series -> split-merge. Everything after the
+block-sampling step works on the collapsed state (F, z), and eta, theta are redrawn at the next sweep's step 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from learning.segmentation import mniw
+from learning.segmentation.model import ChainState, Hyperparameters, SeriesData
+from learning.segmentation.moves import births, features, hyper
+from learning.segmentation.settings import SegmentationSettings
+
+MOVES = ("flip", "birth", "death", "split", "merge", "ibp_mass", "ibp_conc", "trans_alpha", "sticky_kappa")
+RECOMPUTE_EVERY = 25   # iterations between from-scratch statistics (running sums drift)
+
+
+def make_prior(scaled: list[np.ndarray], settings: SegmentationSettings) -> mniw.MNIWPrior:
+    """nu0 = d + nu0_extra; S0 = s0_scale x pooled covariance of first differences (scaled data; a constant
+    channel gets unit variance there so S0 stays positive definite); K0 = k0_scale I; M = 0."""
+    d = scaled[0].shape[1]
+    diffs = np.vstack([np.diff(y, axis=0) for y in scaled])
+    cov = np.atleast_2d(np.cov(diffs, rowvar=False, bias=True)) if diffs.shape[0] > 1 else np.eye(d)
+    flat = np.diag(cov) <= 1e-12
+    cov[flat, :] = 0.0
+    cov[:, flat] = 0.0
+    cov[flat, flat] = 1.0
+    S0 = settings.s0_scale * cov + 1e-6 * np.eye(d)
+    dr = d * settings.ar_order
+    return mniw.MNIWPrior(nu0=d + settings.nu0_extra, S0=S0, K0=settings.k0_scale * np.eye(dr),
+                          M=np.zeros((d, dr)))
+
+
+def initial_state(data: SeriesData, prior: mniw.MNIWPrior, settings: SegmentationSettings,
+                  rng: np.random.Generator) -> ChainState:
+    """'shared': one feature owned by every series; 'blocks': init_blocks contiguous blocks per series of about
+    equal length, each with its own unique feature (Fox uses 5, Niekum 2)."""
+    N = data.n_series
+    hyp = Hyperparameters(settings.ibp_mass, settings.ibp_conc, settings.trans_alpha, settings.sticky_kappa)
+    if settings.init == "shared":
+        return ChainState(data, prior, np.ones((N, 1), dtype=bool), np.zeros(data.W_all.shape[0], np.int64), hyp)
+    blocks = [min(settings.init_blocks, data.length(i)) for i in range(N)]
+    F = np.zeros((N, sum(blocks)), dtype=bool)
+    z_parts = []
+    k = 0
+    for i in range(N):
+        T = data.length(i)
+        edges = np.linspace(0, T, blocks[i] + 1).round().astype(int)
+        z = np.empty(T, np.int64)
+        for b in range(blocks[i]):
+            z[edges[b]:edges[b + 1]] = k
+            F[i, k] = True
+            k += 1
+        z_parts.append(z)
+    return ChainState(data, prior, F, np.concatenate(z_parts), hyp)
+
+
+def annealing_power(iteration: int, settings: SegmentationSettings) -> float:
+    """1/T_s: linear from 0 to 1 over the first anneal_iterations, then exactly 1 (AOAS section 7.3)."""
+    n = settings.anneal_iterations
+    return 1.0 if n <= 0 or iteration >= n else iteration / n
+
+
+@dataclass
+class Traces:
+    log_joint: list[float] = field(default_factory=list)
+    log_likelihood: list[float] = field(default_factory=list)
+    n_features: list[int] = field(default_factory=list)
+    hyper: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in
+                                                                   ("ibp_mass", "ibp_conc", "trans_alpha",
+                                                                    "sticky_kappa")})
+    accepted: dict[str, int] = field(default_factory=lambda: {m: 0 for m in MOVES})
+    proposed: dict[str, int] = field(default_factory=lambda: {m: 0 for m in MOVES})
+
+    def count(self, move: str, accepted: int, proposed: int) -> None:
+        self.accepted[move] += accepted
+        self.proposed[move] += proposed
+
+    def to_dict(self) -> dict:
+        rates = {m: (self.accepted[m] / self.proposed[m] if self.proposed[m] else None) for m in MOVES}
+        return {"log_joint": self.log_joint, "log_likelihood": self.log_likelihood, "n_features": self.n_features,
+                "hyperparameters": self.hyper, "accepted": self.accepted, "proposed": self.proposed,
+                "acceptance_rate": rates}
+
+
+def sweep(state: ChainState, settings: SegmentationSettings, rng: np.random.Generator, iteration: int,
+          traces: Traces | None = None) -> float:
+    """One iteration; returns the seed paper's log-likelihood score of this sweep."""
+    N = state.data.n_series
+    prior_births = settings.births == "prior" and settings.births_per_series > 0
+    extra = N * settings.births_per_series if prior_births else 0
+    inst = features.instantiate(state, rng, extra)
+    if settings.flips:
+        a, p = features.flip_shared(state, inst, rng)
+        if traces is not None:
+            traces.count("flip", a, p)
+    if prior_births:
+        K0 = state.K
+        state.F = np.ascontiguousarray(np.hstack([state.F, np.zeros((N, extra), dtype=bool)]))
+        for i in range(N):
+            for b in range(settings.births_per_series):
+                a, p, was_birth = births.prior_birth_death(state, inst, i, rng, K0 + i * settings.births_per_series
+                                                           + b)
+                if traces is not None:
+                    traces.count("birth" if was_birth else "death", a, p)
+        # the statistics arrays follow F's new width before z uses the spare columns
+        D = state.P0.shape[0]
+        state.raw = np.concatenate([state.raw, np.zeros((extra, D, D))])
+        state.counts = np.concatenate([state.counts, np.zeros(extra, np.int64)])
+        state.logm = np.concatenate([state.logm, np.zeros(extra)])
+    loglik = features.sample_states(state, inst, rng)
+    state.drop_unowned()
+    state.recompute_stats()
+    stats = hyper.sample_hyperparameters(state, settings, rng)
+    if traces is not None:
+        for name, (a, p) in stats.items():
+            traces.count(name, a, p)
+    power = annealing_power(iteration, settings)
+    if settings.births == "data":
+        for i in range(N):
+            for _ in range(settings.births_per_series):
+                a, p, was_birth = births.data_birth_death(state, i, rng, power, settings.window_min,
+                                                          settings.window_max)
+                if traces is not None:
+                    traces.count("birth" if was_birth else "death", a, p)
+    if settings.split_merge > 0 and N >= 2:
+        from learning.segmentation.moves import splitmerge
+        for _ in range(settings.split_merge):
+            a, p, was_split = splitmerge.split_merge(state, rng, power)
+            if traces is not None:
+                traces.count("split" if was_split else "merge", a, p)
+    if iteration % RECOMPUTE_EVERY == 0:
+        state.recompute_stats()
+    return loglik
+
+
+@dataclass
+class ChainOutput:
+    chain: int
+    traces: Traces
+    final_z: list[np.ndarray]
+    final_F: np.ndarray
+    final_log_joint: float
+    final_log_likelihood: float
+    best_z: list[np.ndarray]
+    best_F: np.ndarray
+    best_log_joint: float
+    best_iteration: int
+    anneal_end: int
+    final_hyper: dict
+    rng_state: dict
+
+
+def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettings, seed_seq: np.random.SeedSequence,
+              progress: Callable[[str], None] | None = None, progress_every: int = 100) -> ChainOutput:
+    """Run one chain for settings.iterations sweeps with its own Generator (from `seed_seq`)."""
+    rng = np.random.default_rng(seed_seq)
+    data = SeriesData.from_scaled(scaled, settings.ar_order)
+    prior = make_prior(scaled, settings)
+    state = initial_state(data, prior, settings, rng)
+    traces = Traces()
+    best = (-math.inf, None, None, -1)
+    anneal_end = settings.anneal_iterations
+    for it in range(settings.iterations):
+        loglik = sweep(state, settings, rng, it, traces)
+        joint = state.log_joint() + hyper.log_hyperprior(state, settings)
+        traces.log_joint.append(float(joint))
+        traces.log_likelihood.append(float(loglik))
+        traces.n_features.append(int(state.K))
+        for name, v in state.hyper.as_dict().items():
+            traces.hyper[name].append(float(v))
+        if it >= anneal_end and joint > best[0]:
+            best = (joint, state.z_all.copy(), state.F.copy(), it)
+        if progress is not None and ((it + 1) % progress_every == 0 or it + 1 == settings.iterations):
+            progress(f"chain {chain}: iteration {it + 1}/{settings.iterations}, features {state.K}, "
+                     f"log joint {joint:.1f}, log likelihood {loglik:.1f}")
+    if best[1] is None:  # annealing longer than the run: take the final sample
+        best = (traces.log_joint[-1], state.z_all.copy(), state.F.copy(), settings.iterations - 1)
+    split = lambda z: [z[data.offsets[i]:data.offsets[i + 1]].copy() for i in range(data.n_series)]  # noqa: E731
+    return ChainOutput(chain=chain, traces=traces, final_z=split(state.z_all), final_F=state.F.copy(),
+                       final_log_joint=traces.log_joint[-1], final_log_likelihood=traces.log_likelihood[-1],
+                       best_z=split(best[1]), best_F=best[2], best_log_joint=float(best[0]), best_iteration=best[3],
+                       anneal_end=anneal_end, final_hyper=state.hyper.as_dict(),
+                       rng_state=rng.bit_generator.state)

@@ -1,0 +1,88 @@
+"""Settings of a segmentation run: budget, chain selection, priors and which moves run (one frozen dataclass).
+
+The defaults are the same for every data set and are not tuned on any data set's labels. Priors start from
+NPBayesHMM's published values (ibp_mass 5, ibp_conc 1, trans_alpha 1, sticky_kappa 25, nu0 = d + 2,
+S0 = 0.5 x covariance of first differences, K0 = 0.5 I); the README's segmentation section gives the evidence for
+the move defaults.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+SELECT_RULES = ("joint", "loglik")
+BIRTH_MOVES = ("data", "prior", "none")
+INIT_RULES = ("blocks", "shared")
+
+
+@dataclass(frozen=True)
+class SegmentationSettings:
+    # budget and reproducibility
+    chains: int = 15
+    iterations: int = 1500
+    seed: int = 0
+    workers: int | None = None          # None: os.cpu_count()
+    # "joint": highest collapsed joint log p(y, F, z) (BPARHMM.md section 4), the best post-annealing sample of
+    # the best chain; "loglik": the seed paper's rule, the chain with the highest final log p(y | F, eta, theta).
+    select: str = "joint"
+    # preprocessing and model
+    smooth_radius: int = 0
+    ar_order: int = 1
+    ibp_mass: float = 5.0
+    ibp_conc: float = 1.0
+    trans_alpha: float = 1.0
+    sticky_kappa: float = 25.0
+    nu0_extra: float = 2.0              # nu0 = d + nu0_extra (must be > 1)
+    s0_scale: float = 0.5               # S0 = s0_scale x covariance of first differences (after scaling)
+    k0_scale: float = 0.5               # K0 = k0_scale x I
+    # hyperparameter moves (BPARHMM.md section 3 step 4) and their Gamma(shape, rate) hyperpriors
+    sample_ibp_mass: bool = True
+    sample_ibp_conc: bool = False
+    sample_trans_alpha: bool = True
+    sample_sticky_kappa: bool = True
+    ibp_mass_prior: tuple[float, float] = (1.0, 0.2)
+    ibp_conc_prior: tuple[float, float] = (1.0, 1.0)
+    trans_alpha_prior: tuple[float, float] = (1.0, 1.0)
+    sticky_kappa_prior: tuple[float, float] = (1.0, 0.04)
+    hyper_step: float = 0.3             # random-walk step on the log scale
+    # moves
+    flips: bool = True                  # shared-feature Metropolis-Hastings flips
+    births: str = "data"                # "data": collapsed data-driven birth/death; "prior": the seed paper's
+    births_per_series: int = 1          # birth/death proposals per series per iteration
+    window_min: int = 15
+    window_max: int = 100
+    split_merge: int = 0                # split-merge proposals per iteration (0: off)
+    anneal_iterations: int = 0          # 1/T_s goes 0 -> 1 over these first iterations
+    init: str = "blocks"                # "blocks": init_blocks contiguous unique features per series; "shared"
+    init_blocks: int = 2
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, what: str) -> None:
+            if not cond:
+                raise ValueError(f"segmentation settings: {what}")
+        need(isinstance(self.chains, int) and self.chains >= 1, f"chains must be >= 1 (got {self.chains})")
+        need(isinstance(self.iterations, int) and self.iterations >= 1,
+             f"iterations must be >= 1 (got {self.iterations})")
+        need(self.workers is None or (isinstance(self.workers, int) and self.workers >= 1),
+             f"workers must be >= 1 or None (got {self.workers})")
+        need(self.select in SELECT_RULES, f"select must be one of {', '.join(SELECT_RULES)} (got {self.select!r})")
+        need(self.births in BIRTH_MOVES, f"births must be one of {', '.join(BIRTH_MOVES)} (got {self.births!r})")
+        need(self.init in INIT_RULES, f"init must be one of {', '.join(INIT_RULES)} (got {self.init!r})")
+        need(isinstance(self.smooth_radius, int) and self.smooth_radius >= 0,
+             f"smooth radius must be an integer >= 0 (got {self.smooth_radius})")
+        need(isinstance(self.ar_order, int) and self.ar_order >= 1, f"ar_order must be >= 1 (got {self.ar_order})")
+        for name in ("ibp_mass", "ibp_conc", "trans_alpha", "s0_scale", "k0_scale", "hyper_step"):
+            need(getattr(self, name) > 0, f"{name} must be > 0 (got {getattr(self, name)})")
+        need(self.sticky_kappa >= 0, f"sticky_kappa must be >= 0 (got {self.sticky_kappa})")
+        need(self.nu0_extra > 1, f"nu0_extra must be > 1 so that E[Sigma] exists (got {self.nu0_extra})")
+        need(1 <= self.window_min <= self.window_max, "need 1 <= window_min <= window_max")
+        need(self.split_merge >= 0 and self.births_per_series >= 0 and self.anneal_iterations >= 0,
+             "move counts must be >= 0")
+        need(self.init_blocks >= 1, "init_blocks must be >= 1")
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        for f in fields(self):
+            if isinstance(out[f.name], tuple):
+                out[f.name] = list(out[f.name])
+        return out

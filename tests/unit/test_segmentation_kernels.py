@@ -1,0 +1,207 @@
+"""Kernels of the segmentation sampler against brute force, numerical integration and closed forms."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate, stats
+from scipy.special import logsumexp
+
+from learning.segmentation import hmm, mniw
+
+
+def _tiny_hmm(rng, T=5, K=3):
+    ll = rng.normal(-1.0, 1.5, size=(T, K + 1))       # one extra inactive column that must be ignored
+    eta = rng.gamma(1.0, size=(K + 1, K + 1)) + 2.0 * np.eye(K + 1)
+    act = np.array([0, 2, 3], dtype=np.int64)
+    return ll, eta, act
+
+
+def _brute_force(ll, eta, act):
+    """log p(y) and log p(z | y) for every z by enumeration (uniform initial state)."""
+    P = eta[np.ix_(act, act)]
+    P = P / P.sum(axis=1, keepdims=True)
+    T, Ka = ll.shape[0], act.size
+    joint = {}
+    for path in itertools.product(range(Ka), repeat=T):
+        lp = -math.log(Ka) + ll[0, act[path[0]]]
+        for t in range(1, T):
+            lp += math.log(P[path[t - 1], path[t]]) + ll[t, act[path[t]]]
+        joint[path] = lp
+    logZ = logsumexp(list(joint.values()))
+    return logZ, {p: v - logZ for p, v in joint.items()}
+
+
+def test_forward_matches_enumeration():
+    rng = np.random.default_rng(0)
+    ll, eta, act = _tiny_hmm(rng)
+    logZ, _ = _brute_force(ll, eta, act)
+    assert hmm.forward_loglik(ll, act, eta) == pytest.approx(logZ, abs=1e-10)
+
+
+def test_ffbs_target_mode_is_the_exact_posterior():
+    rng = np.random.default_rng(1)
+    ll, eta, act = _tiny_hmm(rng)
+    logZ, post = _brute_force(ll, eta, act)
+    for path, lp in post.items():
+        z = act[np.array(path)]
+        logq, total = hmm.ffbs(ll, act, eta, np.zeros(ll.shape[0]), z.copy(), False)
+        assert logq == pytest.approx(lp, abs=1e-9)
+        assert total == pytest.approx(logZ, abs=1e-10)
+    # a sequence using an inactive feature has probability zero under the proposal
+    z = np.full(ll.shape[0], 1, dtype=np.int64)
+    assert hmm.ffbs(ll, act, eta, np.zeros(ll.shape[0]), z, False)[0] == -np.inf
+
+
+def test_ffbs_samples_follow_the_posterior_and_report_their_probability():
+    rng = np.random.default_rng(2)
+    ll, eta, act = _tiny_hmm(rng, T=3)
+    _, post = _brute_force(ll, eta, act)
+    n = 20000
+    counts = {}
+    for _ in range(n):
+        z = np.empty(3, dtype=np.int64)
+        logq, _ = hmm.ffbs(ll, act, eta, rng.random(3), z, True)
+        key = tuple(int(np.flatnonzero(act == v)[0]) for v in z)
+        assert logq == pytest.approx(post[key], abs=1e-9)
+        counts[key] = counts.get(key, 0) + 1
+    for key, lp in post.items():
+        p = math.exp(lp)
+        assert abs(counts.get(key, 0) / n - p) < 5 * math.sqrt(p * (1 - p) / n) + 1e-3
+
+
+def test_emission_loglik_matches_scipy():
+    rng = np.random.default_rng(3)
+    T, d, dr, K = 7, 3, 6, 2
+    Y, X = rng.normal(size=(T, d)), rng.normal(size=(T, dr))
+    A = rng.normal(size=(K, d, dr))
+    Lsig = np.empty((K, d, d))
+    for k in range(K):
+        M = rng.normal(size=(d, d))
+        Lsig[k] = np.linalg.cholesky(M @ M.T + np.eye(d))
+    out = np.empty((T, K))
+    hmm.emission_loglik(Y, X, A, Lsig, out)
+    for k in range(K):
+        S = Lsig[k] @ Lsig[k].T
+        for t in range(T):
+            ref = stats.multivariate_normal(A[k] @ X[t], S).logpdf(Y[t])
+            assert out[t, k] == pytest.approx(ref, abs=1e-10)
+
+
+def _stats(Y, X):
+    W = np.hstack([X, Y])
+    return W.T @ W, Y.shape[0]
+
+
+def test_marginal_likelihood_matches_numerical_integration_d1():
+    rng = np.random.default_rng(4)
+    n = 6
+    x = rng.normal(size=(n, 1))
+    y = 0.7 * x + 0.5 * rng.normal(size=(n, 1))
+    nu0, s0, k0 = 3.0, 0.6, 0.5
+    prior = mniw.MNIWPrior(nu0=nu0, S0=np.array([[s0]]), K0=np.array([[k0]]), M=np.zeros((1, 1)))
+    raw, cnt = _stats(y, x)
+    lm = mniw.log_marginal(raw, cnt, prior.block(), prior.constants())
+
+    # vectorised trapezoid rule over (A, log sigma^2); the prior densities are written out independently
+    a = np.linspace(-6.0, 6.0, 1201)[:, None]
+    u = np.linspace(-9.0, 4.0, 1301)[None, :]           # u = log sigma^2 (Jacobian sigma^2)
+    sig2 = np.exp(u)
+    lp = (nu0 / 2) * math.log(s0 / 2) - math.lgamma(nu0 / 2) - (nu0 / 2 + 1) * u - s0 / (2 * sig2)  # IG(nu0/2, s0/2)
+    lp = lp - 0.5 * np.log(2 * math.pi * sig2 / k0) - k0 * a ** 2 / (2 * sig2)                   # N(0, sig2 / k0)
+    resid2 = ((y[:, 0][None, None, :] - a[..., None] * x[:, 0][None, None, :]) ** 2).sum(-1)
+    lp = lp - 0.5 * n * np.log(2 * math.pi * sig2) - resid2 / (2 * sig2) + u
+    f = np.exp(lp - lm)
+    val = integrate.trapezoid(integrate.trapezoid(f, u[0], axis=1), a[:, 0])
+    assert val == pytest.approx(1.0, rel=1e-5)
+
+
+def test_marginal_likelihood_chib_identity_d2_r2():
+    """log m(Y) = log p(Y | theta) + log p(theta) - log p(theta | Y) for any theta (exact in any dimension)."""
+    rng = np.random.default_rng(5)
+    d, dr, n = 2, 4, 9
+    X, Y = rng.normal(size=(n, dr)), rng.normal(size=(n, d))
+    M = 0.1 * rng.normal(size=(d, dr))
+    S0 = np.array([[0.8, 0.2], [0.2, 0.5]])
+    K0 = 0.5 * np.eye(dr) + 0.1
+    prior = mniw.MNIWPrior(nu0=d + 2.5, S0=S0, K0=K0, M=M)
+    raw, cnt = _stats(Y, X)
+    lm = mniw.log_marginal(raw, cnt, prior.block(), prior.constants())
+    Sxx = X.T @ X + K0
+    Syx = Y.T @ X + M @ K0
+    Syy = Y.T @ Y + M @ K0 @ M.T
+    Mn = Syx @ np.linalg.inv(Sxx)
+    Psi = S0 + Syy - Syx @ np.linalg.inv(Sxx) @ Syx.T
+    A = Mn + 0.1
+    Sig = Psi / (prior.nu0 + n - d - 1)
+    log_lik = sum(stats.multivariate_normal(A @ X[t], Sig).logpdf(Y[t]) for t in range(n))
+    log_prior = (stats.invwishart(prior.nu0, S0).logpdf(Sig)
+                 + stats.matrix_normal(M, Sig, np.linalg.inv(K0)).logpdf(A))
+    log_post = (stats.invwishart(prior.nu0 + n, Psi).logpdf(Sig)
+                + stats.matrix_normal(Mn, Sig, np.linalg.inv(Sxx)).logpdf(A))
+    assert lm == pytest.approx(log_lik + log_prior - log_post, abs=1e-8)
+    # zero steps: m = 1
+    assert mniw.log_marginal(np.zeros_like(raw), 0, prior.block(), prior.constants()) == 0.0
+
+
+def test_posterior_mean_and_draws_match_the_closed_form():
+    rng = np.random.default_rng(6)
+    d, dr, n = 2, 2, 40
+    X = rng.normal(size=(n, dr))
+    Y = X @ np.array([[0.9, -0.2], [0.1, 0.5]]).T + 0.3 * rng.normal(size=(n, d))
+    prior = mniw.MNIWPrior(nu0=d + 2.0, S0=0.5 * np.eye(d), K0=0.5 * np.eye(dr), M=np.zeros((d, dr)))
+    raw, cnt = _stats(Y, X)
+    Sxx = X.T @ X + prior.K0
+    Syx = Y.T @ X
+    Mn = Syx @ np.linalg.inv(Sxx)
+    Psi = prior.S0 + Y.T @ Y - Syx @ np.linalg.inv(Sxx) @ Syx.T
+    A = np.empty((d, dr))
+    L = np.empty((d, d))
+    assert mniw.posterior_mean(raw, cnt, prior.block(), prior.constants(), A, L)
+    np.testing.assert_allclose(A, Mn, atol=1e-12)
+    np.testing.assert_allclose(L @ L.T, Psi / (prior.nu0 + n - d - 1), atol=1e-12)
+    draws = 20000
+    As, Ls = mniw.draw_posterior(np.repeat(raw[None], draws, 0), np.full(draws, cnt), prior, rng)
+    Sig = Ls @ np.transpose(Ls, (0, 2, 1))
+    np.testing.assert_allclose(Sig.mean(0), Psi / (prior.nu0 + n - d - 1), rtol=0.03, atol=2e-4)
+    np.testing.assert_allclose(As.mean(0), Mn, atol=0.01)
+    # Cov(vec A | Sigma) = S_xx^{-1} (x) Sigma, so E over Sigma: S_xx^{-1} (x) E[Sigma]
+    cov_a00 = np.var(As[:, 0, 0])
+    ref = np.linalg.inv(Sxx)[0, 0] * (Psi / (prior.nu0 + n - d - 1))[0, 0]
+    assert cov_a00 == pytest.approx(ref, rel=0.05)
+
+
+def test_dirichlet_multinomial_chib_identity():
+    """log p(z | f) = log p(z | pi) + log p(pi) - log p(pi | z) for any pi, with the 1/K_i initial state."""
+    rng = np.random.default_rng(7)
+    act = np.array([1, 3, 4], dtype=np.int64)
+    z = act[rng.integers(0, 3, size=30)]
+    alpha, kappa = 0.7, 4.0
+    ref = -math.log(3)
+    for j in range(3):
+        b = alpha + kappa * (np.arange(3) == j)
+        nxt = [np.flatnonzero(act == z[t + 1])[0] for t in range(29) if z[t] == act[j]]
+        counts = np.bincount(nxt, minlength=3)
+        pi = (counts + b) / (counts + b).sum()
+        ref += (np.sum(counts * np.log(pi)) + stats.dirichlet(b).logpdf(pi)
+                - stats.dirichlet(b + counts).logpdf(pi))
+    assert hmm.dirichlet_multinomial(z, act, alpha, kappa) == pytest.approx(ref, abs=1e-9)
+    bad = z.copy()
+    bad[5] = 2
+    assert hmm.dirichlet_multinomial(bad, act, alpha, kappa) == -np.inf
+
+
+def test_running_statistics_match_from_scratch():
+    rng = np.random.default_rng(8)
+    W = rng.normal(size=(50, 3))
+    z = rng.integers(0, 4, size=50)
+    raw = np.empty((4, 3, 3))
+    cnt = np.empty(4, dtype=np.int64)
+    mniw.accumulate_stats(W, z, 4, raw, cnt)
+    for k in range(4):
+        np.testing.assert_allclose(raw[k], W[z == k].T @ W[z == k], atol=1e-12)
+        assert cnt[k] == (z == k).sum()
+    out = np.empty((3, 3))
+    mniw.window_stats(W, 10, 25, out)
+    np.testing.assert_allclose(out, W[10:25].T @ W[10:25], atol=1e-12)
