@@ -135,6 +135,13 @@ def main() -> int:
     t_ours, Y_ours = ours.rollout()
     t_peer, Y_peer = peer.open_loop()
     rmse_ours, rmse_peer = rmse(Y_ours, Y), rmse(Y_peer, Y)
+    # The same 1000 samples over exactly 1 s (dt = 1/999 s, not a round number): sample counts of both.
+    t1 = np.linspace(0.0, 1.0, N)
+    ours_1s = DMP(3, n_basis=N_BASIS, K=K, D=D)
+    ours_1s.fit(t1, Y)
+    peer_1s = PeerDMP(3, execution_time=1.0, dt=t1[1] - t1[0], n_weights_per_dim=N_BASIS, alpha_y=D, beta_y=K / D)
+    peer_1s.imitate(t1, Y)
+    counts_1s = len(ours_1s.rollout()[0]), len(peer_1s.open_loop()[0])
 
     # ------------------------------------------------------------------ 7-D pose: learn, rollout
     tp, P = pose_demo()
@@ -188,7 +195,8 @@ def main() -> int:
     print()
     print(f"{'3-D reproduction RMSE':38s} {rmse_ours * 1e3:21.3f} mm {rmse_peer * 1e3:23.3f} mm"
           f"   {'met' if rmse_ours <= rmse_peer else 'MISSED'} (no worse)")
-    print(f"{'3-D rollout samples (demo: 1000)':38s} {len(t_ours):24d} {len(t_peer):26d}")
+    print(f"{'rollout samples, 1000 over 0.999 s':38s} {len(t_ours):24d} {len(t_peer):26d}")
+    print(f"{'rollout samples, 1000 over 1 s':38s} {counts_1s[0]:24d} {counts_1s[1]:26d}")
     print(f"{'7-D pose reproduction, position':38s} {pos_rmse_ours * 1e3:21.3f} mm {pos_rmse_peer * 1e3:23.3f} mm")
     print(f"{'7-D pose reproduction, orientation':38s} {math.degrees(ang_ours):20.3f} deg"
           f" {math.degrees(ang_peer):22.3f} deg")
