@@ -1,0 +1,138 @@
+"""zenoh session configuration: loopback only unless remote access is explicitly enabled.
+
+zenoh's own defaults listen on every interface and scout by UDP multicast (../shared/REFERENCE.md section 5), so
+every config built here turns scouting off (multicast and gossip) and names its endpoints explicitly. Without
+`remote_access`, every endpoint must be `tcp/127.0.0.1:PORT`. With it, endpoints must be `tls/...` and both
+TLS certificates and user/password authentication must be configured, so that only authorised clients can
+command the arm. The service runs in router mode so that clients connected to it reach one another.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+_LOOPBACK = re.compile(r"^tcp/127\.0\.0\.1:(\d{1,5})$")
+_TLS = re.compile(r"^tls/[^/\s]+:(\d{1,5})$")
+
+
+@dataclass(frozen=True)
+class RemoteAccess:
+    """The opt-in for clients on other machines: zenoh TLS plus user/password authentication.
+
+    On the service (router) side: `listen_certificate`, `listen_private_key` and `dictionary_file` (lines
+    `user:password`). On a client: `root_ca_certificate`, `user` and `password`."""
+
+    root_ca_certificate: str = ""
+    listen_certificate: str = ""
+    listen_private_key: str = ""
+    dictionary_file: str = ""
+    user: str = ""
+    password: str = ""
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    mode: str = "client"                     # "router" for the service, "client" or "peer" for clients
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    remote: RemoteAccess | None = None       # None: loopback only
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def check_endpoint(endpoint: str, remote: bool, where: str) -> str:
+    """An endpoint this project may use; raises ValueError naming it and why not."""
+    if not isinstance(endpoint, str):
+        raise ValueError(f"{where}: endpoint {endpoint!r} must be a string")
+    m = _LOOPBACK.match(endpoint) or (_TLS.match(endpoint) if remote else None)
+    if m is None:
+        allowed = "tls/HOST:PORT (remote access is on)" if remote else "tcp/127.0.0.1:PORT (loopback only)"
+        raise ValueError(f"{where}: endpoint {endpoint!r} is not allowed; use {allowed}")
+    if not 0 <= int(m.group(1)) <= 65535:
+        raise ValueError(f"{where}: endpoint {endpoint!r} has an invalid port")
+    return endpoint
+
+
+def config_dict(settings: SessionSettings) -> dict[str, Any]:
+    """The zenoh configuration as a plain dict (what `zenoh.Config.from_json5` receives)."""
+    if settings.mode not in ("router", "peer", "client"):
+        raise ValueError(f"zenoh mode {settings.mode!r} must be router, peer or client")
+    remote = settings.remote is not None
+    listen = [check_endpoint(e, remote, "zenoh listen") for e in settings.listen]
+    connect = [check_endpoint(e, remote, "zenoh connect") for e in settings.connect]
+    if settings.mode == "client" and not connect:
+        raise ValueError("a zenoh client needs at least one connect endpoint")
+    config: dict[str, Any] = {
+        "mode": settings.mode,
+        "scouting": {"multicast": {"enabled": False, "listen": False}, "gossip": {"enabled": False}},
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": connect},
+    }
+    if remote:
+        config["transport"] = _remote_transport(settings.remote, settings.mode)
+    config.update(settings.extra)
+    return config
+
+
+def _remote_transport(r: RemoteAccess, mode: str) -> dict[str, Any]:
+    if mode == "router":
+        missing = [n for n in ("listen_certificate", "listen_private_key", "dictionary_file") if not getattr(r, n)]
+        tls = {"listen_certificate": r.listen_certificate, "listen_private_key": r.listen_private_key}
+        auth = {"dictionary_file": r.dictionary_file}
+        if r.user:
+            auth.update(user=r.user, password=r.password)
+    else:
+        missing = [n for n in ("root_ca_certificate", "user", "password") if not getattr(r, n)]
+        tls = {"root_ca_certificate": r.root_ca_certificate}
+        auth = {"user": r.user, "password": r.password}
+    if missing:
+        raise ValueError(f"remote access needs {', '.join(missing)} (TLS and user/password authentication)")
+    if r.root_ca_certificate and "root_ca_certificate" not in tls:
+        tls["root_ca_certificate"] = r.root_ca_certificate
+    return {"link": {"tls": tls}, "auth": {"usrpwd": auth}}
+
+
+def zenoh_config(settings: SessionSettings):
+    import zenoh
+
+    return zenoh.Config.from_json5(json.dumps(config_dict(settings)))
+
+
+def open_session(settings: SessionSettings):
+    import zenoh
+
+    return zenoh.open(zenoh_config(settings))
+
+
+def settings_from_config(zenoh_section: dict[str, Any], role: str, *, listen: list[str] | None = None,
+                         connect: list[str] | None = None) -> SessionSettings:
+    """Session settings from the `[zenoh]` table: role "service" (router, listens) or "client" (connects)."""
+    remote = None
+    if zenoh_section.get("remote_access", False):
+        remote = RemoteAccess(
+            root_ca_certificate=zenoh_section.get("tls_root_ca_certificate", ""),
+            listen_certificate=zenoh_section.get("tls_listen_certificate", ""),
+            listen_private_key=zenoh_section.get("tls_listen_private_key", ""),
+            dictionary_file=zenoh_section.get("auth_dictionary_file", ""),
+            user=zenoh_section.get("auth_user", ""),
+            password=_read_password(zenoh_section.get("auth_password_file", "")))
+    if role == "service":
+        return SessionSettings(mode="router", listen=tuple(listen if listen is not None else zenoh_section["listen"]),
+                               remote=remote)
+    if role == "client":
+        return SessionSettings(mode="client",
+                               connect=tuple(connect if connect is not None else zenoh_section["connect"]),
+                               remote=remote)
+    raise ValueError(f"unknown session role {role!r}")
+
+
+def _read_password(path: str) -> str:
+    if not path:
+        return ""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return f.read().strip()
+    except OSError as e:
+        raise ValueError(f"zenoh auth_password_file {path}: cannot read: {e.strerror}") from None

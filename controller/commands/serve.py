@@ -1,0 +1,46 @@
+"""`wmra serve`: the controller service that owns the arm (control loop, safety filter, zenoh API, telemetry)."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+
+log = logging.getLogger("wmra.serve")
+
+
+def register(sub, common) -> None:
+    p = sub.add_parser("serve", parents=[common], help="run the controller service (owns the arm)",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("--driver", metavar="NAME", help="arm driver: sim (default), kinova, or a plug-in")
+    p.add_argument("--listen", metavar="ENDPOINT", action="append",
+                   help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)")
+    p.add_argument("--arm", metavar="NAME", help="arm name: keys live under wmra/<arm>/ (default jaco)")
+    p.add_argument("--rrd", metavar="PATH", help="rerun .rrd file to write (default from [telemetry] rrd; '' none)")
+    p.set_defaults(func=run)
+
+
+def driver_options(config, name: str) -> dict:
+    """A driver's options: the configuration table named after it ([sim], [kinova]), if there is one."""
+    section = config.data.get(name, {})
+    return dict(section) if isinstance(section, dict) else {}
+
+
+def run(args, config) -> int:
+    from controller.service import ControllerService
+    from drivers.registry import create_driver
+
+    name = args.driver or config["driver"]["name"]
+    driver = create_driver(name, **driver_options(config, name))
+    service = ControllerService(config, driver, listen=args.listen, arm=args.arm, rrd=args.rrd)
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    service.start()
+    try:
+        while not done.wait(0.5):
+            pass
+    finally:
+        log.info("wmra serve: shutting down (the arm is stopped first)")
+        service.close()
+    return 0

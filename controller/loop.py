@@ -1,0 +1,624 @@
+"""The 100 Hz control loop: read the state, take the one pending command, filter it, send it, publish.
+
+It runs in its own thread and does nothing CPU-heavy: planning, IK of whole plans and file writing happen
+elsewhere (another process, or an I/O thread fed through a queue), because a CPU-bound Python thread delays a
+sleep-paced loop by about 5 ms (../shared/REFERENCE.md section 5). It is paced by sleeping until absolute
+deadlines, never by spinning, so the zenoh callbacks that feed it keep running.
+
+Inputs arrive from other threads through three doors, all cheap and non-blocking for the caller:
+- `offer_joystick`: a size-one mailbox; a newer command replaces an unread one (stale commands are dropped,
+  never queued), and the loop keeps the last one it read until the joystick timeout.
+- `request_stop` / `request_estop`: flags. The e-stop also wakes the loop at once; it sends zero and tells the
+  driver to stop before anything else. A soft stop is acted on at the next period (at most 10 ms away).
+- `submit`: a request (resume, record, replay, ...) executed by the loop between periods, with a reply.
+
+Every motion goes through `controller.safety.filter_velocity`; every state change through `controller.modes`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from controller import safety
+from controller.api.messages import JoystickCommand, StateMessage
+from controller.modes import (ACCEPTS_JOYSTICK, ACCEPTS_RECORD_START, ACCEPTS_TASK, Event, Mode, ModeMachine,
+                              Transition, TransitionError)
+from controller.teleop import joint_velocity_from_twist
+from drivers.base import ArmDriver, ArmState, StopKind
+
+log = logging.getLogger("wmra.loop")
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    rate_hz: float = 100.0
+    joystick_timeout_s: float = 0.2
+    stopped_speed_rad_s: float = math.radians(0.5)
+    teleop_damping: float = 0.03
+    preempt_linear_m_s: float = 0.01
+    preempt_angular_rad_s: float = 0.05
+    preempt_fingers_1_s: float = 0.05
+    tracking_gain_1_s: float = 4.0
+    replay_start_tolerance_rad: float = 0.05
+
+    @classmethod
+    def from_config(cls, config) -> "LoopSettings":
+        c, t, r = config["control"], config["teleop"], config["replay"]
+        return cls(rate_hz=float(c["rate_hz"]), joystick_timeout_s=float(c["joystick_timeout_ms"]) / 1000.0,
+                   stopped_speed_rad_s=math.radians(float(c["stopped_speed_deg_s"])),
+                   teleop_damping=float(t["damping"]), preempt_linear_m_s=float(t["preempt_linear_m_s"]),
+                   preempt_angular_rad_s=float(t["preempt_angular_rad_s"]),
+                   preempt_fingers_1_s=float(t["preempt_fingers_1_s"]),
+                   tracking_gain_1_s=float(r["tracking_gain_1_s"]))
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    """A replay ready to stream: one row per control period (q, dq in rad and rad/s, fingers 0..1, the plan's
+    primitive id, and the planned end-effector position for checking the executed path)."""
+
+    run: str
+    task: str
+    t_s: np.ndarray
+    q_rad: np.ndarray
+    dq_rad_s: np.ndarray
+    fingers: np.ndarray
+    primitive: np.ndarray
+    ee_position_m: np.ndarray
+
+
+class Mailbox:
+    """A size-one mailbox: `put` replaces what was not taken yet (counted as dropped)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._item: Any = None
+        self.dropped = 0
+
+    def put(self, item: Any) -> None:
+        with self._lock:
+            if self._item is not None:
+                self.dropped += 1
+            self._item = item
+
+    def take(self) -> Any:
+        with self._lock:
+            item, self._item = self._item, None
+            return item
+
+
+@dataclass
+class Request:
+    """Work for the loop thread; `wait` returns its reply (a dict) or raises what it raised."""
+
+    action: Callable[[], dict]
+    done: threading.Event = field(default_factory=threading.Event)
+    result: dict | None = None
+    error: BaseException | None = None
+
+    def wait(self, timeout_s: float = 2.0) -> dict:
+        if not self.done.wait(timeout_s):
+            raise TimeoutError("the control loop did not answer in time")
+        if self.error is not None:
+            raise self.error
+        return self.result or {}
+
+
+@dataclass
+class LoopStats:
+    periods: int = 0
+    overruns: int = 0          # periods that started more than one period late
+    period_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    wakeups_for_estop: int = 0
+    joystick_dropped: int = 0
+    joystick_ignored: int = 0  # arrived in a mode that does not accept it
+    driver_errors: int = 0
+
+
+class ControlLoop:
+    """The loop; `start` runs it in a thread, `stop` ends it (sending zero and stopping the arm first)."""
+
+    def __init__(self, driver: ArmDriver, limits: safety.SafetyLimits, settings: LoopSettings,
+                 jacobian: Callable[[np.ndarray], np.ndarray], *,
+                 publish_state: Callable[[StateMessage], None] | None = None,
+                 publish_event: Callable[..., None] | None = None,
+                 record_sample: Callable[[ArmState, dict], None] | None = None,
+                 on_recording_end: Callable[[str], None] | None = None,
+                 on_tick: Callable[[], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.driver = driver
+        self.limits = limits
+        self.settings = settings
+        self.jacobian = jacobian
+        self.publish_state = publish_state
+        self.publish_event = publish_event or (lambda kind, **fields: None)
+        self.record_sample = record_sample
+        self.on_recording_end = on_recording_end
+        self.on_tick = on_tick
+        self.clock = clock
+        self.period_s = 1.0 / settings.rate_hz
+        self.modes = ModeMachine()
+        self.mouth_m: np.ndarray | None = None     # replaced atomically by the service
+        self.stats = LoopStats()
+        self._joystick = Mailbox()
+        self._requests: queue.SimpleQueue[Request] = queue.SimpleQueue()
+        self._stop_reason: str | None = None
+        self._estop_reason: str | None = None
+        self._wake = threading.Event()
+        self._running = threading.Event()
+        self._thread: threading.Thread | None = None
+        # Loop-thread state.
+        self._dq_sent = np.zeros(limits.speed_rad_s.shape[0])
+        self._ddq_sent = np.zeros_like(self._dq_sent)
+        self._dq_cmd = np.zeros_like(self._dq_sent)
+        self._limited: tuple[str, ...] = ()
+        self._teleop: JoystickCommand | None = None
+        self._teleop_time = -math.inf
+        self.owner: str | None = None               # client id of the joystick that owns the motion
+        self._finger_target: np.ndarray | None = None
+        self._finger_sent: np.ndarray | None = None
+        self._replay: JointTrajectory | None = None
+        self._replay_index = 0
+        self._replay_max_error_m = 0.0
+        self.run_id: str | None = None
+        self.task: str | None = None
+        self.primitive: int | None = None
+        self.recording: str | None = None
+        self.state: ArmState | None = None
+        self._period_log = np.zeros(1000)
+        self._period_count = 0
+        self._last_tick: float | None = None
+        self._recent_periods: list[float] = []
+
+    # ----- doors for other threads ------------------------------------------------------------------------
+
+    def offer_joystick(self, command: JoystickCommand) -> None:
+        self._joystick.put((command, self.clock()))
+
+    def request_stop(self, reason: str = "stop") -> None:
+        self._stop_reason = reason
+
+    def request_estop(self, reason: str = "estop") -> None:
+        self._estop_reason = reason
+        self._wake.set()
+
+    def submit(self, action: Callable[[], dict]) -> Request:
+        request = Request(action)
+        self._requests.put(request)
+        return request
+
+    def call(self, action: Callable[[], dict], timeout_s: float = 2.0) -> dict:
+        """Run `action` on the loop thread and return its reply."""
+        if not self._running.is_set():
+            raise RuntimeError("the control loop is not running")
+        return self.submit(action).wait(timeout_s)
+
+    def client_lost(self, client_id: str) -> None:
+        """A joystick client's liveliness token disappeared: if it owns the motion, stop now."""
+        def action() -> dict:
+            if self.owner == client_id:
+                self._soft_stop_teleop(f"joystick client {client_id} lost")
+            return {}
+        self.submit(action)
+
+    @property
+    def mode(self) -> Mode:
+        return self.modes.mode
+
+    # ----- life cycle ---------------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._running.set()
+        self._thread = threading.Thread(target=self._run, name="wmra-control", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._running.clear()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+        try:
+            self.driver.stop(StopKind.SOFT)
+        except Exception:  # noqa: BLE001 - stop never raises by contract; be sure anyway
+            log.exception("driver stop failed")
+
+    def _run(self) -> None:
+        next_deadline = self.clock()
+        while self._running.is_set():
+            self.tick()
+            next_deadline += self.period_s
+            now = self.clock()
+            if now > next_deadline + self.period_s:
+                # Far behind (a stall): start a fresh schedule instead of bursting to catch up.
+                self.stats.overruns += 1
+                next_deadline = now
+            while self._running.is_set():
+                remaining = next_deadline - self.clock()
+                if remaining <= 0:
+                    break
+                if self._wake.wait(remaining):
+                    self._wake.clear()
+                    if self._estop_reason is not None:
+                        self.stats.wakeups_for_estop += 1
+                        self._handle_estop()
+
+    # ----- one period ---------------------------------------------------------------------------------------
+
+    def tick(self) -> None:
+        start = self.clock()
+        if self._last_tick is not None:
+            self._period_log[self._period_count % self._period_log.size] = (start - self._last_tick) * 1e3
+            self._period_count += 1
+        self._last_tick = start
+        self.stats.periods += 1
+
+        state = self._read_state()
+        if state is None:
+            return
+        self.state = state
+        if self._estop_reason is not None:
+            self._handle_estop()
+        self._check_faults(state)
+        self._run_requests()
+        if self._stop_reason is not None:
+            reason, self._stop_reason = self._stop_reason, None
+            self._soft_stop(reason)
+        self._take_joystick(start)
+        self._watchdog(start)
+
+        target, fingers = self._target(state)
+        self._send(state, target, fingers)
+        self._publish(state)
+        if self.on_tick is not None:
+            self.on_tick()
+
+    def _read_state(self) -> ArmState | None:
+        try:
+            return self.driver.read_state()
+        except Exception as e:  # noqa: BLE001 - the contract says it never raises; a driver bug must not kill us
+            self.stats.driver_errors += 1
+            log.error("driver read_state failed: %s", e)
+            self._enter_fault(f"driver read_state failed: {e}")
+            return None
+
+    def _transition(self, event: Event, reason: str = "") -> Transition | None:
+        try:
+            t = self.modes.handle(event, reason)
+        except TransitionError:
+            return None
+        if t.previous is not t.mode:
+            log.info("mode %s -> %s (%s)", t.previous.value, t.mode.value, t.reason)
+            self.publish_event("mode", mode=t.mode.value, previous=t.previous.value, reason=t.reason)
+        return t
+
+    def _check_faults(self, state: ArmState) -> None:
+        if state.faults:
+            if self.mode not in (Mode.FAULT, Mode.ESTOPPED, Mode.DISCONNECTED):
+                self._enter_fault("; ".join(state.faults))
+        elif self.mode is Mode.DISCONNECTED:
+            self._transition(Event.CONNECTED, "driver connected")
+
+    def _enter_fault(self, reason: str) -> None:
+        self._safe_driver_stop(StopKind.QUICK)
+        self._end_motion()
+        self._reset_filter()
+        if self.mode is not Mode.FAULT and self.mode is not Mode.ESTOPPED:
+            self._transition(Event.FAULT, reason)
+            self.publish_event("fault", faults=list(self.state.faults) if self.state else [], reason=reason)
+
+    def _handle_estop(self) -> None:
+        reason, self._estop_reason = self._estop_reason, None
+        if reason is None:
+            return
+        # Zero at once, then the driver's own emergency stop (drops any queued trajectory).
+        try:
+            self.driver.send_joint_velocity(np.zeros_like(self._dq_sent))
+        except Exception:  # noqa: BLE001
+            self.stats.driver_errors += 1
+        self._safe_driver_stop(StopKind.EMERGENCY)
+        self._dq_cmd = np.zeros_like(self._dq_sent)
+        self._reset_filter()
+        self._end_motion()
+        self._transition(Event.ESTOP, reason)
+        self.publish_event("estop", reason=reason)
+
+    def _safe_driver_stop(self, kind: StopKind) -> None:
+        try:
+            self.driver.stop(kind)
+        except Exception:  # noqa: BLE001 - stop never raises by contract
+            self.stats.driver_errors += 1
+            log.exception("driver stop failed")
+
+    def _reset_filter(self) -> None:
+        self._dq_sent = np.zeros_like(self._dq_sent)
+        self._ddq_sent = np.zeros_like(self._dq_sent)
+
+    def _end_motion(self) -> None:
+        """Forget every motion source: teleop, replay (and the finger targets)."""
+        self._teleop = None
+        self.owner = None
+        self._finger_target = None
+        if self._replay is not None or self.run_id is not None:
+            self._finish_replay("cancelled", ok=False)
+        self._close_recording("motion ended")
+
+    def _soft_stop(self, reason: str) -> None:
+        self._teleop = None
+        self.owner = None
+        if self.run_id is not None:
+            self._finish_replay(f"stopped: {reason}", ok=False, done_event=False)
+        self._close_recording(f"stopped: {reason}")
+        t = self._transition(Event.STOP, reason)
+        if t is not None:
+            self.publish_event("stop", reason=reason)
+
+    def _soft_stop_teleop(self, reason: str) -> None:
+        """The watchdog or a lost client: decelerate to rest. Teaching goes to stopping; a recording keeps
+        recording (a teacher may pause) with the arm coming to rest."""
+        self._teleop = None
+        self.owner = None
+        self.publish_event("watchdog", reason=reason)
+        if self.mode is Mode.TEACHING:
+            self._transition(Event.STOP, reason)
+
+    def _run_requests(self) -> None:
+        while True:
+            try:
+                request = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                request.result = request.action()
+            except BaseException as e:  # noqa: BLE001 - handed back to the requester
+                request.error = e
+            request.done.set()
+
+    def _take_joystick(self, now: float) -> None:
+        item = self._joystick.take()
+        self.stats.joystick_dropped = self._joystick.dropped
+        if item is None:
+            return
+        command, arrived = item
+        mode = self.mode
+        if mode not in ACCEPTS_JOYSTICK:
+            self.stats.joystick_ignored += 1
+            return
+        linear, angular, fingers = command.magnitude()
+        s = self.settings
+        active = linear > s.preempt_linear_m_s or angular > s.preempt_angular_rad_s or fingers > s.preempt_fingers_1_s
+        if mode in (Mode.IDLE, Mode.REPLAYING) and not active:
+            return  # zeros neither start teaching nor preempt a replay
+        if mode is Mode.REPLAYING:
+            self._finish_replay("preempted by the joystick", ok=False, done_event=False)
+        if mode in (Mode.IDLE, Mode.REPLAYING):
+            self._transition(Event.JOYSTICK, "joystick input")
+        self._teleop = command
+        self._teleop_time = arrived
+        if command.client is not None:
+            self.owner = command.client
+
+    def _watchdog(self, now: float) -> None:
+        if self._teleop is not None and now - self._teleop_time > self.settings.joystick_timeout_s:
+            self._soft_stop_teleop(f"joystick silent for more than {self.settings.joystick_timeout_s * 1e3:.0f} ms")
+
+    # ----- what to send -------------------------------------------------------------------------------------
+
+    def _target(self, state: ArmState) -> tuple[np.ndarray, np.ndarray | None]:
+        n = self._dq_sent.shape[0]
+        mode = self.mode
+        zero = np.zeros(n)
+        if mode in (Mode.TEACHING, Mode.RECORDING):
+            command = self._teleop
+            if command is None:
+                return zero, None
+            jac = self.jacobian(state.q_rad)
+            dq = joint_velocity_from_twist(jac, command.linear_m_s, command.angular_rad_s,
+                                           self.settings.teleop_damping)
+            fingers = None
+            if command.fingers_1_s != 0.0:
+                base = self._finger_target if self._finger_target is not None else np.asarray(state.fingers, float)
+                fingers = np.clip(base + command.fingers_1_s * self.period_s, 0.0, 1.0)
+                self._finger_target = fingers
+            return dq, fingers
+        if mode is Mode.REPLAYING and self._replay is not None:
+            return self._replay_target(state)
+        return zero, None
+
+    def _replay_target(self, state: ArmState) -> tuple[np.ndarray, np.ndarray | None]:
+        trajectory = self._replay
+        k = self._replay_index
+        n = self._dq_sent.shape[0]
+        if k >= len(trajectory.t_s):
+            self._finish_replay("finished", ok=True)
+            return np.zeros(n), None
+        error_m = float(np.linalg.norm(np.asarray(state.ee_pose[:3]) - trajectory.ee_position_m[max(k - 1, 0)]))
+        self._replay_max_error_m = max(self._replay_max_error_m, error_m)
+        dq = trajectory.dq_rad_s[k] + self.settings.tracking_gain_1_s * _wrap(trajectory.q_rad[k] - state.q_rad)
+        self.primitive = int(trajectory.primitive[k])
+        f = float(trajectory.fingers[k])
+        self._replay_index = k + 1
+        fingers = np.full(len(state.fingers), f) if len(state.fingers) else None
+        return dq, fingers
+
+    def _send(self, state: ArmState, target: np.ndarray, fingers: np.ndarray | None) -> None:
+        self._dq_cmd = target
+        moving_before = bool(np.any(self._dq_sent != 0))
+        if self.mode in (Mode.ESTOPPED, Mode.FAULT, Mode.DISCONNECTED):
+            self._limited = ()
+            return
+        if not moving_before and not np.any(target != 0):
+            self._limited = ()
+            self._maybe_stopped(state)
+            return
+        jac = self.jacobian(state.q_rad)
+        pose = np.asarray(state.ee_pose, float)
+        result = safety.filter_velocity(self.limits, np.asarray(state.q_rad, float), pose[:3], jac[:3], target,
+                                        self._dq_sent, self._ddq_sent, self.mouth_m)
+        self._limited = result.limited
+        try:
+            self.driver.send_joint_velocity(result.dq_rad_s)
+        except Exception as e:  # noqa: BLE001 - never raises by contract
+            self.stats.driver_errors += 1
+            self._enter_fault(f"driver send_joint_velocity failed: {e}")
+            return
+        self._dq_sent, self._ddq_sent = result.dq_rad_s, result.ddq_rad_s2
+        if fingers is not None:
+            f = safety.filter_fingers(fingers, np.asarray(state.fingers, float))
+            if self._finger_sent is None or np.max(np.abs(f - self._finger_sent)) > 1e-3:
+                try:
+                    self.driver.send_fingers(f)
+                except Exception:  # noqa: BLE001
+                    self.stats.driver_errors += 1
+                self._finger_sent = f
+        self._maybe_stopped(state)
+
+    def _maybe_stopped(self, state: ArmState) -> None:
+        if self.mode is not Mode.STOPPING:
+            return
+        threshold = self.settings.stopped_speed_rad_s
+        if np.all(np.abs(self._dq_sent) < threshold) and np.all(np.abs(np.asarray(state.dq_rad_s)) < threshold):
+            self._dq_sent = np.zeros_like(self._dq_sent)
+            self._ddq_sent = np.zeros_like(self._dq_sent)
+            self._transition(Event.STOPPED, "arm at rest")
+
+    def _publish(self, state: ArmState) -> None:
+        if self.publish_state is None:
+            return
+        if self.record_sample is not None and self.recording is not None:
+            self.record_sample(state, {"primitive": self.primitive})
+        message = StateMessage(
+            t=time.time(), seq=int(state.seq), mode=self.mode.value, q=_list(state.q_rad), dq=_list(state.dq_rad_s),
+            pose=_list(state.ee_pose), fingers=_list(state.fingers), task=self.task, primitive=self.primitive,
+            run=self.run_id, recording=self.recording, faults=list(state.faults), cmd=_list(self._dq_cmd),
+            sent=_list(self._dq_sent), limits=list(self._limited))
+        try:
+            self.publish_state(message)
+        except Exception:  # noqa: BLE001 - a publishing failure must not stop the control loop
+            log.exception("state publish failed")
+
+    # ----- requests (run on the loop thread through `call`) ---------------------------------------------
+
+    def resume(self) -> dict:
+        """Leave `estopped` or `fault` for `idle`: never moves; a fault that persists after reconnecting stays."""
+        mode = self.mode
+        if mode not in (Mode.ESTOPPED, Mode.FAULT):
+            return {"mode": mode.value, "note": "nothing to resume"}
+        state = self.state
+        if state is not None and state.faults:
+            try:
+                self.driver.reconnect()
+                state = self.driver.read_state()
+            except Exception as e:  # noqa: BLE001
+                raise RuntimeError(f"reconnect failed: {e}") from None
+            self.state = state
+            if state.faults:
+                raise RuntimeError(f"the arm still reports faults: {'; '.join(state.faults)}")
+        self._reset_filter()
+        self._transition(Event.RESUME, "resume requested")
+        return {"mode": self.mode.value}
+
+    def begin_task(self, run_id: str, task: str) -> dict:
+        """Enter `replaying` (the arm holds still while the plan is computed elsewhere)."""
+        if self.mode not in ACCEPTS_TASK:
+            raise RuntimeError(f"cannot start a task in mode '{self.mode.value}'")
+        self._teleop = None
+        self.owner = None
+        self._transition(Event.TASK, f"task {task!r}")
+        self.run_id, self.task, self.primitive = run_id, task, None
+        self.publish_event("task_planning", run=run_id, task=task)
+        return {"run": run_id}
+
+    def start_trajectory(self, trajectory: JointTrajectory) -> dict:
+        """Begin streaming a planned trajectory, if its run is still the one in progress and the arm has not
+        moved since planning."""
+        if self.mode is not Mode.REPLAYING or self.run_id != trajectory.run:
+            raise RuntimeError(f"run {trajectory.run} is no longer in progress (mode '{self.mode.value}')")
+        q = np.asarray(self.state.q_rad, float)
+        offset = float(np.max(np.abs(_wrap(trajectory.q_rad[0] - q))))
+        if offset > self.settings.replay_start_tolerance_rad:
+            self._finish_replay(f"the arm moved {offset:.3f} rad since planning", ok=False)
+            raise RuntimeError("the arm moved since planning")
+        self._replay = trajectory
+        self._replay_index = 0
+        self._replay_max_error_m = 0.0
+        self.publish_event("task_started", run=trajectory.run, task=trajectory.task,
+                           duration_s=float(trajectory.t_s[-1] - trajectory.t_s[0]))
+        return {"run": trajectory.run}
+
+    def fail_task(self, run_id: str, error: str) -> dict:
+        if self.run_id == run_id:
+            self._finish_replay(error, ok=False)
+        return {}
+
+    def _finish_replay(self, how: str, ok: bool, done_event: bool = True) -> None:
+        run, task = self.run_id, self.task
+        trajectory = self._replay
+        self._replay = None
+        self.run_id, self.task, self.primitive = None, None, None
+        if run is not None:
+            fields: dict[str, Any] = {"run": run, "task": task}
+            if trajectory is not None:
+                fields["max_path_error_m"] = self._replay_max_error_m
+            if ok:
+                self.publish_event("task_finished", **fields)
+            else:
+                self.publish_event("task_failed", error=how, **fields)
+        if done_event and self.mode is Mode.REPLAYING:
+            self._transition(Event.TASK_DONE, how)
+
+    def begin_recording(self, name: str) -> dict:
+        if self.mode not in ACCEPTS_RECORD_START:
+            raise RuntimeError(f"cannot start recording in mode '{self.mode.value}' (possible in idle, teaching)")
+        self._transition(Event.RECORD_START, f"recording {name}")
+        self.recording = name
+        return {}
+
+    def end_recording(self) -> dict:
+        name = self.recording
+        self._close_recording("recording stopped")
+        if self.mode is Mode.RECORDING:
+            self._transition(Event.RECORD_STOP, "recording stopped")
+        return {"recording": name}
+
+    def _close_recording(self, reason: str) -> None:
+        if self.recording is None:
+            return
+        self.recording = None
+        if self.on_recording_end is not None:
+            try:
+                self.on_recording_end(reason)
+            except Exception:  # noqa: BLE001 - the recorder's trouble must not stop the loop
+                log.exception("closing the recording failed")
+
+    def timing(self) -> dict:
+        n = min(self._period_count, self._period_log.size)
+        if n == 0:
+            return {"periods": self.stats.periods}
+        p = self._period_log[:n] if self._period_count < self._period_log.size else self._period_log
+        jitter = np.abs(p - self.period_s * 1e3)
+        return {"periods": self.stats.periods, "period_ms_mean": float(np.mean(p)),
+                "period_ms_p50": float(np.percentile(p, 50)), "period_ms_p99": float(np.percentile(p, 99)),
+                "jitter_ms_p99": float(np.percentile(jitter, 99)), "jitter_ms_max": float(np.max(jitter)),
+                "overruns": self.stats.overruns, "estop_wakeups": self.stats.wakeups_for_estop,
+                "joystick_dropped": self.stats.joystick_dropped, "joystick_ignored": self.stats.joystick_ignored,
+                "driver_errors": self.stats.driver_errors}
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """Angle differences into (-pi, pi] (the continuous joints turn without end)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _list(values: Any) -> list[float]:
+    return [float(x) for x in np.asarray(values, dtype=float).ravel()]

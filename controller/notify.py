@@ -1,0 +1,74 @@
+"""systemd's sd_notify protocol (sd_notify(3)): READY=1, WATCHDOG=1, STOPPING=1, STATUS=... as datagrams on the
+AF_UNIX socket named by $NOTIFY_SOCKET (a leading '@' is the abstract namespace). Without $NOTIFY_SOCKET every
+call does nothing, so the service runs the same outside systemd.
+
+The watchdog is fed by the control loop itself (`Notifier.tick`), at half of $WATCHDOG_USEC, and only while the
+loop keeps its period: a loop that stalls stops feeding it and systemd restarts the service (which then comes up
+idle, never moving by itself).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+
+class Notifier:
+    def __init__(self, environ: dict[str, str] | None = None) -> None:
+        env = os.environ if environ is None else environ
+        address = env.get("NOTIFY_SOCKET", "")
+        self._address = ("\0" + address[1:]) if address.startswith("@") else address
+        self._socket: socket.socket | None = None
+        if self._address:
+            self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self._socket.setblocking(False)
+        watchdog_usec = env.get("WATCHDOG_USEC", "")
+        watchdog_pid = env.get("WATCHDOG_PID", "")
+        self.watchdog_interval_s: float | None = None
+        if watchdog_usec.isdigit() and int(watchdog_usec) > 0 and (not watchdog_pid or
+                                                                   watchdog_pid == str(os.getpid())):
+            self.watchdog_interval_s = int(watchdog_usec) / 1e6 / 2.0
+        self._last_watchdog = 0.0
+        self.sent = 0
+        self.errors = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self._socket is not None
+
+    def notify(self, *fields: str) -> bool:
+        """Send one datagram of newline-separated fields; never raises (a full or missing socket is counted)."""
+        if self._socket is None:
+            return False
+        try:
+            self._socket.sendto("\n".join(fields).encode(), self._address)
+            self.sent += 1
+            return True
+        except OSError:
+            self.errors += 1
+            return False
+
+    def ready(self, status: str = "") -> bool:
+        return self.notify("READY=1", *( [f"STATUS={status}"] if status else []))
+
+    def stopping(self) -> bool:
+        return self.notify("STOPPING=1")
+
+    def status(self, text: str) -> bool:
+        return self.notify(f"STATUS={text}")
+
+    def tick(self, now_s: float | None = None) -> bool:
+        """Feed the watchdog if it is due (cheap to call every control period)."""
+        if self.watchdog_interval_s is None or self._socket is None:
+            return False
+        now = time.monotonic() if now_s is None else now_s
+        if now - self._last_watchdog < self.watchdog_interval_s:
+            return False
+        self._last_watchdog = now
+        return self.notify("WATCHDOG=1")
+
+    def close(self) -> None:
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None

@@ -1,0 +1,368 @@
+"""Task replay: a Cartesian plan from the learning planner, turned into a joint trajectory the loop can stream.
+
+Pipeline (all of it in a separate planning process, `Planner`, so the 100 Hz loop never waits on it):
+1. `learning.planner.plan_task`: the task's primitives chained for the current object poses, starting at the
+   arm's current pose, sampled at 100 Hz (t x y z qx qy qz qw fingers primitive).
+2. `joint_path`: IK of every sample with `drivers.jaco.kinematics.solve_ik`, each seeded from the previous
+   solution (the first from the arm's configuration), so the arm follows one continuous branch; a sample the
+   IK cannot reach fails the plan with its time.
+3. `retime`: the path is slowed down where it would exceed the joint speeds of the safety profile or the
+   end-effector speed limit (slower near the face), each scaled by `limit_fraction` to leave the safety filter
+   headroom for position feedback; the path itself is unchanged.
+4. `ruckig_trajectory`: ruckig state-to-state segments between keypoints of the retimed joint path (position and
+   velocity at each keypoint, a minimum duration equal to the plan's), within the joint speed, acceleration and
+   jerk limits. Never ruckig waypoints (in the community build they call a cloud service). ruckig ignores
+   position limits, so every segment's `position_extrema` is checked against the safety limits here. A segment
+   whose Cartesian path strays from the plan by more than `path_tolerance_m` is split at its middle keypoint.
+5. The result is sampled at 100 Hz as a `controller.loop.JointTrajectory` and streamed by the loop, through
+   the safety filter like every other command, with position feedback on the planned joint positions.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import multiprocessing
+import threading
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+
+from controller.loop import JointTrajectory
+from controller.safety import SafetyLimits
+
+log = logging.getLogger("wmra.replay")
+
+
+class ReplayError(ValueError):
+    """A task that cannot be replayed; the message says why (and where in the plan)."""
+
+
+@dataclass(frozen=True)
+class ReplaySettings:
+    library: str
+    plan_timeout_s: float = 60.0
+    keypoint_interval_s: float = 0.2
+    path_tolerance_m: float = 0.003
+    limit_fraction: float = 0.9
+
+    @classmethod
+    def from_config(cls, config) -> "ReplaySettings":
+        r = config["replay"]
+        fraction = float(r["limit_fraction"])
+        if not 0 < fraction <= 1:
+            raise ValueError("[replay] limit_fraction must be in (0, 1]")
+        return cls(library=str(r["library"]), plan_timeout_s=float(r["plan_timeout_s"]),
+                   keypoint_interval_s=float(r["keypoint_interval_s"]),
+                   path_tolerance_m=float(r["path_tolerance_m"]), limit_fraction=fraction)
+
+
+@dataclass(frozen=True)
+class PlanJob:
+    run: str
+    instruction: str
+    objects: Mapping[str, np.ndarray]
+    q_start_rad: np.ndarray
+    ee_start: np.ndarray
+    fingers_start: float
+    limits: SafetyLimits
+    settings: ReplaySettings
+
+
+# ----- pure steps -------------------------------------------------------------------------------------------
+
+def joint_path(poses: np.ndarray, q_seed: np.ndarray, t_s: np.ndarray, limits) -> np.ndarray:
+    """IK of every pose (N, 7), each seeded from the previous solution; raises ReplayError at the first
+    unreachable sample. `limits` are the joint position limits (with the safety margin)."""
+    from drivers.base import JointLimits
+    from drivers.jaco.kinematics import solve_ik
+
+    joint_limits = JointLimits(limits.lower_rad, limits.upper_rad, limits.speed_rad_s, limits.speed_rad_s,
+                               limits.accel_rad_s2)
+    q = np.empty((poses.shape[0], q_seed.shape[0]))
+    seed = np.asarray(q_seed, float)
+    for i, pose in enumerate(poses):
+        solution = solve_ik(pose, seed, limits=joint_limits)
+        if not solution.ok:
+            raise ReplayError(f"the plan is out of the arm's reach at t = {t_s[i]:.2f} s "
+                              f"(position {np.round(pose[:3], 3).tolist()} m): IK {solution.reason}, "
+                              f"error {solution.position_error_m * 1000:.1f} mm")
+        # Continuous joints: keep the solution on the seed's turn (no 2 pi jumps between samples).
+        step = solution.q_rad - seed
+        unbounded = ~(np.isfinite(limits.lower_rad) | np.isfinite(limits.upper_rad))
+        step[unbounded] = (step[unbounded] + np.pi) % (2 * np.pi) - np.pi
+        seed = seed + step
+        q[i] = seed
+    return q
+
+
+def ee_speed_limit(limits: SafetyLimits, positions_m: np.ndarray, mouth_m: np.ndarray | None) -> np.ndarray:
+    """The end-effector speed allowed at each position: the safety filter's rule (controller.safety)."""
+    if mouth_m is None:
+        return np.full(positions_m.shape[0], limits.face_speed_m_s)
+    d = np.linalg.norm(positions_m - mouth_m, axis=1) - limits.ee_speed_m_s * limits.dt_s
+    taper = np.sqrt(limits.face_speed_m_s ** 2 + 2 * limits.cartesian_accel_m_s2 * np.maximum(d - limits.face_radius_m, 0))
+    return np.where(d <= limits.face_radius_m, limits.face_speed_m_s, np.minimum(taper, limits.ee_speed_m_s))
+
+
+def retime(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, limits: SafetyLimits,
+           mouth_m: np.ndarray | None, fraction: float) -> np.ndarray:
+    """New sample times: each interval stretched (never shortened) so that joint and end-effector speeds stay
+    within `fraction` of the limits."""
+    dt = np.diff(t_s)
+    joint_dt = np.max(np.abs(np.diff(q, axis=0)) / (fraction * limits.speed_rad_s), axis=1)
+    v_max = fraction * np.minimum(ee_speed_limit(limits, positions_m[:-1], mouth_m),
+                                  ee_speed_limit(limits, positions_m[1:], mouth_m))
+    ee_dt = np.linalg.norm(np.diff(positions_m, axis=0), axis=1) / v_max
+    new_dt = np.maximum.reduce([dt, joint_dt, ee_dt])
+    return np.concatenate([[t_s[0]], t_s[0] + np.cumsum(new_dt)])
+
+
+def _velocities(t_s: np.ndarray, q: np.ndarray) -> np.ndarray:
+    v = np.gradient(q, t_s, axis=0)
+    v[0] = 0.0
+    v[-1] = 0.0
+    return v
+
+
+def _distance_to_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Distance of each point (M, 3) to the polyline (L, 3)."""
+    if polyline.shape[0] == 1:
+        return np.linalg.norm(points - polyline[0], axis=1)
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    rel = points[:, None, :] - a[None, :, :]
+    s = np.clip(np.einsum("mij,ij->mi", rel, ab) / denom, 0.0, 1.0)
+    closest = a[None] + s[..., None] * ab[None]
+    return np.min(np.linalg.norm(points[:, None, :] - closest, axis=2), axis=1)
+
+
+@dataclass(frozen=True)
+class _Segment:
+    start_index: int
+    end_index: int
+    trajectory: object  # ruckig.Trajectory
+    duration_s: float
+
+
+def _segment(q: np.ndarray, v: np.ndarray, a: int, b: int, t_s: np.ndarray, state: tuple, limits: SafetyLimits,
+             fraction: float):
+    from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+    n = q.shape[1]
+    inp = InputParameter(n)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = (list(map(float, x)) for x in state)
+    inp.target_position = q[b].tolist()
+    inp.target_velocity = np.clip(v[b], -fraction * limits.speed_rad_s, fraction * limits.speed_rad_s).tolist()
+    inp.target_acceleration = [0.0] * n
+    inp.max_velocity = (fraction * limits.speed_rad_s).tolist()
+    inp.max_acceleration = (fraction * limits.accel_rad_s2).tolist()
+    inp.max_jerk = (fraction * limits.jerk_rad_s3).tolist()
+    inp.synchronization = Synchronization.Time
+    inp.minimum_duration = float(t_s[b] - t_s[a])
+    trajectory = Trajectory(n)
+    try:
+        result = Ruckig(n).calculate(inp, trajectory)
+    except RuntimeError as e:
+        raise ReplayError(f"ruckig could not connect plan samples {a} and {b}: {e}") from None
+    if result not in (Result.Working, Result.Finished):
+        raise ReplayError(f"ruckig could not connect plan samples {a} and {b} ({result})")
+    return trajectory
+
+
+def _within_position_limits(trajectory, limits: SafetyLimits) -> bool:
+    for i, extrema in enumerate(trajectory.position_extrema):
+        if extrema.min < limits.lower_rad[i] or extrema.max > limits.upper_rad[i]:
+            return False
+    return True
+
+
+def ruckig_trajectory(t_s: np.ndarray, q: np.ndarray, fingers: np.ndarray, primitive: np.ndarray,
+                      limits: SafetyLimits, keypoint_interval_s: float, path_tolerance_m: float, fraction: float,
+                      run: str = "", task: str = "") -> JointTrajectory:
+    """Connect keypoints of a (retimed) joint path with ruckig state-to-state segments, splitting any segment
+    that leaves the position limits or strays from the path by more than `path_tolerance_m`; sample at the
+    control period. See the module docstring."""
+    from drivers.jaco.kinematics import forward_kinematics
+
+    dt = limits.dt_s
+    positions = forward_kinematics(q)[:, :3, 3]
+    v = _velocities(t_s, q)
+    n = q.shape[1]
+    stride = max(1, int(round(keypoint_interval_s / max(float(np.median(np.diff(t_s))), 1e-6))))
+    segments: list[_Segment] = []
+    state = (q[0], np.zeros(n), np.zeros(n))
+    a = 0
+    last = q.shape[0] - 1
+    while a < last:
+        b = min(a + stride, last)
+        while True:
+            trajectory = _segment(q, v, a, b, t_s, state, limits, fraction)
+            samples = np.arange(0.0, trajectory.duration, dt)
+            q_seg = np.array([trajectory.at_time(float(s))[0] for s in samples] + [q[b].tolist()])
+            ok = _within_position_limits(trajectory, limits)
+            if ok:
+                deviation = _distance_to_polyline(forward_kinematics(q_seg)[:, :3, 3], positions[a:b + 1])
+                ok = float(np.max(deviation)) <= path_tolerance_m
+            if ok:
+                break
+            if b - a <= 1:
+                raise ReplayError(f"no smooth segment within the limits follows the plan near t = {t_s[a]:.2f} s")
+            b = a + (b - a) // 2
+        segments.append(_Segment(a, b, trajectory, float(trajectory.duration)))
+        end = trajectory.at_time(trajectory.duration)
+        state = (np.array(end[0]), np.array(end[1]), np.array(end[2]))
+        a = b
+
+    starts = np.concatenate([[0.0], np.cumsum([s.duration_s for s in segments])])
+    total = float(starts[-1])
+    times = np.arange(0.0, total + dt, dt)
+    q_out = np.empty((times.size, n))
+    dq_out = np.empty((times.size, n))
+    index_out = np.empty(times.size)
+    k = 0
+    for i, t in enumerate(times):
+        while k < len(segments) - 1 and t >= starts[k + 1]:
+            k += 1
+        seg = segments[k]
+        local = min(max(t - starts[k], 0.0), seg.duration_s)
+        p, vel, _ = seg.trajectory.at_time(local)
+        q_out[i], dq_out[i] = p, vel
+        frac = local / seg.duration_s if seg.duration_s > 0 else 1.0
+        index_out[i] = seg.start_index + frac * (seg.end_index - seg.start_index)
+    dq_out[-1] = 0.0
+    nearest = np.clip(np.floor(index_out).astype(int), 0, last)
+    fingers_out = np.interp(index_out, np.arange(last + 1), fingers)
+    return JointTrajectory(run=run, task=task, t_s=times, q_rad=q_out, dq_rad_s=dq_out, fingers=fingers_out,
+                           primitive=primitive[nearest].astype(int),
+                           ee_position_m=forward_kinematics(q_out)[:, :3, 3])
+
+
+class _IKReach:
+    """learning.planner's ArmModel: a pose is reachable when the project's IK reaches it from the arm's
+    configuration or from home."""
+
+    def __init__(self, seeds: list[np.ndarray]) -> None:
+        self.seeds = seeds
+
+    def reachable(self, pose: np.ndarray) -> bool:
+        from drivers.jaco.kinematics import solve_ik
+
+        return any(solve_ik(np.asarray(pose, float), s).ok for s in self.seeds)
+
+
+def plan_trajectory(job: PlanJob) -> JointTrajectory:
+    """The whole pipeline for one task request (runs in the planning process)."""
+    from drivers.jaco.limits import HOME_RAD
+    from learning.library import read_library
+    from learning.planner import PlanningError, plan_task
+
+    library = Path(job.settings.library)
+    if not library.exists():
+        raise ReplayError(f"task library {library} does not exist (learn tasks with `wmra learn` first)")
+    try:
+        content = read_library(library)
+        start = np.concatenate([job.ee_start, [job.fingers_start]])
+        plan = plan_task(content, job.instruction, dict(job.objects), start=start,
+                         arm=_IKReach([np.asarray(job.q_start_rad, float), np.asarray(HOME_RAD, float)]))
+    except (PlanningError, ValueError) as e:
+        raise ReplayError(str(e)) from None
+    q = joint_path(plan.pose, job.q_start_rad, plan.t, job.limits)
+    positions = plan.pose[:, :3]
+    mouth = job.objects.get("mouth")
+    mouth_m = None if mouth is None else np.asarray(mouth, float)[:3]
+    t = retime(plan.t, q, positions, job.limits, mouth_m, job.settings.limit_fraction)
+    return ruckig_trajectory(t, q, plan.fingers, plan.primitive, job.limits, job.settings.keypoint_interval_s,
+                             job.settings.path_tolerance_m, job.settings.limit_fraction, run=job.run,
+                             task=plan.task)
+
+
+def _warm_up() -> bool:
+    """Import and compile what planning needs, so the first request does not pay for it."""
+    from drivers.jaco.kinematics import solve_ik, ee_pose
+    from drivers.jaco.limits import HOME_RAD
+
+    solve_ik(ee_pose(np.asarray(HOME_RAD)), np.asarray(HOME_RAD) + 0.1)
+    import learning.planner  # noqa: F401
+
+    return True
+
+
+class Planner:
+    """Runs `plan_trajectory` in one separate process (spawned, so it shares no locks with the service)."""
+
+    def __init__(self, settings: ReplaySettings, limits: SafetyLimits) -> None:
+        self.settings = settings
+        self.limits = limits
+        self._executor: ProcessPoolExecutor | None = None
+        self._lock = threading.Lock()
+
+    @classmethod
+    def from_config(cls, config, info) -> "Planner":
+        from controller.safety import limits_from_config
+
+        return cls(ReplaySettings.from_config(config),
+                   limits_from_config(config["safety"], info, float(config["control"]["rate_hz"])))
+
+    def start(self) -> None:
+        with self._lock:
+            if self._executor is None:
+                self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                self._executor.submit(_warm_up)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._executor is not None:
+                self._executor.shutdown(wait=False, cancel_futures=True)
+                self._executor = None
+
+    def list_tasks(self) -> list[dict]:
+        from learning.library import read_library
+
+        library = Path(self.settings.library)
+        if not library.exists():
+            return []
+        content = read_library(library)
+        return [{"name": t.name, "phrases": list(t.phrases), "objects": list(t.objects),
+                 "primitives": list(t.primitives)} for t in content.tasks.values()]
+
+    def submit(self, run: str, instruction: str, objects: Mapping[str, np.ndarray], q_start: np.ndarray,
+               ee_start: np.ndarray, fingers_start: float,
+               done: Callable[[JointTrajectory | None, str | None], None]) -> None:
+        job = PlanJob(run, instruction, {k: np.asarray(v, float) for k, v in objects.items()}, q_start, ee_start,
+                      fingers_start, self.limits, self.settings)
+        with self._lock:
+            if self._executor is None:
+                raise RuntimeError("the planner is not running")
+            future: Future = self._executor.submit(plan_trajectory, job)
+        finished = threading.Event()
+
+        def on_done(f: Future) -> None:
+            if finished.is_set():
+                return
+            finished.set()
+            timer.cancel()
+            if f.cancelled():
+                done(None, "planning was cancelled")
+                return
+            error = f.exception()
+            if error is None:
+                done(f.result(), None)
+            elif isinstance(error, ReplayError):
+                done(None, str(error))
+            else:
+                done(None, f"planning failed: {type(error).__name__}: {error}")
+
+        def on_timeout() -> None:
+            if not finished.is_set():
+                finished.set()
+                done(None, f"planning took longer than {self.settings.plan_timeout_s:g} s")
+
+        timer = threading.Timer(self.settings.plan_timeout_s, on_timeout)
+        timer.daemon = True
+        timer.start()
+        future.add_done_callback(on_done)

@@ -1,0 +1,375 @@
+"""The controller service behind `wmra serve`: it owns the arm, runs the control loop, serves the zenoh API.
+
+Start-up order: driver (connect, never moves), safety limits, control loop (mode `disconnected`, then `idle`
+once the driver reports a healthy state), zenoh (router mode, loopback unless remote access is enabled), the
+planner process, telemetry, then READY=1 to systemd. Shutdown: the loop sends zero and stops the arm, zenoh
+closes, the planner process ends, STOPPING=1.
+
+Threads: the control loop has its own; zenoh calls the handlers below on its own threads; they parse, validate
+and hand over to the loop (never blocking it). Planning (learning.planner, IK of the whole plan, ruckig) runs in a
+separate process (`controller.replay.Planner`); rerun logging in another (`controller.telemetry`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller import safety
+from controller.api import messages as msg
+from controller.api.keys import ArmKeys
+from controller.api.session import open_session, settings_from_config
+from controller.loop import ControlLoop, JointTrajectory, LoopSettings
+from controller.modes import Mode
+from controller.notify import Notifier
+from controller.recorder import Recorder
+from drivers.base import ArmDriver
+
+log = logging.getLogger("wmra.service")
+
+
+@dataclass
+class Counters:
+    """Messages received per key, and those rejected (malformed, stale, out of range) or ignored."""
+
+    received: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
+    last_error: str = ""
+
+    def got(self, key: str) -> None:
+        self.received[key] = self.received.get(key, 0) + 1
+
+    def reject(self, key: str, error: str) -> None:
+        self.rejected[key] = self.rejected.get(key, 0) + 1
+        self.last_error = error[:300]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"received": dict(self.received), "rejected": dict(self.rejected), "last_error": self.last_error}
+
+
+def jacobian_for(info) -> Any:
+    if info.model != "j2n6s300":
+        raise ValueError(f"no kinematic model for arm model {info.model!r} (wmra knows j2n6s300)")
+    from drivers.jaco.kinematics import jacobian
+
+    return jacobian
+
+
+class ControllerService:
+    def __init__(self, config, driver: ArmDriver, *, listen: list[str] | None = None, arm: str | None = None,
+                 rrd: str | None = None, planner: Any = None, telemetry: bool | None = None) -> None:
+        self.config = config
+        self.driver = driver
+        self.keys = ArmKeys(arm or config["zenoh"]["arm"])
+        self.listen = list(listen if listen is not None else config["zenoh"]["listen"])
+        self.rrd = config["telemetry"]["rrd"] if rrd is None else rrd
+        self.telemetry_enabled = config["telemetry"]["enabled"] if telemetry is None else telemetry
+        self.counters = Counters()
+        self.objects: dict[str, np.ndarray] = {}
+        self._objects_lock = threading.Lock()
+        self._planner = planner
+        self._owns_planner = planner is None
+        self._telemetry = None
+        self.session = None
+        self._declared: list[Any] = []
+        self._events = None
+        self._state_pub = None
+        self._event_seq = itertools.count()
+        self.notifier = Notifier()
+        self.recorder = Recorder(Path(config["teleop"]["recordings_dir"]))
+        self.loop: ControlLoop | None = None
+        self._stopped = threading.Event()
+
+    # ----- life cycle ---------------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self.driver.connect()
+        info = self.driver.info
+        limits = safety.limits_from_config(self.config["safety"], info, float(self.config["control"]["rate_hz"]))
+        self._load_initial_objects()
+        self.loop = ControlLoop(self.driver, limits, LoopSettings.from_config(self.config), jacobian_for(info),
+                                publish_state=self._publish_state, publish_event=self._publish_event,
+                                record_sample=self.recorder.sample, on_recording_end=self._recording_ended,
+                                on_tick=self.notifier.tick)
+        self._update_mouth()
+        settings = settings_from_config(self.config["zenoh"], "service", listen=self.listen)
+        self.session = open_session(settings)
+        self._declare()
+        self.loop.start()
+        if self._planner is None:
+            from controller.replay import Planner
+
+            self._planner = Planner.from_config(self.config, info)
+        self._planner.start()
+        if self.telemetry_enabled and (self.rrd or self.config["telemetry"]["viewer"]):
+            from controller.telemetry import TelemetryProcess
+
+            self._telemetry = TelemetryProcess(self.listen[0], self.keys.arm, self.rrd,
+                                               self.config["telemetry"]["viewer"])
+            self._telemetry.start()
+        self.notifier.ready(f"arm {self.keys.arm} on {', '.join(self.listen)}")
+        log.info("wmra serve: arm %s (%s, driver %s) on %s", self.keys.arm, info.model, self.driver.name,
+                 ", ".join(self.listen))
+
+    def close(self) -> None:
+        if self._stopped.is_set():
+            return
+        self._stopped.set()
+        self.notifier.stopping()
+        if self.loop is not None:
+            self.loop.stop()
+        self.recorder.stop()
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        self._declared.clear()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        if self._planner is not None and self._owns_planner:
+            self._planner.close()
+        if self._telemetry is not None:
+            self._telemetry.close()
+        self.driver.disconnect()
+        self.notifier.close()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        return self._stopped.wait(timeout_s)
+
+    def __enter__(self) -> "ControllerService":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----- zenoh --------------------------------------------------------------------------------------------
+
+    def _declare(self) -> None:
+        s, k = self.session, self.keys
+        self._state_pub = s.declare_publisher(k.state)
+        self._events = s.declare_publisher(k.events)
+        self._declared += [self._state_pub, self._events]
+        self._declared.append(s.declare_subscriber(k.joystick, self._on_joystick))
+        self._declared.append(s.declare_subscriber(k.stop, self._on_stop))
+        self._declared.append(s.declare_subscriber(k.estop, self._on_estop))
+        self._declared.append(s.declare_subscriber(k.objects, self._on_objects))
+        self._declared.append(s.liveliness().declare_subscriber(k.client_tokens, self._on_liveliness))
+        handlers = {"resume": self._srv_resume, "task": self._srv_task, "record": self._srv_record,
+                    "tasks": self._srv_tasks, "status": self._srv_status}
+        for name, handler in handlers.items():
+            self._declared.append(s.declare_queryable(k.srv(name), self._query_handler(name, handler)))
+
+    def _publish_state(self, state: msg.StateMessage) -> None:
+        if self._state_pub is not None and self.config["control"]["publish_state"]:
+            self._state_pub.put(state.encode())
+
+    def _publish_event(self, kind: str, **fields: Any) -> None:
+        if self._events is None:
+            return
+        try:
+            self._events.put(msg.event(kind, time.time(), **fields))
+        except Exception:  # noqa: BLE001 - an event that cannot be sent must not stop whoever sent it
+            log.exception("event publish failed")
+
+    @staticmethod
+    def _payload(sample_or_query) -> bytes:
+        payload = sample_or_query.payload
+        return b"" if payload is None else payload.to_bytes()
+
+    def _on_joystick(self, sample) -> None:
+        key = "cmd/joystick"
+        self.counters.got(key)
+        try:
+            command = msg.parse_joystick(self._payload(sample), time.time(),
+                                         float(self.config["control"]["joystick_timeout_ms"]) / 1000.0)
+        except msg.MessageError as e:
+            self.counters.reject(key, str(e))
+            return
+        self.loop.offer_joystick(command)
+
+    def _on_stop(self, sample) -> None:
+        # Any payload stops: a stop never waits on a well-formed message.
+        self.counters.got("cmd/stop")
+        self.loop.request_stop("cmd/stop")
+
+    def _on_estop(self, sample) -> None:
+        self.counters.got("cmd/estop")
+        self.loop.request_estop("cmd/estop")
+
+    def _on_objects(self, sample) -> None:
+        key = "objects"
+        self.counters.got(key)
+        try:
+            update = msg.parse_objects(self._payload(sample))
+        except msg.MessageError as e:
+            self.counters.reject(key, str(e))
+            return
+        with self._objects_lock:
+            self.objects.update(update.objects)
+        self._update_mouth()
+
+    def _on_liveliness(self, sample) -> None:
+        import zenoh
+
+        client = self.keys.client_id_of(str(sample.key_expr))
+        if client is not None and sample.kind == zenoh.SampleKind.DELETE:
+            log.info("joystick client %s lost its liveliness token", client)
+            self.loop.client_lost(client)
+
+    def _query_handler(self, name: str, handler):
+        key = f"srv/{name}"
+
+        def on_query(query) -> None:
+            self.counters.got(key)
+            try:
+                deferred = handler(query, self._payload(query))
+                if deferred is _DEFERRED:
+                    return  # the handler replies later (and drops the query then)
+                reply = msg.reply_ok(**deferred)
+            except (msg.MessageError, ValueError, RuntimeError, TimeoutError) as e:
+                self.counters.reject(key, str(e))
+                reply = msg.reply_error(str(e))
+            except Exception as e:  # noqa: BLE001 - a bug answers with an error, never kills the service
+                log.exception("%s failed", key)
+                self.counters.reject(key, str(e))
+                reply = msg.reply_error(f"internal error: {type(e).__name__}: {e}")
+            _reply(query, reply)
+
+        return on_query
+
+    # ----- queryables ---------------------------------------------------------------------------------------
+
+    def _srv_resume(self, query, payload: bytes) -> dict:
+        msg.parse_empty_request(payload, "srv/resume")
+        return self.loop.call(self.loop.resume)
+
+    def _srv_status(self, query, payload: bytes) -> dict:
+        msg.parse_empty_request(payload, "srv/status")
+        info = self.driver.info
+        limits = self.loop.limits
+        with self._objects_lock:
+            objects = {k: [float(x) for x in v] for k, v in self.objects.items()}
+        return {"mode": self.loop.mode.value, "arm": self.keys.arm, "model": info.model, "driver": self.driver.name,
+                "loop": self.loop.timing(), "messages": self.counters.as_dict(), "objects": objects,
+                "owner": self.loop.owner, "run": self.loop.run_id, "task": self.loop.task,
+                "recording": str(self.recorder.path) if self.recorder.active else None,
+                "safety": {"joint_speed_deg_s": np.degrees(limits.speed_rad_s).round(3).tolist(),
+                           "ee_speed_max_m_s": limits.ee_speed_m_s, "face_speed_max_m_s": limits.face_speed_m_s,
+                           "face_radius_m": limits.face_radius_m,
+                           "mouth_m": None if self.loop.mouth_m is None else self.loop.mouth_m.tolist()}}
+
+    def _srv_tasks(self, query, payload: bytes) -> dict:
+        msg.parse_empty_request(payload, "srv/tasks")
+        return {"tasks": self._planner.list_tasks()}
+
+    def _srv_record(self, query, payload: bytes) -> dict:
+        request = msg.parse_record_request(payload)
+        if request.action == "stop":
+            if not self.recorder.active:
+                raise RuntimeError("no recording is running")
+            self.loop.call(self.loop.end_recording)
+            info = self.recorder.stop()
+            return {"path": str(info.path), "rows": info.rows} if info else {}
+        if self.loop.mode.value not in ("idle", "teaching"):
+            raise RuntimeError(f"cannot start recording in mode '{self.loop.mode.value}' (possible in idle, "
+                               f"teaching)")
+        objects = dict(request.objects) or self._known_objects()
+        path = self.recorder.start(request.task, request.phrases, objects,
+                                   {"arm": self.driver.info.model, "rate_hz": float(self.config["control"]["rate_hz"])})
+        try:
+            self.loop.call(lambda: self.loop.begin_recording(str(path)))
+        except Exception:
+            self.recorder.stop()
+            raise
+        self._publish_event("recording_started", path=str(path), task=request.task)
+        return {"path": str(path)}
+
+    def _recording_ended(self, reason: str) -> None:
+        # Called on the loop thread: closing joins the writer thread, so do it elsewhere.
+        def close() -> None:
+            info = self.recorder.stop()
+            if info is not None:
+                self._publish_event("recording_stopped", path=str(info.path), rows=info.rows, reason=reason)
+        threading.Thread(target=close, name="wmra-recorder-close", daemon=True).start()
+
+    def _srv_task(self, query, payload: bytes):
+        request = msg.parse_task_request(payload)
+        objects = self._known_objects()
+        objects.update(request.objects)
+        run_id = uuid.uuid4().hex[:12]
+        self.loop.call(lambda: self.loop.begin_task(run_id, request.instruction))
+        state = self.loop.state
+        log.info("task %r (run %s): planning", request.instruction, run_id)
+
+        def planned(trajectory: JointTrajectory | None, error: str | None) -> None:
+            try:
+                if error is not None:
+                    self.loop.call(lambda: self.loop.fail_task(run_id, error))
+                    _reply(query, msg.reply_error(error, run=run_id))
+                    return
+                self.loop.call(lambda: self.loop.start_trajectory(trajectory))
+                _reply(query, msg.reply_ok(run=run_id, task=trajectory.task,
+                                           duration_s=float(trajectory.t_s[-1])))
+            except Exception as e:  # noqa: BLE001 - the reply carries it
+                _reply(query, msg.reply_error(str(e), run=run_id))
+
+        self._planner.submit(run_id, request.instruction, objects, np.asarray(state.q_rad, float),
+                             np.asarray(state.ee_pose, float), float(np.mean(state.fingers)) if len(state.fingers)
+                             else 0.0, planned)
+        return _DEFERRED
+
+    # ----- objects ------------------------------------------------------------------------------------------
+
+    def _known_objects(self) -> dict[str, np.ndarray]:
+        with self._objects_lock:
+            known = dict(self.objects)
+        world = getattr(self.driver, "world", None)
+        if world is not None:  # the simulated world knows where everything is right now
+            try:
+                for name in world.object_names():
+                    known.setdefault(name, np.asarray(world.object_pose(name), float))
+            except Exception:  # noqa: BLE001 - a world that cannot answer leaves the published poses
+                log.exception("reading the simulated world's objects failed")
+        return known
+
+    def _load_initial_objects(self) -> None:
+        mouth = self.config["safety"]["mouth_m"]
+        if mouth:
+            if len(mouth) != 3 or not all(isinstance(v, (int, float)) for v in mouth):
+                raise ValueError(f"[safety] mouth_m must be [x, y, z] in metres, got {mouth!r}")
+            self.objects["mouth"] = np.array([*mouth, 0.0, 0.0, 0.0, 1.0], dtype=float)
+        world = getattr(self.driver, "world", None)
+        if world is not None and "mouth" in world.object_names():
+            self.objects["mouth"] = np.asarray(world.object_pose("mouth"), float)
+
+    def _update_mouth(self) -> None:
+        with self._objects_lock:
+            mouth = self.objects.get("mouth")
+        if self.loop is not None and mouth is not None:
+            self.loop.mouth_m = np.asarray(mouth[:3], float).copy()
+
+
+_DEFERRED = object()
+
+
+def _reply(query, payload: bytes) -> None:
+    try:
+        query.reply(query.key_expr, payload)
+    except Exception:  # noqa: BLE001 - the asker may be gone
+        log.debug("reply to %s failed", query.key_expr, exc_info=True)
+    finally:
+        try:
+            query.drop()
+        except Exception:  # noqa: BLE001
+            pass

@@ -1,0 +1,145 @@
+"""rerun telemetry: measured, commanded and sent joint values, the end-effector path, modes, tasks, primitives and
+safety-filter interventions on one timeline (`time`, unix seconds).
+
+It runs in its own process (`TelemetryProcess`), a zenoh client of the service that subscribes to `state` and
+`events`, so logging never costs the control loop anything beyond publishing what it publishes anyway. It writes
+an .rrd file by default and streams to a viewer only when asked, on 127.0.0.1 (a viewer started with
+`rerun --bind 127.0.0.1`). rerun's usage analytics are turned off by the project's set-up
+(`rerun analytics disable`), and the environment of this process disables them as well.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import re
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("wmra.telemetry")
+
+_VIEWER = re.compile(r"^127\.0\.0\.1:(\d{1,5})$")
+
+
+def check_viewer(address: str) -> str:
+    if address and not _VIEWER.match(address):
+        raise ValueError(f"[telemetry] viewer {address!r} must be 127.0.0.1:PORT (loopback only)")
+    return address
+
+
+class TelemetryLogger:
+    """Turns state and event messages into rerun entities. Pure logging, no zenoh: tests feed it directly."""
+
+    def __init__(self, rrd_path: str = "", viewer: str = "", application: str = "wmra") -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.stream = rr.RecordingStream(application)
+        check_viewer(viewer)
+        if rrd_path:
+            Path(rrd_path).parent.mkdir(parents=True, exist_ok=True)
+            self.stream.save(rrd_path)
+        if viewer:
+            self.stream.connect_grpc(f"rerun+http://{viewer}/proxy")
+        self._mode = None
+        self._primitive = None
+        self._path: list[list[float]] = []
+        self.logged = 0
+
+    def state(self, s) -> None:
+        rr, rec = self.rr, self.stream
+        rec.set_time("time", timestamp=s.t)
+        for name, values in (("measured", s.q), ("commanded", s.cmd), ("sent", s.sent)):
+            if values:
+                rec.log(f"joints/q/{name}" if name == "measured" else f"joints/dq/{name}", rr.Scalars(values))
+        rec.log("joints/dq/measured", rr.Scalars(s.dq))
+        self._path.append(s.pose[:3])
+        if len(self._path) % 10 == 1:  # the path as a growing line strip, 10 Hz is plenty for a picture
+            rec.log("world/end_effector/path", rr.LineStrips3D([self._path[-2000:]]))
+        rec.log("world/end_effector", rr.Points3D([s.pose[:3]], radii=[0.01]))
+        if s.mode != self._mode:
+            self._mode = s.mode
+            rec.log("modes", rr.TextLog(f"mode {s.mode}"))
+        if s.primitive != self._primitive:
+            self._primitive = s.primitive
+            rec.log("tasks/primitive", rr.TextLog(f"primitive {s.primitive} ({s.task})"))
+        if s.limits:
+            rec.log("safety/limited", rr.TextLog(", ".join(s.limits)))
+        self.logged += 1
+
+    def event(self, data: dict[str, Any]) -> None:
+        rec = self.stream
+        rec.set_time("time", timestamp=float(data.get("t", 0.0)))
+        kind = data.get("event", "?")
+        detail = ", ".join(f"{k}={v}" for k, v in data.items() if k not in ("v", "t", "event"))
+        rec.log("events", self.rr.TextLog(f"{kind}: {detail}"))
+
+    def close(self) -> None:
+        self.stream.flush()
+        self.stream.disconnect()
+
+
+def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event=None) -> None:
+    """The telemetry process's main: subscribe and log until told to stop (or SIGTERM)."""
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    from controller.api import messages as msg
+    from controller.api.keys import ArmKeys
+    from controller.api.session import SessionSettings, open_session
+
+    keys = ArmKeys(arm)
+    logger = TelemetryLogger(rrd_path, viewer)
+    lock = threading.Lock()
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+
+    def on_state(sample) -> None:
+        try:
+            s = msg.parse_state(sample.payload.to_bytes())
+        except msg.MessageError:
+            return
+        with lock:
+            logger.state(s)
+
+    def on_event(sample) -> None:
+        try:
+            data = msg.decode(sample.payload.to_bytes(), "events")
+        except msg.MessageError:
+            return
+        with lock:
+            logger.event(data)
+
+    session = open_session(SessionSettings(mode="client", connect=(connect,)))
+    subscribers = [session.declare_subscriber(keys.state, on_state), session.declare_subscriber(keys.events, on_event)]
+    try:
+        while not done.is_set():
+            if stop_event is not None and stop_event.wait(0.2):
+                break
+            done.wait(0.2 if stop_event is None else 0.0)
+    finally:
+        for s in subscribers:
+            s.undeclare()
+        session.close()
+        with lock:
+            logger.close()
+
+
+class TelemetryProcess:
+    def __init__(self, connect: str, arm: str, rrd_path: str, viewer: str) -> None:
+        check_viewer(viewer)
+        context = multiprocessing.get_context("spawn")
+        self._stop = context.Event()
+        self._process = context.Process(target=run_telemetry, args=(connect, arm, rrd_path, viewer, self._stop),
+                                        name="wmra-telemetry", daemon=True)
+
+    def start(self) -> None:
+        self._process.start()
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        self._process.join(timeout_s)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(1.0)

@@ -1,0 +1,74 @@
+"""sd_notify against a real AF_UNIX datagram socket standing in for systemd's (systemd does not run here)."""
+
+import os
+import socket
+
+import pytest
+
+from controller.notify import Notifier
+
+
+@pytest.fixture
+def systemd_socket(tmp_path):
+    path = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(path)
+    server.settimeout(2.0)
+    yield path, server
+    server.close()
+
+
+def receive(server):
+    return server.recv(4096).decode().split("\n")
+
+
+def test_ready_status_stopping(systemd_socket):
+    path, server = systemd_socket
+    n = Notifier({"NOTIFY_SOCKET": path})
+    assert n.enabled
+    assert n.ready("control loop at 100 Hz")
+    assert receive(server) == ["READY=1", "STATUS=control loop at 100 Hz"]
+    assert n.status("replaying")
+    assert receive(server) == ["STATUS=replaying"]
+    assert n.stopping()
+    assert receive(server) == ["STOPPING=1"]
+    n.close()
+
+
+def test_watchdog_is_fed_at_half_the_interval(systemd_socket):
+    path, server = systemd_socket
+    n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000", "WATCHDOG_PID": str(os.getpid())})
+    assert n.watchdog_interval_s == 1.0
+    assert n.tick(100.0)
+    assert receive(server) == ["WATCHDOG=1"]
+    assert not n.tick(100.5)  # not yet due
+    assert n.tick(101.0)
+    assert receive(server) == ["WATCHDOG=1"]
+    server.setblocking(False)
+    with pytest.raises(BlockingIOError):
+        server.recv(4096)
+
+
+def test_watchdog_for_another_pid_is_not_ours(systemd_socket):
+    path, _ = systemd_socket
+    n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000", "WATCHDOG_PID": "1"})
+    assert n.watchdog_interval_s is None and not n.tick(5.0)
+
+
+def test_abstract_namespace_socket():
+    name = f"wmra-test-{os.getpid()}"
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind("\0" + name)
+    server.settimeout(2.0)
+    try:
+        assert Notifier({"NOTIFY_SOCKET": "@" + name}).ready()
+        assert receive(server) == ["READY=1"]
+    finally:
+        server.close()
+
+
+def test_without_systemd_nothing_happens_and_nothing_raises(tmp_path):
+    n = Notifier({})
+    assert not n.enabled and not n.ready() and not n.tick(1.0)
+    gone = Notifier({"NOTIFY_SOCKET": str(tmp_path / "missing.sock")})
+    assert not gone.ready() and gone.errors == 1
