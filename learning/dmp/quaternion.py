@@ -97,14 +97,11 @@ def angular_velocity(t: np.ndarray, Q: np.ndarray) -> np.ndarray:
     From q' = 1/2 omega * q (Ude et al. 2014, Eq. 13): omega_k = 2 log(q_{k+1} conj(q_{k-1})) / (t_{k+1} - t_{k-1})
     inside, one-sided differences at the two ends (the same stencil as numpy.gradient's edges).
     """
-    n = Q.shape[0]
     after = np.concatenate([Q[1:], Q[-1:]])
     before = np.concatenate([Q[:1], Q[:-1]])
     t_after = np.concatenate([t[1:], t[-1:]])
     t_before = np.concatenate([t[:1], t[:-1]])
-    omega = rotation_vectors_between(after, before) / (t_after - t_before)[:, None]
-    assert omega.shape == (n, 3)
-    return omega
+    return rotation_vectors_between(after, before) / (t_after - t_before)[:, None]
 
 
 def sign_continuous(Q: np.ndarray) -> np.ndarray:
