@@ -157,9 +157,11 @@ class EmulatedArm:
 
     def _next_point(self) -> None:
         self.current = self.fifo.popleft() if self.fifo else None
-        self.current_left_s = CONTROL_PERIOD_S
         if self.current is None:
+            self.current_left_s = 0.0
             return
+        # Carry what the last step overran, so that points last 10 ms on average to the microsecond.
+        self.current_left_s = CONTROL_PERIOD_S + min(self.current_left_s, 0.0)
         self.decel = ACCEL_DEG_S2
         p = self.current
         if p.hand_mode == _HAND_POSITION:
@@ -203,16 +205,18 @@ class EmulatedArm:
             self.fingers[j] = max(0.0, min(FINGER_CLOSED_UNITS, self.fingers[j] + finger_velocity[j] * h))
         self.finger_velocity = finger_velocity
         if p is not None:
-            self.current_left_s -= h
             if p.kind == _TYPE_ANGULAR_POSITION:
                 target = [max(lo, min(hi, t)) for t, lo, hi in zip(p.joints, LOWER_DEG, UPPER_DEG)]
                 reached = all(abs(t - q) < _AT_TARGET_DEG for t, q in zip(target, self.q))
                 if reached and all(abs(v) < 1.0 for v in self.dq):
                     self.q = target
                     self.dq = [0.0] * 6
+                    self.current_left_s = 0.0
                     self._next_point()
-            elif self.current_left_s <= 0.0:
-                self._next_point()
+            else:
+                self.current_left_s -= h
+                if self.current_left_s <= 1e-9:
+                    self._next_point()
 
     def snapshot(self) -> ArmSnapshot:
         depth = len(self.fifo) + (self.current is not None)

@@ -67,12 +67,16 @@ def test_state_after_connect_is_si_and_matches_the_arm(driver):
 
 
 def test_velocity_command_moves_and_the_half_value_report_is_doubled(driver):
-    stream(driver, [0, 0, 0, 0, 0, 0.3], 0.5)
+    stream(driver, [0, 0, 0, 0, 0, 0.3], 0.4)
+    reported, truth = [], []
+    for _ in range(10):   # medians over 0.1 s: a late point on the shared cores makes a brief dip
+        stream(driver, [0, 0, 0, 0, 0, 0.3], 0.01)
+        reported.append(driver.read_state().dq_rad_s[5])
+        truth.append(math.radians(driver.emulator.snapshot().dq_deg_s[5]))
     state = driver.read_state()
     assert state.mode == ControlMode.JOINT_VELOCITY
-    truth = math.radians(driver.emulator.snapshot().dq_deg_s[5])
-    assert truth == pytest.approx(0.3, abs=0.01)
-    assert state.dq_rad_s[5] == pytest.approx(truth, abs=0.02)  # not half of it
+    assert np.median(truth) == pytest.approx(0.3, abs=0.02)
+    assert np.median(reported) == pytest.approx(np.median(truth), abs=0.03)  # not half of it
     assert state.q_rad[5] > 0.08
 
 

@@ -79,14 +79,23 @@ class CanTransport(Transport):
             raise self._classify(e) from None
 
     def read(self, timeout_s: float) -> bytes | None:
+        bus = self._require_bus()
         try:
-            frame = self._require_bus().recv(timeout=timeout_s)
+            frame = bus.recv(timeout=timeout_s)
         except can.CanOperationError as e:
             raise self._classify(e) from None
+        if frame is None and _is_shut_down(bus):
+            # Shut down while we waited (python-can does not wake a blocked recv): closed, not silent.
+            raise LinkClosed(f"CAN channel {self.channel!r}: the bus was shut down")
         return None if frame is None else bytes(frame.data)
 
     def _classify(self, error: can.CanError) -> Exception:
         # python-can says "closed" for a bus that was shut down (by us, another thread, or a vanished adapter).
-        if "closed" in str(error).lower() or getattr(self.bus, "_is_shutdown", False):
+        if "closed" in str(error).lower() or (self.bus is not None and _is_shut_down(self.bus)):
             return LinkClosed(f"CAN channel {self.channel!r}: {error}")
         return TransportError(f"CAN channel {self.channel!r}: {error}")
+
+
+def _is_shut_down(bus: can.BusABC) -> bool:
+    # python-can 4 keeps this flag on every bus (BusABC.shutdown sets it); no public accessor exists.
+    return bool(getattr(bus, "_is_shutdown", False))
