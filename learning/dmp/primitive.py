@@ -196,16 +196,18 @@ class MovementPrimitive:
         return np.concatenate([lin[:3], [np.sqrt(np.mean(angle**2))], lin[3:]])
 
     # ---------------------------------------------------------------------------------------------- rollout
-    def rollout(self, start=None, goal=None, tau=None, dt=None) -> tuple[np.ndarray, np.ndarray]:
-        """Open-loop trajectory (t (M,), Y (M, n_columns)) from start (at rest) to goal over duration tau.
+    def rollout(self, start=None, goal=None, tau=None, dt=None, *, start_velocity=None):
+        """Open-loop trajectory (t (M,), Y (M, n_columns)) from start to goal over duration tau.
 
         Defaults: the demonstration's start, goal and duration. dt=None: the demonstration's time grid scaled by
         tau / demo_duration (M = N); otherwise a uniform grid 0..tau of round(tau / dt) + 1 samples (dt <= tau).
+        start_velocity (velocity columns, as step's yd): for a motion that starts moving; default at rest.
         """
         self._require_fitted()
         start = self._demo_start if start is None else self._position(start, "start")
         goal = self._demo_goal if goal is None else self._position(goal, "goal")
         tau = self._demo_duration if tau is None else arguments.positive(tau, "tau")
+        velocity = self._velocity(start_velocity)
         if dt is None:
             grid = self._demo_time * (tau / self._demo_duration)
             grid[-1] = tau
@@ -214,38 +216,51 @@ class MovementPrimitive:
             if dt > tau:
                 raise ValueError(f"dt: {dt!r} s is longer than tau = {tau!r} s")
             grid = np.linspace(0.0, tau, int(round(tau / dt)) + 1)
-        return grid, self._run(grid, start, goal, tau)
+        return grid, self._run(grid, start, goal, tau, velocity)
 
-    def _run(self, grid, start, goal, tau) -> np.ndarray:
-        state, params = self._initial_state(start, goal, tau)
+    def _run(self, grid, start, goal, tau, velocity=None) -> np.ndarray:
+        state, params = self._initial_state(start, goal, tau, velocity)
         Y = np.empty((grid.shape[0], self._n_columns))
         transformation.rollout(
             grid, state, params, self._weights, self._centres, self._widths, self._quat_col, Y
         )
         return Y
 
-    def _initial_state(self, start, goal, tau):
+    def _initial_state(self, start, goal, tau, velocity=None):
+        """state and params arrays (transformation.py); velocity in step's yd columns, None: at rest."""
+        if velocity is None:
+            velocity = np.zeros(self._n_velocity_columns)
+        if self._quat_col >= 0:
+            lin_velocity = np.concatenate([velocity[:3], velocity[6:]])
+        else:
+            lin_velocity = velocity
         lin_start = start[self._lin_columns]
         lin_goal = goal[self._lin_columns]
-        state = [[0.0, 1.0], lin_start, np.zeros(self._n_lin)]
+        state = [[0.0, 1.0], lin_start, tau * lin_velocity]  # v = tau x'
         params = [[self.K, self.D, tau, self.phase_stop_gain], lin_goal, lin_start]
         if self._quat_col >= 0:
-            state += [start[3:7], np.zeros(3)]
+            state += [start[3:7], tau * velocity[3:6]]  # eta = tau omega
             params += [goal[3:7], start[3:7]]
         return np.concatenate(state), np.concatenate(params)
 
+    def _velocity(self, value) -> np.ndarray | None:
+        if value is None:
+            return None
+        return arguments.finite_array(value, "start_velocity", (self._n_velocity_columns,))
+
     # ------------------------------------------------------------------------------------------ closed loop
-    def reset(self, start=None, goal=None, tau=None) -> None:
-        """Start a closed-loop execution at rest at `start` (the arm's current state) towards `goal` over tau
-        (defaults: the demonstration's)."""
+    def reset(self, start=None, goal=None, tau=None, *, start_velocity=None) -> None:
+        """Start a closed-loop execution at `start` (the arm's current state) towards `goal` over tau
+        (defaults: the demonstration's), at rest or with start_velocity (as step's yd)."""
         self._require_fitted()
         start = self._demo_start if start is None else self._position(start, "start")
         goal = self._demo_goal if goal is None else self._position(goal, "goal")
         tau = self._demo_duration if tau is None else arguments.positive(tau, "tau")
+        velocity = self._velocity(start_velocity)
         self._start = start
         self._goal = goal
         self._tau = tau
-        self._state, self._params = self._initial_state(start, goal, tau)
+        self._state, self._params = self._initial_state(start, goal, tau, velocity)
 
     def step(self, dt, y_measured=None) -> tuple[np.ndarray, np.ndarray]:
         """Integrate one dt (s) from the current state; returns (y (n_columns,), yd (n_velocity_columns,)).

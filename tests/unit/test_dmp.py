@@ -280,3 +280,20 @@ def test_fit_many_learns_one_primitive_from_several_demonstrations():
     single = DMP(3)
     single.fit(*demos[0])
     assert rmse(dmp.rollout(start=demos[0][1][0], goal=demos[0][1][-1], tau=1.0)[1], single.rollout()[1]) < 5e-4
+
+
+def test_a_segment_cut_while_moving_is_reproduced_from_its_start_velocity():
+    t, Y = moving_end_demo()
+    cut = slice(300, None)  # starts moving too
+    t, Y = t[cut] - t[300], Y[cut]
+    dmp = DMP(3)
+    dmp.fit(t, Y)
+    velocity = np.gradient(Y, t, axis=0)[0]
+    _, at_rest = dmp.rollout()
+    _, moving = dmp.rollout(start_velocity=velocity)
+    assert rmse(moving, Y) < 1e-3 < rmse(at_rest, Y)
+    dmp.reset(start_velocity=velocity)
+    _, yd = dmp.step(1e-4)
+    np.testing.assert_allclose(yd, velocity, atol=1e-2)
+    with pytest.raises(ValueError, match=r"start_velocity: shape \(2,\), expected \(3,\)"):
+        dmp.rollout(start_velocity=[0.0, 0.0])
