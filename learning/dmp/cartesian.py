@@ -9,6 +9,7 @@ exponential-map integration of transformation.py.
 Columns (scalar-last, the project's convention): x y z qx qy qz qw e0 .. e{n_extra-1}. Quaternions given as
 input (Y, start, goal, y_measured) must have norm 1 within quaternion.UNIT_NORM_TOLERANCE; they are
 renormalised, and Y's rows are made sign-continuous before learning (q and -q are the same orientation).
+Goal errors take the shortest way, so a demonstration should stay within 180 degrees of its goal orientation.
 step's yd columns: vx vy vz wx wy wz e0' .. (world-frame angular velocity in rad/s in place of q').
 """
 
