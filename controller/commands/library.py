@@ -1,0 +1,60 @@
+"""`wmra library export|import`: move a library between arms as plain files.
+
+`export LIB DIR` writes DIR/library.json (tasks, primitives, frames, segments, settings), DIR/demonstrations/
+(the demonstration files, verbatim) and DIR/primitives/ (one DMP file each). `import DIR LIB` checks every file
+(checksums, the demonstration format, every DMP loads) and writes a new library; an existing LIB is replaced only
+with --replace and only when it is a wmra library.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+log = logging.getLogger("wmra.library")
+
+
+def register(sub, common) -> None:
+    p = sub.add_parser("library", parents=[common], help="export or import a library as plain files",
+                       description=__doc__.splitlines()[0])
+    actions = p.add_subparsers(title="actions", metavar="ACTION", dest="action", required=True)
+    e = actions.add_parser("export", parents=[common], help="write a library as plain files into a new folder")
+    e.add_argument("library", metavar="LIB")
+    e.add_argument("directory", metavar="DIR")
+    i = actions.add_parser("import", parents=[common], help="make a library from an exported folder")
+    i.add_argument("directory", metavar="DIR")
+    i.add_argument("library", metavar="LIB")
+    i.add_argument("--replace", action="store_true", help="replace the content of an existing wmra library")
+    p.set_defaults(func=run)
+
+
+def run(args, config) -> int:
+    from learning.library import LibraryError, export_library, import_library, read_library, write_library
+    from learning.skills import load_dmp, parse_stored
+
+    if args.action == "export":
+        content = read_library(args.library)
+        out = export_library(content, args.directory)
+        result = {"action": "export", "library": args.library, "directory": str(out),
+                  "n_tasks": len(content.tasks), "n_primitives": len(content.primitives),
+                  "n_demonstrations": len(content.demonstrations)}
+        log.info("exported %s to %s", args.library, out)
+    else:
+        content = import_library(args.directory)
+        parse_stored(content.demonstrations)          # every demonstration in the format
+        for primitive in content.primitives.values():  # every DMP loads
+            load_dmp(primitive)
+        target = Path(args.library)
+        if target.exists():
+            if not args.replace:
+                raise LibraryError(f"{target}: exists; choose a new path or pass --replace")
+            read_library(target)                       # foreign or corrupt files are never written
+        write_library(target, content)
+        result = {"action": "import", "library": str(target), "directory": args.directory,
+                  "n_tasks": len(content.tasks), "n_primitives": len(content.primitives),
+                  "n_demonstrations": len(content.demonstrations)}
+        log.info("imported %s into %s", args.directory, target)
+    if args.json:
+        print(json.dumps(result))
+    return 0

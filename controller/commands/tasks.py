@@ -1,0 +1,49 @@
+"""`wmra tasks`: the tasks of a library with their phrases and primitives (frame, duration, segments)."""
+
+from __future__ import annotations
+
+import json
+
+from controller.commands.learn import library_path
+
+
+def register(sub, common) -> None:
+    p = sub.add_parser("tasks", parents=[common], help="list the tasks and primitives of a library",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("--library", metavar="LIB", help="library file (default [replay] library)")
+    p.set_defaults(func=run)
+
+
+def run(args, config) -> int:
+    from learning.library import read_library
+
+    lib = library_path(args, config)
+    content = read_library(lib)
+    tasks = []
+    for t in content.tasks.values():
+        prims = []
+        for pid in t.primitives:
+            p = content.primitives[pid]
+            prims.append({"id": pid, "frame": p.frame.frame, "frame_method": p.frame.method,
+                          "tied_with": list(p.frame.tied_with), "duration_s": p.stats.get("duration_s"),
+                          "n_segments": p.stats.get("n_segments")})
+        tasks.append({"name": t.name, "phrases": list(t.phrases), "objects": list(t.objects),
+                      "n_demonstrations": t.info.get("n_demonstrations"), "primitives": prims})
+    shared = sorted(pid for pid, p in content.primitives.items() if len(p.stats.get("tasks", [])) > 1)
+    if args.json:
+        print(json.dumps({"library": str(lib), "tasks": tasks, "n_primitives": len(content.primitives),
+                          "shared_primitives": shared}))
+        return 0
+    if not tasks:
+        print(f"{lib}: no tasks")
+    for t in tasks:
+        phrases = "; ".join(t["phrases"]) or "none"
+        print(f"{t['name']}  (phrases: {phrases}; {t['n_demonstrations']} demonstrations; "
+              f"objects: {', '.join(t['objects']) or 'none'})")
+        for p in t["primitives"]:
+            tie = f", cannot be told apart from {', '.join(p['tied_with'])}" if p["tied_with"] else ""
+            print(f"  primitive {p['id']:>3}  frame {p['frame']:<10} {p['duration_s']:6.2f} s  "
+                  f"{p['n_segments']} segments ({p['frame_method']}{tie})")
+    if shared:
+        print(f"shared by several tasks: primitives {', '.join(map(str, shared))}")
+    return 0

@@ -1,0 +1,200 @@
+"""Task replay planning (seed paper, "Task replay"): find the task by its instruction, chain its primitives' DMPs
+(each starting where the previous one ended, the first from the arm's start), set every goal from the
+primitive's frame and the new object poses (a primitive in the robot frame keeps its demonstrated goal), and
+sample the plan at 100 Hz in the demonstration columns plus the primitive id.
+
+Learning never imports the arm's drivers: reachability is asked of an `ArmModel` the caller passes in.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Protocol, Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from learning.frames import ROBOT_FRAME, goal_in_base
+from learning.library import LibraryContent, Task, find_task
+
+PLAN_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw", "fingers", "primitive")
+PLAN_RATE_HZ = 100.0
+# After tau the DMP is a plain spring-damper; integration continues until the pose is this close to the goal
+# (or for at most `SETTLE_MAX_TAU` tau in all), so that each primitive hands the next one a settled state.
+SETTLE_POSITION_M = 0.0005
+SETTLE_ANGLE_RAD = 0.005
+SETTLE_FINGERS = 0.005
+SETTLE_MAX_TAU = 3.0
+
+
+class ArmModel(Protocol):
+    """What planning needs of an arm: whether it can reach a pose `[x, y, z, qx, qy, qz, qw]` (base frame).
+    The controller supplies one built on the project's IK (drivers.jaco.kinematics)."""
+
+    def reachable(self, pose: np.ndarray) -> bool: ...
+
+
+class PlanningError(ValueError):
+    """A plan that cannot be made (unknown task, missing object, unreachable goal); nothing is written."""
+
+
+@dataclass(frozen=True)
+class PlannedStep:
+    primitive: int
+    frame: str
+    start: np.ndarray          # x y z qx qy qz qw fingers
+    goal: np.ndarray           # x y z qx qy qz qw fingers
+    t_start: float
+    t_end: float
+    goal_error_m: float        # distance from the step's last sample to its goal
+    goal_error_rad: float
+
+    def to_json_dict(self) -> dict:
+        return {"primitive": self.primitive, "frame": self.frame, "start": [float(v) for v in self.start],
+                "goal": [float(v) for v in self.goal], "t_start": self.t_start, "t_end": self.t_end,
+                "goal_error_m": self.goal_error_m, "goal_error_rad": self.goal_error_rad}
+
+
+@dataclass(frozen=True)
+class Plan:
+    task: str
+    t: np.ndarray              # (N,) s from 0 at `rate_hz`
+    pose: np.ndarray           # (N, 7)
+    fingers: np.ndarray        # (N,)
+    primitive: np.ndarray      # (N,) int, the primitive each sample belongs to
+    steps: tuple[PlannedStep, ...]
+    rate_hz: float = PLAN_RATE_HZ
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1])
+
+    def to_json_dict(self) -> dict:
+        return {"task": self.task, "primitives": [s.primitive for s in self.steps],
+                "frames": {str(s.primitive): s.frame for s in self.steps},
+                "goals": [s.to_json_dict() for s in self.steps], "duration_s": self.duration_s,
+                "rate_hz": self.rate_hz, "n_samples": int(self.t.shape[0])}
+
+
+def _angle_between(q1: np.ndarray, q2: np.ndarray) -> float:
+    return float((Rotation.from_quat(q1).inv() * Rotation.from_quat(q2)).magnitude())
+
+
+def _roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) -> np.ndarray:
+    """Integrate a primitive's DMP step by step from `start` to `goal` over `tau`, then let it settle: returns
+    (M, 8) samples at dt, the first being `start`."""
+    dmp.reset(start=start, goal=goal, tau=tau)
+    out = [np.asarray(start, dtype=float)]
+    n_tau = int(round(tau / dt))
+    n_max = int(math.ceil(SETTLE_MAX_TAU * tau / dt))
+    for k in range(1, n_max + 1):
+        y, _ = dmp.step(dt)
+        y = np.asarray(y, dtype=float)
+        out.append(y)
+        if k >= n_tau and (np.linalg.norm(y[:3] - goal[:3]) <= SETTLE_POSITION_M
+                           and _angle_between(y[3:7], goal[3:7]) <= SETTLE_ANGLE_RAD
+                           and np.all(np.abs(y[7:] - goal[7:]) <= SETTLE_FINGERS)):
+            break
+    Y = np.array(out)
+    Y[:, 3:7] /= np.linalg.norm(Y[:, 3:7], axis=1, keepdims=True)
+    return Y
+
+
+def needed_objects(content: LibraryContent, task: Task) -> list[str]:
+    return sorted({content.primitives[p].frame.frame for p in task.primitives} - {ROBOT_FRAME})
+
+
+def _check_start(start: np.ndarray) -> np.ndarray:
+    start = np.asarray(start, dtype=float)
+    if start.shape not in ((7,), (8,)) or not np.all(np.isfinite(start)):
+        raise PlanningError("start must be 7 finite numbers x,y,z,qx,qy,qz,qw (optionally fingers)")
+    norm = float(np.linalg.norm(start[3:7]))
+    if abs(norm - 1.0) > 0.01:
+        raise PlanningError(f"start quaternion has norm {norm:.4f}, not 1")
+    start = start.copy()
+    start[3:7] /= norm
+    return start
+
+
+def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, np.ndarray],
+              start: Sequence[float] | None = None, arm: ArmModel | None = None, rate_hz: float = PLAN_RATE_HZ,
+              path_check_interval_s: float = 0.1, dmps: Mapping[int, object] | None = None) -> Plan:
+    """The Cartesian plan of a task for new object poses (see the module docstring).
+
+    start: x y z qx qy qz qw [fingers]; default the task's demonstrated start (its mean).
+    arm: checked at every goal and every `path_check_interval_s` along the plan; an unreachable pose is a
+    PlanningError naming the primitive and time. dmps: already loaded DMPs by primitive id (else loaded).
+    """
+    from learning.skills import load_dmp
+
+    try:
+        task = find_task(content, instruction)
+    except ValueError as e:
+        raise PlanningError(str(e)) from None
+    missing = [o for o in needed_objects(content, task) if o not in objects]
+    if missing:
+        given = ", ".join(sorted(objects)) or "none"
+        raise PlanningError(f"task '{task.name}' needs the pose of object(s) {', '.join(missing)}, which the "
+                            f"request lacks (given: {given})")
+    if not task.primitives:
+        raise PlanningError(f"task '{task.name}' has no primitives")
+    dt = 1.0 / rate_hz
+    state = np.asarray(task.start, dtype=float).copy()
+    if start is not None:
+        s = _check_start(np.asarray(start, dtype=float))
+        state[: s.shape[0]] = s
+    if arm is not None and not arm.reachable(state[:7]):
+        raise PlanningError(f"the start pose {np.round(state[:7], 4).tolist()} is out of the arm's reach")
+
+    chunks, labels, steps = [], [], []
+    t0 = 0.0
+    for pid in task.primitives:
+        prim = content.primitives[pid]
+        dmp = dmps[pid] if dmps and pid in dmps else load_dmp(prim)
+        pose_goal = goal_in_base(prim.frame, objects)
+        goal = np.concatenate([pose_goal, [prim.stats.get("fingers_goal", state[7])]])
+        if arm is not None and not arm.reachable(goal[:7]):
+            raise PlanningError(f"the goal of primitive {pid} (frame {prim.frame.frame}) at "
+                                f"{np.round(goal[:3], 4).tolist()} m is out of the arm's reach")
+        Y = _roll_out(dmp, state, goal, float(prim.stats["duration_s"]), dt)
+        first = 0 if not chunks else 1   # the previous step's last sample is this one's start
+        chunks.append(Y[first:])
+        labels.append(np.full(Y.shape[0] - first, pid, dtype=int))
+        t1 = t0 + (Y.shape[0] - 1) * dt
+        steps.append(PlannedStep(pid, prim.frame.frame, state.copy(), goal, t0, t1,
+                                 float(np.linalg.norm(Y[-1, :3] - goal[:3])), _angle_between(Y[-1, 3:7], goal[3:7])))
+        state = Y[-1].copy()
+        t0 = t1
+    Y = np.concatenate(chunks)
+    prim_col = np.concatenate(labels)
+    t = np.arange(Y.shape[0]) * dt
+    if arm is not None and path_check_interval_s > 0:
+        stride = max(1, int(round(path_check_interval_s * rate_hz)))
+        for i in range(0, Y.shape[0], stride):
+            if not arm.reachable(Y[i, :7]):
+                raise PlanningError(f"the plan leaves the arm's reach at t = {t[i]:.2f} s (primitive "
+                                    f"{prim_col[i]}, position {np.round(Y[i, :3], 4).tolist()} m)")
+    return Plan(task.name, t, Y[:, :7], np.clip(Y[:, 7], 0.0, 1.0), prim_col, tuple(steps), rate_hz)
+
+
+def write_plan_csv(plan: Plan, path: str | os.PathLike) -> Path:
+    """Write the plan (columns `PLAN_COLUMNS`) atomically: the file appears complete or not at all."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "w") as f:
+            f.write(",".join(PLAN_COLUMNS) + "\n")
+            for i in range(plan.t.shape[0]):
+                cells = [f"{plan.t[i]:.2f}", *(repr(float(v)) for v in plan.pose[i]), repr(float(plan.fingers[i])),
+                         str(int(plan.primitive[i]))]
+                f.write(",".join(cells) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path

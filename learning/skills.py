@@ -1,0 +1,366 @@
+"""Demonstrations -> a library of motion primitives and tasks (seed paper, "Learning from demonstration":
+segmentation, the motion primitive and task libraries, frame inference; DMPs for replay).
+
+`learn_library` is pure computation on demonstrations and the previous library content; the caller stores the
+result (one transaction). Steps:
+1. every demonstration is resampled to `rate_hz` (default 10 Hz) and turned into the segmentation channels
+   x y z, rx ry rz (rotation vector relative to one reference orientation for all), fingers;
+2. all demonstrations of all tasks are segmented jointly (one BP-AR-HMM run), so a primitive shared by two
+   tasks is one primitive;
+3. segment boundaries become times on each demonstration's own clock; every primitive's segments, sampled at
+   `dmp_rate_hz` from the raw demonstration, fit one pose + fingers DMP (`CartesianDMP.fit_many`);
+4. every primitive's frame is inferred from its segments' end points (learning.frames);
+5. primitive ids are kept stable across re-learning: new primitives are matched to the previous library's by
+   the Hungarian method on their overlap (in time) on the demonstrations both runs saw; matched ones keep the
+   old id, the rest get ids never used before;
+6. a task's primitive order is the most frequent order among its demonstrations (ties: the earliest).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import tempfile
+from collections import Counter
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.transform import Rotation
+
+from learning.demonstrations import (Demonstration, demonstration_csv_text, orientation_reference,
+                                     read_demonstration, resample, sample_at, segmentation_channels,
+                                     SEGMENTATION_CHANNELS)
+from learning.frames import ROBOT_FRAME, FrameSettings, SegmentEnd, infer_frame
+from learning.library import (LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task)
+
+log = logging.getLogger("wmra.learn")
+
+DMP_FORMAT = "json"
+
+
+@dataclass(frozen=True)
+class LearnSettings:
+    rate_hz: float = 10.0            # segmentation rate (every demonstration is resampled to it)
+    chains: int = 15                 # the seed paper's budget
+    iterations: int = 1500
+    seed: int = 0
+    workers: int | None = None       # None: one per CPU core
+    dmp_n_basis: int = 50
+    dmp_rate_hz: float = 100.0       # segments are sampled at this rate from the raw demonstration to fit DMPs
+    frames: FrameSettings = field(default_factory=FrameSettings)
+
+    def __post_init__(self) -> None:
+        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
+            raise ValueError(f"rate_hz must be a positive number (got {self.rate_hz!r})")
+        if not (self.dmp_rate_hz > 0 and math.isfinite(self.dmp_rate_hz)):
+            raise ValueError(f"dmp_rate_hz must be a positive number (got {self.dmp_rate_hz!r})")
+        if not (isinstance(self.dmp_n_basis, int) and self.dmp_n_basis >= 2):
+            raise ValueError(f"dmp_n_basis must be an integer >= 2 (got {self.dmp_n_basis!r})")
+        if not self.frames.cluster_distance_m > 0:
+            raise ValueError(f"frame cluster distance must be > 0 m (got {self.frames.cluster_distance_m!r})")
+
+    def to_json_dict(self) -> dict:
+        return {"rate_hz": self.rate_hz, "channels": list(SEGMENTATION_CHANNELS),
+                "segmentation": {"chains": self.chains, "iterations": self.iterations, "seed": self.seed},
+                "dmp": {"n_basis": self.dmp_n_basis, "rate_hz": self.dmp_rate_hz, "K": 100.0, "D": 20.0},
+                "frames": {"method": "single-linkage on end positions",
+                           "cluster_distance_m": self.frames.cluster_distance_m,
+                           "tie_spread_m": self.frames.tie_spread_m,
+                           "nearest_object_max_m": self.frames.nearest_object_max_m}}
+
+
+@dataclass(frozen=True)
+class SegmentationOutcome:
+    labels: list[np.ndarray]         # per series one integer per row
+    summary: dict                    # n_primitives, log_joint, ... (stored with the learn run)
+
+
+Segmenter = Callable[[list[np.ndarray]], SegmentationOutcome]
+
+
+def bparhmm_segmenter(settings: LearnSettings, progress: Callable | None = None) -> Segmenter:
+    """The project's BP-AR-HMM (learning.segmentation) with the settings' budget."""
+
+    def run(series: list[np.ndarray]) -> SegmentationOutcome:
+        from learning.segmentation import SegmentationSettings, segment
+        seg = SegmentationSettings(chains=settings.chains, iterations=settings.iterations, seed=settings.seed,
+                                   workers=settings.workers)
+        result = segment(series, seg, progress=progress)
+        summary = {"n_primitives": int(result.n_primitives), "log_joint": float(result.log_joint)}
+        for key in ("log_likelihood", "best_chain"):
+            if hasattr(result, key):
+                summary[key] = _json_scalar(getattr(result, key))
+        return SegmentationOutcome([np.asarray(lab, dtype=int) for lab in result.labels], summary)
+
+    return run
+
+
+def _json_scalar(v):
+    return v.item() if isinstance(v, np.generic) else v
+
+
+# ----------------------------------------------------------------------------------------------- demonstrations
+
+def stored_from_files(demo: Demonstration) -> StoredDemonstration:
+    """The demonstration's files verbatim (or the canonical text of an in-memory demonstration)."""
+    if demo.source:
+        src = Path(demo.source)
+        return StoredDemonstration(demo.name, demo.task, src.read_text(), src.with_suffix(".json").read_text())
+    return StoredDemonstration(demo.name, demo.task, demonstration_csv_text(demo),
+                               json.dumps(demo.metadata_json(), indent=2) + "\n")
+
+
+def parse_stored(stored: Sequence[StoredDemonstration]) -> list[Demonstration]:
+    """Read stored demonstrations back through the one reader of the format (errors name the stored name)."""
+    out = []
+    with tempfile.TemporaryDirectory(prefix="wmra-demos-") as tmp:
+        for i, s in enumerate(stored):
+            stem = f"{i:05d}"
+            csv_path = Path(tmp) / f"{stem}.csv"
+            csv_path.write_text(s.csv_text)
+            csv_path.with_suffix(".json").write_text(s.metadata_text)
+            try:
+                demo = read_demonstration(csv_path)
+            except ValueError as e:
+                raise ValueError(f"stored demonstration '{s.name}': {str(e).replace(str(csv_path), 'csv')}") from None
+            out.append(replace(demo, name=s.name, source=""))
+    return out
+
+
+def merge_demonstrations(previous: Sequence[StoredDemonstration],
+                         new: Sequence[tuple[Demonstration, StoredDemonstration]]
+                         ) -> tuple[list[StoredDemonstration], list[Demonstration], list[str], list[str]]:
+    """All stored demonstrations plus the new ones: identical content is skipped, a name already taken by other
+    content gets a suffix. Returns (stored, new demonstrations kept, names added, names skipped)."""
+    stored = list(previous)
+    by_hash = {s.sha256 for s in stored}
+    names = {s.name for s in stored}
+    kept, added, skipped = [], [], []
+    for demo, s in new:
+        if s.sha256 in by_hash:
+            skipped.append(s.name)
+            continue
+        name, k = s.name, 2
+        while name in names:
+            name, k = f"{s.name}-{k}", k + 1
+        s = StoredDemonstration(name, s.task, s.csv_text, s.metadata_text)
+        stored.append(s)
+        by_hash.add(s.sha256)
+        names.add(name)
+        kept.append(replace(demo, name=name))
+        added.append(name)
+    return stored, kept, added, skipped
+
+
+# ----------------------------------------------------------------------------------------------- segments
+
+@dataclass(frozen=True)
+class _Segment:
+    demo: int
+    start_row: int
+    end_row: int
+    t_start: float
+    t_end: float
+    label: int
+
+
+def segments_from_labels(labels: np.ndarray, grid: np.ndarray, t_end: float, demo: int) -> list[_Segment]:
+    """Runs of equal labels as segments [start, end) on the resampled grid, with times on the demonstration's
+    clock: a segment spans grid[start] .. grid[end] (the next one's first sample; the last one ends at the
+    demonstration's end), so consecutive segments meet. A run that would last no time is merged into its
+    predecessor."""
+    labels = np.asarray(labels, dtype=int)
+    if labels.shape[0] != grid.shape[0]:
+        raise ValueError(f"segmentation returned {labels.shape[0]} labels for {grid.shape[0]} rows")
+    cuts = np.flatnonzero(np.diff(labels)) + 1
+    starts = np.concatenate([[0], cuts])
+    ends = np.concatenate([cuts, [labels.shape[0]]])
+    out: list[_Segment] = []
+    for s, e in zip(starts, ends):
+        ts = float(grid[s])
+        te = float(grid[e]) if e < grid.shape[0] else float(t_end)
+        if te - ts <= 1e-9 and out:
+            p = out[-1]
+            out[-1] = _Segment(demo, p.start_row, int(e), p.t_start, te, p.label)
+            continue
+        out.append(_Segment(demo, int(s), int(e), ts, te, int(labels[s])))
+    return out
+
+
+def _label_at(segments: Sequence[StoredSegment], times: np.ndarray) -> np.ndarray:
+    out = np.full(times.shape[0], -1, dtype=int)
+    for k, s in enumerate(segments):
+        last = k == len(segments) - 1
+        mask = (times >= s.t_start) & ((times <= s.t_end) if last else (times < s.t_end))
+        out[mask] = s.primitive_id
+    return out
+
+
+def match_primitive_ids(new_labels: Mapping[str, tuple[np.ndarray, np.ndarray]], previous: LibraryContent | None,
+                        n_new: int) -> tuple[dict[int, int], int, dict]:
+    """Stable ids: new label -> id. `new_labels` maps a demonstration name to (grid times, new labels).
+
+    Overlap counts rows of demonstrations that the previous library also segmented where new label k and old
+    id j coincide; the Hungarian method maximises the total overlap; a pair with no overlap is no match."""
+    next_id = previous.next_primitive_id if previous else 0
+    mapping: dict[int, int] = {}
+    report = {"matched": {}, "new": [], "retired": []}
+    if previous and previous.primitives:
+        old_ids = sorted(previous.primitives)
+        col = {pid: j for j, pid in enumerate(old_ids)}
+        overlap = np.zeros((n_new, len(old_ids)))
+        for name, (times, labels) in new_labels.items():
+            segs = previous.segments_of(name)
+            if not segs:
+                continue
+            old = _label_at(segs, times)
+            for k, j in zip(labels, old):
+                if j in col:
+                    overlap[k, col[j]] += 1
+        rows, cols = linear_sum_assignment(-overlap)
+        for r, c in zip(rows, cols):
+            if overlap[r, c] > 0:
+                mapping[int(r)] = old_ids[c]
+                report["matched"][int(r)] = {"id": old_ids[c], "overlap_rows": int(overlap[r, c])}
+        report["retired"] = [pid for pid in old_ids if pid not in mapping.values()]
+    for k in range(n_new):
+        if k not in mapping:
+            mapping[k] = next_id
+            report["new"].append(next_id)
+            next_id += 1
+    return mapping, next_id, report
+
+
+# ----------------------------------------------------------------------------------------------- DMPs
+
+def _segment_samples(demo: Demonstration, t_start: float, t_end: float, rate_hz: float) -> tuple[np.ndarray,
+                                                                                                   np.ndarray]:
+    n = max(2, int(round((t_end - t_start) * rate_hz)) + 1)
+    times = np.linspace(t_start, t_end, n)
+    pose, fingers = sample_at(demo, times)
+    return times - t_start, np.column_stack([pose, fingers])
+
+
+def fit_primitive_dmp(samples: Sequence[tuple[np.ndarray, np.ndarray]], n_basis: int) -> tuple[bytes, dict]:
+    """One pose + fingers DMP from all of a primitive's segments; returns its serialized file and fit figures."""
+    from learning.dmp import CartesianDMP
+
+    shortest = min(t.shape[0] for t, _ in samples)
+    n = int(max(2, min(n_basis, shortest - 1)))
+    dmp = CartesianDMP(n_basis=n, n_extra=1)
+    residual = dmp.fit_many(list(samples))
+    # Reproduction RMSE per channel, averaged over the segments (m for x y z, rad for orientation, fingers 0..1).
+    rmse = np.asarray(residual.rmse, dtype=float).mean(axis=0)
+    info = {"n_basis": n, "fit_rmse": {name: float(v) for name, v in zip(residual.channels, rmse)}}
+    return serialize_dmp(dmp), info
+
+
+def serialize_dmp(dmp) -> bytes:
+    with tempfile.TemporaryDirectory(prefix="wmra-dmp-") as tmp:
+        path = Path(tmp) / f"primitive.{DMP_FORMAT}"
+        dmp.save(path)
+        return path.read_bytes()
+
+
+def load_dmp(primitive: Primitive):
+    """The primitive's DMP object (learning.dmp.CartesianDMP) from its stored file."""
+    from learning.dmp import CartesianDMP
+
+    with tempfile.TemporaryDirectory(prefix="wmra-dmp-") as tmp:
+        path = Path(tmp) / f"primitive.{primitive.dmp_format}"
+        path.write_bytes(primitive.dmp_data)
+        try:
+            return CartesianDMP.load(path)
+        except (ValueError, KeyError, OSError) as e:
+            raise ValueError(f"primitive {primitive.id}: its stored DMP cannot be read: {e}") from None
+
+
+# ----------------------------------------------------------------------------------------------- learning
+
+def _mean_start(demos: Sequence[Demonstration]) -> np.ndarray:
+    pos = np.mean([d.pose[0, :3] for d in demos], axis=0)
+    quat = Rotation.from_quat(np.array([d.pose[0, 3:7] for d in demos])).mean().as_quat()
+    return np.concatenate([pos, quat, [float(np.mean([d.fingers[0] for d in demos]))]])
+
+
+def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonstration], settings: LearnSettings,
+                  previous: LibraryContent | None = None, segmenter: Segmenter | None = None) -> LibraryContent:
+    """Learn primitives, frames, DMPs and tasks jointly from every demonstration (see the module docstring).
+    `stored[i]` and `demos[i]` are the same demonstration; `previous` supplies ids to keep stable."""
+    if not demos:
+        raise ValueError("learn: no demonstrations")
+    if len(stored) != len(demos):
+        raise ValueError("learn: stored and parsed demonstrations differ in number")
+    segmenter = segmenter or bparhmm_segmenter(settings)
+    reference = orientation_reference(demos)
+    resampled = [resample(d, settings.rate_hz) for d in demos]
+    short = [d.name for d in resampled if d.n_samples < 10]
+    if short:
+        raise ValueError(f"learn: demonstration(s) {', '.join(short)} have fewer than 10 samples at "
+                         f"{settings.rate_hz:g} Hz (need at least 1 s of motion)")
+    series = [segmentation_channels(d, reference) for d in resampled]
+    log.info("segmenting %d demonstrations (%d rows at %g Hz, %d channels)", len(series),
+             sum(s.shape[0] for s in series), settings.rate_hz, series[0].shape[1])
+    outcome = segmenter(series)
+    if len(outcome.labels) != len(series):
+        raise ValueError(f"segmentation returned {len(outcome.labels)} label sequences for {len(series)} series")
+
+    segments: list[_Segment] = []
+    for i, (d, r) in enumerate(zip(demos, resampled)):
+        segments += segments_from_labels(outcome.labels[i], r.t, float(d.t[-1]), i)
+    labels_used = sorted({s.label for s in segments})
+    compact = {lab: k for k, lab in enumerate(labels_used)}
+    new_labels = {demos[i].name: (r.t, np.array([compact[int(v)] for v in outcome.labels[i]]))
+                  for i, r in enumerate(resampled)}
+    ids, next_id, id_report = match_primitive_ids(new_labels, previous, len(labels_used))
+    pid_of = {lab: ids[compact[lab]] for lab in labels_used}
+
+    primitives: dict[int, Primitive] = {}
+    ties = []
+    for lab in labels_used:
+        pid = pid_of[lab]
+        mine = [s for s in segments if s.label == lab]
+        samples = [_segment_samples(demos[s.demo], s.t_start, s.t_end, settings.dmp_rate_hz) for s in mine]
+        dmp_data, fit_info = fit_primitive_dmp(samples, settings.dmp_n_basis)
+        ends = [SegmentEnd(Y[-1, :7], demos[s.demo].objects, demos[s.demo].name) for (_, Y), s in zip(samples, mine)]
+        choice = infer_frame(ends, settings.frames)
+        if choice.tied_with:
+            ties.append({"primitive": pid, "frame": choice.frame, "tied_with": list(choice.tied_with)})
+        durations = [s.t_end - s.t_start for s in mine]
+        stats = {"n_segments": len(mine), "duration_s": float(np.mean(durations)),
+                 "duration_range_s": [float(min(durations)), float(max(durations))],
+                 "fingers_goal": float(np.mean([Y[-1, 7] for _, Y in samples])),
+                 "tasks": sorted({demos[s.demo].task for s in mine}), **fit_info}
+        primitives[pid] = Primitive(pid, choice, DMP_FORMAT, dmp_data, stats)
+        log.info("primitive %d: %d segments, %.2f s, frame %s (%s)", pid, len(mine), stats["duration_s"],
+                 choice.frame, choice.method)
+
+    stored_segments = [StoredSegment(demos[s.demo].name, s.start_row, s.end_row, s.t_start, s.t_end,
+                                     pid_of[s.label]) for s in segments]
+    tasks: dict[str, Task] = {}
+    for name in dict.fromkeys(d.task for d in demos):
+        members = [i for i, d in enumerate(demos) if d.task == name]
+        orders = [tuple(pid_of[s.label] for s in segments if s.demo == i) for i in members]
+        counts = Counter(orders)
+        best = max(counts.values())
+        order = next(o for o in orders if counts[o] == best)
+        phrases = tuple(dict.fromkeys(p for i in members for p in demos[i].phrases))
+        objects = sorted({primitives[p].frame.frame for p in order} - {ROBOT_FRAME})
+        info = {"objects": objects, "n_demonstrations": len(members),
+                "demonstrations": [demos[i].name for i in members],
+                "objects_demonstrated": sorted({o for i in members for o in demos[i].objects}),
+                "orders": [{"primitives": list(o), "count": c} for o, c in counts.most_common()]}
+        tasks[name] = Task(name, phrases, order, _mean_start([demos[i] for i in members]), info)
+
+    used = sorted(primitives)
+    summary = {"segmentation": outcome.summary, "n_primitives": len(primitives), "primitive_ids": used,
+               "ids": id_report, "frame_ties": ties,
+               "tasks": {t.name: list(t.primitives) for t in tasks.values()}}
+    content = LibraryContent(list(stored), stored_segments, primitives, tasks, settings.to_json_dict(), reference,
+                             next_id, summary)
+    content.check("learned library")
+    return content

@@ -1,0 +1,88 @@
+"""Frame inference (seed paper: end points per frame, single-linkage clusters, singletons discarded, the largest
+cluster wins, ties the demonstrations cannot resolve go to the object)."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from learning.demonstrations import read_demonstration_dir, resample, sample_at
+from learning.frames import (FrameChoice, FrameSettings, SegmentEnd, goal_in_base, infer_frame, pose_apply,
+                             pose_inverse_apply)
+from learning.skills import segments_from_labels
+from synthetic_tasks import EXPECTED_FRAMES, true_labels, write_demos
+
+
+def _ends_by_primitive(directory):
+    demos = read_demonstration_dir(directory)
+    ends = {}
+    for i, demo in enumerate(demos):
+        r = resample(demo, 10.0)
+        for s in segments_from_labels(true_labels(demo), r.t, float(demo.t[-1]), i):
+            pose, _ = sample_at(demo, [s.t_end])
+            ends.setdefault(s.label, []).append(SegmentEnd(pose[0], demo.objects, demo.name))
+    return ends
+
+
+def test_pose_transforms_invert():
+    rng = np.random.default_rng(1)
+    frame = np.concatenate([rng.normal(size=3), Rotation.random(random_state=2).as_quat()])
+    pose = np.concatenate([rng.normal(size=3), Rotation.random(random_state=3).as_quat()])
+    back = pose_apply(frame, pose_inverse_apply(frame, pose))
+    np.testing.assert_allclose(back[:3], pose[:3], atol=1e-12)
+    assert abs(abs(np.dot(back[3:], pose[3:])) - 1) < 1e-12
+
+
+def test_frames_of_reach_then_move_relative_to_second_object(tmp_path):
+    write_demos(tmp_path, cup_moves=True)
+    ends = _ends_by_primitive(tmp_path)
+    choices = [infer_frame(ends[k]) for k in range(5)]
+    assert [c.frame for c in choices] == EXPECTED_FRAMES
+    assert all(c.method == "largest-cluster" and not c.tied_with for c in choices)
+    reach = choices[0]
+    assert {c.frame: c.largest_cluster for c in reach.candidates}["bottle"] == 6
+    # the goal in the bottle's frame is the known grasp offset (end-point scatter 3 mm)
+    np.testing.assert_allclose(reach.goal_in_frame[:3], [-0.08, 0.0, 0.06], atol=0.004)
+
+
+def test_object_that_never_moved_ties_with_robot_and_wins(tmp_path):
+    write_demos(tmp_path, cup_moves=False)
+    ends = _ends_by_primitive(tmp_path)
+    carry = infer_frame(ends[2])
+    assert carry.frame == "cup" and carry.method == "tie-to-object" and carry.tied_with == ("robot",)
+    retreat = infer_frame(ends[4])   # robot point; the cup never moved either: the demos cannot tell them apart
+    assert retreat.frame == "cup" and "robot" in retreat.tied_with
+    assert infer_frame(ends[0]).frame == "bottle"   # the bottle moved: no tie
+
+
+def test_singletons_are_discarded_and_fallbacks_reported():
+    objects = [{"box": np.array([0.5 + 0.2 * i, 0, 0, 0, 0, 0, 1.0])} for i in range(3)]
+    # three scattered end points near a moving box, each 0.1 m from the box centre along a different axis
+    offsets = [np.array([0.1, 0, 0]), np.array([0, 0.1, 0]), np.array([0, 0, 0.1])]
+    ends = [SegmentEnd(np.concatenate([o["box"][:3] + d, [0, 0, 0, 1]]), o) for o, d in zip(objects, offsets)]
+    choice = infer_frame(ends)
+    assert all(c.largest_cluster == 1 for c in choice.candidates)
+    assert choice.frame == "box" and choice.method == "nearest-object"
+    far = infer_frame(ends, FrameSettings(nearest_object_max_m=0.05))
+    assert far.frame == "robot" and far.method == "robot-default"
+
+
+def test_only_objects_present_in_every_demonstration_are_candidates():
+    a = SegmentEnd(np.array([0.5, 0, 0, 0, 0, 0, 1.0]), {"cup": np.array([0.5, 0, -0.1, 0, 0, 0, 1.0])})
+    b = SegmentEnd(np.array([0.5, 0.001, 0, 0, 0, 0, 1.0]), {})
+    choice = infer_frame([a, b])
+    assert [c.frame for c in choice.candidates] == ["robot"] and choice.frame == "robot"
+    with pytest.raises(ValueError):
+        infer_frame([])
+
+
+def test_goal_follows_the_object_and_robot_goal_is_unchanged():
+    choice = FrameChoice("bottle", np.array([0.1, 0, 0, 0, 0, 0, 1.0]), "largest-cluster")
+    yaw90 = Rotation.from_euler("z", np.pi / 2).as_quat()
+    goal = goal_in_base(choice, {"bottle": np.concatenate([[1.0, 2.0, 0.0], yaw90])})
+    np.testing.assert_allclose(goal[:3], [1.0, 2.1, 0.0], atol=1e-12)
+    robot = FrameChoice("robot", np.array([0.3, 0.2, 0.1, 0, 0, 0, 1.0]), "largest-cluster")
+    np.testing.assert_array_equal(goal_in_base(robot, {}), robot.goal_in_frame)
+    with pytest.raises(KeyError):
+        goal_in_base(choice, {})
+    again = FrameChoice.from_json_dict(choice.to_json_dict())
+    assert again.frame == "bottle" and np.array_equal(again.goal_in_frame, choice.goal_in_frame)
