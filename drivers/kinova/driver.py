@@ -141,6 +141,8 @@ class KinovaDriver(ArmDriver):
                 raise ConnectionError(f"kinova: cannot connect over {self.transport_name}: {e}") from None
         with self._lock:
             self._mode = ControlMode.IDLE
+            self._faults.clear()
+            self._mail = _Mailbox()
         log.info("kinova: connected over %s to %s %s", self.transport_name, MODEL, self._info.serial or "?")
         self._running.set()
         self._thread = threading.Thread(target=self._run, name="kinova-link", daemon=True)

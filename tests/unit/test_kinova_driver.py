@@ -212,3 +212,9 @@ def test_disconnect_releases_control_and_is_idempotent():
     assert emulator.arm.api_control is False
     d.stop(StopKind.EMERGENCY)                              # still never raises
     d.send_joint_velocity(np.zeros(6))                      # dropped: the state says why
+    d.connect()                                             # and it connects again, fault-free
+    try:
+        state = d.read_state()
+        assert state.mode == ControlMode.IDLE and state.faults == ()
+    finally:
+        d.disconnect()

@@ -152,3 +152,15 @@ def test_position_point_reaches_target_at_default_speed(bus_and_emulator):
     assert done.q_deg[5] == pytest.approx(target[5], abs=0.02)
     assert done.fingers_units[0] == pytest.approx(6800.0) and done.fingers_units[1] == 0.0
     assert math.isclose(done.dq_deg_s[5], 0.0, abs_tol=1e-9)
+
+
+def test_joystick_axis_drives_until_the_all_zero_packet(bus_and_emulator):
+    bus, emulator = bus_and_emulator
+    ask(bus, START_API)
+    # 305, size 56: 16 zero buttons, then axis 0 = 1.0 (00 00 80 3f): joint 1 at its default 10 deg/s
+    ask(bus, hx("0100 0100 3101 3800") + bytes(32) + hx("0000803f") + bytes(20))
+    time.sleep(0.3)                           # the joystick state holds: no need to repeat it
+    assert emulator.snapshot().dq_deg_s[0] == pytest.approx(10.0)
+    ask(bus, ZERO_JOYSTICK)
+    time.sleep(0.05)                          # 10 deg/s at 800 deg/s^2: stopped in about 13 ms
+    assert emulator.snapshot().dq_deg_s[0] == 0.0
