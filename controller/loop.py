@@ -586,7 +586,7 @@ class ControlLoop:
 
     def end_recording(self) -> dict:
         name = self.recording
-        self._close_recording("recording stopped")
+        self.recording = None  # the caller closes the recorder (an explicit stop, not an implicit end)
         if self.mode is Mode.RECORDING:
             self._transition(Event.RECORD_STOP, "recording stopped")
         return {"recording": name}

@@ -280,7 +280,10 @@ class ControllerService:
                 raise RuntimeError("no recording is running")
             self.loop.call(self.loop.end_recording)
             info = self.recorder.stop()
-            return {"path": str(info.path), "rows": info.rows} if info else {}
+            if info is None:
+                raise RuntimeError("no recording is running")
+            self._publish_event("recording_stopped", path=str(info.path), rows=info.rows, reason="srv/record stop")
+            return {"path": str(info.path), "rows": info.rows}
         if self.loop.mode.value not in ("idle", "teaching"):
             raise RuntimeError(f"cannot start recording in mode '{self.loop.mode.value}' (possible in idle, "
                                f"teaching)")
@@ -341,6 +344,9 @@ class ControllerService:
                     known.setdefault(name, np.asarray(world.object_pose(name), float))
             except Exception:  # noqa: BLE001 - a world that cannot answer leaves the published poses
                 log.exception("reading the simulated world's objects failed")
+        mouth = _world_mouth(self.driver)
+        if mouth is not None:
+            known.setdefault("mouth", mouth)
         return known
 
     def _load_initial_objects(self) -> None:
@@ -349,9 +355,9 @@ class ControllerService:
             if len(mouth) != 3 or not all(isinstance(v, (int, float)) for v in mouth):
                 raise ValueError(f"[safety] mouth_m must be [x, y, z] in metres, got {mouth!r}")
             self.objects["mouth"] = np.array([*mouth, 0.0, 0.0, 0.0, 1.0], dtype=float)
-        world = getattr(self.driver, "world", None)
-        if world is not None and "mouth" in world.object_names():
-            self.objects["mouth"] = np.asarray(world.object_pose("mouth"), float)
+        mouth = _world_mouth(self.driver)
+        if mouth is not None:
+            self.objects["mouth"] = mouth
 
     def _update_mouth(self) -> None:
         with self._objects_lock:
@@ -361,6 +367,17 @@ class ControllerService:
 
 
 _DEFERRED = object()
+
+
+def _world_mouth(driver) -> np.ndarray | None:
+    """The simulated user's mouth as a pose (a point: identity orientation), where the driver has a world."""
+    world = getattr(driver, "world", None)
+    if world is None or not hasattr(world, "mouth_position"):
+        return None
+    try:
+        return np.array([*np.asarray(world.mouth_position(), float)[:3], 0.0, 0.0, 0.0, 1.0])
+    except Exception:  # noqa: BLE001 - no world (not connected): no mouth
+        return None
 
 
 def _reply(query, payload: bytes) -> None:

@@ -1,0 +1,367 @@
+"""The real controller service on the simulated arm (pybullet, real time), with real zenoh sessions on loopback:
+joystick motion and stop, the watchdog, a killed client, the e-stop latch, recording, the safety limits as seen
+from a client, and thousands of fuzzed payloads. Every test uses its own free port on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from controller.api import messages as msg
+from controller.api.keys import ArmKeys
+from controller.api.session import SessionSettings, open_session
+from controller.config import load_config
+from controller.replay import Planner, ReplaySettings
+from controller.safety import limits_from_config
+from controller.service import ControllerService
+from drivers.jaco.limits import arm_info
+from drivers.registry import create_driver
+
+pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
+KEYS = ArmKeys("jaco")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def service_config(tmp_path, **overrides):
+    config = load_config(None)
+    config.override("telemetry.enabled", False)
+    config.override("teleop.recordings_dir", str(tmp_path / "recordings"))
+    config.override("replay.library", str(tmp_path / "library.sqlite"))
+    for key, value in overrides.items():
+        config.override(key, value)
+    return config
+
+
+@pytest.fixture(scope="module")
+def planner():
+    config = load_config(None)
+    p = Planner(ReplaySettings.from_config(config), limits_from_config(config["safety"], arm_info(), 100.0))
+    p.start()
+    yield p
+    p.close()
+
+
+class Client:
+    """A zenoh client of the service, as the joystick and voice clients are."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = open_session(SessionSettings(mode="client", connect=(endpoint,)))
+        self.states: list[msg.StateMessage] = []
+        self.events: list[dict] = []
+        self._lock = threading.Lock()
+        self._subs = [self.session.declare_subscriber(KEYS.state, self._on_state),
+                      self.session.declare_subscriber(KEYS.events, self._on_event)]
+
+    def _on_state(self, sample) -> None:
+        s = msg.parse_state(sample.payload.to_bytes())
+        with self._lock:
+            self.states.append(s)
+            del self.states[:-3000]
+
+    def _on_event(self, sample) -> None:
+        with self._lock:
+            self.events.append(json.loads(sample.payload.to_bytes()))
+
+    @property
+    def state(self) -> msg.StateMessage:
+        with self._lock:
+            return self.states[-1]
+
+    def states_since(self, t: float) -> list[msg.StateMessage]:
+        with self._lock:
+            return [s for s in self.states if s.t >= t]
+
+    def wait_for(self, predicate, timeout_s: float = 3.0) -> msg.StateMessage:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self.states and predicate(self.states[-1]):
+                    return self.states[-1]
+            time.sleep(0.005)
+        raise AssertionError(f"timed out; last state mode {self.states[-1].mode if self.states else None}")
+
+    def joystick(self, linear=(0, 0, 0), angular=(0, 0, 0), fingers=0.0, client=None) -> None:
+        cmd = msg.JoystickCommand(np.array(linear, float), np.array(angular, float), fingers, time.time(), client)
+        self.session.put(KEYS.joystick, cmd.encode())
+
+    def stream(self, seconds: float, **kw) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.joystick(**kw)
+            time.sleep(0.02)
+
+    def query(self, name: str, payload: bytes | None = None, timeout_s: float = 5.0) -> dict:
+        replies = list(self.session.get(KEYS.srv(name), payload=payload, timeout=timeout_s))
+        assert len(replies) == 1, f"{len(replies)} replies from srv/{name}"
+        assert replies[0].ok is not None, f"srv/{name}: zenoh error reply"
+        return msg.parse_reply(replies[0].ok.payload.to_bytes())
+
+    def event_kinds(self) -> list[str]:
+        with self._lock:
+            return [e["event"] for e in self.events]
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def running(tmp_path, planner, request):
+    """A started service on the simulated arm plus one connected client."""
+    overrides = getattr(request, "param", {})
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    driver = create_driver("sim")
+    service = ControllerService(service_config(tmp_path, **overrides), driver, listen=[endpoint], planner=planner)
+    service.start()
+    client = Client(endpoint)
+    try:
+        client.wait_for(lambda s: s.mode == "idle", 5.0)
+        yield service, client, endpoint
+    finally:
+        client.close()
+        service.close()
+
+
+def position(state: msg.StateMessage) -> np.ndarray:
+    return np.array(state.pose[:3])
+
+
+def test_state_is_published_at_100_hz_with_the_documented_fields(running):
+    service, client, _ = running
+    time.sleep(1.0)
+    states = client.states_since(time.time() - 0.9)
+    assert 70 <= len(states) <= 100  # at 100 Hz over 0.9 s, allowing for a loaded 2-core machine
+    seqs = [s.seq for s in states]
+    assert seqs == sorted(seqs)
+    s = states[-1]
+    assert s.mode == "idle" and len(s.q) == 6 and len(s.pose) == 7 and len(s.fingers) == 3
+    assert s.task is None and s.primitive is None and s.faults == []
+    status = client.query("status")
+    assert status["ok"] and status["mode"] == "idle" and status["loop"]["periods"] > 50
+    assert status["safety"]["ee_speed_max_m_s"] == 0.2 and status["safety"]["mouth_m"] is not None
+
+
+def test_joystick_moves_the_arm_and_stop_brings_it_to_rest(running):
+    service, client, _ = running
+    start = position(client.state)
+    client.stream(1.0, linear=(0.0, 0.04, 0.0))
+    moving = client.state
+    assert moving.mode == "teaching"
+    moved = position(moving) - start
+    assert moved[1] > 0.02 and abs(moved[0]) < 0.01 and abs(moved[2]) < 0.01  # it went along +y
+    client.session.put(KEYS.stop, b"")
+    t_stop = time.time()
+    client.wait_for(lambda s: s.mode == "idle", 2.0)
+    after = client.states_since(t_stop)
+    assert after[0].mode in ("teaching", "stopping")
+    assert any(s.mode == "stopping" for s in after)
+    rest = position(client.state)
+    time.sleep(0.3)
+    assert np.linalg.norm(position(client.state) - rest) < 0.002
+    assert "stop" in client.event_kinds()
+
+
+def test_watchdog_stops_the_arm_when_the_client_goes_silent(running):
+    service, client, _ = running
+    client.stream(0.6, linear=(0.04, 0.0, 0.0))
+    t_silent = time.time()
+    assert client.state.mode == "teaching"
+    client.wait_for(lambda s: s.mode == "stopping", 1.0)
+    detected = client.state.t - t_silent
+    assert detected < 0.45  # 200 ms timeout plus delivery on a loaded machine
+    client.wait_for(lambda s: s.mode == "idle", 2.0)
+    assert "watchdog" in client.event_kinds()
+    rest = position(client.state)
+    time.sleep(0.3)
+    assert np.linalg.norm(position(client.state) - rest) < 0.002
+
+
+@pytest.mark.parametrize("running", [{"control.joystick_timeout_ms": 10000.0}], indirect=True)
+def test_a_killed_client_loses_its_token_and_the_arm_stops(running):
+    service, client, endpoint = running
+    script = textwrap.dedent(f"""
+        import sys, time
+        import numpy as np
+        from controller.api import messages as msg
+        from controller.api.keys import ArmKeys
+        from controller.api.session import SessionSettings, open_session
+        keys = ArmKeys("jaco")
+        s = open_session(SessionSettings(mode="client", connect=("{endpoint}",)))
+        token = s.liveliness().declare_token(keys.client_token("doomed"))
+        print("ready", flush=True)
+        while True:
+            cmd = msg.JoystickCommand(np.array([0.0, -0.04, 0.0]), np.zeros(3), 0.0, time.time(), "doomed")
+            s.put(keys.joystick, cmd.encode())
+            time.sleep(0.02)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        client.wait_for(lambda s: s.mode == "teaching", 5.0)
+        time.sleep(0.3)
+        assert service.loop.owner == "doomed"
+        os.kill(proc.pid, signal.SIGKILL)
+        t_kill = time.time()
+        # The joystick timeout is 10 s here: only the lost liveliness token can stop it this soon.
+        client.wait_for(lambda s: s.mode in ("stopping", "idle"), 3.0)
+        assert client.state.t - t_kill < 2.0
+        client.wait_for(lambda s: s.mode == "idle", 2.0)
+        reasons = [e.get("reason", "") for e in client.events if e["event"] == "watchdog"]
+        assert any("doomed lost" in r for r in reasons)
+    finally:
+        proc.kill()
+        proc.wait(5)
+
+
+def test_estop_is_latched_until_resume(running):
+    service, client, _ = running
+    client.stream(0.5, linear=(0.0, 0.0, 0.04))
+    client.session.put(KEYS.estop, b"")
+    client.wait_for(lambda s: s.mode == "estopped", 1.0)
+    latched = position(client.state)
+    client.stream(0.5, linear=(0.0, 0.0, 0.04))  # ignored while latched
+    assert client.state.mode == "estopped"
+    assert np.linalg.norm(position(client.state) - latched) < 0.005
+    reply = client.query("resume", msg.encode({}))
+    assert reply["ok"] and reply["mode"] == "idle"
+    time.sleep(0.3)
+    assert client.state.mode == "idle"  # resuming never moves by itself
+    assert np.linalg.norm(position(client.state) - latched) < 0.005
+    client.stream(0.5, linear=(0.0, 0.0, 0.04))
+    assert client.state.mode == "teaching"
+    assert position(client.state)[2] > latched[2] + 0.005
+
+
+def test_streaming_zeros_does_not_start_teaching(running):
+    service, client, _ = running
+    client.stream(0.4)
+    assert client.state.mode == "idle"
+
+
+def test_end_effector_speed_stays_within_the_limit(running):
+    service, client, _ = running
+    # far from the mouth, pushing at five times the limit
+    client.stream(1.5, linear=(-0.9, 0.0, 0.0))
+    states = client.states_since(time.time() - 1.2)
+    p = np.array([s.pose[:3] for s in states])
+    t = np.array([s.t for s in states])
+    speeds = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.maximum(np.diff(t), 1e-3)
+    assert np.percentile(speeds, 95) < 0.2 * 1.15  # measured by the client from the simulator's state
+    assert any("ee_speed" in s.limits or "joint_speed" in s.limits for s in states)
+    client.session.put(KEYS.stop, b"")
+    client.wait_for(lambda s: s.mode == "idle", 3.0)
+
+
+def test_recording_writes_a_demonstration_the_library_can_read(running, tmp_path):
+    from learning.demonstrations import read_demonstration
+
+    service, client, _ = running
+    reply = client.query("record", msg.RecordRequest("start", "wave", ("say hello",)).encode())
+    assert reply["ok"], reply
+    client.wait_for(lambda s: s.mode == "recording", 1.0)
+    client.stream(1.0, linear=(0.0, 0.03, 0.0))
+    time.sleep(0.5)  # the watchdog decelerates the arm; the recording goes on
+    assert client.state.mode == "recording"
+    stop = client.query("record", msg.RecordRequest("stop").encode())
+    assert stop["ok"] and stop["rows"] > 100
+    assert client.state.mode in ("teaching", "stopping", "idle")
+    demo = read_demonstration(stop["path"])
+    assert demo.task == "wave" and demo.phrases == ("say hello",)
+    assert {"bottle", "cup"} <= set(demo.objects)
+    assert 1.2 < demo.duration_s < 2.5
+    assert demo.pose[-1, 1] - demo.pose[0, 1] > 0.015
+    assert "recording_started" in client.event_kinds()
+
+
+def test_errors_are_replied_not_raised(running):
+    service, client, _ = running
+    for name, payload, message in [
+        ("task", b'{"v": 1}', "instruction"),
+        ("record", b'{"v": 1, "action": "pause"}', "action"),
+        ("record", msg.RecordRequest("stop").encode(), "no recording"),
+        ("resume", b"not json", "JSON"),
+        ("status", b'{"v": 7}', "version"),
+        ("task", msg.TaskRequest("drink water").encode(), "library"),
+    ]:
+        reply = client.query(name, payload)
+        assert reply["ok"] is False and message in reply["error"], (name, reply)
+    assert client.query("tasks")["tasks"] == []
+
+
+def _fuzz_payloads(rng: random.Random, n: int) -> list[bytes]:
+    """Malformed, unknown-version, stale, non-finite, out-of-range and random payloads (never a valid command)."""
+    now = time.time()
+    templates = [
+        lambda: bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 64))),
+        lambda: json.dumps(rng.choice([None, 1, "x", [1, 2], {"a": 1}])).encode(),
+        lambda: json.dumps({"v": rng.choice([0, 2, "1", None, 1.5]), "linear": [0.05, 0, 0]}).encode(),
+        lambda: json.dumps({"v": 1, "linear": [0.05, 0, 0], "t": now - rng.uniform(0.3, 1e6)}).encode(),
+        lambda: json.dumps({"v": 1, "linear": [0.05, 0, 0], "t": now + rng.uniform(1, 1e6)}).encode(),
+        lambda: b'{"v": 1, "linear": [%s, 0, 0]}' % rng.choice([b"NaN", b"Infinity", b"-Infinity", b"1e999"]),
+        lambda: json.dumps({"v": 1, "linear": [rng.uniform(1.01, 1e9), 0, 0]}).encode(),
+        lambda: json.dumps({"v": 1, "angular": [0, 0, rng.uniform(7, 1e9)]}).encode(),
+        lambda: json.dumps({"v": 1, "fingers": rng.uniform(2.01, 1e9)}).encode(),
+        lambda: json.dumps({"v": 1, "linear": [0.05] * rng.choice([0, 1, 2, 4, 7])}).encode(),
+        lambda: json.dumps({"v": 1, "linear": ["0.05", 0, 0]}).encode(),
+        lambda: json.dumps({"v": 1, "linear": [True, 0, 0]}).encode(),
+        lambda: json.dumps({"v": 1, "objects": {"mouth": [0, 0, 0, 0, 0, 0, rng.uniform(2, 9)]}}).encode(),
+        lambda: b"[" * rng.randint(1000, 20000),
+        lambda: json.dumps({"v": 1, "linear": [0.05, 0, 0], "client": rng.choice([1, [], ""])}).encode(),
+    ]
+    return [rng.choice(templates)() for _ in range(n)]
+
+
+def test_fuzzed_payloads_never_move_the_arm_and_never_stop_the_service(running):
+    service, client, _ = running
+    rng = random.Random(1234)
+    before = np.array(client.state.q)
+    objects_before = {k: v.copy() for k, v in service.objects.items()}
+    keys = [KEYS.joystick, KEYS.objects]
+    payloads = _fuzz_payloads(rng, 3000)
+    for i, payload in enumerate(payloads):
+        client.session.put(keys[i % 2], payload)
+        if i % 300 == 0:
+            for name in ("task", "record", "resume", "status", "tasks"):
+                if name in ("status", "tasks", "resume"):
+                    continue  # these accept an empty request; fuzz the ones that need fields
+                reply = client.query(name, payloads[(i + 1) % len(payloads)])
+                assert reply["ok"] is False
+        if i % 50 == 0:
+            time.sleep(0.005)
+    time.sleep(0.5)
+    status = client.query("status")
+    assert status["ok"] and status["mode"] == "idle"
+    rejected = sum(status["messages"]["rejected"].values())
+    assert rejected >= 2900  # every one refused and counted (a few may still be in flight)
+    after = np.array(client.state.q)
+    assert np.max(np.abs(after - before)) < 1e-3
+    assert all(s.mode == "idle" for s in client.states_since(time.time() - 2.0))
+    for name, pose in objects_before.items():
+        assert np.allclose(service.objects[name], pose)
+    # valid commands interleaved with garbage still work
+    start = position(client.state)
+    end = time.monotonic() + 0.8
+    while time.monotonic() < end:
+        client.joystick(linear=(0.0, 0.04, 0.0))
+        client.session.put(KEYS.joystick, rng.choice(payloads))
+        time.sleep(0.02)
+    assert client.state.mode == "teaching"
+    assert position(client.state)[1] - start[1] > 0.01
