@@ -1,5 +1,10 @@
 """Forward kinematics, the geometric Jacobian and inverse kinematics of the JACO2 6-DOF, from the DH table.
 
+- `forward_kinematics`, `link_frames`, `ee_pose`: vectorised numpy over any leading batch shape.
+- `jacobian`: the geometric Jacobian at one configuration.
+- `solve_ik`: damped least squares with joint limits, compiled with numba (see the section below for why), with
+  deterministic restarts when the seed's basin does not lead to the target; failures come back with a reason.
+
 Frames (all transforms map frame coordinates to base coordinates):
 - DH frame i (i = 0..6): the product A_1 ... A_i of `drivers.jaco.dh`; frame 6 is the end effector.
 - Joint frame i (i = 1..6) = DH frame i-1 rotated by Rz(theta_i): its origin lies on joint i's axis, its z axis

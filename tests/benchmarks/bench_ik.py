@@ -12,7 +12,8 @@ call seeded with the previous answer, until the pose is within tolerance or --ma
     .venv/bin/python tests/benchmarks/bench_ik.py [--poses 1000] [--max-calls 50]
 
 Timings are wall-clock per solve in this process (time.perf_counter), after a warm-up that compiles the numba
-kernels; on a shared machine they are noisy: compare methods within one run.
+kernels; each pose is solved --repeats times and the fastest kept, which removes most of the noise of a shared
+machine (preemption only ever adds time). Compare methods within one run.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.jaco.kinematics import forward_kinematics, solve_ik
+from drivers.jaco.kinematics import forward_kinematics, pose_from_transform, solve_ik
 from drivers.jaco.limits import BOUNDED_JOINTS, HOME_RAD, JACO_LIMITS, within_position_limits
 from drivers.jaco.urdf import ARM_JOINT_NAMES, EE_LINK_NAME, write_urdf
 
@@ -64,24 +65,25 @@ def quiet_fd(fd: int):
         os.close(saved)
 
 
-def run_wmra(targets: np.ndarray, restarts: int | None) -> tuple[np.ndarray, np.ndarray, dict]:
+def run_wmra(targets: np.ndarray, restarts: int | None, repeats: int) -> tuple[np.ndarray, np.ndarray, dict]:
     kwargs = {} if restarts is None else {"restarts": restarts}
     solve_ik(targets[0], HOME_RAD, **kwargs)  # compile / load the numba kernels outside the timing
     q = np.empty((len(targets), 6))
-    times = np.empty(len(targets))
+    times = np.full(len(targets), np.inf)
     reasons: dict[str, int] = {}
     attempts = np.empty(len(targets), dtype=int)
     for k, target in enumerate(targets):
-        start = time.perf_counter()
-        solution = solve_ik(target, HOME_RAD, **kwargs)
-        times[k] = time.perf_counter() - start
+        for _ in range(repeats):
+            start = time.perf_counter()
+            solution = solve_ik(target, HOME_RAD, **kwargs)
+            times[k] = min(times[k], time.perf_counter() - start)
         q[k] = solution.q_rad
         attempts[k] = solution.attempts
         reasons[solution.reason] = reasons.get(solution.reason, 0) + 1
     return q, times, {"reasons": reasons, "attempts_mean": float(attempts.mean()), "attempts_max": int(attempts.max())}
 
 
-def run_pybullet(targets: np.ndarray, max_calls: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def run_pybullet(targets: np.ndarray, max_calls: int, repeats: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     with quiet_fd(1), quiet_fd(2):
         import pybullet
         client = pybullet.connect(pybullet.DIRECT)
@@ -101,13 +103,7 @@ def run_pybullet(targets: np.ndarray, max_calls: int) -> tuple[np.ndarray, np.nd
         for j, value in zip(arm, q):
             pybullet.resetJointState(body, j, float(value), physicsClientId=client)
 
-    q_out = np.empty((len(targets), 6))
-    times = np.empty(len(targets))
-    calls = np.empty(len(targets), dtype=int)
-    for k, target in enumerate(targets):
-        position = target[:3, 3].tolist()
-        from drivers.jaco.kinematics import pose_from_transform
-        orientation = pose_from_transform(target)[3:].tolist()
+    def solve_with_pybullet(position, orientation, target):
         start = time.perf_counter()
         set_arm(HOME_RAD)
         for call in range(1, max_calls + 1):
@@ -117,14 +113,24 @@ def run_pybullet(targets: np.ndarray, max_calls: int) -> tuple[np.ndarray, np.nd
             q = np.array([result[s] for s in arm_slots])
             if call == max_calls:
                 break
-            # The convergence check is part of the repeated method, so it is timed with it.
+            # The convergence check belongs to the repeated method, so it is timed with it.
             reached = forward_kinematics(q)
             if (np.linalg.norm(reached[:3, 3] - target[:3, 3]) < POSITION_TOLERANCE_M
                     and math.acos(max(-1.0, min(1.0, (np.trace(target[:3, :3] @ reached[:3, :3].T) - 1) / 2)))
                     < ORIENTATION_TOLERANCE_RAD):
                 break
             set_arm(q)
-        times[k] = time.perf_counter() - start
+        return q, call, time.perf_counter() - start
+
+    q_out = np.empty((len(targets), 6))
+    times = np.full(len(targets), np.inf)
+    calls = np.empty(len(targets), dtype=int)
+    for k, target in enumerate(targets):
+        position = target[:3, 3].tolist()
+        orientation = pose_from_transform(target)[3:].tolist()
+        for _ in range(repeats):
+            q, call, elapsed = solve_with_pybullet(position, orientation, target)
+            times[k] = min(times[k], elapsed)
         q_out[k] = q
         calls[k] = call
     pybullet.disconnect(client)
@@ -147,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--poses", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0, help="random seed of the target configurations")
     parser.add_argument("--max-calls", type=int, default=50, help="pybullet repeated: calls at most")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="solve every pose this many times and keep the fastest (robust to a shared CPU)")
     args = parser.parse_args(argv)
 
     _, targets = random_reachable_targets(args.poses, args.seed)
@@ -155,18 +163,19 @@ def main(argv: list[str] | None = None) -> int:
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
     print(f"{'method':<34} {'<0.1mm':>7} {'+1mrad':>7} {'med_mm':>10} {'worst_mm':>10} {'med_mrad':>9} "
           f"{'med_us':>8} {'mean_us':>8} {'p99_us':>8} {'inlim':>7}")
-    q, times, info = run_wmra(targets, None)
+    q, times, info = run_wmra(targets, None, args.repeats)
     summary("wmra solve_ik (restarts on)", q, times, targets,
             f"attempts mean {info['attempts_mean']:.2f} max {info['attempts_max']}; {info['reasons']}")
-    q, times, info = run_wmra(targets, 0)
+    q, times, info = run_wmra(targets, 0, args.repeats)
     summary("wmra solve_ik restarts=0", q, times, targets, f"{info['reasons']}")
-    q, times, _ = run_pybullet(targets, 1)
+    q, times, _ = run_pybullet(targets, 1, args.repeats)
     summary("pybullet 1 call (100 it, 1e-5)", q, times, targets)
-    q, times, calls = run_pybullet(targets, args.max_calls)
+    q, times, calls = run_pybullet(targets, args.max_calls, args.repeats)
     summary(f"pybullet repeated (<= {args.max_calls} calls)", q, times, targets,
             f"calls median {np.median(calls):.0f} max {calls.max()}")
     print("columns: success within 0.1 mm; within 0.1 mm and 1 mrad; median and worst position error (mm); median "
-          "orientation error (mrad); time per solve median/mean/p99 (us); answers within the joint limits")
+          "orientation error (mrad); time per solve median/mean/p99 (us, fastest of --repeats); answers within the "
+          "joint limits")
     return 0
 
 
