@@ -523,6 +523,9 @@ def solve_ik(target_pose: np.ndarray, q_seed: np.ndarray, *, limits: JointLimits
         raise ValueError(f"solve_ik: tolerances must be positive, got {tol_position_m} m, {tol_orientation_rad} rad")
     lower = np.ascontiguousarray(limits.lower_rad, dtype=float)
     upper = np.ascontiguousarray(limits.upper_rad, dtype=float)
+    if lower.shape != (DOF,) or upper.shape != (DOF,) or not np.all(lower <= upper):
+        raise ValueError(f"solve_ik: limits must give {DOF} lower <= upper position bounds, got "
+                         f"{lower.tolist()} .. {upper.tolist()}")
     distance_m = math.dist(position.tolist(), _SHOULDER_M)
     if distance_m > MAX_REACH_FROM_SHOULDER_M:
         q = np.clip(seed, lower, upper)

@@ -189,6 +189,14 @@ def test_malformed_input_is_rejected_with_a_message(target, seed, message):
         solve_ik(target, seed)
 
 
+def test_inconsistent_limits_are_rejected():
+    bad = JointLimits(lower_rad=JACO_LIMITS.upper_rad, upper_rad=JACO_LIMITS.lower_rad,
+                      speed_max_rad_s=JACO_LIMITS.speed_max_rad_s, speed_default_rad_s=JACO_LIMITS.speed_default_rad_s,
+                      accel_max_rad_s2=JACO_LIMITS.accel_max_rad_s2)
+    with pytest.raises(ValueError, match="lower <= upper"):
+        solve_ik(ee_pose(HOME_RAD), HOME_RAD, limits=bad)
+
+
 def test_compiled_kernel_agrees_with_numpy_forward_kinematics_and_jacobian():
     rotation, position, jac = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
     for q in random_configurations(50, seed=9):
