@@ -1,0 +1,159 @@
+"""Success of a run, measured in the simulator, and the segmentation's agreement with the teacher.
+
+- Drinking: the straw tip within `STRAW_TOLERANCE_M` of the mouth point for at least `DRINK_MIN_S` without a
+  break, and afterwards the bottle back on the table (bottom within `ON_TABLE_TOLERANCE_M` of the top) and
+  upright (tilt under `UPRIGHT_MAX_DEG`).
+- Pouring: at some moment the bottle tilted at least `POUR_MIN_TILT_DEG` with its opening (the centre of its top
+  face) within `OPENING_TOLERANCE_M` horizontally of the cup's rim centre and above the rim; afterwards the bottle
+  back on the table and upright.
+Both read the world only (`driver.world`): object poses, the straw tip, the mouth; never the plan.
+
+Segmentation: the normalised Hamming distance between the segmenter's labels and the teacher's phases after the
+best one-to-one matching of labels (Hungarian algorithm on the overlap counts, as Fox et al. score mocap
+segmentations), plus boundary agreement.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+STRAW_TOLERANCE_M = 0.03
+DRINK_MIN_S = 1.0
+ON_TABLE_TOLERANCE_M = 0.015
+UPRIGHT_MAX_DEG = 10.0
+POUR_MIN_TILT_DEG = 60.0
+OPENING_TOLERANCE_M = 0.03
+BOUNDARY_TOLERANCE_S = 1.0
+
+
+def _tilt_rad(pose: np.ndarray) -> float:
+    qx, qy = float(pose[3]), float(pose[4])
+    cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy) / float(np.dot(pose[3:], pose[3:]))
+    return math.acos(max(-1.0, min(1.0, cos_tilt)))
+
+
+@dataclass
+class TaskMonitor:
+    """Samples the world once per control period during a run and decides success at the end."""
+
+    task: str                                   # "drink water" or "pour water"
+    period_s: float = 0.01
+    samples: list[dict[str, float]] = field(default_factory=list)
+
+    def sample(self, world, t_s: float) -> None:
+        lay = world.layout
+        bottle = world.object_pose("bottle", "world")
+        row = {"t": float(t_s), "tilt_deg": math.degrees(_tilt_rad(bottle)),
+               "bottle_height_m": float(bottle[2] - lay.table_height_m)}
+        if self.task == "drink water":
+            tip = world.straw_tip_position("world")
+            row["straw_to_mouth_m"] = float(np.linalg.norm(tip - world.mouth_position("world")))
+        else:
+            axis = _rotate_z(bottle[3:])
+            opening = bottle[:3] + lay.bottle_height_m * axis
+            cup = world.object_pose("cup", "world")
+            rim = cup[:3] + lay.cup_height_m * _rotate_z(cup[3:])
+            row["opening_to_cup_xy_m"] = float(np.linalg.norm(opening[:2] - rim[:2]))
+            row["opening_above_rim_m"] = float(opening[2] - rim[2])
+        self.samples.append(row)
+
+    def result(self, world, held_object: str | None = None) -> dict[str, Any]:
+        """The verdict and the figures behind it (the world as it is now is the final state)."""
+        lay = world.layout
+        bottle = world.object_pose("bottle", "world")
+        final_tilt = math.degrees(_tilt_rad(bottle))
+        final_height = float(bottle[2] - lay.table_height_m)
+        on_table = abs(final_height) <= ON_TABLE_TOLERANCE_M and final_tilt < UPRIGHT_MAX_DEG
+        out: dict[str, Any] = {"final_bottle_tilt_deg": round(final_tilt, 2),
+                               "final_bottle_height_above_table_m": round(final_height, 4),
+                               "bottle_upright_on_table": bool(on_table),
+                               "bottle_still_held": held_object == "bottle",
+                               "duration_s": round(self.samples[-1]["t"] - self.samples[0]["t"], 2)
+                               if self.samples else 0.0}
+        if self.task == "drink water":
+            d = np.array([s["straw_to_mouth_m"] for s in self.samples]) if self.samples else np.array([np.inf])
+            near = d <= STRAW_TOLERANCE_M
+            out["min_straw_to_mouth_m"] = round(float(d.min()), 4)
+            out["longest_straw_at_mouth_s"] = round(_longest_run(near) * self.period_s, 2)
+            reached = out["longest_straw_at_mouth_s"] >= DRINK_MIN_S
+            last_near = int(np.flatnonzero(near)[-1]) if near.any() else -1
+            out["drank"] = bool(reached)
+            out["success"] = bool(reached and on_table and last_near < len(d) - 1)
+        else:
+            tilt = np.array([s["tilt_deg"] for s in self.samples]) if self.samples else np.zeros(1)
+            xy = np.array([s["opening_to_cup_xy_m"] for s in self.samples]) if self.samples else np.full(1, np.inf)
+            above = np.array([s["opening_above_rim_m"] for s in self.samples]) if self.samples else np.zeros(1)
+            pouring = (tilt >= POUR_MIN_TILT_DEG) & (xy <= OPENING_TOLERANCE_M) & (above > 0)
+            tilted = tilt >= POUR_MIN_TILT_DEG
+            out["max_bottle_tilt_deg"] = round(float(tilt.max()), 2)
+            out["min_opening_to_cup_xy_while_tilted_m"] = (round(float(xy[tilted].min()), 4) if tilted.any()
+                                                           else None)
+            out["poured_s"] = round(float(pouring.sum()) * self.period_s, 2)
+            out["poured"] = bool(pouring.any())
+            out["success"] = bool(pouring.any() and on_table)
+        return out
+
+
+def _rotate_z(quat: np.ndarray) -> np.ndarray:
+    """The z axis of a rotation given as quaternion x y z w."""
+    x, y, z, w = (float(v) for v in quat)
+    return np.array([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)])
+
+
+def _longest_run(flags: np.ndarray) -> int:
+    best = run = 0
+    for f in flags:
+        run = run + 1 if f else 0
+        best = max(best, run)
+    return best
+
+
+# ----------------------------------------------------------------------------------------------- segmentation
+
+def matched_hamming(predicted: Sequence[Sequence[int]], truth: Sequence[Sequence[str]]) -> dict[str, Any]:
+    """Normalised Hamming distance between predicted labels and the teacher's phases over all demonstrations,
+    after the one-to-one matching of predicted to true labels that maximises agreement (Hungarian algorithm).
+    A predicted label left unmatched (more primitives than phases, or a primitive used for two phases) counts
+    as wrong wherever it occurs."""
+    pred = np.concatenate([np.asarray(p, dtype=int) for p in predicted])
+    true_names = sorted({str(x) for seq in truth for x in seq})
+    index = {n: i for i, n in enumerate(true_names)}
+    true = np.concatenate([np.array([index[str(x)] for x in seq], dtype=int) for seq in truth])
+    if pred.shape != true.shape:
+        raise ValueError(f"matched_hamming: {pred.size} predicted labels for {true.size} teacher labels")
+    pred_ids = np.unique(pred)
+    overlap = np.zeros((len(pred_ids), len(true_names)))
+    for i, p in enumerate(pred_ids):
+        mask = pred == p
+        overlap[i] = np.bincount(true[mask], minlength=len(true_names))
+    rows, cols = linear_sum_assignment(-overlap)
+    agree = float(overlap[rows, cols].sum())
+    return {"hamming": round(1.0 - agree / pred.size, 4),
+            "matching": {int(pred_ids[r]): true_names[c] for r, c in zip(rows, cols)}}
+
+
+def boundaries(labels: Sequence[Any]) -> list[int]:
+    """Indices where the label changes."""
+    return [i for i in range(1, len(labels)) if labels[i] != labels[i - 1]]
+
+
+def boundary_agreement(predicted: Sequence[Sequence[int]], truth: Sequence[Sequence[str]], rate_hz: float,
+                       tolerance_s: float = BOUNDARY_TOLERANCE_S) -> dict[str, float]:
+    """Precision and recall of the predicted segment boundaries against the teacher's phase boundaries: a
+    boundary counts as found when one of the other set lies within `tolerance_s`."""
+    tol = tolerance_s * rate_hz
+    hit_p = n_p = hit_t = n_t = 0
+    for p, t in zip(predicted, truth):
+        bp, bt = boundaries(list(p)), boundaries(list(t))
+        n_p += len(bp)
+        n_t += len(bt)
+        hit_p += sum(any(abs(a - b) <= tol for b in bt) for a in bp)
+        hit_t += sum(any(abs(a - b) <= tol for b in bp) for a in bt)
+    return {"boundary_precision": round(hit_p / n_p, 3) if n_p else 0.0,
+            "boundary_recall": round(hit_t / n_t, 3) if n_t else 0.0,
+            "tolerance_s": tolerance_s}
