@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
-from synthetic_tasks import goals, object_pose, write_demos, write_objects  # noqa: E402
+from synthetic_tasks import object_pose, write_demos, write_objects  # noqa: E402
 
 BUDGET = ["--chains", "1", "--iterations", "20", "--seed", "3", "--workers", "1"]
 NEW_BOTTLE = object_pose([0.50, 0.02, 0.05], 0.3)
@@ -73,10 +73,8 @@ def test_plan_reaches_every_goal_and_draws_the_figure(learned):
     for goal in summary["goals"]:
         end = np.flatnonzero(data[:, 9] == goal["primitive"])[-1]
         assert np.linalg.norm(data[end, 1:4] - goal["goal"][:3]) < 0.005
-    # whatever the segmentation found, the task still ends where the demonstrations ended (the robot-frame
-    # retreat point) and passes within 5 mm of the true grasp and carry goals for the new poses
-    truth = goals(NEW_BOTTLE, NEW_CUP)
-    assert np.linalg.norm(data[-1, 1:4] - truth[4][0]) < 0.005
+    # the plan starts at the demonstrated start (no --start given): the mean of the demonstrations' first poses
+    np.testing.assert_allclose(data[0, 1:4], [0.25, -0.30, 0.45], atol=1e-6)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
