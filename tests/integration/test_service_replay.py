@@ -1,0 +1,159 @@
+"""Task replay through the real service on the simulated arm: a library learned from demonstrations (known
+segmentation, so the test checks replay, not the sampler), a request over zenoh with new object poses, planning
+in the planner process, streaming at 100 Hz through the safety filter; preemption by joystick and stop."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from controller.api import messages as msg
+from controller.config import load_config
+from controller.replay import Planner, ReplaySettings
+from controller.safety import limits_from_config
+from controller.service import ControllerService
+from drivers.jaco.kinematics import ee_pose
+from drivers.jaco.limits import HOME_RAD, arm_info
+from drivers.registry import create_driver
+
+pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
+from test_service import KEYS, Client, free_port, service_config  # noqa: E402
+
+HOME = ee_pose(np.array(HOME_RAD))
+ABOVE_MARKER = np.array([0.0, 0.0, 0.05])              # primitive 0 ends 5 cm above the marker (marker frame)
+RETREAT = HOME[:3] + np.array([0.0, 0.06, 0.04])       # primitive 1 ends here (robot frame)
+REACH_S, RETREAT_S = 2.0, 2.0
+DEMO_MARKERS = [HOME[:3] + np.array(d) for d in ([0.08, -0.05, -0.12], [-0.06, -0.08, -0.10], [0.02, 0.08, -0.14])]
+NEW_MARKER = np.array([*(HOME[:3] + np.array([0.05, 0.04, -0.11])), 0.0, 0.0, 0.0, 1.0])
+
+
+def _min_jerk(s):
+    return 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+
+
+def _demo(marker: np.ndarray, rate_hz: float = 50.0):
+    goal = marker[:3] + ABOVE_MARKER
+    rows = []
+    n0, n1 = int(REACH_S * rate_hz), int(RETREAT_S * rate_hz)
+    for k in range(n0 + 1):
+        rows.append([k / rate_hz, *(HOME[:3] + _min_jerk(k / n0) * (goal - HOME[:3])), *HOME[3:], 0.0])
+    for k in range(1, n1 + 1):
+        rows.append([REACH_S + k / rate_hz, *(goal + _min_jerk(k / n1) * (RETREAT - goal)), *HOME[3:], 0.0])
+    return rows
+
+
+def build_library(directory, path):
+    """"touch marker": reach above a marker, then retreat to a fixed point, demonstrated at three markers."""
+    from learning.demonstrations import DemonstrationWriter, read_demonstration_dir
+    from learning.library import write_library
+    from learning.skills import LearnSettings, SegmentationOutcome, learn_library, stored_from_files
+
+    directory.mkdir(parents=True)
+    for i, marker in enumerate(DEMO_MARKERS):
+        pose = [*map(float, marker), 0.0, 0.0, 0.0, 1.0]
+        meta = {"task": "touch marker", "phrases": ["touch", "touch the marker"], "objects": {"marker": pose}}
+        with DemonstrationWriter(directory / f"touch_{i}.csv", meta) as writer:
+            for row in _demo(np.array(pose)):
+                writer.append(row)
+    demos = read_demonstration_dir(directory)
+
+    def known_segments(series):  # the reach ends at REACH_S in every demonstration
+        return SegmentationOutcome([(np.arange(s.shape[0]) / 10.0 >= REACH_S).astype(int) for s in series],
+                                   {"given": True})
+
+    content = learn_library([stored_from_files(d) for d in demos], demos, LearnSettings(chains=1, iterations=1),
+                            segmenter=known_segments)
+    assert {p.frame.frame for p in content.primitives.values()} == {"marker", "robot"}
+    write_library(path, content)
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    root = tmp_path_factory.mktemp("replay")
+    build_library(root / "demos", root / "library.sqlite")
+    return root / "library.sqlite"
+
+
+@pytest.fixture(scope="module")
+def planner(library):
+    config = load_config(None)
+    settings = ReplaySettings(library=str(library))
+    p = Planner(settings, limits_from_config(config["safety"], arm_info(), 100.0))
+    p.start()
+    yield p
+    p.close()
+
+
+@pytest.fixture
+def running(tmp_path, planner, library):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = service_config(tmp_path)
+    config.override("replay.library", str(library))
+    service = ControllerService(config, create_driver("sim"), listen=[endpoint], planner=planner)
+    service.start()
+    client = Client(endpoint)
+    try:
+        client.wait_for(lambda s: s.mode == "idle", 5.0)
+        yield service, client
+    finally:
+        client.close()
+        service.close()
+
+
+def events(client, kind):
+    return [e for e in client.events if e["event"] == kind]
+
+
+def test_task_replay_on_new_object_poses_follows_the_plan(running):
+    service, client = running
+    tasks = client.query("tasks")["tasks"]
+    assert [t["name"] for t in tasks] == ["touch marker"] and tasks[0]["objects"] == ["marker"]
+    t0 = time.monotonic()
+    reply = client.query("task", msg.TaskRequest("touch", {"marker": NEW_MARKER}).encode(), timeout_s=60)
+    print(f"planned in {time.monotonic() - t0:.2f} s; motion {reply.get('duration_s')} s")
+    assert reply["ok"], reply
+    run = reply["run"]
+    assert reply["task"] == "touch marker"
+    client.wait_for(lambda s: s.mode == "replaying" and s.run == run, 2.0)
+    state = client.wait_for(lambda s: s.mode == "idle", reply["duration_s"] + 10.0)
+    finished = events(client, "task_finished")
+    assert finished and finished[-1]["run"] == run, client.event_kinds()
+    assert finished[-1]["max_path_error_m"] < 0.005  # the executed path stays within 5 mm of the plan
+    # it went above the new marker, then to the retreat point
+    path = np.array([s.pose[:3] for s in client.states if s.run == run])
+    goal = NEW_MARKER[:3] + ABOVE_MARKER
+    assert np.min(np.linalg.norm(path - goal, axis=1)) < 0.01
+    assert np.linalg.norm(np.array(state.pose[:3]) - RETREAT) < 0.01
+    primitives = [s.primitive for s in client.states if s.run == run and s.primitive is not None]
+    assert sorted(set(primitives)) == [0, 1] and primitives[0] == 0 and primitives[-1] == 1  # in order
+
+
+def test_instruction_alone_uses_the_latest_published_poses_and_unknown_objects_are_refused(running):
+    service, client = running
+    refused = client.query("task", msg.TaskRequest("touch the marker").encode(), timeout_s=60)
+    assert refused["ok"] is False and "marker" in refused["error"]
+    assert client.state.mode == "idle"
+    client.session.put(KEYS.objects, msg.ObjectsMessage({"marker": NEW_MARKER}).encode())
+    time.sleep(0.2)
+    reply = client.query("task", msg.TaskRequest("touch the marker").encode(), timeout_s=60)
+    assert reply["ok"], reply
+    client.wait_for(lambda s: s.mode == "replaying" and s.primitive is not None, 3.0)
+    client.session.put(KEYS.stop, b"")
+    client.wait_for(lambda s: s.mode == "idle", 3.0)
+    assert events(client, "task_failed")[-1]["run"] == reply["run"]
+
+
+def test_joystick_preempts_a_replay_but_streaming_zeros_does_not(running):
+    service, client = running
+    reply = client.query("task", msg.TaskRequest("touch", {"marker": NEW_MARKER}).encode(), timeout_s=60)
+    assert reply["ok"], reply
+    client.wait_for(lambda s: s.mode == "replaying" and s.primitive is not None, 3.0)
+    client.stream(0.4)  # a client streaming zeros
+    assert client.state.mode == "replaying"
+    client.stream(0.3, linear=(0.0, 0.0, 0.03))
+    assert client.state.mode == "teaching"
+    failed = events(client, "task_failed")
+    assert failed and "joystick" in failed[-1]["error"]
+    client.wait_for(lambda s: s.mode == "idle", 3.0)  # released joystick: watchdog, soft stop
