@@ -234,9 +234,9 @@ class Library:
             raise LibraryError(f"{path}: exists; a new library is never written over an existing file")
         content.check(str(path))
         path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_temporaries(path)
         tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        if tmp.exists():
-            tmp.unlink()
+        tmp.unlink(missing_ok=True)
         conn = sqlite3.connect(tmp, isolation_level=None)
         try:
             conn.execute("PRAGMA journal_mode = DELETE")
@@ -264,6 +264,11 @@ class Library:
             os.link(tmp, path)
         except FileExistsError:
             raise LibraryError(f"{path}: appeared while the library was being written; left untouched") from None
+        except OSError:
+            # A file system without hard links: rename, after checking again that nothing appeared there.
+            if path.exists():
+                raise LibraryError(f"{path}: appeared while the library was being written; left untouched") from None
+            os.replace(tmp, path)
         finally:
             tmp.unlink(missing_ok=True)
         return cls.open(path)
@@ -337,6 +342,20 @@ class Library:
                                  int(meta.get("next_primitive_id", 0)), dict(meta.get("last_run", {})))
         content.check(str(self.path))
         return content
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Temporary files of a `create` that was killed (its process is gone) are removed."""
+    for tmp in path.parent.glob(f".{path.name}.tmp*"):
+        try:
+            pid = int(tmp.name.rsplit(".tmp", 1)[1])
+            os.kill(pid, 0)
+        except ValueError:
+            continue
+        except ProcessLookupError:
+            tmp.unlink(missing_ok=True)
+        except PermissionError:
+            continue
 
 
 def _write_meta(conn: sqlite3.Connection, key: str, value: Any) -> None:
@@ -482,6 +501,7 @@ def import_library(directory: str | os.PathLike) -> LibraryContent:
     try:
         demos = []
         for i, d in enumerate(manifest["demonstrations"]):
+            _safe_file_name(d["name"])
             sd = StoredDemonstration(d["name"], d["task"], read(d["csv"], f"demonstrations[{i}].csv"),
                                      read(d["json"], f"demonstrations[{i}].json"))
             if sd.sha256 != d["sha256"]:

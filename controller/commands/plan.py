@@ -84,19 +84,18 @@ def run(args, config) -> int:
     start = parse_start(args.start)
     content = read_library(lib)
     plan = plan_task(content, args.task, objects, start=start, arm=JacoReach())
-    out = write_plan_csv(plan, args.out)
-    log.info("task %r: %d primitives, %.1f s, wrote %s", plan.task, len(plan.steps), plan.duration_s, out)
     summary = plan.to_json_dict()
-    summary["out"] = str(out)
     if args.plot:
         from learning.plan_plot import plot_plan
         from learning.skills import parse_stored
 
-        task = content.tasks[plan.task]
-        names = set(task.info.get("demonstrations", []))
+        names = set(content.tasks[plan.task].info.get("demonstrations", []))
         demos = parse_stored([d for d in content.demonstrations if d.name in names])
         summary["plot"] = str(plot_plan(args.plot, plan, demos, objects))
         log.info("drew %s", summary["plot"])
+    out = write_plan_csv(plan, args.out)
+    summary["out"] = str(out)
+    log.info("task %r: %d primitives, %.1f s, wrote %s", plan.task, len(plan.steps), plan.duration_s, out)
     if args.json:
         print(json.dumps(summary))
     return 0

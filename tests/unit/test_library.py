@@ -168,3 +168,24 @@ def test_application_id_marks_the_file(tmp_path):
     path = tmp_path / "lib.sqlite"
     write_library(path, content())
     assert int.from_bytes(path.read_bytes()[68:72], "big") == APPLICATION_ID
+
+
+def test_temporary_of_a_killed_create_is_cleaned_and_never_becomes_the_library(tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".lib.sqlite.tmp{dead.pid}"
+    stale.write_bytes(b"half a library")
+    alive = tmp_path / f".lib.sqlite.tmp{os.getpid() + 0}"
+    path = tmp_path / "lib.sqlite"
+    write_library(path, content())
+    assert not stale.exists() and read_library(path).settings["tag"] == "v1"
+    assert not alive.exists()      # our own temporary was linked into place and removed
+
+
+def test_import_refuses_demonstration_names_that_are_paths(tmp_path):
+    out = export_library(content(), tmp_path / "export")
+    manifest = json.loads((out / "library.json").read_text())
+    manifest["demonstrations"][0]["name"] = "../escape"
+    (out / "library.json").write_text(json.dumps(manifest))
+    with pytest.raises(LibraryError, match="cannot be a file name"):
+        import_library(out)
