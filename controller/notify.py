@@ -30,6 +30,7 @@ class Notifier:
                                                                    watchdog_pid == str(os.getpid())):
             self.watchdog_interval_s = int(watchdog_usec) / 1e6 / 2.0
         self._last_watchdog = 0.0
+        self._ready = False
         self.sent = 0
         self.errors = 0
 
@@ -50,7 +51,8 @@ class Notifier:
             return False
 
     def ready(self, status: str = "") -> bool:
-        return self.notify("READY=1", *( [f"STATUS={status}"] if status else []))
+        self._ready = True
+        return self.notify("READY=1", *([f"STATUS={status}"] if status else []))
 
     def stopping(self) -> bool:
         return self.notify("STOPPING=1")
@@ -59,8 +61,8 @@ class Notifier:
         return self.notify(f"STATUS={text}")
 
     def tick(self, now_s: float | None = None) -> bool:
-        """Feed the watchdog if it is due (cheap to call every control period)."""
-        if self.watchdog_interval_s is None or self._socket is None:
+        """Feed the watchdog if it is due (cheap to call every control period); only after READY=1."""
+        if self.watchdog_interval_s is None or self._socket is None or not self._ready:
             return False
         now = time.monotonic() if now_s is None else now_s
         if now - self._last_watchdog < self.watchdog_interval_s:

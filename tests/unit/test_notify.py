@@ -39,6 +39,9 @@ def test_watchdog_is_fed_at_half_the_interval(systemd_socket):
     path, server = systemd_socket
     n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000", "WATCHDOG_PID": str(os.getpid())})
     assert n.watchdog_interval_s == 1.0
+    assert not n.tick(99.0)  # nothing before READY=1
+    assert n.ready()
+    assert receive(server) == ["READY=1"]
     assert n.tick(100.0)
     assert receive(server) == ["WATCHDOG=1"]
     assert not n.tick(100.5)  # not yet due

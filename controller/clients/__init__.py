@@ -1,0 +1,1 @@
+"""Clients of the controller service: the terminal joystick and the voice client's text path."""

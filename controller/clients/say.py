@@ -1,0 +1,48 @@
+"""The voice client's text path (`wmra say "TEXT"`): a transcript from any speech recogniser becomes a task request.
+
+Short, confirmable commands (../shared/REFERENCE.md section 6): the text is matched against the tasks the
+service knows (`srv/tasks`: names and phrases; case, spacing and punctuation ignored; an exact phrase first, else
+the one task whose name or phrase appears in the text as whole words). A clear match is confirmed (or taken as
+confirmed with `--yes`) and submitted to `srv/task`; an unclear one asks again. "stop" (and "halt", "freeze")
+stops the arm at once, without confirmation. The client is one-shot: it exits when the service has accepted the
+task, and its exit does not stop the replay (it holds no liveliness token).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+STOP_WORDS = ("stop", "halt", "freeze", "stop stop")
+
+
+def normalise(text: str) -> str:
+    kept = "".join(ch if ch.isalnum() else " " for ch in text.casefold())
+    return " ".join(kept.split())
+
+
+@dataclass(frozen=True)
+class Match:
+    task: str | None
+    candidates: tuple[str, ...]
+    stop: bool = False
+
+    @property
+    def clear(self) -> bool:
+        return self.stop or self.task is not None
+
+
+def match_instruction(text: str, tasks: list[dict]) -> Match:
+    """Which task (by name) the text asks for; `candidates` lists the tasks it might mean when unclear."""
+    want = normalise(text)
+    if want in STOP_WORDS or want.startswith("stop "):
+        return Match(None, (), stop=True)
+    phrases = {t["name"]: {normalise(p) for p in (t["name"], *t.get("phrases", []))} for t in tasks}
+    exact = [name for name, ps in phrases.items() if want in ps]
+    if len(exact) == 1:
+        return Match(exact[0], tuple(exact))
+    padded = f" {want} "
+    contained = [name for name, ps in phrases.items() if any(p and f" {p} " in padded for p in ps)]
+    matches = exact or contained
+    if len(matches) == 1:
+        return Match(matches[0], tuple(matches))
+    return Match(None, tuple(matches) if matches else tuple(phrases))

@@ -1,0 +1,87 @@
+"""`wmra say "TEXT"`: ask the arm for a task in words (the voice client's text path); "stop" stops at once."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+
+from controller.errors import WmraError
+
+log = logging.getLogger("wmra.say")
+
+
+def register(sub, common) -> None:
+    p = sub.add_parser("say", parents=[common], help="ask for a task in words (\"drink water\", \"stop\")",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("text", help="what the user said (a transcript)")
+    p.add_argument("--connect", metavar="ENDPOINT", help="the service's zenoh endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--arm", metavar="NAME", help="arm name (default jaco)")
+    p.add_argument("--yes", action="store_true", help="do not ask for confirmation")
+    p.set_defaults(func=run)
+
+
+def _ask(prompt: str) -> str | None:
+    print(prompt, end=" ", file=sys.stderr, flush=True)
+    line = sys.stdin.readline()
+    return line.strip() if line else None
+
+
+def _query(session, key: str, payload: bytes, timeout_s: float) -> dict:
+    from controller.api import messages as msg
+
+    for reply in session.get(key, payload=payload, timeout=timeout_s):
+        if reply.ok is not None:
+            return msg.parse_reply(reply.ok.payload.to_bytes(), key)
+    raise WmraError(f"no answer from {key} within {timeout_s:g} s (is `wmra serve` running?)")
+
+
+def run(args, config) -> int:
+    from controller.api import messages as msg
+    from controller.api.keys import ArmKeys
+    from controller.api.session import open_session, settings_from_config
+    from controller.clients.say import match_instruction
+
+    keys = ArmKeys(args.arm or config["zenoh"]["arm"])
+    settings = settings_from_config(config["zenoh"], "client", connect=[args.connect] if args.connect else None)
+    session = open_session(settings)
+    try:
+        text = args.text
+        if match_instruction(text, []).stop:  # "stop" needs neither the task list nor a confirmation
+            session.put(keys.stop, msg.encode({}))
+            log.info("stop sent")
+            if args.json:
+                print(json.dumps({"stopped": True}))
+            return 0
+        listing = _query(session, keys.srv("tasks"), msg.encode({}), 5.0)
+        if not listing["ok"]:
+            raise WmraError(f"srv/tasks: {listing['error']}")
+        for attempt in range(3):
+            match = match_instruction(text, listing["tasks"])
+            if match.task is not None:
+                break
+            options = ", ".join(repr(c) for c in match.candidates) or "none learned yet"
+            if args.yes or not sys.stdin.isatty() or attempt == 2:
+                raise WmraError(f"did not understand {text!r} as a task (tasks: {options})")
+            answer = _ask(f"I did not understand {text!r}. Which task? ({options})")
+            if not answer:
+                return 1
+            text = answer
+            if match_instruction(text, []).stop:
+                session.put(keys.stop, msg.encode({}))
+                return 0
+        if not args.yes:
+            answer = _ask(f"Start {match.task!r}? [y/N]")
+            if answer is None or answer.strip().lower() not in ("y", "yes"):
+                log.info("not started")
+                return 1
+        reply = _query(session, keys.srv("task"), msg.TaskRequest(match.task).encode(),
+                       float(config["replay"]["plan_timeout_s"]) + 5.0)
+        if not reply["ok"]:
+            raise WmraError(f"task {match.task!r} refused: {reply['error']}")
+        log.info("task %r started (run %s, %.1f s)", match.task, reply.get("run"), reply.get("duration_s", 0.0))
+        if args.json:
+            print(json.dumps({"task": match.task, "run": reply.get("run"), "duration_s": reply.get("duration_s")}))
+        return 0
+    finally:
+        session.close()

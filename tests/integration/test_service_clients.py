@@ -1,0 +1,165 @@
+"""`wmra serve` as a real process (as systemd runs it: sd_notify on a local socket, telemetry to an .rrd file),
+driven by the real clients: `wmra say` (one-shot: its exit does not stop the replay it started; "stop" stops),
+and the joystick client's session (its token going away stops the arm). Plus the clients' pure parts."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from controller.api.keys import ArmKeys
+from controller.api.session import SessionSettings, open_session
+from controller.clients.joystick import JS_EVENT, JoystickClient, Keys, decode_js_event
+from controller.clients.say import match_instruction
+from controller.teleop import JoystickMode, twist_from_axes
+
+pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
+from test_service import Client, free_port  # noqa: E402
+from test_service_replay import NEW_MARKER, build_library  # noqa: E402
+
+TASKS = [{"name": "drink water", "phrases": ["drink", "i am thirsty"]},
+         {"name": "pour water", "phrases": ["pour", "fill the cup"]}]
+
+
+def test_keys_latch_and_a_mode_switch_releases_them():
+    keys = Keys()
+    keys.press("w")
+    keys.press("d")
+    assert keys.axes.tolist() == [1.0, -1.0, 0.0]
+    keys.press("s")
+    assert keys.axes[0] == -1.0  # the opposite key reverses, it does not add
+    assert keys.press("m") == "mode" and keys.mode is JoystickMode.WRIST and not np.any(keys.axes)
+    keys.press("r")
+    linear, angular, fingers = twist_from_axes(keys.mode, keys.axes, 0.05, 0.3, 0.5)
+    assert not np.any(linear) and angular.tolist() == [0.0, 0.0, 0.3]
+    keys.press("\t")
+    assert keys.mode is JoystickMode.FINGERS
+    keys.press("a")  # only w / s mean something for the fingers
+    keys.press("w")
+    assert twist_from_axes(keys.mode, keys.axes, 0.05, 0.3, 0.5)[2] == 0.5
+    keys.press(" ")
+    assert not np.any(keys.axes)
+    assert [keys.press(k) for k in "x!uq"] == ["stop", "estop", "resume", "quit"]
+
+
+def test_gamepad_events_decode_from_the_kernel_layout():
+    # struct js_event {u32 time; s16 value; u8 type; u8 number}, little endian, written out by hand
+    assert decode_js_event(bytes([0x10, 0, 0, 0, 0xFF, 0x7F, 0x02, 0x01])) == ("axis", 1, 1.0)
+    assert decode_js_event(bytes([0x10, 0, 0, 0, 0x01, 0x00, 0x01, 0x03])) == ("button", 3, 1.0)
+    assert decode_js_event(bytes([0, 0, 0, 0, 0x00, 0x80, 0x82, 0x00])) == ("axis", 0, -1.0)  # init event
+    assert decode_js_event(b"\x00" * 7) is None and JS_EVENT.size == 8
+
+
+def test_say_matches_phrases_and_asks_when_unclear():
+    assert match_instruction("Drink!", TASKS).task == "drink water"
+    assert match_instruction("I am thirsty", TASKS).task == "drink water"
+    assert match_instruction("could you fill the cup please", TASKS).task == "pour water"
+    unclear = match_instruction("drink and pour", TASKS)
+    assert unclear.task is None and set(unclear.candidates) == {"drink water", "pour water"}
+    nothing = match_instruction("dance", TASKS)
+    assert nothing.task is None and not nothing.clear and set(nothing.candidates) == {"drink water", "pour water"}
+    assert match_instruction("STOP", TASKS).stop and match_instruction("stop now", []).stop
+
+
+@pytest.fixture
+def served(tmp_path):
+    """`wmra serve` in its own process, with a systemd-style notify socket and a library."""
+    build_library(tmp_path / "demos", tmp_path / "library.sqlite")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = tmp_path / "wmra.toml"
+    config.write_text(f'[zenoh]\nlisten = ["{endpoint}"]\nconnect = ["{endpoint}"]\n'
+                      f'[replay]\nlibrary = "{tmp_path / "library.sqlite"}"\n'
+                      f'[teleop]\nrecordings_dir = "{tmp_path / "recordings"}"\n')
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify.sock"))
+    notify.settimeout(60.0)
+    env = dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify.sock"), WATCHDOG_USEC="1000000")
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "serve", "--config", str(config), "--rrd",
+                             str(tmp_path / "telemetry.rrd")], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        first = notify.recv(4096).decode()
+        assert first.startswith("READY=1"), first
+        yield proc, endpoint, config, notify, tmp_path
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(10)
+        notify.close()
+
+
+def wmra(*args, timeout=90):
+    return subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_served_process_replays_a_spoken_task_and_shuts_down_cleanly(served):
+    proc, endpoint, config, notify, tmp_path = served
+    client = Client(endpoint)
+    try:
+        client.wait_for(lambda s: s.mode == "idle", 10.0)
+        # the watchdog is fed by the control loop at half of WATCHDOG_USEC
+        assert notify.recv(4096).decode() == "WATCHDOG=1"
+        client.session.put(ArmKeys().objects, json.dumps({"v": 1, "objects": {"marker": NEW_MARKER.tolist()}}))
+        time.sleep(0.2)
+        unclear = wmra("say", "make coffee", "--yes", "--connect", endpoint, "--config", str(config))
+        assert unclear.returncode == 1 and "touch marker" in unclear.stderr
+        said = wmra("say", "please touch the marker", "--yes", "--json", "--connect", endpoint,
+                    "--config", str(config))
+        assert said.returncode == 0, said.stderr
+        run = json.loads(said.stdout)["run"]
+        # the say process has exited; the replay it started goes on
+        client.wait_for(lambda s: s.mode == "replaying" and s.run == run and s.primitive is not None, 5.0)
+        time.sleep(0.5)
+        assert client.state.mode == "replaying"
+        stop = wmra("say", "stop", "--connect", endpoint, "--config", str(config))
+        assert stop.returncode == 0, stop.stderr
+        client.wait_for(lambda s: s.mode == "idle", 5.0)
+    finally:
+        client.close()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(20) == 0
+    messages = []
+    notify.settimeout(1.0)
+    try:
+        while True:
+            messages.append(notify.recv(4096).decode())
+    except socket.timeout:
+        pass
+    assert "STOPPING=1" in messages
+    rrd = tmp_path / "telemetry.rrd"
+    assert rrd.exists() and rrd.stat().st_size > 1000
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    if os.path.exists(rerun):
+        verified = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
+        assert verified.returncode == 0, verified.stderr
+
+
+def test_joystick_client_session_moves_the_arm_and_its_departure_stops_it(served):
+    proc, endpoint, config, notify, tmp_path = served
+    watcher = Client(endpoint)
+    session = open_session(SessionSettings(mode="client", connect=(endpoint,)))
+    joystick = JoystickClient(session, ArmKeys())
+    try:
+        watcher.wait_for(lambda s: s.mode == "idle", 10.0)
+        start = np.array(watcher.state.pose[:3])
+        end = time.monotonic() + 0.8
+        while time.monotonic() < end:
+            joystick.send(np.array([0.0, 0.0, 0.04]), np.zeros(3), 0.0)
+            time.sleep(0.05)
+        assert watcher.state.mode == "teaching" and watcher.state.pose[2] > start[2] + 0.01
+        assert joystick.mode == "teaching"  # the client sees the state too
+        joystick.close()
+        session.close()
+        watcher.wait_for(lambda s: s.mode == "idle", 3.0)
+        kinds = [e["event"] for e in watcher.events]
+        assert "watchdog" in kinds
+    finally:
+        watcher.close()
