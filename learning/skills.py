@@ -168,11 +168,13 @@ class _Segment:
     label: int
 
 
-def segments_from_labels(labels: np.ndarray, grid: np.ndarray, t_end: float, demo: int) -> list[_Segment]:
+def segments_from_labels(labels: np.ndarray, grid: np.ndarray, t_end: float, demo: int,
+                         min_duration_s: float = 0.0) -> list[_Segment]:
     """Runs of equal labels as segments [start, end) on the resampled grid, with times on the demonstration's
     clock: a segment spans grid[start] .. grid[end] (the next one's first sample; the last one ends at the
-    demonstration's end), so consecutive segments meet. A run that would last no time is merged into its
-    predecessor."""
+    demonstration's end), so consecutive segments meet. A run lasting less than `min_duration_s` (learning
+    passes one sample period: only a run on the last row alone, after the last grid point, can be that short)
+    is merged into its predecessor."""
     labels = np.asarray(labels, dtype=int)
     if labels.shape[0] != grid.shape[0]:
         raise ValueError(f"segmentation returned {labels.shape[0]} labels for {grid.shape[0]} rows")
@@ -183,7 +185,7 @@ def segments_from_labels(labels: np.ndarray, grid: np.ndarray, t_end: float, dem
     for s, e in zip(starts, ends):
         ts = float(grid[s])
         te = float(grid[e]) if e < grid.shape[0] else float(t_end)
-        if te - ts <= 1e-9 and out:
+        if te - ts < max(min_duration_s, 1e-9) and out:
             p = out[-1]
             out[-1] = _Segment(demo, p.start_row, int(e), p.t_start, te, p.label)
             continue
@@ -311,11 +313,17 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
 
     segments: list[_Segment] = []
     for i, (d, r) in enumerate(zip(demos, resampled)):
-        segments += segments_from_labels(outcome.labels[i], r.t, float(d.t[-1]), i)
+        segments += segments_from_labels(outcome.labels[i], r.t, float(d.t[-1]), i,
+                                         min_duration_s=0.999 / settings.rate_hz)
     labels_used = sorted({s.label for s in segments})
     compact = {lab: k for k, lab in enumerate(labels_used)}
-    new_labels = {demos[i].name: (r.t, np.array([compact[int(v)] for v in outcome.labels[i]]))
-                  for i, r in enumerate(resampled)}
+    new_labels = {}
+    for i, r in enumerate(resampled):
+        rows = np.empty(r.n_samples, dtype=int)
+        for s in segments:
+            if s.demo == i:
+                rows[s.start_row:s.end_row] = compact[s.label]
+        new_labels[demos[i].name] = (r.t, rows)
     ids, next_id, id_report = match_primitive_ids(new_labels, previous, len(labels_used))
     pid_of = {lab: ids[compact[lab]] for lab in labels_used}
 

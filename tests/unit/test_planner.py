@@ -164,3 +164,27 @@ def test_short_demonstration_is_refused(tmp_path):
     demo = read_demonstration(tmp_path / "a.csv")
     with pytest.raises(ValueError, match="fewer than 10 samples"):
         learn_library([stored_from_files(demo)], [demo], SETTINGS, segmenter=known_segmenter([]))
+
+
+def test_a_last_segment_of_no_duration_is_merged_into_its_predecessor():
+    from learning.skills import segments_from_labels
+    grid = np.arange(12) / 10.0
+    labels = np.array([0] * 5 + [1] * 6 + [7])
+    segs = segments_from_labels(labels, grid, t_end=1.1, demo=0)
+    assert [(s.start_row, s.end_row, s.label) for s in segs] == [(0, 5, 0), (5, 12, 1)]
+    assert segs[-1].t_end == 1.1 and segs[0].t_end == segs[1].t_start == 0.5
+    with pytest.raises(ValueError, match="12 rows"):
+        segments_from_labels(labels[:-1], grid, 1.1, 0)
+
+
+def test_learning_survives_a_one_row_blip_at_the_end(tmp_path):
+    write_demos(tmp_path, per_location=1)
+    demos = read_demonstration_dir(tmp_path)
+    inner = known_segmenter(demos)
+
+    def blip(series):
+        out = inner(series)
+        out.labels[0][-1] = 9      # a label seen on the very last row only: a segment of no duration
+        return out
+    content = learn_library([stored_from_files(d) for d in demos], demos, SETTINGS, segmenter=blip)
+    assert sorted(content.primitives) == [0, 1, 2, 3, 4]
