@@ -11,7 +11,8 @@ Method, as documented in the README:
 - Clusters of one point are discarded. The frame with the largest cluster wins. Ties on size go to the tighter
   cluster (smaller RMS spread), unless the tied frames cannot be told apart (their clusters hold the same end
   points and their spreads differ by less than `tie_spread_m`): then an object beats the robot (so the plan
-  follows an object that never moved while demonstrated if it moves later), and the tie is reported.
+  follows an object that never moved while demonstrated if it moves later), among objects the one whose origin
+  is nearest the end points, and the tie is reported.
 - No cluster in any frame (a primitive seen once, or scattered ends): the object whose origin is nearest the
   mean end position wins if it lies within `nearest_object_max_m`, else the robot frame; reported as such.
 The goal in the chosen frame is the mean of the winning cluster (positions averaged, orientations by the chordal
@@ -156,8 +157,13 @@ def infer_frame(ends: Sequence[SegmentEnd], settings: FrameSettings = FrameSetti
             and abs(c.spread_m - winner.spread_m) <= settings.tie_spread_m]
     method = "largest-cluster"
     if len(tied) > 1:
-        # Every tied frame holds the same end points: at least one is an object, which wins over the robot.
-        winner = next(c for c in tied if c.frame != ROBOT_FRAME)
+        # Every tied frame holds the same end points: an object wins over the robot, and among objects the one
+        # whose origin is nearest those end points (a reach ends at what it reaches for).
+        members = list(winner.members)
+
+        def distance(c: FrameCandidate) -> float:
+            return float(np.mean([np.linalg.norm(ends[i].objects[c.frame][:3] - ends[i].pose[:3]) for i in members]))
+        winner = min((c for c in tied if c.frame != ROBOT_FRAME), key=lambda c: (distance(c), c.frame))
         method = "tie-to-object"
     tied_with = tuple(c.frame for c in tied if c.frame != winner.frame)
     goal = _mean_pose(in_frame[winner.frame][list(winner.members)])

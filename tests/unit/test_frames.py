@@ -86,3 +86,14 @@ def test_goal_follows_the_object_and_robot_goal_is_unchanged():
         goal_in_base(choice, {})
     again = FrameChoice.from_json_dict(choice.to_json_dict())
     assert again.frame == "bottle" and np.array_equal(again.goal_in_frame, choice.goal_in_frame)
+
+
+def test_tie_between_objects_that_never_moved_goes_to_the_nearest():
+    # two demonstrations with the same object poses: robot, bottle and mouth frames cannot be told apart
+    objects = {"bottle": np.array([0.5, 0.0, 0.05, 0, 0, 0, 1.0]), "mouth": np.array([0.1, -0.4, 0.6, 0, 0, 0, 1.0])}
+    near_mouth = [SegmentEnd(np.array([0.12 + d, -0.38, 0.58, 0, 0, 0, 1.0]), objects) for d in (0.0, 0.004)]
+    choice = infer_frame(near_mouth)
+    assert choice.frame == "mouth" and choice.method == "tie-to-object"
+    assert set(choice.tied_with) == {"robot", "bottle"}
+    near_bottle = [SegmentEnd(np.array([0.45 + d, 0.0, 0.1, 0, 0, 0, 1.0]), objects) for d in (0.0, 0.004)]
+    assert infer_frame(near_bottle).frame == "bottle"
