@@ -189,7 +189,7 @@ def write_plan_csv(plan: Plan, path: str | os.PathLike) -> Path:
         with open(tmp, "w") as f:
             f.write(",".join(PLAN_COLUMNS) + "\n")
             for i in range(plan.t.shape[0]):
-                cells = [f"{plan.t[i]:.2f}", *(repr(float(v)) for v in plan.pose[i]), repr(float(plan.fingers[i])),
+                cells = [f"{plan.t[i]:.4f}", *(repr(float(v)) for v in plan.pose[i]), repr(float(plan.fingers[i])),
                          str(int(plan.primitive[i]))]
                 f.write(",".join(cells) + "\n")
             f.flush()
