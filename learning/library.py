@@ -29,7 +29,7 @@ import os
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
@@ -558,6 +558,3 @@ def normalise_phrase(text: str) -> str:
     kept = "".join(ch if ch.isalnum() else " " for ch in text.casefold())
     return " ".join(kept.split())
 
-
-def primitive_ids_in_use(tasks: Sequence[Task]) -> set[int]:
-    return {p for t in tasks for p in t.primitives}
