@@ -54,7 +54,7 @@ class Layout:
     friction: float = 0.9          # bottle, cup and table (lateral); the fingers' pads are set by the hand model
     # Placements in the world frame.
     base_pose_world: tuple[float, ...] = (0.25, -0.35, 0.75, 0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
-    bottle_xy_m: tuple[float, float] = (0.50, -0.10)
+    bottle_xy_m: tuple[float, float] = (0.62, -0.15)
     cup_xy_m: tuple[float, float] = (0.45, 0.20)
     mouth_spot_xy_m: tuple[float, float] = (0.08, 0.0)
 
