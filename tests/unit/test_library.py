@@ -8,6 +8,8 @@ import sqlite3
 import subprocess
 import sys
 import textwrap
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -189,3 +191,43 @@ def test_import_refuses_demonstration_names_that_are_paths(tmp_path):
     (out / "library.json").write_text(json.dumps(manifest))
     with pytest.raises(LibraryError, match="cannot be a file name"):
         import_library(out)
+
+
+def test_sigkill_at_any_moment_of_repeated_replaces_leaves_one_whole_library(tmp_path):
+    """A writer replacing the whole content over and over is killed at several moments; every time the file
+    reads back as exactly the old or exactly the new content, never a mix."""
+    path = tmp_path / "lib.sqlite"
+    write_library(path, content(tag="old"))
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_library import content
+        from learning.library import write_library
+        import dataclasses
+        new = content(n_prims=150, tag="new")
+        new.primitives = {{k: dataclasses.replace(p, dmp_data=p.dmp_data * 2000) for k, p in new.primitives.items()}}
+        old = content(tag="old")
+        print("ready", flush=True)
+        while True:
+            write_library({str(path)!r}, new)
+            write_library({str(path)!r}, old)
+    """)
+    seen, hot_journals = set(), 0
+    for delay in (0.05, 0.13, 0.29, 0.41):
+        proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+        try:
+            assert proc.stdout.readline().strip() == "ready"
+            time.sleep(delay)
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        hot_journals += (tmp_path / "lib.sqlite-journal").exists()   # killed inside a transaction
+        got = read_library(path)
+        tag = got.settings["tag"]
+        assert tag in ("old", "new") and got.last_run["tag"] == tag
+        assert len(got.primitives) == (2 if tag == "old" else 150)
+        assert all(p.dmp_data.startswith(f"{tag}-dmp-".encode()) for p in got.primitives.values())
+        seen.add(tag)
+    print(f"killed inside a transaction {hot_journals} of 4 times; contents seen: {sorted(seen)}")
