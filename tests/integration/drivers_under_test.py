@@ -50,7 +50,14 @@ def _sim_realtime() -> DriverUnderTest:
     return DriverUnderTest(SimDriver(clock="realtime"), time.sleep, realtime=True)
 
 
+def _kinova_emulator() -> DriverUnderTest:
+    """The Kinova protocol driver against the emulated JACO on python-can's virtual bus (real time)."""
+    from drivers.kinova.driver import KinovaDriver
+    return DriverUnderTest(KinovaDriver(transport="emulator"), time.sleep, realtime=True)
+
+
 DRIVERS: dict[str, Callable[[], DriverUnderTest]] = {
     "sim": _sim_batch,
     "sim_realtime": _sim_realtime,
+    "kinova": _kinova_emulator,
 }
