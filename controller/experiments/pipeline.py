@@ -1,0 +1,307 @@
+"""The whole experiment, end to end (seed paper Figure 3): demonstrations by the simulated teacher -> joint
+segmentation and learning (`wmra learn`'s code path) -> the library -> a plan for the new bottle spot ->
+replay through the controller's own path (controller.replay.plan_trajectory: planner, IK, ruckig; then
+controller.loop.ControlLoop at 100 Hz with the one safety filter) on the simulated arm -> measurements.
+
+What crosses from the teacher to learning is only the demonstration files (CSV + JSON); the `phase` column is
+never read by learning. Replay gets only the library, the task instruction and the object poses read from the
+simulated world at the new spot. Each stage's failure is caught, logged and reported in the summary; the next
+stages that do not depend on it still run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.experiments import scenes as scenes_mod
+from controller.experiments.scenes import EXPERIMENTS, ExperimentScene
+
+log = logging.getLogger("wmra.demo")
+
+REPLAY_TIMEOUT_S = 240.0            # simulated seconds a replay may take before it counts as failed
+SETTLE_S = 1.0
+TEACHER_ATTEMPTS = 5
+
+
+@dataclass(frozen=True)
+class DemoJob:
+    scene: str                      # the task name (EXPERIMENTS key)
+    index: int                      # 0-based demonstration number within the task
+    seed: int
+    directory: str
+
+
+def _demo_name(scene: ExperimentScene, index: int) -> str:
+    spot = scene.demo_spot_of(index) + 1
+    return f"{scene.name}_spot{spot}_demo{index + 1}"
+
+
+def generate_one(job: DemoJob) -> dict[str, Any]:
+    """One demonstration (runs in a worker process): teacher key points -> joint reference -> the simulated arm
+    follows it -> CSV + JSON. Returns what was recorded and the teacher's own figures."""
+    from drivers.jaco.kinematics import ee_pose
+    from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
+
+    from controller.experiments import teacher
+
+    scene = EXPERIMENTS[job.scene]
+    rng = np.random.default_rng(job.seed)
+    spot = scene.demo_spots_xy_m[scene.demo_spot_of(job.index)]
+    # A key point the arm cannot reach (or not clear of the table) is placed again, as a teacher would nudge the
+    # joystick: new scatter, same task.
+    for attempt in range(1, TEACHER_ATTEMPTS + 1):
+        phases = teacher.teacher_phases(scene, spot, ee_pose(HOME_RAD), rng)
+        try:
+            reference = teacher.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=rng)
+            break
+        except ValueError:
+            if attempt == TEACHER_ATTEMPTS:
+                raise
+    name = _demo_name(scene, job.index)
+    path = Path(job.directory) / f"{name}.csv"
+    recorded = teacher.record_demonstration(scene, spot, reference, path, str(scene.demo_spot_of(job.index) + 1))
+    return {"name": name, "path": str(path), "duration_s": round(recorded.duration_s, 2),
+            "n_samples": recorded.n_samples, "outcome": recorded.outcome,
+            "speed_factors": [round(p.speed_factor, 3) for p in phases],
+            "pauses_s": [round(p.hold_s, 2) for p in phases], "teacher_attempts": attempt}
+
+
+def generate_demonstrations(out: Path, seed: int, workers: int) -> dict[str, list[dict]]:
+    """All demonstrations of both experiments, in parallel processes; results per task in order."""
+    jobs = []
+    for k, (task, scene) in enumerate(EXPERIMENTS.items()):
+        directory = out / "demonstrations" / scene.name
+        directory.mkdir(parents=True, exist_ok=True)
+        for old in directory.glob("*"):
+            old.unlink()
+        for i in range(scene.n_demos):
+            jobs.append(DemoJob(task, i, seed * 1000 + 100 * k + i, str(directory)))
+    results: dict[str, list[dict]] = {task: [] for task in EXPERIMENTS}
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        for job, result in zip(jobs, pool.map(generate_one, jobs)):
+            results[job.scene].append(result)
+            log.info("demonstration %s: %.1f s, task %s in the simulator", result["name"], result["duration_s"],
+                     "succeeded" if result["outcome"]["success"] else "FAILED")
+    return results
+
+
+def learn(out: Path, config, chains: int, iterations: int, seed: int, workers: int) -> Path:
+    """`wmra learn` on both experiments' demonstrations together (one joint segmentation), into a fresh library."""
+    from controller.commands import learn as learn_command
+
+    library = out / "library.sqlite"
+    if library.exists():
+        library.unlink()
+    dirs = [str(out / "demonstrations" / s.name) for s in EXPERIMENTS.values()]
+    args = argparse.Namespace(demo_dirs=dirs, library=str(library), chains=chains, iterations=iterations,
+                              seed=seed, workers=workers, rate_hz=None, cluster_distance_m=0.03, dmp_basis=50,
+                              json=False)
+    learn_command.run(args, config)
+    return library
+
+
+def segmentation_report(library: Path) -> dict[str, dict[str, Any]]:
+    """Per task: the segmenter's labels against the teacher's phases (read back from the stored demonstrations:
+    the `phase` column is used here, for scoring only), segments per demonstration, primitives, frames."""
+    from learning.demonstrations import read_demonstration, resample
+    from learning.library import read_library
+
+    from controller.experiments.scoring import boundary_agreement, matched_hamming
+
+    content = read_library(library)
+    rate = float(content.settings.get("rate_hz", 10.0))
+    by_demo: dict[str, list] = {}
+    for seg in content.segments:
+        by_demo.setdefault(seg.demonstration, []).append(seg)
+    report: dict[str, dict[str, Any]] = {}
+    for task, scene in EXPERIMENTS.items():
+        directory = library.parent / "demonstrations" / scene.name
+        names, predicted, truth, orders = [], [], [], []
+        for csv in sorted(directory.glob("*.csv")):
+            demo = resample(read_demonstration(csv), rate)
+            segs = sorted(by_demo.get(demo.name, []), key=lambda s: s.start_row)
+            if not segs:
+                continue
+            labels = np.full(demo.n_samples, segs[0].primitive_id)
+            for s in segs:
+                labels[s.start_row:min(s.end_row, demo.n_samples)] = s.primitive_id
+            names.append(demo.name)
+            predicted.append(labels.tolist())
+            truth.append(list(demo.phase))
+            orders.append([s.primitive_id for s in segs])
+        if not names:
+            report[task] = {"error": "no segments stored for this task's demonstrations"}
+            continue
+        distinct = sorted({p for o in orders for p in o})
+        repeated = sorted({p for o in orders for p in o if o.count(p) > 1})
+        t = content.tasks.get(task)
+        task_order = list(t.primitives) if t is not None else []
+        frames = {str(p): content.primitives[p].frame.frame for p in distinct if p in content.primitives}
+        scores = matched_hamming(predicted, truth)
+        report[task] = {"demonstrations": names, "n_segments": [len(o) for o in orders],
+                        "orders": orders, "task_primitives": task_order, "n_primitives": len(distinct),
+                        "repeated_primitives": repeated, "frames": frames, "hamming": scores["hamming"],
+                        "hamming_matching": {str(k): v for k, v in scores["matching"].items()},
+                        **boundary_agreement(predicted, truth, rate), "labels": predicted, "phases": truth,
+                        "rate_hz": rate}
+    report["_segmentation"] = dict(content.last_run.get("segmentation", {}))
+    return report
+
+
+def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[str, Any]:
+    """Replay the task at the scene's new bottle spot through the controller's replay path, on a fresh simulated
+    arm; returns the monitor's verdict, the plan's summary and the executed path."""
+    from drivers.jaco.kinematics import jacobian
+    from drivers.sim.driver import SimDriver
+    from learning.library import read_library
+    from learning.planner import plan_task
+
+    from controller import safety
+    from controller.experiments.scoring import TaskMonitor
+    from controller.loop import ControlLoop, LoopSettings
+    from controller.modes import Mode
+    from controller.replay import PlanJob, ReplaySettings, plan_trajectory
+
+    driver = SimDriver(clock="batch", scene=scene.name)
+    driver.connect()
+    try:
+        world = driver.world
+        for obj, pose in scenes_mod.object_poses_world(scene, scene.new_spot_xy_m).items():
+            if obj in world.object_names():
+                world.set_object_pose(obj, pose, frame="world")
+        driver.advance(0.2)
+        # What a perception client would report: the objects where they now are, in the base frame.
+        objects = {name: world.object_pose(name) for name in ("bottle", "cup") if name in scene.objects}
+        if "mouth" in scene.objects:
+            objects["mouth"] = scenes_mod.world_to_base(
+                scene, np.array([*world.mouth_position("world"), 0.0, 0.0, 0.0, 1.0]))
+        state = driver.read_state()
+        limits = safety.limits_from_config(config["safety"], driver.info, float(config["control"]["rate_hz"]))
+        r = config["replay"]
+        settings = ReplaySettings(library=str(library), plan_timeout_s=float(r["plan_timeout_s"]),
+                                  keypoint_interval_s=float(r["keypoint_interval_s"]),
+                                  path_tolerance_m=float(r["path_tolerance_m"]),
+                                  limit_fraction=float(r["limit_fraction"]))
+        job = PlanJob("demo", scene.task, objects, np.asarray(state.q_rad, float), np.asarray(state.ee_pose, float),
+                      float(np.mean(state.fingers)), limits, settings)
+        t_plan = time.perf_counter()
+        trajectory = plan_trajectory(job)
+        plan_s = time.perf_counter() - t_plan
+        content = read_library(library)
+        plan = plan_task(content, scene.task, objects,
+                         start=np.concatenate([state.ee_pose, [float(np.mean(state.fingers))]]))
+        loop = ControlLoop(driver, limits, LoopSettings.from_config(config), jacobian,
+                           clock=lambda: driver.sim_time_s)
+        loop.mouth_m = world.mouth_position() if "mouth" in scene.objects else None
+        loop.tick()                                   # disconnected -> idle
+        driver.advance(driver.timing.control_period_s)
+        loop.begin_task("demo", scene.task)
+        loop.start_trajectory(trajectory)
+        monitor = TaskMonitor(scene.task, driver.timing.control_period_s)
+        executed, primitives = [], []
+        t0 = driver.sim_time_s
+        while loop.mode is Mode.REPLAYING and driver.sim_time_s - t0 < REPLAY_TIMEOUT_S:
+            loop.tick()
+            driver.advance(driver.timing.control_period_s)
+            s = driver.read_state()
+            monitor.sample(world, driver.sim_time_s - t0)
+            executed.append([driver.sim_time_s - t0, *s.ee_pose, float(np.mean(s.fingers))])
+            primitives.append(-1 if loop.primitive is None else int(loop.primitive))
+            if on_step is not None:
+                on_step(driver, driver.sim_time_s - t0, loop)
+        finished = loop.mode is not Mode.REPLAYING
+        driver.send_joint_velocity(np.zeros(6))
+        driver.advance(SETTLE_S)
+        result = monitor.result(world, driver.held_object)
+        result["replay_finished"] = bool(finished)
+        result["success"] = bool(result["success"] and finished)
+        result["max_tracking_error_m"] = round(float(loop._replay_max_error_m), 4)
+        result["stats"] = {"planning_s": round(plan_s, 2), "trajectory_s": round(float(trajectory.t_s[-1]), 2),
+                           "plan_s": round(float(plan.duration_s), 2)}
+        return {"verdict": result, "plan": plan, "objects": objects, "executed": np.array(executed),
+                "executed_primitive": np.array(primitives)}
+    finally:
+        driver.disconnect()
+
+
+def run_pipeline(out: Path, config, chains: int, iterations: int, seed: int, workers: int) -> dict[str, Any]:
+    """Everything, stage by stage; a failed stage is recorded (message and traceback in the log) and the
+    summary says what was not done."""
+    from controller.experiments import report
+
+    started = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {"tasks": {}, "settings": {"chains": chains, "iterations": iterations, "seed": seed,
+                                                         "workers": workers}, "stages": {}, "errors": []}
+    for task, scene in EXPERIMENTS.items():
+        scenes_mod.check_scene(scene)
+        summary["tasks"][task] = {
+            "scene": scene.name, "n_demos": scene.n_demos, "phases": list(scene.phases),
+            "demo_spots_world_xy_m": [list(s) for s in scene.demo_spots_xy_m],
+            "new_spot_world_xy_m": list(scene.new_spot_xy_m),
+            "new_spot_distance_to_demo_spots_m": [round(d, 3) for d in scenes_mod.new_spot_distances_m(scene)]}
+
+    def stage(name: str, fn):
+        t = time.perf_counter()
+        try:
+            value = fn()
+            summary["stages"][name] = {"ok": True, "wall_s": round(time.perf_counter() - t, 1)}
+            return value
+        except Exception as e:  # noqa: BLE001 - reported, and the demo goes on with what it has
+            log.error("demo stage %s failed: %s", name, e)
+            log.debug("%s", traceback.format_exc())
+            summary["stages"][name] = {"ok": False, "wall_s": round(time.perf_counter() - t, 1), "error": str(e)}
+            summary["errors"].append(f"{name}: {e}")
+            return None
+
+    log.info("demo: 1/4 demonstrations by the simulated teacher (%d + %d)", *(s.n_demos for s in EXPERIMENTS.values()))
+    demos = stage("demonstrations", lambda: generate_demonstrations(out, seed, workers))
+    if demos:
+        for task, results in demos.items():
+            summary["tasks"][task]["demonstrations"] = results
+            summary["tasks"][task]["demo_durations_s"] = [r["duration_s"] for r in results]
+            summary["tasks"][task]["demos_succeeded_in_sim"] = sum(r["outcome"]["success"] for r in results)
+    library = None
+    if demos:
+        log.info("demo: 2/4 joint segmentation and learning (%d chains x %d iterations)", chains, iterations)
+        library = stage("learn", lambda: learn(out, config, chains, iterations, seed, workers))
+    seg = None
+    if library is not None:
+        seg = stage("segmentation_report", lambda: segmentation_report(library))
+        if seg:
+            summary["segmentation"] = seg.pop("_segmentation", {})
+            for task, r in seg.items():
+                summary["tasks"][task].update({k: v for k, v in r.items() if k not in ("labels", "phases")})
+    replays: dict[str, Any] = {}
+    if library is not None:
+        log.info("demo: 3/4 replay at the new spots through the controller (safety filter, ruckig, 100 Hz)")
+        for task, scene in EXPERIMENTS.items():
+            r = stage(f"replay {task}", lambda scene=scene: replay(scene, library, config))
+            entry = summary["tasks"][task]
+            if r is None:
+                entry["replay_success"] = False
+                entry["distances"] = {"error": summary["stages"][f"replay {task}"]["error"]}
+                continue
+            replays[task] = r
+            entry["replay_success"] = bool(r["verdict"]["success"])
+            entry["distances"] = r["verdict"]
+            entry["plan"] = r["plan"].to_json_dict() if hasattr(r["plan"], "to_json_dict") else {}
+            log.info("replay %r at the new spot: %s", task, "SUCCESS" if r["verdict"]["success"] else "failed")
+    for task in EXPERIMENTS:
+        summary["tasks"][task].setdefault("replay_success", False)
+    log.info("demo: 4/4 figures and recording")
+    figures = stage("report", lambda: report.write_outputs(out, summary, seg, replays))
+    summary["outputs"] = figures or {}
+    summary["wall_time_s"] = round(time.perf_counter() - started, 1)
+    summary["status"] = "complete" if not summary["errors"] else "partial"
+    return summary

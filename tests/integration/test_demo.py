@@ -1,0 +1,91 @@
+"""Smoke test of the demo's pieces (controller/experiments) with a tiny budget: the scenes' promises, the
+simulated teacher's variation, one demonstration recorded in the simulator and scored, and the scoring maths.
+The whole `wmra demo` takes minutes and is run by `make demo`, not here."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.experiments import scenes, scoring, teacher
+from drivers.jaco.kinematics import ee_pose
+from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
+
+
+@pytest.mark.parametrize("scene", list(scenes.EXPERIMENTS.values()), ids=lambda s: s.name)
+def test_scene_new_spot_is_new_and_on_the_table(scene):
+    scenes.check_scene(scene)
+    assert min(scenes.new_spot_distances_m(scene)) >= 0.10
+    assert scene.n_demos == (6 if scene.name == "drinking" else 8)
+    objects = scenes.object_poses_base(scene, scene.demo_spots_xy_m[0])
+    assert set(objects) == set(scene.objects)
+    # The bottle stands on the table: its base-frame height is the table's, whatever the arm's mounting.
+    table_z = scenes.point_world_to_base(scene, np.array([0.4, 0.0, scene.layout.table_height_m]))[2]
+    assert objects["bottle"][2] == pytest.approx(table_z, abs=1e-9)
+
+
+def test_scene_rejects_a_new_spot_too_close():
+    import dataclasses
+    bad = dataclasses.replace(scenes.DRINKING, new_spot_xy_m=(scenes.DRINKING.demo_spots_xy_m[0][0] + 0.05,
+                                                              scenes.DRINKING.demo_spots_xy_m[0][1]))
+    with pytest.raises(ValueError, match="new spot"):
+        scenes.check_scene(bad)
+
+
+@pytest.mark.parametrize("scene", list(scenes.EXPERIMENTS.values()), ids=lambda s: s.name)
+def test_teacher_varies_like_a_person(scene):
+    home = ee_pose(HOME_RAD)
+    spot = scene.demo_spots_xy_m[0]
+    a = teacher.teacher_phases(scene, spot, home, np.random.default_rng(1))
+    b = teacher.teacher_phases(scene, spot, home, np.random.default_rng(2))
+    assert list(dict.fromkeys(p.label for p in a)) == list(scene.phases)
+    for p in a + b:
+        assert 0.8 <= p.speed_factor <= 1.2 * 1.2 + 1e-9   # the quick pick-up of pouring runs 20% faster
+    # The via points of two demonstrations at the same spot differ by centimetres (never exact copies).
+    offsets = [np.linalg.norm(ka.pose[:3] - kb.pose[:3]) for pa, pb in zip(a, b)
+               for ka, kb in zip(pa.keypoints, pb.keypoints)]
+    assert max(offsets) >= 0.02
+    ref = teacher.joint_reference(scene, a, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=np.random.default_rng(1))
+    assert 20.0 <= ref.t[-1] <= 40.0
+    assert list(dict.fromkeys(ref.labels)) == list(scene.phases)
+    speed = np.abs(np.diff(ref.q_rad, axis=0)) / np.diff(ref.t)[:, None]
+    assert np.all(speed <= JACO_LIMITS.speed_max_rad_s + 1e-6)
+
+
+def test_one_drinking_demonstration_in_the_simulator(tmp_path):
+    from learning.demonstrations import read_demonstration, resample
+
+    scene = scenes.DRINKING
+    spot = scene.demo_spots_xy_m[0]
+    rng = np.random.default_rng(7)
+    phases = teacher.teacher_phases(scene, spot, ee_pose(HOME_RAD), rng)
+    ref = teacher.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=rng)
+    recorded = teacher.record_demonstration(scene, spot, ref, tmp_path / "d.csv", "1")
+    outcome = recorded.outcome
+    assert outcome["drank"], outcome
+    assert outcome["success"], outcome
+    demo = read_demonstration(tmp_path / "d.csv")
+    assert demo.task == "drink water" and set(demo.objects) == {"bottle", "mouth"}
+    assert demo.phase is not None and list(dict.fromkeys(demo.phase)) == list(scene.phases)
+    assert 200 <= resample(demo, 10.0).n_samples <= 400
+    assert "q1" in demo.extra
+
+
+def test_matched_hamming_counts_after_the_best_matching():
+    truth = [["a"] * 4 + ["b"] * 4 + ["c"] * 2]
+    assert scoring.matched_hamming([[7] * 4 + [3] * 4 + [9] * 2], truth)["hamming"] == 0.0
+    # One primitive used for two phases: only one of them can be matched.
+    result = scoring.matched_hamming([[1] * 4 + [2] * 4 + [1] * 2], truth)
+    assert result["hamming"] == pytest.approx(0.2)
+    with pytest.raises(ValueError):
+        scoring.matched_hamming([[1, 2]], [["a"]])
+
+
+def test_boundary_agreement():
+    pred = [[0, 0, 0, 1, 1, 1, 2, 2]]
+    truth = [["a", "a", "a", "a", "b", "b", "b", "b"]]
+    r = scoring.boundary_agreement(pred, truth, rate_hz=10.0, tolerance_s=0.15)
+    assert r["boundary_recall"] == 1.0 and r["boundary_precision"] == 0.5
+    assert math.isfinite(r["tolerance_s"])
