@@ -19,34 +19,122 @@ LOG_2PI = math.log(2.0 * math.pi)
 
 
 @njit(cache=True)
-def emission_loglik(Y, X, A, Lsig, out):
-    """out[t, k] = log N(y_t; A_k x_t, Sigma_k) for every step t and feature k, Sigma_k = Lsig_k Lsig_k^T.
-    Y (T, d), X (T, dr), A (K, d, dr), Lsig (K, d, d) lower triangular, out (T, K)."""
-    T, d = Y.shape
-    dr = X.shape[1]
-    K = A.shape[0]
-    e = np.empty(d)
+def _whitening(A, Lsig, G, c):
+    """G_k = Lsig_k^{-1} [-A_k, I] (d x D), c_k = -d/2 log(2 pi) - log|Lsig_k|: then
+    log N(y; A x, Sigma) = c_k - |G_k w|^2 / 2 with w = [x; y]."""
+    K, d, dr = A.shape
+    Linv = np.empty((d, d))
     for k in range(K):
+        # inverse of the lower triangular factor, column by column
+        for j in range(d):
+            for i in range(d):
+                if i < j:
+                    Linv[i, j] = 0.0
+                elif i == j:
+                    Linv[i, j] = 1.0 / Lsig[k, i, i]
+                else:
+                    s = 0.0
+                    for m in range(j, i):
+                        s += Lsig[k, i, m] * Linv[m, j]
+                    Linv[i, j] = -s / Lsig[k, i, i]
         logdet = 0.0
         for a in range(d):
             logdet += math.log(Lsig[k, a, a])
-        c = -0.5 * d * LOG_2PI - logdet
-        for t in range(T):
-            for a in range(d):
-                s = Y[t, a]
-                for b in range(dr):
-                    s -= A[k, a, b] * X[t, b]
-                e[a] = s
-            # forward substitution Lsig v = e, accumulate |v|^2
+        c[k] = -0.5 * d * LOG_2PI - logdet
+        for a in range(d):
+            for b in range(dr):
+                s = 0.0
+                for m in range(d):
+                    s += Linv[a, m] * A[k, m, b]
+                G[k, a, b] = -s
+            for b in range(d):
+                G[k, a, dr + b] = Linv[a, b]
+
+
+@njit(cache=True, fastmath=True)
+def _whitened_norms(W, G, c, out):
+    T, D = W.shape
+    K, d, _ = G.shape
+    for t in range(T):
+        for k in range(K):
             q = 0.0
             for a in range(d):
-                s = e[a]
-                for b in range(a):
-                    s -= Lsig[k, a, b] * e[b]
-                v = s / Lsig[k, a, a]
-                e[a] = v
-                q += v * v
-            out[t, k] = c - 0.5 * q
+                s = 0.0
+                for b in range(D):
+                    s += G[k, a, b] * W[t, b]
+                q += s * s
+            out[t, k] = c[k] - 0.5 * q
+
+
+@njit(cache=True)
+def emission_loglik(W, A, Lsig, out):
+    """out[t, k] = log N(y_t; A_k x_t, Sigma_k) for every step t and feature k, Sigma_k = Lsig_k Lsig_k^T.
+    W (T, dr + d) rows [x_t; y_t], A (K, d, dr), Lsig (K, d, d) lower triangular, out (T, K).
+    Computed as c_k - |Lsig_k^{-1}(y - A_k x)|^2 / 2 through one whitening matrix per feature, so the inner loop
+    is a plain dot product that the compiler vectorises (fastmath only in that reduction)."""
+    K, d, dr = A.shape
+    G = np.empty((K, d, dr + d))
+    c = np.empty(K)
+    _whitening(A, Lsig, G, c)
+    _whitened_norms(W, G, c, out)
+
+
+@njit(cache=True)
+def scaled_evidence(ll, E, rowmax):
+    """E[t, k] = exp(ll[t, k] - max_k ll[t, k]) once per sweep, so that forward passes need no exp."""
+    T, K = ll.shape
+    for t in range(T):
+        m = -np.inf
+        for k in range(K):
+            if ll[t, k] > m:
+                m = ll[t, k]
+        rowmax[t] = m
+        for k in range(K):
+            E[t, k] = math.exp(ll[t, k] - m)
+
+
+@njit(cache=True, fastmath=True)
+def _forward_scaled(E, rowmax, act, P):
+    """Scaled forward pass on precomputed exp-evidence; returns -inf-safe NaN sentinel when a step underflows."""
+    T = E.shape[0]
+    Ka = act.shape[0]
+    alpha = np.empty(Ka)
+    new = np.empty(Ka)
+    total = 0.0
+    for t in range(T):
+        s = 0.0
+        if t == 0:
+            for a in range(Ka):
+                new[a] = E[t, act[a]] / Ka
+        else:
+            for b in range(Ka):
+                new[b] = 0.0
+            for a in range(Ka):
+                al = alpha[a]
+                for b in range(Ka):
+                    new[b] += al * P[a, b]
+            for b in range(Ka):
+                new[b] *= E[t, act[b]]
+        for a in range(Ka):
+            s += new[a]
+        if not (s > 1e-280):
+            return np.nan
+        inv = 1.0 / s
+        for a in range(Ka):
+            alpha[a] = new[a] * inv
+        total += math.log(s) + rowmax[t]
+    return total
+
+
+@njit(cache=True)
+def forward_loglik_scaled(ll, E, rowmax, act, eta):
+    """forward_loglik using the per-sweep exp-evidence E; falls back to the log-space pass when the active
+    features' evidence underflows relative to the best feature overall."""
+    P = _transition_matrix(eta, act)
+    v = _forward_scaled(E, rowmax, act, P)
+    if math.isnan(v):
+        return forward_loglik(ll, act, eta)
+    return v
 
 
 @njit(cache=True)
@@ -210,11 +298,11 @@ def dirichlet_multinomial(z, act, trans_alpha, sticky_kappa):
 
 
 @njit(cache=True)
-def shared_flips(ll, eta, f_row, m_minus, u, n_series, ibp_conc):
+def shared_flips(ll, E, rowmax, eta, f_row, m_minus, u, n_series, ibp_conc):
     """Metropolis-Hastings flips of f_ik for every feature k owned by another series (BPARHMM.md section 3 step 2):
     target p(f_ik | F_-ik) p(y_i | f_i, eta, theta), p(f_ik = 1 | F_-ik) = m_-ik / (N - 1 + c), z summed out by a
     forward pass; accepted flips are kept for the next proposals; the series keeps at least one feature.
-    f_row (K,) bool is updated in place; u (K,) uniforms. Returns (accepted, proposed, final log-likelihood)."""
+    E, rowmax: scaled_evidence(ll). f_row (K,) bool is updated in place; u (K,) uniforms. Returns (accepted, proposed, final log-likelihood)."""
     K = f_row.shape[0]
     n_act = 0
     for k in range(K):
@@ -226,7 +314,7 @@ def shared_flips(ll, eta, f_row, m_minus, u, n_series, ibp_conc):
         if f_row[k]:
             act[j] = k
             j += 1
-    current = forward_loglik(ll, act, eta)
+    current = forward_loglik_scaled(ll, E, rowmax, act, eta)
     accepted = 0
     proposed = 0
     for k in range(K):
@@ -248,7 +336,7 @@ def shared_flips(ll, eta, f_row, m_minus, u, n_series, ibp_conc):
         log_prior = math.log(m) - math.log(n_series - 1.0 + ibp_conc - m)
         if not turn_on:
             log_prior = -log_prior
-        new = forward_loglik(ll, cand, eta)
+        new = forward_loglik_scaled(ll, E, rowmax, cand, eta)
         log_r = log_prior + new - current
         if math.log(u[k]) < log_r:
             f_row[k] = turn_on

@@ -81,7 +81,7 @@ def test_emission_loglik_matches_scipy():
         M = rng.normal(size=(d, d))
         Lsig[k] = np.linalg.cholesky(M @ M.T + np.eye(d))
     out = np.empty((T, K))
-    hmm.emission_loglik(Y, X, A, Lsig, out)
+    hmm.emission_loglik(np.hstack([X, Y]), A, Lsig, out)
     for k in range(K):
         S = Lsig[k] @ Lsig[k].T
         for t in range(T):
@@ -205,3 +205,17 @@ def test_running_statistics_match_from_scratch():
     out = np.empty((3, 3))
     mniw.window_stats(W, 10, 25, out)
     np.testing.assert_allclose(out, W[10:25].T @ W[10:25], atol=1e-12)
+
+
+def test_scaled_forward_matches_log_space_even_when_evidence_underflows():
+    rng = np.random.default_rng(9)
+    ll, eta, act = _tiny_hmm(rng, T=6)
+    E, rowmax = np.empty_like(ll), np.empty(ll.shape[0])
+    hmm.scaled_evidence(ll, E, rowmax)
+    assert hmm.forward_loglik_scaled(ll, E, rowmax, act, eta) == pytest.approx(hmm.forward_loglik(ll, act, eta),
+                                                                               abs=1e-10)
+    ll[:, 1] = 900.0          # an inactive feature dominates every step by far: exp-evidence of act underflows
+    hmm.scaled_evidence(ll, E, rowmax)
+    ref = hmm.forward_loglik(ll, act, eta)
+    assert np.isfinite(ref)
+    assert hmm.forward_loglik_scaled(ll, E, rowmax, act, eta) == pytest.approx(ref, abs=1e-10)

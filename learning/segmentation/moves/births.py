@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from learning.segmentation import hmm, mniw
+from learning.segmentation import model
 from learning.segmentation.model import ChainState
 from learning.segmentation.moves.features import Instantiated
 
@@ -35,13 +36,20 @@ def _aux_loglik(state: ChainState, i: int, raw: np.ndarray, counts: np.ndarray) 
                                     state.P0, state.const, A, Lsig):
         raise FloatingPointError("auxiliary statistics are not positive definite")
     out = np.empty((state.data.length(i), Ka))
-    hmm.emission_loglik(state.data.Y[i], state.data.X[i], A, Lsig, out)
+    hmm.emission_loglik(state.data.W[i], A, Lsig, out)
     return out
 
 
 def _aux_eta(state: ChainState, Ka: int) -> np.ndarray:
     """Auxiliary transitions: the prior means trans_alpha + sticky_kappa [j = k]."""
     return np.full((Ka, Ka), state.hyper.trans_alpha) + state.hyper.sticky_kappa * np.eye(Ka)
+
+
+def _log_prior_ratio(state: ChainState, F_star: np.ndarray) -> float:
+    """log p*(F*) - log p*(F) (for one new unique feature: log(mass c) - log(N - 1 + c))."""
+    h = state.hyper
+    return (model.log_ibp_labelled(F_star, h.ibp_mass, h.ibp_conc)
+            - model.log_ibp_labelled(state.F, h.ibp_mass, h.ibp_conc))
 
 
 def _unique_features(state: ChainState, i: int) -> np.ndarray:
@@ -67,7 +75,6 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
     mniw.window_stats(state.data.W[i], w0, w1, raw_window)
     z_old = state.z(i).copy()
     u = rng.random(T)
-    log_new_feature = math.log(h.ibp_mass * h.ibp_conc) - math.log(N - 1.0 + h.ibp_conc)  # p*(F) ratio, m = 1
 
     if birth:
         new_id = state.K                                   # provisional id (column appended on acceptance)
@@ -92,7 +99,9 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         logq_rev, _ = hmm.ffbs(ll_rev, np.arange(Ka, dtype=np.int64), _aux_eta(state, Ka), u, local_old, False)
         log_choice_fwd = math.log(0.5) if can_death else 0.0
         log_choice_rev = math.log(0.5) - math.log(unique.size + 1)
-        d_pF = log_new_feature
+        F_star = np.hstack([state.F, np.zeros((N, 1), dtype=bool)])
+        F_star[i, -1] = True
+        d_pF = _log_prior_ratio(state, F_star)
         d_pz = state.log_pz(i, z_new, feats_new) - state.log_pz(i)
         logm_star = state.log_marginal_of(raw_star, cnt_star)
         d_m = float(logm_star.sum() - state.logm[act].sum())
@@ -119,7 +128,9 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         can_death_after = unique.size - 1 > 0 and Ka - 1 > 1
         log_choice_fwd = math.log(0.5) - math.log(unique.size)
         log_choice_rev = math.log(0.5) if can_death_after else 0.0
-        d_pF = -log_new_feature
+        F_star = state.F.copy()
+        F_star[i, kill] = False
+        d_pF = _log_prior_ratio(state, F_star)
         d_pz = state.log_pz(i, z_new, feats_new) - state.log_pz(i)
         logm_star = state.log_marginal_of(raw_star[keep], cnt_star[keep])
         d_m = float(logm_star.sum() - state.logm[act].sum())
@@ -168,22 +179,25 @@ def prior_birth_death(state: ChainState, inst: Instantiated, i: int, rng: np.ran
     ll = inst.ll[i]
     eta = inst.eta[i]
     current = hmm.forward_loglik(ll, act, eta)
-    log_new_feature = math.log(h.ibp_mass * h.ibp_conc) - math.log(N - 1.0 + h.ibp_conc)
     if birth:
         A, Lsig = mniw.draw_prior(1, state.prior, rng)
         col = np.empty((state.data.length(i), 1))
-        hmm.emission_loglik(state.data.Y[i], state.data.X[i], A, Lsig, col)
+        hmm.emission_loglik(state.data.W[i], A, Lsig, col)
         ll[:, slot] = col[:, 0]
         cand = np.append(act, slot).astype(np.int64)
         new = hmm.forward_loglik(ll, cand, eta)
-        log_r = (new - current + log_new_feature - math.log(unique.size + 1) + math.log(0.5)
+        F_star = state.F.copy()
+        F_star[i, slot] = True
+        log_r = (new - current + _log_prior_ratio(state, F_star) - math.log(unique.size + 1) + math.log(0.5)
                  - (math.log(0.5) if can_death else 0.0))
     else:
         kill = int(unique[int(rng.integers(unique.size))])
         cand = act[act != kill]
         new = hmm.forward_loglik(ll, cand, eta)
         can_death_after = unique.size - 1 > 0 and Ka - 1 > 1
-        log_r = (new - current - log_new_feature + math.log(unique.size) - math.log(0.5)
+        F_star = state.F.copy()
+        F_star[i, kill] = False
+        log_r = (new - current + _log_prior_ratio(state, F_star) + math.log(unique.size) - math.log(0.5)
                  + (math.log(0.5) if can_death_after else 0.0))
     if not (math.log(rng.random()) < log_r):
         return 0, 1, birth

@@ -45,7 +45,7 @@ def instantiate(state: ChainState, rng: np.random.Generator, extra: int = 0) -> 
     for i in range(state.data.n_series):
         eta.append(draw_eta(state, i, rng, size))
         out = np.full((state.data.length(i), size), -np.inf)
-        hmm.emission_loglik(state.data.Y[i], state.data.X[i], A, Lsig, out)
+        hmm.emission_loglik(state.data.W[i], A, Lsig, out)
         ll.append(out)
     return Instantiated(A, Lsig, eta, ll)
 
@@ -60,8 +60,11 @@ def flip_shared(state: ChainState, inst: Instantiated, rng: np.random.Generator)
         m_minus = (state.F.sum(axis=0) - state.F[i]).astype(np.int64)
         u = rng.random(state.K)
         row = np.ascontiguousarray(state.F[i])
-        a, p, _ = hmm.shared_flips(inst.ll[i][:, :state.K], inst.eta[i], row, m_minus, u, N,
-                                   state.hyper.ibp_conc)
+        ll = np.ascontiguousarray(inst.ll[i][:, :state.K])
+        E = np.empty_like(ll)
+        rowmax = np.empty(ll.shape[0])
+        hmm.scaled_evidence(ll, E, rowmax)
+        a, p, _ = hmm.shared_flips(ll, E, rowmax, inst.eta[i], row, m_minus, u, N, state.hyper.ibp_conc)
         state.F[i] = row
         accepted += a
         proposed += p

@@ -1,0 +1,128 @@
+"""Segmentation benchmark (run by hand; prints figures, asserts nothing).
+
+    python tests/benchmarks/bench_segmentation.py [--mocap6 DIR] [--seeds 3] [--chains 15] [--iterations 1500]
+        [--workers 2] [--skip-mocap6] [--skip-jaco] [--set key=value ...]
+
+1. mocap6 (Fox et al.): normalized Hamming distance after Hungarian matching, scored as the data set's README says
+   (all sequences concatenated, the first step of each excluded under AR(1), unmatched estimated states count as
+   errors), median and worst over several run seeds; seconds per iteration per chain beside the quoted
+   references (Fox toolbox 0.78 s, Hughes' NPBayesHMM 0.52 s per iteration under Octave on 2 cores; quoted, not
+   rerun here).
+2. The binding speed target: 15 chains x 1500 iterations on six synthetic JACO-like demonstrations (about 300 steps,
+   7 channels) on the given number of workers, wall time (target < 5 min on 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from learning.segmentation import SegmentationSettings, segment  # noqa: E402
+from learning.segmentation.synthetic import switching_var  # noqa: E402
+from learning.tabular import read_numeric_csv  # noqa: E402
+
+MOCAP6_FILES = ("13_29.csv", "13_30.csv", "13_31.csv", "14_06.csv", "14_14.csv", "14_20.csv")
+FOX_TOOLBOX_S_PER_IT = 0.78
+HUGHES_S_PER_IT = 0.52
+
+
+def hamming(estimated: list[np.ndarray], truth: list[np.ndarray]) -> float:
+    """Normalized Hamming distance after the best one-to-one matching (unmatched estimated states are errors)."""
+    est = np.concatenate(estimated)
+    tru = np.concatenate(truth)
+    e_ids, e = np.unique(est, return_inverse=True)
+    t_ids, t = np.unique(tru, return_inverse=True)
+    overlap = np.zeros((e_ids.size, t_ids.size))
+    np.add.at(overlap, (e, t), 1)
+    rows, cols = linear_sum_assignment(-overlap)
+    return 1.0 - overlap[rows, cols].sum() / est.size
+
+
+def load_mocap6(folder: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    series, labels = [], []
+    for name in MOCAP6_FILES:
+        _, data, kept = read_numeric_csv(folder / name, keep=("label",), keep_numeric=True)
+        series.append(data)
+        labels.append(kept["label"].astype(int))
+    return series, labels
+
+
+def jaco_like_demos(rng: np.random.Generator, n: int = 6, T: int = 300, d: int = 7) -> list[np.ndarray]:
+    """Six 7-channel demonstrations of about 300 steps: smooth joint-angle-like signals switching among a few
+    shared behaviours (reach, grasp, lift, tilt, return), integrated from a switching VAR on velocities."""
+    from learning.segmentation.synthetic import stable_dynamics
+    dyn = stable_dynamics(5, d, rng, radius=0.97)
+    lengths = [int(T + rng.integers(-30, 31)) for _ in range(n)]
+    vel, _ = switching_var(lengths, dyn, 0.02, 60, [[0, 1, 2, 3, 4]] * n, rng)
+    return [np.cumsum(v, axis=0) for v in vel]
+
+
+def parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        out[key] = json.loads(value) if value not in ("data", "prior", "none", "blocks", "shared", "joint",
+                                                       "loglik") else value
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mocap6", default=str(Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap6"))
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--chains", type=int, default=None, help="mocap6 chains per seed (default: the settings')")
+    ap.add_argument("--iterations", type=int, default=None, help="mocap6 iterations (default: the settings')")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--skip-mocap6", action="store_true")
+    ap.add_argument("--skip-jaco", action="store_true")
+    ap.add_argument("--set", nargs="*", default=[], help="settings overrides key=value (JSON values)")
+    args = ap.parse_args()
+    base = replace(SegmentationSettings(workers=args.workers), **parse_overrides(args.set))
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start (shared machine)")
+    print(f"settings: {json.dumps({k: v for k, v in base.to_dict().items()})}")
+    if not args.skip_mocap6:
+        series, truth = load_mocap6(Path(args.mocap6))
+        truth = [t[base.ar_order:] for t in truth]
+        s = replace(base, chains=args.chains or base.chains, iterations=args.iterations or base.iterations)
+        scores, per_it, joints, nprims = [], [], [], []
+        for seed in range(args.seeds):
+            t0 = time.perf_counter()
+            r = segment(series, replace(s, seed=seed))
+            wall = time.perf_counter() - t0
+            workers = min(s.workers or os.cpu_count() or 1, s.chains)
+            per_it.append(wall * workers / (s.chains * s.iterations))
+            est = [lab[s.ar_order:] for lab in r.labels]
+            scores.append(hamming(est, truth))
+            joints.append(r.log_joint)
+            nprims.append(r.n_primitives)
+            print(f"mocap6 seed {seed}: Hamming {scores[-1]:.3f}, {r.n_primitives} primitives, log joint "
+                  f"{r.log_joint:.1f}, wall {wall:.1f} s ({s.chains} chains x {s.iterations} it, {workers} workers)",
+                  flush=True)
+        print(f"mocap6 Hamming over {args.seeds} seeds: median {np.median(scores):.3f}, worst {max(scores):.3f} "
+              f"(target <= 0.25, aim 0.20; AOAS best 'nearly 0.20' after 25 chains x 10 h)")
+        print(f"mocap6 seconds per iteration per chain: {np.median(per_it):.4f} s (wall x workers / (chains x "
+              f"iterations), includes start-up); quoted references, not rerun: Fox toolbox "
+              f"{FOX_TOOLBOX_S_PER_IT} s, Hughes NPBayesHMM {HUGHES_S_PER_IT} s (Octave, 2 cores); aim 0.025 s")
+    if not args.skip_jaco:
+        demos = jaco_like_demos(np.random.default_rng(12345))
+        s = replace(base, chains=15, iterations=1500)
+        t0 = time.perf_counter()
+        r = segment(demos, s)
+        wall = time.perf_counter() - t0
+        print(f"JACO-like: 6 demos x ~300 steps x 7 channels, 15 chains x 1500 iterations on {s.workers} workers: "
+              f"wall {wall:.1f} s (target < 300 s on 2 cores); {r.n_primitives} primitives")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,177 @@
+"""'Getting it right' joint-distribution tests (Geweke 2004; BPARHMM.md section 5) for the feature moves.
+
+Successive-conditional simulator: alternate y ~ p(y | z, F) (a fresh theta from its prior each time, the first
+step fixed) with one sampler sweep restricted to the move under test; the chain's (F, z) must then follow the
+prior p(F, z), conditioned on every series owning a feature. Forward draws from that prior give the reference.
+Tiny problems: N = 3 series, T_i = 5 (4 modelled steps), d = 1; annealing off; hyperparameters fixed. Statistics
+that expose p(F) errors: K+, unique features and K_i of one series, duplicate columns, used features, the number
+of label changes in one series. Means are compared with batch-means standard errors (autocorrelation-aware).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from learning.segmentation import model, mniw
+from learning.segmentation.model import ChainState, Hyperparameters, SeriesData
+from learning.segmentation.sampler import sweep
+from learning.segmentation.settings import SegmentationSettings
+
+N_SERIES, T, MASS, CONC, ALPHA, KAPPA = 3, 5, 1.5, 1.0, 1.0, 2.0
+PRIOR = mniw.MNIWPrior(nu0=3.0, S0=np.array([[0.5]]), K0=np.array([[1.0]]), M=np.zeros((1, 1)))
+
+
+def stats_of(F: np.ndarray, z: list[np.ndarray]) -> np.ndarray:
+    F = F[:, F.any(axis=0)]
+    m = F.sum(axis=0)
+    cols = {tuple(c) for c in F.T.astype(int)}
+    used = len({int(v) for zz in z for v in zz})
+    return np.array([F.shape[1], int(((m == 1) & F[0]).sum()), int(F[0].sum()), F.shape[1] - len(cols), used,
+                     int((np.diff(z[0]) != 0).sum())], dtype=float)
+
+
+NAMES = ("K+", "unique features of series 0", "K_0", "duplicate columns", "used features",
+         "label changes in series 0")
+
+
+def prior_draw(rng: np.random.Generator, mass: float, n_series: int = N_SERIES
+               ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Two-parameter IBP by the sequential (buffet) construction, rejected until every series owns a feature;
+    then z^(i) with a uniform first state and Dirichlet(alpha + kappa [j = k]) rows over the owned features."""
+    while True:
+        cols: list[list[int]] = []
+        for n in range(n_series):
+            for c in cols:
+                c.append(1 if rng.random() < sum(c) / (CONC + n) else 0)
+            for _ in range(rng.poisson(mass * CONC / (CONC + n))):
+                cols.append([0] * n + [1])
+        if not cols:
+            continue
+        F = np.array(cols, dtype=bool).T
+        if F.any(axis=1).all():
+            break
+    z = []
+    for i in range(n_series):
+        act = np.flatnonzero(F[i])
+        Ka = act.size
+        P = rng.gamma(ALPHA + KAPPA * np.eye(Ka))
+        C = np.cumsum(P / P.sum(axis=1, keepdims=True), axis=1)
+        u = rng.random(T - 1)
+        s = min(int(u[0] * Ka), Ka - 1)
+        zi = [s]
+        for t in range(1, T - 1):
+            s = min(int(np.searchsorted(C[s], u[t], side="right")), Ka - 1)
+            zi.append(s)
+        z.append(act[np.array(zi)])
+    return F, z
+
+
+def regenerate_data(F: np.ndarray, z: list[np.ndarray], rng: np.random.Generator) -> list[np.ndarray]:
+    A, L = mniw.draw_prior(F.shape[1], PRIOR, rng)
+    series = []
+    for zi in z:
+        y = np.empty((T, 1))
+        y[0] = 0.7
+        for t in range(1, T):
+            k = zi[t - 1]
+            y[t] = A[k] @ y[t - 1] + L[k] @ rng.standard_normal(1)
+        series.append(y)
+    return series
+
+
+def batch_means(x: np.ndarray, batches: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    n = x.shape[0] // batches * batches
+    b = x[:n].reshape(batches, -1, x.shape[1]).mean(axis=1)
+    return x[:n].mean(axis=0), b.std(axis=0, ddof=1) / math.sqrt(batches)
+
+
+def run_joint_chain(settings: SegmentationSettings, iterations: int, seed: int, n_series: int = N_SERIES
+                    ) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    F, z = prior_draw(rng, MASS, n_series)
+    hyper = Hyperparameters(MASS, CONC, ALPHA, KAPPA)
+    out = []
+    for it in range(iterations):
+        series = regenerate_data(F, z, rng)
+        data = SeriesData.from_scaled(series, 1)
+        state = ChainState(data, PRIOR, F, np.concatenate(z), hyper)
+        sweep(state, settings, rng, it)
+        state.check()
+        F = state.F.copy()
+        z = [state.z(i).copy() for i in range(n_series)]
+        out.append(stats_of(F, z))
+    return np.array(out)
+
+
+def prior_stats(draws: int, seed: int, mass: float = MASS, n_series: int = N_SERIES) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.array([stats_of(*prior_draw(rng, mass, n_series)) for _ in range(draws)])
+
+
+def z_scores(chain: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    mc, se_c = batch_means(chain)
+    mr = reference.mean(axis=0)
+    se_r = reference.std(axis=0, ddof=1) / math.sqrt(reference.shape[0])
+    return (mc - mr) / np.sqrt(se_c ** 2 + se_r ** 2 + 1e-12)
+
+
+BASE = dict(sample_ibp_mass=False, sample_ibp_conc=False, sample_trans_alpha=False, sample_sticky_kappa=False,
+            anneal_iterations=0, split_merge=0, window_min=1, window_max=3, ibp_mass=MASS, ibp_conc=CONC,
+            trans_alpha=ALPHA, sticky_kappa=KAPPA)
+ITERATIONS = 4000
+THRESHOLD = 4.0
+
+
+@pytest.fixture(scope="module")
+def reference_one():
+    return prior_stats(20000, seed=99, n_series=1)
+
+
+@pytest.fixture(scope="module")
+def reference_three():
+    return prior_stats(20000, seed=98, n_series=3)
+
+
+def _assert_matches(chain, reference):
+    z = z_scores(chain, reference)
+    msg = ", ".join(f"{n}: z={v:+.1f}" for n, v in zip(NAMES, z))
+    assert np.all(np.abs(z) < THRESHOLD), msg
+
+
+def test_data_driven_birth_death_alone_leaves_the_prior_invariant(reference_one):
+    # one series: every feature is unique, so birth/death alone is ergodic on F (with z from its Gibbs step)
+    settings = SegmentationSettings(flips=False, births="data", **BASE)
+    _assert_matches(run_joint_chain(settings, ITERATIONS, seed=2, n_series=1), reference_one)
+
+
+def test_prior_birth_death_alone_leaves_the_prior_invariant(reference_one):
+    settings = SegmentationSettings(flips=False, births="prior", **BASE)
+    _assert_matches(run_joint_chain(settings, ITERATIONS, seed=3, n_series=1), reference_one)
+
+
+def test_shared_flips_with_birth_death_leave_the_prior_invariant(reference_three):
+    # flips cannot change the number of features; with three series they need birth/death to be ergodic
+    settings = SegmentationSettings(flips=True, births="data", **BASE)
+    _assert_matches(run_joint_chain(settings, ITERATIONS, seed=1, n_series=3), reference_three)
+
+
+def test_the_joint_test_detects_the_class_form_double_count(reference_one, monkeypatch):
+    """The public codebases' error must fail: the class-form IBP (with 1 / prod K_h!) combined with the 1 / n_i
+    death choice, which makes the number of unique features ~ mass^u / (u!)^2 instead of Poisson."""
+    from math import lgamma
+
+    original = model.log_ibp_labelled
+
+    def class_form(F, mass, conc):
+        F = F[:, F.any(axis=0)]
+        counts = np.unique(F.T, axis=0, return_counts=True)[1] if F.shape[1] else np.array([], dtype=int)
+        return original(F, mass, conc) - sum(lgamma(c + 1) for c in counts)
+
+    monkeypatch.setattr(model, "log_ibp_labelled", class_form)
+    settings = SegmentationSettings(flips=False, births="data", **BASE)
+    z = z_scores(run_joint_chain(settings, ITERATIONS, seed=2, n_series=1), reference_one)
+    print("double-count z-scores", z)
+    assert np.max(np.abs(z)) > THRESHOLD, z
