@@ -8,8 +8,9 @@ deadlines, never by spinning, so the zenoh callbacks that feed it keep running.
 Inputs arrive from other threads through three doors, all cheap and non-blocking for the caller:
 - `offer_joystick`: a size-one mailbox; a newer command replaces an unread one (stale commands are dropped,
   never queued), and the loop keeps the last one it read until the joystick timeout.
-- `request_stop` / `request_estop`: flags. The e-stop also wakes the loop at once; it sends zero and tells the
-  driver to stop before anything else. A soft stop is acted on at the next period (at most 10 ms away).
+- `request_stop` / `request_estop`: flags that also wake the loop at once. The e-stop sends zero and tells the
+  driver to stop before anything else; a soft stop runs one extra period straight away, so the first
+  decelerating command does not wait for the next period.
 - `submit`: a request (resume, record, replay, ...) executed by the loop between periods, with a reply.
 
 Every motion goes through `controller.safety.filter_velocity`; every state change through `controller.modes`.
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -48,6 +50,7 @@ class LoopSettings:
     preempt_fingers_1_s: float = 0.05
     tracking_gain_1_s: float = 4.0
     replay_start_tolerance_rad: float = 0.05
+    realtime_priority: int = 0   # SCHED_FIFO priority of the loop thread; 0: normal scheduling
 
     @classmethod
     def from_config(cls, config) -> "LoopSettings":
@@ -57,7 +60,8 @@ class LoopSettings:
                    teleop_damping=float(t["damping"]), preempt_linear_m_s=float(t["preempt_linear_m_s"]),
                    preempt_angular_rad_s=float(t["preempt_angular_rad_s"]),
                    preempt_fingers_1_s=float(t["preempt_fingers_1_s"]),
-                   tracking_gain_1_s=float(r["tracking_gain_1_s"]))
+                   tracking_gain_1_s=float(r["tracking_gain_1_s"]),
+                   realtime_priority=int(c["realtime_priority"]))
 
 
 @dataclass(frozen=True)
@@ -118,6 +122,7 @@ class LoopStats:
     overruns: int = 0          # periods that started more than one period late
     period_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wakeups_for_estop: int = 0
+    wakeups_for_stop: int = 0
     joystick_dropped: int = 0
     joystick_ignored: int = 0  # arrived in a mode that does not accept it
     driver_errors: int = 0
@@ -160,6 +165,7 @@ class ControlLoop:
         self._ddq_sent = np.zeros_like(self._dq_sent)
         self._dq_cmd = np.zeros_like(self._dq_sent)
         self._limited: tuple[str, ...] = ()
+        self._jacobian: np.ndarray | None = None
         self._teleop: JoystickCommand | None = None
         self._teleop_time = -math.inf
         self.owner: str | None = None               # client id of the joystick that owns the motion
@@ -174,6 +180,7 @@ class ControlLoop:
         self.recording: str | None = None
         self.state: ArmState | None = None
         self._period_log = np.zeros(1000)
+        self._busy_log = np.zeros(1000)         # time spent inside tick (ms)
         self._period_count = 0
         self._last_tick: float | None = None
         self._recent_periods: list[float] = []
@@ -185,6 +192,7 @@ class ControlLoop:
 
     def request_stop(self, reason: str = "stop") -> None:
         self._stop_reason = reason
+        self._wake.set()
 
     def request_estop(self, reason: str = "estop") -> None:
         self._estop_reason = reason
@@ -233,7 +241,20 @@ class ControlLoop:
         except Exception:  # noqa: BLE001 - stop never raises by contract; be sure anyway
             log.exception("driver stop failed")
 
+    def _raise_priority(self) -> None:
+        """SCHED_FIFO for this thread only: other processes' load must not delay the loop (it sleeps most of
+        each period, so it cannot starve the machine). Needs CAP_SYS_NICE (the systemd unit grants it)."""
+        priority = self.settings.realtime_priority
+        if priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
+            log.info("control loop: SCHED_FIFO priority %d", priority)
+        except (OSError, AttributeError) as e:
+            log.warning("control loop: no real-time priority (%s); running with normal scheduling", e)
+
     def _run(self) -> None:
+        self._raise_priority()
         next_deadline = self.clock()
         while self._running.is_set():
             self.tick()
@@ -252,16 +273,23 @@ class ControlLoop:
                     if self._estop_reason is not None:
                         self.stats.wakeups_for_estop += 1
                         self._handle_estop()
+                    elif self._stop_reason is not None:
+                        # The first decelerating command goes out now, not at the next period; the period
+                        # schedule itself is kept (drivers hold the latest command, so nothing queues up).
+                        self.stats.wakeups_for_stop += 1
+                        self.tick(extra=True)
 
     # ----- one period ---------------------------------------------------------------------------------------
 
-    def tick(self) -> None:
+    def tick(self, extra: bool = False) -> None:
+        """One control period (`extra`: an out-of-schedule one for a stop, left out of the period statistics)."""
         start = self.clock()
-        if self._last_tick is not None:
-            self._period_log[self._period_count % self._period_log.size] = (start - self._last_tick) * 1e3
-            self._period_count += 1
-        self._last_tick = start
-        self.stats.periods += 1
+        if not extra:
+            if self._last_tick is not None:
+                self._period_log[self._period_count % self._period_log.size] = (start - self._last_tick) * 1e3
+                self._period_count += 1
+            self._last_tick = start
+            self.stats.periods += 1
 
         state = self._read_state()
         if state is None:
@@ -277,11 +305,13 @@ class ControlLoop:
         self._take_joystick(start)
         self._watchdog(start)
 
+        self._jacobian = None
         target, fingers = self._target(state)
         self._send(state, target, fingers)
         self._publish(state)
         if self.on_tick is not None:
             self.on_tick()
+        self._busy_log[self.stats.periods % self._busy_log.size] = (self.clock() - start) * 1e3
 
     def _read_state(self) -> ArmState | None:
         try:
@@ -422,7 +452,7 @@ class ControlLoop:
             command = self._teleop
             if command is None:
                 return zero, None
-            jac = self.jacobian(state.q_rad)
+            jac = self._jacobian_at(state)
             dq = joint_velocity_from_twist(jac, command.linear_m_s, command.angular_rad_s,
                                            self.settings.teleop_damping)
             fingers = None
@@ -451,6 +481,12 @@ class ControlLoop:
         fingers = np.full(len(state.fingers), f) if len(state.fingers) else None
         return dq, fingers
 
+    def _jacobian_at(self, state: ArmState) -> np.ndarray:
+        """The Jacobian at this period's state, computed at most once per period."""
+        if self._jacobian is None:
+            self._jacobian = self.jacobian(np.asarray(state.q_rad, float))
+        return self._jacobian
+
     def _send(self, state: ArmState, target: np.ndarray, fingers: np.ndarray | None) -> None:
         self._dq_cmd = target
         moving_before = bool(np.any(self._dq_sent != 0))
@@ -461,7 +497,7 @@ class ControlLoop:
             self._limited = ()
             self._maybe_stopped(state)
             return
-        jac = self.jacobian(state.q_rad)
+        jac = self._jacobian_at(state)
         pose = np.asarray(state.ee_pose, float)
         result = safety.filter_velocity(self.limits, np.asarray(state.q_rad, float), pose[:3], jac[:3], target,
                                         self._dq_sent, self._ddq_sent, self.mouth_m)
@@ -607,10 +643,13 @@ class ControlLoop:
             return {"periods": self.stats.periods}
         p = self._period_log[:n] if self._period_count < self._period_log.size else self._period_log
         jitter = np.abs(p - self.period_s * 1e3)
+        busy = self._busy_log[:min(self.stats.periods, self._busy_log.size)]
         return {"periods": self.stats.periods, "period_ms_mean": float(np.mean(p)),
                 "period_ms_p50": float(np.percentile(p, 50)), "period_ms_p99": float(np.percentile(p, 99)),
                 "jitter_ms_p99": float(np.percentile(jitter, 99)), "jitter_ms_max": float(np.max(jitter)),
+                "tick_ms_p50": float(np.percentile(busy, 50)), "tick_ms_p99": float(np.percentile(busy, 99)),
                 "overruns": self.stats.overruns, "estop_wakeups": self.stats.wakeups_for_estop,
+                "stop_wakeups": self.stats.wakeups_for_stop,
                 "joystick_dropped": self.stats.joystick_dropped, "joystick_ignored": self.stats.joystick_ignored,
                 "driver_errors": self.stats.driver_errors}
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import sys
 import threading
 import time
 import uuid
@@ -34,6 +35,7 @@ from controller.recorder import Recorder
 from drivers.base import ArmDriver
 
 log = logging.getLogger("wmra.service")
+SWITCH_INTERVAL_S = 0.0005
 
 
 @dataclass
@@ -91,6 +93,9 @@ class ControllerService:
     # ----- life cycle ---------------------------------------------------------------------------------------
 
     def start(self) -> None:
+        # A thread that wants the GIL waits at most this long for another to hand it over (the default 5 ms
+        # would cost the control loop half a period whenever a zenoh callback holds it).
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.driver.connect()
         info = self.driver.info
         limits = safety.limits_from_config(self.config["safety"], info, float(self.config["control"]["rate_hz"]))

@@ -1,0 +1,181 @@
+"""Benchmark of the controller service on the simulated arm, measured while replays are being planned.
+
+Prints, as JSON and as a table:
+- loop period jitter at 100 Hz: |period - 10 ms| percentiles over the run (target p99 within 1 ms);
+- state latency to a subscriber in another process: receive time minus the state's `t` stamp (target p99 < 2 ms);
+- stop latency: from `cmd/stop` (and `cmd/estop`) leaving a client to the first decelerating (or zero / stop)
+  command reaching the driver (target < 20 ms), over repeated stops of a joystick motion.
+
+While it measures, the planner process plans a task over and over (the CPU-bound work the loop must not feel).
+
+    .venv/bin/python tests/benchmarks/bench_service.py [--seconds 20] [--stops 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tests" / "integration"))
+
+SUBSCRIBER = textwrap.dedent("""
+    import json, sys, time
+    from controller.api import messages as msg
+    from controller.api.keys import ArmKeys
+    from controller.api.session import SessionSettings, open_session
+    endpoint, seconds = sys.argv[1], float(sys.argv[2])
+    latencies = []
+    def on_state(sample):
+        now = time.time()
+        latencies.append(now - msg.parse_state(sample.payload.to_bytes()).t)
+    s = open_session(SessionSettings(mode="client", connect=(endpoint,)))
+    sub = s.declare_subscriber(ArmKeys().state, on_state)
+    print("ready", flush=True)
+    time.sleep(seconds)
+    sub.undeclare()
+    print(json.dumps(latencies))
+    s.close()
+""")
+
+
+def percentiles(values, unit=1e3) -> dict:
+    a = np.asarray(values) * unit
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(np.max(a))}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0, help="measurement time for jitter and latency")
+    parser.add_argument("--stops", type=int, default=20, help="number of stop and e-stop trials each")
+    args = parser.parse_args()
+
+    from controller.api import messages as msg
+    from controller.replay import Planner, ReplaySettings
+    from controller.safety import limits_from_config
+    from controller.service import ControllerService
+    from drivers.base import StopKind
+    from drivers.jaco.limits import HOME_RAD, arm_info
+    from drivers.jaco.kinematics import ee_pose
+    from drivers.sim.driver import SimDriver
+    from test_service import KEYS, Client, free_port, service_config
+    from test_service_replay import NEW_MARKER, build_library
+
+    class ProbeDriver(SimDriver):
+        """The simulated arm, recording when each command reaches the driver."""
+
+        def __init__(self, **kw):
+            super().__init__(**kw)
+            self.log: list[tuple[float, str, np.ndarray]] = []
+
+        def send_joint_velocity(self, dq):
+            self.log.append((time.time(), "velocity", np.array(dq, float)))
+            super().send_joint_velocity(dq)
+
+        def stop(self, kind=StopKind.SOFT):
+            self.log.append((time.time(), f"stop:{kind.value}", np.zeros(6)))
+            super().stop(kind)
+
+    tmp = Path(tempfile.mkdtemp(prefix="wmra-bench-"))
+    build_library(tmp / "demos", tmp / "library.sqlite")
+    config = service_config(tmp)
+    config.override("replay.library", str(tmp / "library.sqlite"))
+    limits = limits_from_config(config["safety"], arm_info(), 100.0)
+    planner = Planner(ReplaySettings(library=str(tmp / "library.sqlite")), limits)
+    planner.start()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    driver = ProbeDriver()
+    service = ControllerService(config, driver, listen=[endpoint], planner=planner)
+    service.start()
+    client = Client(endpoint)
+    client.wait_for(lambda s: s.mode == "idle", 10.0)
+
+    # Keep the planner busy: plan the task again as soon as the previous plan is done.
+    planning = threading.Event()
+    planning.set()
+    plans = []
+
+    def plan_again(trajectory=None, error=None):
+        if trajectory is not None or error is not None:
+            plans.append(error or "ok")
+        if planning.is_set():
+            planner.submit("bench", "touch", {"marker": NEW_MARKER}, np.array(HOME_RAD), ee_pose(np.array(HOME_RAD)),
+                           0.0, plan_again)
+    plan_again()
+
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, str(args.seconds)], stdout=subprocess.PIPE,
+                           text=True, cwd=ROOT)
+    assert sub.stdout.readline().strip() == "ready"
+    period_count_before = service.loop._period_count
+    time.sleep(args.seconds)
+    latencies = json.loads(sub.stdout.readline())
+    sub.wait(10)
+    n = service.loop._period_count - period_count_before
+    periods = service.loop._period_log.copy()
+    take = min(n, periods.size)
+    idx = (np.arange(service.loop._period_count - take, service.loop._period_count)) % periods.size
+    jitter_ms = np.abs(periods[idx] - 10.0)
+
+    def stop_trials(key: str) -> list[float]:
+        out = []
+        for _ in range(args.stops):
+            client.wait_for(lambda s: s.mode == "idle", 5.0)
+            end = time.monotonic() + 0.6
+            while time.monotonic() < end:
+                client.joystick(linear=(0.0, 0.0, 0.03) if len(out) % 2 == 0 else (0.0, 0.0, -0.03))
+                time.sleep(0.02)
+            mark = len(driver.log)
+            previous = np.abs(driver.log[-1][2]).max()
+            t_sent = time.time()
+            client.session.put(key, msg.encode({}))
+            deadline = time.monotonic() + 1.0
+            found = None
+            while found is None and time.monotonic() < deadline:
+                time.sleep(0.002)
+                for t, kind, dq in driver.log[mark:]:
+                    if t < t_sent:
+                        continue
+                    if kind.startswith("stop") or np.abs(dq).max() < previous - 1e-12:
+                        found = t
+                        break
+            out.append((found - t_sent) if found is not None else float("nan"))
+            if key == KEYS.estop:
+                client.query("resume", msg.encode({}))
+        return out
+
+    stops = stop_trials(KEYS.stop)
+    estops = stop_trials(KEYS.estop)
+    planning.clear()
+    result = {
+        "machine": "shared 2-core machine (other work running); simulated arm in real time",
+        "plans_completed_during_run": len(plans),
+        "loop_jitter_ms": percentiles(jitter_ms / 1e3),
+        "loop_overruns": service.loop.stats.overruns,
+        "loop_status": service.loop.timing(),
+        "state_latency_ms": percentiles(latencies),
+        "stop_to_driver_ms": percentiles(stops),
+        "estop_to_driver_ms": percentiles(estops),
+    }
+    client.close()
+    service.close()
+    planner.close()
+    print(json.dumps(result, indent=2))
+    print(f"loop jitter p99 {result['loop_jitter_ms']['p99']:.3f} ms (target 1 ms), "
+          f"state latency p99 {result['state_latency_ms']['p99']:.3f} ms (target 2 ms), "
+          f"stop p99 {result['stop_to_driver_ms']['p99']:.1f} ms, e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
+          f"(target 20 ms); {len(plans)} plans made meanwhile")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
