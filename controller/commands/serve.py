@@ -13,6 +13,8 @@ def register(sub, common) -> None:
     p = sub.add_parser("serve", parents=[common], help="run the controller service (owns the arm)",
                        description=__doc__.splitlines()[0])
     p.add_argument("--driver", metavar="NAME", help="arm driver: sim (default), kinova, or a plug-in")
+    p.add_argument("--transport", metavar="NAME",
+                   help="Kinova driver transport: usb, can, or emulator (an emulated JACO inside the service)")
     p.add_argument("--listen", metavar="ENDPOINT", action="append",
                    help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)")
     p.add_argument("--arm", metavar="NAME", help="arm name: keys live under wmra/<arm>/ (default jaco)")
@@ -31,6 +33,10 @@ def run(args, config) -> int:
     from drivers.registry import create_driver
 
     name = args.driver or config["driver"]["name"]
+    if args.transport:
+        if name != "kinova":
+            raise ValueError(f"--transport is an option of the kinova driver, not of {name!r}")
+        config.override("kinova.transport", args.transport)
     driver = create_driver(name, **driver_options(config, name))
     service = ControllerService(config, driver, listen=args.listen, arm=args.arm, rrd=args.rrd)
     done = threading.Event()
