@@ -1,0 +1,126 @@
+"""`wmra segment`: BP-AR-HMM segmentation of CSV demonstrations into shared motion primitives.
+
+    wmra segment FILE.csv [FILE.csv ...] [--columns a,b,c] [--chains N] [--iterations N] [--seed S]
+                 [--workers W] [--select joint|loglik] [--smooth RADIUS] --out RESULT.json [--plot PNG]
+
+Channels: the columns named by --columns, else every column except t, time, label and phase. Any bad input (a
+missing, empty, non-numeric, NaN or infinite cell; fewer than 10 data rows; channel names that differ between
+files) is an error naming the file, line and column; nothing is written then. Defaults for chains, iterations,
+seed and workers come from the [learning] configuration section (15 x 1500, seed 0, one worker per core).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+log = logging.getLogger("wmra.segment")
+
+MIN_ROWS = 10
+
+
+def register(sub, common) -> None:
+    p = sub.add_parser("segment", parents=[common], help="segment demonstrations into motion primitives (BP-AR-HMM)",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("files", nargs="+", metavar="FILE.csv", help="demonstrations: CSV files with a header row")
+    p.add_argument("--columns", help="comma-separated channel columns (default: all but t, time, label, phase)")
+    p.add_argument("--chains", type=int, help="number of chains (default [learning] chains, 15)")
+    p.add_argument("--iterations", type=int, help="iterations per chain (default [learning] iterations, 1500)")
+    p.add_argument("--seed", type=int, help="run seed (default [learning] seed, 0)")
+    p.add_argument("--workers", type=int, help="worker processes (default: the number of CPU cores)")
+    p.add_argument("--select", choices=("joint", "loglik"), default="joint",
+                   help="chain selection: collapsed joint probability (default) or the paper's final log likelihood")
+    p.add_argument("--smooth", type=int, default=0, metavar="RADIUS",
+                   help="moving-average smoothing radius in rows before scaling (default 0: none)")
+    p.add_argument("--out", required=True, metavar="RESULT.json", help="where to write the result")
+    p.add_argument("--plot", metavar="PNG", help="also write the segmentation figure")
+    p.set_defaults(func=run)
+
+
+def read_demonstrations(files: list[str], columns: list[str] | None):
+    """Read every file's channels; the channel names must agree; at least MIN_ROWS data rows each."""
+    from learning.tabular import read_numeric_csv
+
+    names0 = None
+    series = []
+    for f in files:
+        names, data = read_numeric_csv(f, columns=columns)
+        if data.shape[0] < MIN_ROWS:
+            raise ValueError(f"{f}: {data.shape[0]} data rows; segmentation needs at least {MIN_ROWS}")
+        if names0 is None:
+            names0 = names
+        elif names != names0:
+            raise ValueError(f"{f}: channels ({', '.join(names)}) differ from {files[0]} ({', '.join(names0)})")
+        series.append(data)
+    return names0, series
+
+
+def _positive(value, flag: str):
+    if value is not None and value < 1:
+        raise ValueError(f"{flag} must be at least 1 (got {value})")
+    return value
+
+
+def _atomic_target(path: Path) -> Path:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)   # mkstemp creates 0600; the result gets the usual permissions
+    return Path(tmp)
+
+
+def run(args, config) -> int:
+    from learning.segmentation import SegmentationSettings, segment
+
+    learning = config["learning"] if "learning" in config.data else {}
+    columns = [c.strip() for c in args.columns.split(",")] if args.columns else None
+    if columns is not None and (not all(columns) or len(set(columns)) != len(columns)):
+        raise ValueError(f"--columns: empty or repeated column name in {args.columns!r}")
+    chains = _positive(args.chains, "--chains") or int(learning.get("chains", 15))
+    iterations = _positive(args.iterations, "--iterations") or int(learning.get("iterations", 1500))
+    seed = args.seed if args.seed is not None else int(learning.get("seed", 0))
+    workers = _positive(args.workers, "--workers") or (int(learning.get("workers", 0)) or None)
+    if args.smooth < 0:
+        raise ValueError(f"--smooth must be >= 0 (got {args.smooth})")
+    out = Path(args.out)
+    plot = Path(args.plot) if args.plot else None
+    for target, flag in ((out, "--out"), (plot, "--plot")):
+        if target is not None and not target.parent.is_dir():
+            raise ValueError(f"{flag} {target}: folder {target.parent} does not exist")
+    names, series = read_demonstrations(args.files, columns)
+    settings = SegmentationSettings(chains=chains, iterations=iterations, seed=seed, workers=workers,
+                                    select=args.select, smooth_radius=args.smooth)
+    log.info("segment: %d files, %d channels (%s), %d chains x %d iterations, seed %d, %s workers",
+             len(series), len(names), ", ".join(names), chains, iterations, seed, workers or os.cpu_count())
+    result = segment(series, settings, progress=log.info)
+    result.files = list(args.files)
+    content = result.to_json_dict()
+    content["channels"] = names
+    # write everything to temporary files first, so that an error leaves nothing behind
+    tmp_plot = None
+    tmp_out = _atomic_target(out)
+    try:
+        if plot is not None:
+            from learning.segmentation.plot import plot_segmentation
+            tmp_plot = _atomic_target(plot)
+            plot_segmentation(series, result.labels, tmp_plot, titles=list(args.files), channel_names=names)
+        tmp_out.write_text(json.dumps(content) + "\n")
+        if tmp_plot is not None:
+            os.replace(tmp_plot, plot)
+        os.replace(tmp_out, out)
+    except BaseException:
+        for t in (tmp_out, tmp_plot):
+            if t is not None and t.exists():
+                t.unlink()
+        raise
+    log.info("segment: %d primitives, log joint %.1f, log likelihood %.1f (chain %d); wrote %s%s",
+             result.n_primitives, result.log_joint, result.log_likelihood, result.best_chain, out,
+             f" and {plot}" if plot else "")
+    if args.json:
+        print(json.dumps({k: content[k] for k in ("files", "n_primitives", "log_likelihood", "log_joint",
+                                                  "best_chain", "seed", "segments")}))
+    return 0

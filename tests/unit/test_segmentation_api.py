@@ -1,0 +1,98 @@
+"""The public API of learning.segmentation: reproducibility across workers, preprocessing, labels, recovery."""
+
+import numpy as np
+import pytest
+from scipy.optimize import linear_sum_assignment
+
+from learning.segmentation import Segment, SegmentationSettings, segment
+from learning.segmentation.preprocess import fit_preprocessing, moving_average
+from learning.segmentation.result import compact_labels, segments_of
+from learning.segmentation.synthetic import stable_dynamics, switching_var
+from learning.tabular import read_numeric_csv
+
+
+def matched_accuracy(estimated, truth):
+    est, tru = np.concatenate(estimated), np.concatenate(truth)
+    _, e = np.unique(est, return_inverse=True)
+    _, t = np.unique(tru, return_inverse=True)
+    overlap = np.zeros((e.max() + 1, t.max() + 1))
+    np.add.at(overlap, (e, t), 1)
+    r, c = linear_sum_assignment(-overlap)
+    return overlap[r, c].sum() / est.size
+
+
+def test_same_seed_same_result_with_one_and_two_workers():
+    rng = np.random.default_rng(5)
+    series, _ = switching_var([90, 80, 70], stable_dynamics(3, 3, rng), 0.2, 30, [[0, 1, 2]] * 3, rng)
+    runs = [segment(series, SegmentationSettings(chains=3, iterations=12, seed=11, workers=w, split_merge=1))
+            for w in (1, 2)]
+    a, b = (r.to_json_dict() for r in runs)
+    assert (a["settings"].pop("workers"), b["settings"].pop("workers")) == (1, 2)
+    assert a == b          # labels, scores, traces, final states and generator states alike
+    assert a["best_chain"] == runs[0].best_chain
+    other = segment(series, SegmentationSettings(chains=3, iterations=12, seed=12, workers=1, split_merge=1))
+    assert other.to_json_dict()["traces"] != a["traces"]
+
+
+def test_recovers_five_behaviours_that_differ_only_in_dynamics():
+    """Switching VAR(1), d = 4, 5 behaviours with the same noise, shared over 3 series: >= 95% after matching."""
+    rng = np.random.default_rng(2)
+    dyn = stable_dynamics(5, 4, rng)
+    series, truth = switching_var([350, 350, 350], dyn, 0.3, 50, [[0, 1, 2, 3, 4], [0, 1, 2, 3, 4], [0, 1, 2, 3, 4]],
+                                  rng)
+    series = [s * np.array([1.0, 20.0, 0.05, 3.0]) + np.array([5.0, -2.0, 0.0, 100.0]) for s in series]  # raw units
+    result = segment(series, SegmentationSettings(chains=2, iterations=120, seed=0, workers=2))
+    acc = matched_accuracy([lab[1:] for lab in result.labels], [t[1:] for t in truth])
+    assert acc >= 0.95, (acc, result.n_primitives)
+
+
+def test_labels_and_segments_are_compact_and_cover_every_row():
+    z = [np.array([7, 7, 3, 3, 7]), np.array([9, 3])]
+    labels = compact_labels(z, ar_order=1)
+    assert [lab.tolist() for lab in labels] == [[0, 0, 0, 1, 1, 0], [2, 2, 1]]
+    assert segments_of(labels[0]) == [Segment(0, 3, 0), Segment(3, 5, 1), Segment(5, 6, 0)]
+
+
+def test_preprocessing_is_pooled_reversible_and_survives_constant_channels():
+    rng = np.random.default_rng(1)
+    a = np.column_stack([np.cumsum(rng.normal(size=50)) * 10 + 3, np.full(50, 4.2), rng.normal(size=50)])
+    b = np.column_stack([np.cumsum(rng.normal(size=40)) * 10, np.full(40, 4.2), rng.normal(size=40) + 1])
+    pre = fit_preprocessing([a, b])
+    scaled = pre.apply([a, b])
+    diffs = np.vstack([np.diff(s, axis=0) for s in scaled])
+    assert np.vstack(scaled).mean(axis=0) == pytest.approx(np.zeros(3), abs=1e-12)
+    assert diffs[:, [0, 2]].std(axis=0) == pytest.approx([1.0, 1.0])
+    assert pre.constant_channels == (1,) and pre.scale[1] == 1.0
+    np.testing.assert_allclose(pre.invert(scaled[0]), a, atol=1e-12)
+    d = pre.to_dict()
+    assert d["smooth_radius"] == 0 and len(d["scale"]) == 3
+    result = segment([a, b], SegmentationSettings(chains=1, iterations=5, workers=1))
+    assert np.isfinite(result.log_joint) and [len(lab) for lab in result.labels] == [50, 40]
+
+
+def test_moving_average_shrinks_at_the_ends():
+    y = np.arange(6, dtype=float)[:, None]
+    np.testing.assert_allclose(moving_average(y, 1)[:, 0], [0.5, 1, 2, 3, 4, 4.5])
+
+
+def test_bad_series_are_refused():
+    with pytest.raises(ValueError, match="series 1 has 2 channels"):
+        segment([np.zeros((20, 3)), np.zeros((20, 2))], SegmentationSettings(chains=1, iterations=1))
+    with pytest.raises(ValueError, match="row 3, channel 1"):
+        y = np.zeros((20, 2))
+        y[3, 1] = np.nan
+        segment([y], SegmentationSettings(chains=1, iterations=1))
+    with pytest.raises(ValueError, match="select"):
+        SegmentationSettings(select="best")
+
+
+def test_read_numeric_csv_keeps_other_columns(tmp_path):
+    f = tmp_path / "d.csv"
+    f.write_text("time, x ,y,label\n0,1.5,2,a\n\n0.1,2.5,3,b\n")
+    names, data, kept = read_numeric_csv(f, keep=("label", "time"))
+    assert names == ["x", "y"] and data.tolist() == [[1.5, 2.0], [2.5, 3.0]]
+    assert kept["label"].tolist() == ["a", "b"] and kept["time"].tolist() == ["0", "0.1"]
+    _, _, kept = read_numeric_csv(f, columns=["y"], keep=("time",), keep_numeric=True)
+    assert kept["time"].tolist() == [0.0, 0.1]
+    with pytest.raises(ValueError, match=r"d.csv: line 2, column 'label': not a number"):
+        read_numeric_csv(f, keep=("label",), keep_numeric=True)
