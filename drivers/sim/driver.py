@@ -325,14 +325,23 @@ class SimDriver(ArmDriver):
         if self._client is None or self.clock != "realtime":
             return
         period = self.timing.control_period_s
-        behind_s = (time.monotonic() - self._anchor_monotonic) - self.sim_time_s
-        if behind_s > MAX_CATCH_UP_S:
-            skipped = behind_s - MAX_CATCH_UP_S
-            self._anchor_monotonic += skipped
-            self.lagged_s += skipped
-            behind_s = MAX_CATCH_UP_S
-        for _ in range(int(behind_s / period)):
-            self._tick()
+        budget_ticks = int(MAX_CATCH_UP_S / period)
+        # Stepping takes time too, so look at the clock again until within one period of it (or out of budget).
+        while True:
+            behind_s = (time.monotonic() - self._anchor_monotonic) - self.sim_time_s
+            n = int(behind_s / period)
+            if n <= 0:
+                return
+            if n > budget_ticks:
+                skipped = (n - budget_ticks) * period
+                self._anchor_monotonic += skipped
+                self.lagged_s += skipped
+                n = budget_ticks
+            if n == 0:
+                return
+            for _ in range(n):
+                self._tick()
+            budget_ticks -= n
 
     def _tick(self) -> None:
         fw = self._firmware

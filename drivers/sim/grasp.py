@@ -7,11 +7,13 @@ pybullet constraint, and lets go as soon as the fingers are told to open or stop
 
 "Enclose" means all of this, checked every control period from pybullet's contact points:
 - the fingers are being closed (their target is above GRASP_MIN_TARGET and they are not being opened);
-- at least two different fingers touch the object, each pressing with at least GRASP_MIN_FINGER_FORCE_N;
-- two of those contacts push from opposite sides: their normals, with the component along the hand's axis
-  removed, point more than GRASP_MIN_OPPOSITION_DEG apart. (The JACO's fingers sit 120 degrees apart, so the thumb
-  and either finger qualify; one finger pushing the bottle sideways does not.)
-Closing the hand next to an object, or brushing it with one finger, therefore never holds it.
+- every finger of the hand touches the object, each pressing with at least GRASP_MIN_FINGER_FORCE_N;
+- the contacts surround the object: seen along the hand's axis, the directions of their normals leave no gap
+  wider than GRASP_MAX_GAP_DEG (a planar force-closure test: no half-plane holds all the pushes, so together
+  they can resist a pull in any direction across the hand). The JACO's three fingers close 120 degrees apart
+  round a bottle in the hand; a bottle caught between two fingers, or pushed by one, leaves a gap of 240 degrees
+  or more.
+Closing the hand next to an object, pinching its edge, or brushing it with one finger therefore never holds it.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 
 GRASP_MIN_TARGET = 0.15
 GRASP_MIN_FINGER_FORCE_N = 0.5
-GRASP_MIN_OPPOSITION_DEG = 100.0
+GRASP_MAX_GAP_DEG = 150.0
 GRASP_MAX_FORCE_N = 60.0          # the constraint slips above this (a heavy knock tears the object out)
 RELEASE_AFTER_NO_CONTACT_S = 0.05
 
@@ -35,25 +37,27 @@ class FingerContact:
     normal_on_object: np.ndarray    # unit vector, world frame, from the object towards the finger
 
 
-def fingers_enclose(contacts: list[FingerContact], hand_axis_world: np.ndarray) -> bool:
-    """The enclosure test of the module docstring, on contacts already filtered to one object."""
+def fingers_enclose(contacts: list[FingerContact], hand_axis_world: np.ndarray, n_fingers: int = 3) -> bool:
+    """The enclosure test of the module docstring, on the contacts of one object with the hand's fingers."""
     pressing = [c for c in contacts if c.normal_force_n >= GRASP_MIN_FINGER_FORCE_N]
-    if len({c.finger for c in pressing}) < 2:
+    if len({c.finger for c in pressing}) < n_fingers:
         return False
     axis = np.asarray(hand_axis_world, dtype=float)
     axis = axis / np.linalg.norm(axis)
-    planar = []
+    # Two directions across the axis, to measure each contact normal's angle round it.
+    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    angles = []
     for c in pressing:
         n = c.normal_on_object - np.dot(c.normal_on_object, axis) * axis
-        norm = np.linalg.norm(n)
-        if norm > 1e-6:
-            planar.append((c.finger, n / norm))
-    cos_limit = math.cos(math.radians(GRASP_MIN_OPPOSITION_DEG))
-    for i, (finger_a, na) in enumerate(planar):
-        for finger_b, nb in planar[i + 1:]:
-            if finger_a != finger_b and float(np.dot(na, nb)) < cos_limit:
-                return True
-    return False
+        if np.linalg.norm(n) > 1e-6:
+            angles.append(math.atan2(float(np.dot(n, v)), float(np.dot(n, u))))
+    if len(angles) < 2:
+        return False
+    angles.sort()
+    gaps = np.diff(angles + [angles[0] + 2.0 * math.pi])
+    return bool(np.max(gaps) < math.radians(GRASP_MAX_GAP_DEG))
 
 
 class Grasp:
@@ -67,6 +71,7 @@ class Grasp:
         self._finger_links = finger_links
         self._axis_link = hand_axis_link     # a link whose +z is the approach direction (the end effector)
         self._objects = dict(objects)
+        self._n_fingers = len(finger_links)
         self._constraint = -1
         self.held: str | None = None
         self._no_contact_s = 0.0
@@ -97,7 +102,7 @@ class Grasp:
             return
         axis = self._hand_axis()
         for name in self._objects:
-            if fingers_enclose(self.contacts(name), axis):
+            if fingers_enclose(self.contacts(name), axis, self._n_fingers):
                 self._attach(name)
                 return
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 Pose = np.ndarray  # [x, y, z, qx, qy, qz, qw]
 FRAMES = ("base", "world")
@@ -115,14 +116,15 @@ class _Body:
     frame_in_com: tuple[float, ...] = (0.0, 0.0, 0.0, *IDENTITY_QUAT)
 
 
-def _compose(a: Pose, b: Pose, p) -> Pose:
-    pos, orn = p.multiplyTransforms(a[:3], a[3:], b[:3], b[3:])
-    return np.array([*pos, *orn])
+def _compose(a: Pose, b: Pose) -> Pose:
+    """a * b of poses [x, y, z, qx, qy, qz, qw], in float64 (pybullet's own transform helpers are float32)."""
+    ra = Rotation.from_quat(a[3:])
+    return np.concatenate([ra.apply(b[:3]) + a[:3], (ra * Rotation.from_quat(b[3:])).as_quat()])
 
 
-def _invert(a: Pose, p) -> Pose:
-    pos, orn = p.invertTransform(a[:3], a[3:])
-    return np.array([*pos, *orn])
+def _invert(a: Pose) -> Pose:
+    r_inv = Rotation.from_quat(a[3:]).inv()
+    return np.concatenate([-r_inv.apply(a[:3]), r_inv.as_quat()])
 
 
 def _as_pose(pose: Any, what: str) -> Pose:
@@ -219,14 +221,14 @@ class World:
     def to_world(self, pose: Pose, frame: str = "base") -> Pose:
         self._check_frame(frame)
         pose = np.asarray(pose, dtype=float)
-        return pose.copy() if frame == "world" else _compose(self.base_pose_world, pose, self._p)
+        return pose.copy() if frame == "world" else _compose(self.base_pose_world, pose)
 
     def from_world(self, pose_world: Pose, frame: str = "base") -> Pose:
         self._check_frame(frame)
         pose_world = np.asarray(pose_world, dtype=float)
         if frame == "world":
             return pose_world.copy()
-        return _compose(_invert(self.base_pose_world, self._p), pose_world, self._p)
+        return _compose(_invert(self.base_pose_world), pose_world)
 
     def _point_to(self, point_world: np.ndarray, frame: str) -> np.ndarray:
         return self.from_world(np.array([*point_world, *IDENTITY_QUAT]), frame)[:3]
@@ -251,7 +253,7 @@ class World:
         with self._lock:
             self._sync()
             pos, orn = self._p.getBasePositionAndOrientation(body)
-        frame_world = _compose(np.array([*pos, *orn]), np.array(self._bodies[name].frame_in_com), self._p)
+        frame_world = _compose(np.array([*pos, *orn]), np.array(self._bodies[name].frame_in_com))
         return self.from_world(frame_world, frame)
 
     def set_object_pose(self, name: str, pose: Any, frame: str = "base") -> None:
@@ -263,7 +265,7 @@ class World:
             self._sync()
             self.before_teleport(name)
             body = self._bodies[name]
-            com_world = _compose(pose_world, _invert(np.array(body.frame_in_com), self._p), self._p)
+            com_world = _compose(pose_world, _invert(np.array(body.frame_in_com)))
             self._p.resetBasePositionAndOrientation(body.body_id, com_world[:3].tolist(), com_world[3:].tolist())
             self._p.resetBaseVelocity(body.body_id, [0, 0, 0], [0, 0, 0])
 
@@ -293,7 +295,7 @@ class World:
     def straw_tip_position(self, frame: str = "base") -> np.ndarray:
         """Where the straw ends above the bottle (it moves with the bottle)."""
         bottle = self.object_pose("bottle", "world")
-        tip = _compose(bottle, np.array([*self.layout.straw_tip_in_bottle, *IDENTITY_QUAT]), self._p)
+        tip = _compose(bottle, np.array([*self.layout.straw_tip_in_bottle, *IDENTITY_QUAT]))
         return self._point_to(tip[:3], frame)
 
     def bottle_tilt_rad(self) -> float:

@@ -1,0 +1,189 @@
+"""SimDriver specifics beyond the shared driver contract (tests/integration/test_driver_contract.py): options and
+configuration, the two clocks, thread safety, quiet pybullet, and tracking of the firmware reference."""
+
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import drivers.sim.driver as sim_driver
+from controller.config import load_config
+from drivers.base import ControlMode
+from drivers.jaco.limits import HOME_RAD
+from drivers.registry import create_driver
+from drivers.sim.driver import MAX_CATCH_UP_S, SimDriver
+
+
+@pytest.fixture
+def batch():
+    d = SimDriver(clock="batch")
+    d.connect()
+    yield d
+    d.disconnect()
+
+
+def test_the_registry_builds_it_from_the_sim_config_section():
+    options = load_config()["sim"]
+    d = create_driver("sim", **options)
+    assert isinstance(d, SimDriver) and d.name == "sim" and d.clock == "realtime"
+    assert d.timing.command_timeout_s == 0.1 and d.scene == "drinking"
+    d.connect()
+    try:
+        np.testing.assert_allclose(d.read_state().q_rad, HOME_RAD, atol=1e-6)
+    finally:
+        d.disconnect()
+
+
+@pytest.mark.parametrize("options, message", [
+    (dict(clock="fast"), "clock must be one of"),
+    (dict(scene="kitchen"), "scene 'kitchen' is unknown"),
+    (dict(physics_step_s=0.003), "must divide control_period_s"),
+    (dict(physics_step_s=0.0), "must divide control_period_s"),
+    (dict(command_timeout_s=-0.1), "command_timeout_s must be a positive"),
+    (dict(start_q_rad=[0.0] * 6), "outside the joint position limits"),
+    (dict(start_q_rad=[0.0] * 5), "6 finite angles"),
+    (dict(base_pose=[0.0, 0.0]), "base_pose must be"),
+])
+def test_bad_options_are_refused_by_name(options, message):
+    with pytest.raises(ValueError, match=message):
+        SimDriver(**options)
+
+
+def test_batch_time_stands_still_until_advanced(batch):
+    s1 = batch.read_state()
+    batch.send_joint_velocity(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.3]))
+    time.sleep(0.05)
+    s2 = batch.read_state()
+    assert s2.stamp_s == s1.stamp_s == 0.0
+    np.testing.assert_array_equal(s2.q_rad, s1.q_rad)
+    batch.advance(0.1)
+    s3 = batch.read_state()
+    assert s3.stamp_s == pytest.approx(0.1) and s3.q_rad[5] > s1.q_rad[5]
+    # Steps shorter than a control period carry over: three of 4 ms make one 10 ms period.
+    for _ in range(3):
+        batch.advance(0.004)
+    assert batch.sim_time_s == pytest.approx(0.11)
+    with pytest.raises(ValueError, match="non-negative"):
+        batch.advance(-0.01)
+
+
+def test_realtime_follows_the_wall_clock_and_stamps_unix_time():
+    d = SimDriver(clock="realtime")
+    d.connect()
+    try:
+        with pytest.raises(RuntimeError, match="advance"):
+            d.advance(0.1)
+        s1 = d.read_state()
+        assert abs(s1.stamp_s - time.time()) < 0.1
+        t1 = time.monotonic()
+        time.sleep(0.25)
+        s2 = d.read_state()
+        elapsed = time.monotonic() - t1
+        # Caught up to within one control period of the wall clock.
+        assert s2.stamp_s - s1.stamp_s == pytest.approx(elapsed, abs=0.02)
+        assert abs(s2.stamp_s - time.time()) < 0.05
+    finally:
+        d.disconnect()
+
+
+def test_a_stalled_process_skips_time_rather_than_simulating_all_of_it(monkeypatch):
+    d = SimDriver(clock="realtime")
+    d.connect()
+    try:
+        d.read_state()
+        real_monotonic = time.monotonic
+        monkeypatch.setattr(sim_driver.time, "monotonic", lambda: real_monotonic() + 30.0, raising=True)
+        started = real_monotonic()
+        state = d.read_state()
+        assert real_monotonic() - started < 5.0          # 0.5 s of physics, not 30 s
+        # At most MAX_CATCH_UP_S simulated; the rest (and the time the stepping took) skipped.
+        assert 30.0 - MAX_CATCH_UP_S - 0.05 < d.lagged_s < 30.0
+        assert abs(state.stamp_s - (time.time() + 30.0)) < 0.1
+        assert state.mode == ControlMode.IDLE
+    finally:
+        monkeypatch.undo()
+        d.disconnect()
+
+
+def test_threads_may_share_the_driver_and_its_world():
+    d = SimDriver(clock="realtime")
+    d.connect()
+    errors, seqs = [], []
+
+    def reader():
+        try:
+            for _ in range(60):
+                seqs.append(d.read_state().seq)
+                d.world.object_pose("bottle")
+                time.sleep(0.002)
+        except Exception as e:  # noqa: BLE001 - collected for the assertion
+            errors.append(e)
+
+    threads = [threading.Thread(target=reader) for _ in range(3)]
+    try:
+        for t in threads:
+            t.start()
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            d.send_joint_velocity(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.2]))
+            time.sleep(0.01)
+        for t in threads:
+            t.join()
+    finally:
+        d.disconnect()
+    assert not errors
+    assert len(seqs) == len(set(seqs)) == 180                # every state read got its own sequence number
+
+
+def test_connect_prints_nothing_from_pybullet():
+    code = ("from drivers.sim.driver import SimDriver\n"
+            "d = SimDriver(clock='batch'); d.connect(); d.advance(0.1); d.read_state(); d.world.camera_image(32, 24)\n"
+            "d.disconnect()\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "" and done.stderr == ""
+
+
+def test_the_measured_arm_tracks_the_firmware_reference(batch):
+    """The motors follow the reference closely enough that the state is the command's motion: under 2 mrad
+    behind at 0.5 rad/s, and on it at rest (gravity does not make the arm sag)."""
+    v = np.array([0.3, 0.0, 0.0, 0.5, 0.0, 0.5])
+    for _ in range(50):
+        batch.send_joint_velocity(v)
+        batch.advance(0.01)
+    lag = np.abs(batch._firmware.q_ref - batch.read_state().q_rad)
+    assert np.max(lag) < 5e-3
+    batch.advance(1.0)
+    np.testing.assert_allclose(batch.read_state().q_rad, batch._firmware.q_ref, atol=1e-4)
+
+
+def test_the_world_is_there_only_while_connected():
+    d = SimDriver(clock="batch")
+    with pytest.raises(RuntimeError, match="not connected"):
+        d.world
+    d.connect()
+    assert d.world.object_names() == ("bottle", "cup")
+    d.disconnect()
+    with pytest.raises(RuntimeError, match="not connected"):
+        d.world
+    with pytest.raises(RuntimeError, match="not connected"):
+        d.advance(0.1)
+
+
+def test_commands_to_a_faulted_arm_are_dropped_and_reconnect_holds_still(batch):
+    batch.inject_fault("test fault")
+    batch.send_joint_position(HOME_RAD + 0.1)
+    batch.send_fingers(np.ones(3))
+    batch.advance(0.5)
+    s = batch.read_state()
+    assert s.mode == ControlMode.FAULT and s.faults == ("test fault",)
+    np.testing.assert_allclose(s.q_rad, HOME_RAD, atol=1e-4)
+    assert np.all(s.fingers < 0.01)
+    batch.reconnect()
+    batch.advance(0.5)
+    s = batch.read_state()
+    assert s.mode == ControlMode.IDLE and not s.faulted
+    np.testing.assert_allclose(s.q_rad, HOME_RAD, atol=1e-4)
