@@ -53,7 +53,8 @@ def _sim_realtime() -> DriverUnderTest:
 def _kinova_emulator() -> DriverUnderTest:
     """The Kinova protocol driver against the emulated JACO on python-can's virtual bus (real time)."""
     from drivers.kinova.driver import KinovaDriver
-    return DriverUnderTest(KinovaDriver(transport="emulator"), time.sleep, realtime=True)
+    # In-process replies take well under a millisecond; the generous timeout rides out a busy CI machine.
+    return DriverUnderTest(KinovaDriver(transport="emulator", reply_timeout_s=0.5), time.sleep, realtime=True)
 
 
 DRIVERS: dict[str, Callable[[], DriverUnderTest]] = {

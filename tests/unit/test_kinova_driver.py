@@ -33,7 +33,7 @@ def stream(driver, dq, duration_s: float, rate_hz: float = 100.0) -> None:
 
 @pytest.fixture
 def driver():
-    d = KinovaDriver("emulator")
+    d = KinovaDriver("emulator", reply_timeout_s=0.5)   # generous: the cores are shared with the whole suite
     d.connect()
     try:
         yield d
@@ -168,25 +168,30 @@ def test_fingers_move_while_velocity_streaming(driver):
     assert driver.read_state().mode == ControlMode.JOINT_VELOCITY
 
 
-def _stopping_time(driver, kind) -> float:
-    stream(driver, [0, 0, 0, 0, 0, 0.6], 0.5)
+def _stopping_distance_deg(driver, kind) -> float:
+    """How far joint 6 of the emulated arm travels from the moment the stop was acknowledged (the model's own
+    motion, so the figure does not depend on how busy the machine is)."""
+    stream(driver, [0, 0, 0, 0, 0, 0.6], 0.5)      # 34 deg/s
     assert math.radians(driver.emulator.snapshot().dq_deg_s[5]) > 0.5
-    t0 = time.monotonic()
-    driver.stop(kind)
-    assert wait_until(lambda: driver.emulator.snapshot().dq_deg_s[5] == 0.0, 2.0, period_s=0.002)
-    elapsed = time.monotonic() - t0
+    driver.stop(kind)                              # returns once the arm has acknowledged the stop packets
+    at_stop = driver.emulator.snapshot()
+    assert wait_until(lambda: driver.emulator.snapshot().dq_deg_s[5] == 0.0, 2.0)
     assert wait_until(lambda: driver.read_state().mode == ControlMode.IDLE, 1.0)
-    return elapsed
+    if kind == StopKind.EMERGENCY:
+        assert at_stop.dq_deg_s[5] == 0.0          # halted at once
+    return driver.emulator.snapshot().q_deg[5] - at_stop.q_deg[5]
 
 
 def test_stop_kinds_soft_quick_emergency(driver):
-    soft = _stopping_time(driver, StopKind.SOFT)         # 0.6 rad/s at 200 deg/s^2: about 0.17 s
-    quick = _stopping_time(driver, StopKind.QUICK)
+    # braking from 34 deg/s: soft at 200 deg/s^2 covers 2.9 deg, quick at 800 deg/s^2 0.7 deg, emergency none
+    soft = _stopping_distance_deg(driver, StopKind.SOFT)
+    quick = _stopping_distance_deg(driver, StopKind.QUICK)
     assert driver.emulator.snapshot().api_control
-    emergency = _stopping_time(driver, StopKind.EMERGENCY)
+    emergency = _stopping_distance_deg(driver, StopKind.EMERGENCY)
     assert not driver.emulator.snapshot().api_control     # emergency drops API control ...
-    assert soft > quick > emergency
-    assert soft > 0.1 and emergency < 0.05
+    assert 1.2 < soft < 3.0
+    assert 0.0 <= quick < 0.9
+    assert emergency == 0.0
     stream(driver, [0, 0, 0, 0, 0, 0.2], 0.3)             # ... and a new command takes it again
     assert driver.emulator.snapshot().api_control and driver.read_state().dq_rad_s[5] > 0.1
 

@@ -75,15 +75,17 @@ def test_velocity_points_move_only_under_api_control_and_report_half_value(bus_a
         time.sleep(0.01)
     assert angles(ask(bus, GET_POSITION))[0] == pytest.approx(start, abs=1e-6)
     ask(bus, START_API)
+    t0 = time.monotonic()
     for _ in range(40):                       # 0.4 s streamed at about 100 Hz: it accelerates at 200 deg/s^2
         ask(bus, velocity_point("0000a041"))
         time.sleep(0.01)
+    streamed_s = time.monotonic() - t0
     true_velocity = emulator.snapshot().dq_deg_s[0]
     reported = angles(ask(bus, GET_VELOCITY))[0]
     assert true_velocity > 10.0
     assert reported == pytest.approx(true_velocity / 2, rel=0.2)
     moved = angles(ask(bus, GET_POSITION))[0] - start
-    assert 2.0 < moved < 8.0                   # at most 20 deg/s for 0.4 s
+    assert 2.0 < moved < 20.0 * (streamed_s + 0.02)   # never faster than the commanded 20 deg/s
     time.sleep(0.3)                            # no new points: the FIFO runs dry and the arm stops by itself
     assert emulator.snapshot().dq_deg_s[0] == pytest.approx(0.0, abs=1e-6)
 
