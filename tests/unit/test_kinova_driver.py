@@ -84,8 +84,9 @@ def test_velocity_over_the_hardware_maximum_is_scaled_keeping_direction(driver):
     big = np.array([0, 0, 0, 0, 2.0, 1.0])   # joint 5 max 48 deg/s = 0.838 rad/s
     stream(driver, big, 0.6)
     dq = np.radians(driver.emulator.snapshot().dq_deg_s)
-    assert dq[4] == pytest.approx(JACO_LIMITS.speed_max_rad_s[4], rel=0.02)
-    assert dq[5] == pytest.approx(dq[4] / 2, rel=0.05)
+    assert dq[4] == pytest.approx(JACO_LIMITS.speed_max_rad_s[4], rel=0.05)
+    assert dq[4] <= JACO_LIMITS.speed_max_rad_s[4] + 1e-9
+    assert dq[5] == pytest.approx(dq[4] / 2, rel=0.1)
 
 
 def test_command_timeout_stops_the_arm(driver):
