@@ -40,12 +40,16 @@ pybullet, bullet_client = import_pybullet()
 CLOCKS = ("realtime", "batch")
 MAX_CATCH_UP_S = 0.5
 GRAVITY_M_S2 = 9.81
-SOLVER_ITERATIONS = 100
+SOLVER_ITERATIONS = 50
 # Motor servo gains of pybullet's POSITION_CONTROL (dimensionless, per solver step); tight tracking of the
 # firmware reference, as the JACO's own joint controllers give (1.0 makes the wrist chatter).
 POSITION_GAIN = 0.3
 VELOCITY_GAIN = 1.0
 FINGER_POSITION_GAIN = 0.1
+# A joint this far behind its reference is blocked (the arm pushes against the table, an object or a person):
+# the arm stops at once and reports a fault, as a real arm's protective stop would, instead of piling up
+# reference and lunging when freed. Normal tracking lags by under 5 mrad.
+FOLLOWING_ERROR_FAULT_RAD = 0.1
 CAPABILITIES = frozenset({"joint_velocity", "joint_position", "fingers", "camera", "world"})
 
 
@@ -351,9 +355,17 @@ class SimDriver(ArmDriver):
         for _ in range(self._substeps):
             self._p.stepSimulation()
         self._ticks += 1
+        q_after = self._joint_positions()
         # pybullet's reported joint velocity leaves out the motors' position correction (it read 40% of the true
         # speed here), so the state's velocity is the motion over the last control period.
-        self._dq_measured = (self._joint_positions() - q_before) / self.timing.control_period_s
+        self._dq_measured = (q_after - q_before) / self.timing.control_period_s
+        behind = np.abs(fw.q_ref - q_after)
+        if not self._faults and np.max(behind) > FOLLOWING_ERROR_FAULT_RAD:
+            j = int(np.argmax(behind))
+            fw.stop(StopKind.EMERGENCY, q_after)
+            self._apply_motors()
+            self._faults = (f"following_error: joint {j + 1} was {behind[j]:.3f} rad behind its reference "
+                            f"(blocked?); stopped",)
         closing = bool(np.min(fw.finger_target) >= GRASP_MIN_TARGET and np.all(fw.finger_target >= fw.finger_ref))
         self._grasp.update(closing, self.timing.control_period_s)
 

@@ -26,7 +26,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 Pose = np.ndarray  # [x, y, z, qx, qy, qz, qw]
 FRAMES = ("base", "world")
@@ -116,15 +115,32 @@ class _Body:
     frame_in_com: tuple[float, ...] = (0.0, 0.0, 0.0, *IDENTITY_QUAT)
 
 
+def _quat_multiply(a, b) -> tuple[float, float, float, float]:
+    """Hamilton product a * b of scalar-last quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def _quat_rotate(q, v) -> np.ndarray:
+    """v rotated by the unit quaternion q: v + 2 w (u x v) + 2 u x (u x v), u = (qx, qy, qz)."""
+    u = np.array(q[:3], dtype=float)
+    t = 2.0 * np.cross(u, v)
+    return np.asarray(v, dtype=float) + q[3] * t + np.cross(u, t)
+
+
 def _compose(a: Pose, b: Pose) -> Pose:
-    """a * b of poses [x, y, z, qx, qy, qz, qw], in float64 (pybullet's own transform helpers are float32)."""
-    ra = Rotation.from_quat(a[3:])
-    return np.concatenate([ra.apply(b[:3]) + a[:3], (ra * Rotation.from_quat(b[3:])).as_quat()])
+    """a * b of poses [x, y, z, qx, qy, qz, qw], in float64 (pybullet's own transform helpers are float32; these
+    run on every state read, where scipy's Rotation costs 50 us a call)."""
+    return np.array([*(_quat_rotate(a[3:], b[:3]) + a[:3]), *_quat_multiply(a[3:], b[3:])])
 
 
 def _invert(a: Pose) -> Pose:
-    r_inv = Rotation.from_quat(a[3:]).inv()
-    return np.concatenate([-r_inv.apply(a[:3]), r_inv.as_quat()])
+    conjugate = (-a[3], -a[4], -a[5], a[6])
+    return np.array([*(-_quat_rotate(conjugate, a[:3])), *conjugate])
 
 
 def _as_pose(pose: Any, what: str) -> Pose:
@@ -156,6 +172,7 @@ class World:
         # Called with an object's name before it is teleported (the grasp lets go of it).
         self.before_teleport: Callable[[str], None] = lambda name: None
         self.base_pose_world = np.array(layout.base_pose_world, dtype=float)
+        self._world_pose_base = _invert(self.base_pose_world)   # the world seen from the base
         self._build()
 
     # -- construction ------------------------------------------------------------------------------------------
@@ -228,7 +245,7 @@ class World:
         pose_world = np.asarray(pose_world, dtype=float)
         if frame == "world":
             return pose_world.copy()
-        return _compose(_invert(self.base_pose_world), pose_world)
+        return _compose(self._world_pose_base, pose_world)
 
     def _point_to(self, point_world: np.ndarray, frame: str) -> np.ndarray:
         return self.from_world(np.array([*point_world, *IDENTITY_QUAT]), frame)[:3]

@@ -187,3 +187,30 @@ def test_commands_to_a_faulted_arm_are_dropped_and_reconnect_holds_still(batch):
     s = batch.read_state()
     assert s.mode == ControlMode.IDLE and not s.faulted
     np.testing.assert_allclose(s.q_rad, HOME_RAD, atol=1e-4)
+
+
+def test_an_arm_driven_into_the_table_stops_with_a_following_error_fault():
+    # Over the table (joint 1 turned towards it), joint 2 lowers the hand onto the table top at 0.3 rad/s.
+    d = SimDriver(clock="batch", start_q_rad=[-0.9, 4.2, 1.3, 4.2, 1.4, 0.0])
+    d.connect()
+    try:
+        w = d.world
+        assert w.to_world(d.read_state().ee_pose)[2] > w.layout.table_height_m + 0.05
+        for _ in range(300):
+            d.send_joint_velocity(np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0]))
+            d.advance(0.01)
+            if d.read_state().faulted:
+                break
+        s = d.read_state()
+        assert s.mode == ControlMode.FAULT and s.faults[0].startswith("following_error: joint 2")
+        # The hand rests on the table, not in it, and the arm stays stopped (no lunge when the fault clears).
+        assert w.to_world(s.ee_pose)[2] > w.layout.table_height_m - 0.01
+        q_fault = s.q_rad
+        d.advance(0.5)
+        d.reconnect()
+        d.advance(0.5)
+        s = d.read_state()
+        assert s.mode == ControlMode.IDLE and not s.faulted
+        np.testing.assert_allclose(s.q_rad, q_fault, atol=5e-3)
+    finally:
+        d.disconnect()
