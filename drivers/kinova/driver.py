@@ -408,11 +408,15 @@ class KinovaDriver(ArmDriver):
             self._api_control = False
 
     def _stop_after_fault(self, error: KinovaLinkError) -> None:
-        """Best effort: if the arm can still hear us, make sure it is not left executing a motion."""
+        """Make sure an arm that may still hear us is not left executing a motion (a position point runs on to
+        its goal by itself): erase and an all-zero joystick, written without waiting for the replies (libkindrv's
+        "command out"), so a silent arm costs no further timeouts under the I/O lock a caller's `stop` needs.
+        The next request discards whatever acknowledgements come back."""
         if isinstance(error, LinkClosed):
             return
         try:
-            self._send_stop(StopKind.QUICK)
+            self._link.send_only(cmd.CommandId.ERASE_TRAJECTORIES)
+            self._link.send_only(cmd.CommandId.JOYSTICK, cmd.encode_joystick(cmd.JoystickCommand()))
         except KinovaLinkError:
             pass
 

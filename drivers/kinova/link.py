@@ -39,6 +39,11 @@ class KinovaLink:
         self.round_trips += 1
         return reply
 
+    def send_only(self, command_id: int, payload: bytes = b"") -> None:
+        """Write one packet without waiting for its reply (for a best-effort stop after a fault); the next
+        `request` discards the reply if one comes."""
+        self.transport.write(encode_packet(make_packet(command_id, payload)), self.reply_timeout_s)
+
     def query(self, command_id: int) -> bytes:
         """A single-packet query (data size 1, empty body, as libkindrv sends them); the reply's data."""
         return self.request(command_id, data_size=QUERY_DATA_SIZE).data

@@ -115,12 +115,13 @@ def test_device_gone_mid_motion_stops_and_never_resumes(driver):
     assert driver.emulator.snapshot().dq_deg_s[0] > 5
 
 
-def test_fault_during_a_position_motion_stops_it(driver):
+@pytest.mark.parametrize("kind", ["wrong_command_id", "no_reply"])
+def test_fault_during_a_position_motion_stops_it(driver, kind):
     goal = driver.read_state().q_rad.copy()
     goal[0] += 0.5                            # 10 deg/s: about 3 s of motion
     driver.send_joint_position(goal)
     time.sleep(0.3)
-    driver.emulator.inject("wrong_command_id")
+    driver.emulator.inject(kind)
     assert wait_until(lambda: driver.read_state().mode == ControlMode.FAULT, 1.0)
     # the arm still hears the driver: it was told to stop, so the position point does not run on
     assert wait_until(lambda: driver.emulator.snapshot().dq_deg_s[0] == 0.0, 1.0)
