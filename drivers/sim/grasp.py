@@ -1,9 +1,10 @@
 """Grasping in the simulated hand: an object is held only while the fingers really enclose it.
 
 The fingers are position-controlled joints with the hand's limited effort, so they stop where they meet an
-object and push it like real fingers. Friction alone makes a shaky hold in a rigid-body solver (the bottle
-creeps out of three box fingers), so once the fingers enclose an object the grasp fixes it to the hand with a
-pybullet constraint, and lets go as soon as the fingers are told to open or stop touching it.
+object and push it like real fingers. Friction alone lifts the bottle but lets it creep in the grip (5.5 cm and
+12 degrees off after a 100 degree tilt and back, measured with the constraint disabled), so once the fingers
+enclose an object the grasp fixes it to the hand with a pybullet constraint, and lets go as soon as the fingers
+are told to open or stop touching it.
 
 "Enclose" means all of this, checked every control period from pybullet's contact points:
 - the fingers are being closed (their target is above GRASP_MIN_TARGET and they are not being opened);

@@ -85,7 +85,7 @@ def close_fingers(d: SimDriver, seconds: float = 1.5) -> None:
     d.advance(seconds)
 
 
-def test_pick_up_carry_tilt_and_put_down_the_bottle():
+def test_pick_up_carry_tilt_pour_and_put_down_the_bottle():
     d, grasp = arm_above_bottle()
     w = d.world
     try:
@@ -114,7 +114,14 @@ def test_pick_up_carry_tilt_and_put_down_the_bottle():
         assert np.linalg.norm(w.straw_tip_position() - straw_upright) == pytest.approx(
             2 * 0.135 * math.sin(math.radians(20)), abs=0.01)
 
-        move_hand(d, hand_pose(carry))                                 # upright again
+        pour = Rotation.from_rotvec([-math.radians(100), 0.0, 0.0])   # past horizontal, as when pouring
+        move_hand(d, hand_pose(carry, pour))
+        assert d.held_object == "bottle"
+        assert w.bottle_tilt_rad() == pytest.approx(math.radians(100), abs=math.radians(3))
+
+        move_hand(d, hand_pose(carry))                                 # upright again: the grip did not creep
+        np.testing.assert_allclose(w.object_pose("bottle")[:3], [*(BOTTLE_XY_BASE + [0.10, 0.08]), 0.15], atol=0.01)
+        assert w.bottle_tilt_rad() < math.radians(3)
         put_down = grasp + [0.10, 0.08, 0.004]
         move_hand(d, hand_pose(put_down))
         d.send_fingers(np.zeros(3))
