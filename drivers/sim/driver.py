@@ -95,6 +95,7 @@ class SimDriver(ArmDriver):
         self._batch_target_s = 0.0
         self.lagged_s = 0.0
         self._last_state = self._initial_state()
+        self._resume: dict | None = None
 
     # -- connection --------------------------------------------------------------------------------------------
     @property
@@ -142,18 +143,27 @@ class SimDriver(ArmDriver):
         self._finger_closed_rad = np.array([i[9] for i in finger_info])
         self._finger_effort = np.array([i[10] for i in finger_info])
         self._finger_speed = np.array([i[11] for i in finger_info])
-        for j, q in zip(self._arm_joints, self._start_q):
+        # A reconnect finds the arm (and the room) as the last connection left them, as a real arm's would be.
+        resume = self._resume
+        q_start = self._start_q if resume is None else resume["q"]
+        fingers_start = np.zeros(len(self._finger_joints)) if resume is None else resume["fingers"]
+        for j, q in zip(self._arm_joints, q_start):
             p.resetJointState(arm, j, float(q), 0.0)
-        for j in self._finger_joints:
-            p.resetJointState(arm, j, 0.0, 0.0)
+        for j, f, closed in zip(self._finger_joints, fingers_start, self._finger_closed_rad):
+            p.resetJointState(arm, j, float(f * closed), 0.0)
             p.changeDynamics(arm, j, lateralFriction=1.0)
         self._p = p
         world = World(p, self.layout, self._lock, sync=self._catch_up)
+        if resume is not None:
+            for name, pose in resume["objects"].items():
+                world.set_object_pose(name, pose, "world")
+            world.set_mouth_position(resume["mouth"], "world")
         grasp = Grasp(p, arm, self._hand_link, tuple(self._finger_joints), self._ee_link,
                       {n: world.body_id(n) for n in world.object_names()})
         world.before_teleport = grasp.release_object
         self._world, self._grasp = world, grasp
-        self._firmware = Firmware(self._info.limits, len(self._finger_joints), self.timing, self._start_q)
+        self._firmware = Firmware(self._info.limits, len(self._finger_joints), self.timing, q_start,
+                                  fingers_start)
         self._dq_measured = np.zeros(self._info.dof)
         self._apply_motors()
 
@@ -163,6 +173,10 @@ class SimDriver(ArmDriver):
                 return
             try:
                 self._last_state = self._measure(ControlMode.DISCONNECTED, ("disconnected",))
+                w = self._world
+                self._resume = {"q": self._last_state.q_rad.copy(), "fingers": self._last_state.fingers.copy(),
+                                "objects": {n: w.object_pose(n, "world") for n in w.object_names()},
+                                "mouth": w.mouth_position("world")}
                 with quiet_fds():
                     self._client.disconnect()
             except Exception:  # never raises: the client is gone either way

@@ -214,3 +214,25 @@ def test_an_arm_driven_into_the_table_stops_with_a_following_error_fault():
         np.testing.assert_allclose(s.q_rad, q_fault, atol=5e-3)
     finally:
         d.disconnect()
+
+
+def test_a_reconnect_finds_the_arm_and_the_room_as_they_were(batch):
+    for _ in range(30):
+        batch.send_joint_velocity(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5]))
+        batch.advance(0.01)
+    batch.send_fingers(np.full(3, 0.5))
+    batch.advance(1.5)
+    batch.world.set_object_pose("bottle", [0.3, -0.5, 0.0, 0, 0, 0, 1])
+    batch.advance(0.3)
+    before = batch.read_state()
+    bottle = batch.world.object_pose("bottle")
+    batch.disconnect()
+    batch.connect()
+    after = batch.read_state()
+    assert after.mode == ControlMode.IDLE and not after.faulted
+    np.testing.assert_allclose(after.q_rad, before.q_rad, atol=1e-6)
+    np.testing.assert_allclose(after.fingers, before.fingers, atol=1e-6)
+    np.testing.assert_allclose(batch.world.object_pose("bottle"), bottle, atol=1e-6)
+    batch.advance(0.5)                                  # and nothing moves by itself
+    np.testing.assert_allclose(batch.read_state().q_rad, before.q_rad, atol=1e-4)
+    np.testing.assert_allclose(batch.read_state().fingers, before.fingers, atol=0.01)
