@@ -95,26 +95,32 @@ def scaled_evidence(ll, E, rowmax):
 
 @njit(cache=True, fastmath=True)
 def _forward_scaled(E, rowmax, act, P):
-    """Scaled forward pass on precomputed exp-evidence; returns -inf-safe NaN sentinel when a step underflows."""
+    """Scaled forward pass on precomputed exp-evidence; returns NaN when a step underflows (caller falls back).
+    The active columns are gathered first so the recursion runs on contiguous memory."""
     T = E.shape[0]
     Ka = act.shape[0]
+    Et = np.empty((T, Ka))
+    for t in range(T):
+        for a in range(Ka):
+            Et[t, a] = E[t, act[a]]
+    Pt = np.empty((Ka, Ka))            # transposed, so the inner loop is a contiguous dot product
+    for a in range(Ka):
+        for b in range(Ka):
+            Pt[b, a] = P[a, b]
     alpha = np.empty(Ka)
     new = np.empty(Ka)
     total = 0.0
     for t in range(T):
-        s = 0.0
         if t == 0:
-            for a in range(Ka):
-                new[a] = E[t, act[a]] / Ka
+            for b in range(Ka):
+                new[b] = Et[0, b] / Ka
         else:
             for b in range(Ka):
-                new[b] = 0.0
-            for a in range(Ka):
-                al = alpha[a]
-                for b in range(Ka):
-                    new[b] += al * P[a, b]
-            for b in range(Ka):
-                new[b] *= E[t, act[b]]
+                acc = 0.0
+                for a in range(Ka):
+                    acc += alpha[a] * Pt[b, a]
+                new[b] = acc * Et[t, b]
+        s = 0.0
         for a in range(Ka):
             s += new[a]
         if not (s > 1e-280):

@@ -51,7 +51,7 @@ class SegmentationSettings:
     births_per_series: int = 1          # birth/death proposals per series per iteration
     window_min: int = 15
     window_max: int = 100
-    split_merge: int = 0                # split-merge proposals per iteration (0: off)
+    split_merge: int = 1                # split-merge proposals per iteration (0: off)
     anneal_iterations: int = 0          # 1/T_s goes 0 -> 1 over these first iterations
     init: str = "blocks"                # "blocks": init_blocks contiguous unique features per series; "shared"
     init_blocks: int = 2

@@ -58,13 +58,29 @@ def load_mocap6(folder: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
 
 def jaco_like_demos(rng: np.random.Generator, n: int = 6, T: int = 300, d: int = 7) -> list[np.ndarray]:
-    """Six 7-channel demonstrations of about 300 steps: smooth joint-angle-like signals switching among a few
-    shared behaviours (reach, grasp, lift, tilt, return), integrated from a switching VAR on velocities."""
-    from learning.segmentation.synthetic import stable_dynamics
-    dyn = stable_dynamics(5, d, rng, radius=0.97)
-    lengths = [int(T + rng.integers(-30, 31)) for _ in range(n)]
-    vel, _ = switching_var(lengths, dyn, 0.02, 60, [[0, 1, 2, 3, 4]] * n, rng)
-    return [np.cumsum(v, axis=0) for v in vel]
+    """Six demonstrations like the JACO's at 10 Hz: 6 joint angles (rad) and the gripper (0 open .. 1 closed),
+    about 300 steps each, five phases (reach, grasp, lift, pour/tilt, return) of varying length, each a
+    minimum-jerk motion between per-demonstration waypoints around shared task poses, plus sensor noise."""
+    home = np.array([0.0, 2.9, 1.3, -2.1, 1.4, 0.0])
+    task = [home + rng.normal(0, 0.5, 6) for _ in range(4)]
+    grip = [0.0, 0.0, 1.0, 1.0, 1.0, 0.0]
+    demos = []
+    for _ in range(n):
+        poses = [home] + [p + rng.normal(0, 0.08, 6) for p in task] + [home]
+        lengths = rng.dirichlet(np.full(5, 8.0)) * (T + rng.integers(-30, 31))
+        rows = []
+        for ph in range(5):
+            m = max(int(round(lengths[ph])), 8)
+            s = np.linspace(0.0, 1.0, m, endpoint=False)
+            blend = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5          # minimum-jerk profile
+            q = poses[ph] + blend[:, None] * (poses[ph + 1] - poses[ph])
+            g = grip[ph] + blend * (grip[ph + 1] - grip[ph])
+            rows.append(np.column_stack([q, g]))
+        y = np.vstack(rows)
+        y[:, :6] += rng.normal(0, 0.002, (y.shape[0], 6))
+        y[:, 6] += rng.normal(0, 0.005, y.shape[0])
+        demos.append(y[:, :d])
+    return demos
 
 
 def parse_overrides(items: list[str]) -> dict:

@@ -158,6 +158,11 @@ def test_shared_flips_with_birth_death_leave_the_prior_invariant(reference_three
     _assert_matches(run_joint_chain(settings, ITERATIONS, seed=1, n_series=3), reference_three)
 
 
+def test_split_merge_with_flips_and_births_leaves_the_prior_invariant(reference_three):
+    settings = SegmentationSettings(flips=True, births="data", **{**BASE, "split_merge": 1})
+    _assert_matches(run_joint_chain(settings, ITERATIONS, seed=4, n_series=3), reference_three)
+
+
 def test_the_joint_test_detects_the_class_form_double_count(reference_one, monkeypatch):
     """The public codebases' error must fail: the class-form IBP (with 1 / prod K_h!) combined with the 1 / n_i
     death choice, which makes the number of unique features ~ mass^u / (u!)^2 instead of Poisson."""
@@ -172,6 +177,5 @@ def test_the_joint_test_detects_the_class_form_double_count(reference_one, monke
 
     monkeypatch.setattr(model, "log_ibp_labelled", class_form)
     settings = SegmentationSettings(flips=False, births="data", **BASE)
-    z = z_scores(run_joint_chain(settings, ITERATIONS, seed=2, n_series=1), reference_one)
-    print("double-count z-scores", z)
+    z = z_scores(run_joint_chain(settings, 1500, seed=2, n_series=1), reference_one)
     assert np.max(np.abs(z)) > THRESHOLD, z

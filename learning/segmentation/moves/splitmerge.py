@@ -122,22 +122,20 @@ def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], raw: np.nda
         ll_all = np.empty((zl.size, base.size + 2))
         hmm.emission_loglik(state.data.W[l], A, L, ll_all)
         feats_all = np.concatenate([base, [ka, kb]])
-        col_of = {int(f): c_ for c_, f in enumerate(feats_all)}
+        col_lookup = np.full(K + 2, -1, dtype=np.int64)
+        col_lookup[feats_all] = np.arange(feats_all.size)
+        off = np.flatnonzero(~on_km)
+        off_cols = col_lookup[zl[off]]
         masked: list[np.ndarray] = []
         feats_pair: list[np.ndarray] = []
         scores = []
         for pair in allowed:
             cols = list(range(base.size)) + [base.size + c_ for c_, f in enumerate(pair) if f]
             llp = np.full((zl.size, len(cols)), -np.inf)
-            local = {cc: n for n, cc in enumerate(cols)}
-            off = ~on_km
-            if off.any():
-                idx = np.array([local[col_of[int(v)]] for v in zl[off]])
-                llp[np.flatnonzero(off), idx] = ll_all[off, [col_of[int(v)] for v in zl[off]]]
-            for c_, f in enumerate(pair):
-                if f:
-                    cc = base.size + c_
-                    llp[on_km, local[cc]] = ll_all[on_km, cc]
+            # steps off km keep their label (base columns keep their position); km steps take the chosen pair
+            llp[off, off_cols] = ll_all[off, off_cols]
+            for n_, cc in enumerate(cols[base.size:]):
+                llp[on_km, base.size + n_] = ll_all[on_km, cc]
             eta = np.full((len(cols), len(cols)), h.trans_alpha) + h.sticky_kappa * np.eye(len(cols))
             lik = hmm.forward_loglik(llp, np.arange(len(cols), dtype=np.int64), eta)
             # an anchor's own new feature is forced, so only the other one carries a prior term
@@ -163,10 +161,11 @@ def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], raw: np.nda
             zn = feats[zloc]
         else:
             zn = target[l][1]
-            pos = {int(f): n for n, f in enumerate(feats)}
-            if any(int(v) not in pos for v in zn):
+            pos = np.full(K + 2, -1, dtype=np.int64)
+            pos[feats] = np.arange(feats.size)
+            zloc = pos[zn]
+            if (zloc < 0).any():
                 return -np.inf, None, None, None, None, None, None
-            zloc = np.array([pos[int(v)] for v in zn], dtype=np.int64)
             lq, _ = hmm.ffbs(llp, act, eta, np.zeros(zl.size), zloc, False)
         log_q += lq
         if not math.isfinite(log_q):
