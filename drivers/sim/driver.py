@@ -42,7 +42,7 @@ MAX_CATCH_UP_S = 0.5
 GRAVITY_M_S2 = 9.81
 SOLVER_ITERATIONS = 50
 # Motor servo gains of pybullet's POSITION_CONTROL (dimensionless, per solver step); tight tracking of the
-# firmware reference, as the JACO's own joint controllers give (1.0 makes the wrist chatter).
+# firmware reference, as the JACO's own joint controllers give (at 1.0 the wrist stopped following a stream).
 POSITION_GAIN = 0.3
 VELOCITY_GAIN = 1.0
 FINGER_POSITION_GAIN = 0.1
