@@ -2,7 +2,8 @@
 
 pybullet writes straight to file descriptors 1 and 2 from C, so `sys.stdout` redirection does not catch it; the
 descriptors themselves are pointed at /dev/null for the duration and restored afterwards. A lock keeps two
-threads from interleaving their redirections (the second would restore the first's /dev/null).
+threads from interleaving their redirections (the second would restore the first's /dev/null); it is reentrant
+because a garbage-collected driver may disconnect (and redirect) inside another redirection on the same thread.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import sys
 import threading
 from collections.abc import Iterator
 
-_redirect_lock = threading.Lock()
+_redirect_lock = threading.RLock()
 
 
 @contextlib.contextmanager
