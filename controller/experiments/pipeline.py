@@ -148,7 +148,7 @@ def segmentation_report(library: Path) -> dict[str, dict[str, Any]]:
         task_order = list(t.primitives) if t is not None else []
         frames = {str(p): content.primitives[p].frame.frame for p in distinct if p in content.primitives}
         scores = matched_hamming(predicted, truth)
-        report[task] = {"demonstrations": names, "n_segments": [len(o) for o in orders],
+        report[task] = {"segmented_demonstrations": names, "n_segments": [len(o) for o in orders],
                         "orders": orders, "task_primitives": task_order, "n_primitives": len(distinct),
                         "repeated_primitives": repeated, "frames": frames, "hamming": scores["hamming"],
                         "hamming_matching": {str(k): v for k, v in scores["matching"].items()},

@@ -24,7 +24,7 @@ def plot_segmentation(path: Path, task: str, seg: dict[str, Any], demo_dir: Path
 
     from learning.demonstrations import read_demonstration, resample
 
-    names, labels, phases, rate = seg["demonstrations"], seg["labels"], seg["phases"], seg["rate_hz"]
+    names, labels, phases, rate = seg["segmented_demonstrations"], seg["labels"], seg["phases"], seg["rate_hz"]
     cmap = plt.get_cmap("tab10")
     phase_names = list(dict.fromkeys(p for ph in phases for p in ph))
     fig, axes = plt.subplots(2, len(names), figsize=(3.2 * len(names), 5.5), squeeze=False,

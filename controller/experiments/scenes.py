@@ -8,7 +8,7 @@ sitting at that edge facing +x. The table top spans x 0..0.80, y -0.60..0.60.
 - Drinking (Figure 5): the arm stands on the table to the user's right (right-hand configuration), the mouth is
   0.30 m above spot 0 near the user's edge, the bottle starts at spots 1, 2, 3 (two demonstrations each) and is
   replayed from the new spot 4.
-- Pouring (Figure 8): the arm is on the wheelchair, the cup stands at spot 0 (within easy reach, 0.5 m from the base), the bottle starts at spots 1..4
+- Pouring (Figure 8): the arm is on the wheelchair, the cup stands at spot 0 (within easy reach, 0.38 m from the base), the bottle starts at spots 1..4
   (two demonstrations each) and is replayed from the new spot 5.
 
 Every new spot is at least `MIN_NEW_SPOT_DISTANCE_M` from every demonstrated one (checked by `check_scene`).
@@ -77,10 +77,10 @@ POURING = ExperimentScene(
     phrases=("pour", "pour water", "fill the cup"),
     phases=("grasp", "pick up", "move to cup", "pour", "put down"),
     # Base on the wheelchair at world (-0.12, -0.38), 0.13 m below the table top; the cup at spot 0.
-    demo_spots_xy_m=((0.30, -0.30), (0.42, -0.42), (0.24, -0.14), (0.46, -0.22)),
-    cup_xy_m=(0.20, 0.0),
+    demo_spots_xy_m=((0.22, -0.30), (0.34, -0.40), (0.28, -0.16), (0.40, -0.24)),
+    cup_xy_m=(0.12, -0.08),
     demos_per_spot=2,
-    new_spot_xy_m=(0.32, -0.54),
+    new_spot_xy_m=(0.26, -0.52),
     objects=("bottle", "cup"),
 )
 

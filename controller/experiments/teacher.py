@@ -35,16 +35,20 @@ ANGULAR_SPEED_RAD_S = 0.7
 FINGER_SPEED_PER_S = 1.0            # fingers travel (0..1) per second
 NEAR_FACE_SPEED_M_S = 0.04          # under the controller's 0.05 m/s face-zone limit
 SPEED_RANGE = (0.8, 1.2)
-RAMP_S = 0.7                        # smooth start and stop of every phase
+RAMP_S = 0.35                       # smooth start and stop of every phase
 VIA_SCATTER_M = 0.03                # +- per axis, uniform
 RATE_HZ = 100.0                     # the control rate the arm follows and the recording samples at
-JOINT_SPEED_FRACTION = 0.75         # of the arm's maximum joint speeds (the teacher's joystick profile)
+JOINT_SPEED_FRACTION = 0.85         # of the arm's maximum joint speeds (the teacher's joystick profile)
 
 GRASP_HEIGHT_M = 0.165              # the tool centre point above the bottle's bottom (fingers round its top
 GRASP_HEIGHT_SCATTER_M = 0.015      # 6 cm, the palm above the cap)
 PREGRASP_BACK_M = 0.10              # the approach starts this far back along the hand's axis (above the bottle)
 DRINK_TILT_DEG = 35.0               # towards the user, so the straw (0.30 m from the bottom) meets the mouth
-POUR_TILT_DEG = 95.0
+POUR_TILT_DEG = 90.0
+# The bottle's top leans back towards the arm's base and sideways (counter-clockwise seen from above), half and
+# half: leaning straight back makes the hand turn through the JACO's wrist singularity (joint 5 at zero).
+POUR_DIRECTION_RADIAL = math.sqrt(0.5)
+POUR_DIRECTION_TANGENT = math.sqrt(0.5)
 POUR_CLEARANCE_M = 0.06             # the opening above the cup's rim while pouring
 
 
@@ -64,6 +68,10 @@ class TeacherPhase:
     keypoints: tuple[KeyPoint, ...]
     speed_factor: float = 1.0
     hold_s: float = 0.0                 # still at the end of the phase (same label)
+    # True: the hand moves in a straight line with its orientation slerped between the key points (the Kinova's
+    # Cartesian trajectory points), for moves where the hand's path matters: onto the bottle, lifting, lowering,
+    # the straw into the mouth, tilting about the hand. False: the arm moves joint by joint through them.
+    cartesian: bool = False
 
 
 @dataclass(frozen=True)
@@ -150,7 +158,7 @@ def _speed(rng: np.random.Generator) -> float:
 
 
 def _maybe_pause(rng: np.random.Generator) -> float:
-    return float(rng.uniform(0.3, 1.2)) if rng.random() < 0.5 else 0.0
+    return float(rng.uniform(0.3, 0.8)) if rng.random() < 0.5 else 0.0
 
 
 def _translated(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
@@ -194,19 +202,20 @@ def drinking_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home
     put_spot = _translated(grasp, [*rng.uniform(-0.01, 0.01, 2), 0.003])
     above_spot = _translated(put_spot, [0.0, 0.0, lift] + _scatter(rng, 0.015) * [1, 1, 0])
     return [
-        TeacherPhase("reach", (KeyPoint(_pregrasp(grasp, rng), 0.0), KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S)),
-                     _speed(rng), _maybe_pause(rng)),
-        TeacherPhase("grasp", (KeyPoint(grasp, 1.0),), _speed(rng), _maybe_pause(rng)),
-        TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng), _maybe_pause(rng)),
+        TeacherPhase("reach", (KeyPoint(_pregrasp(grasp, rng), 0.0),), _speed(rng)),
+        TeacherPhase("reach", (KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S),), _speed(rng), _maybe_pause(rng),
+                     cartesian=True),
+        TeacherPhase("grasp", (KeyPoint(grasp, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
+        TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
         TeacherPhase("move to mouth", (KeyPoint(_carry_via(lifted, near_mouth, 0.04, rng), 1.0),
-                                       KeyPoint(near_mouth, 1.0, NEAR_FACE_SPEED_M_S),
-                                       KeyPoint(drink, 1.0, NEAR_FACE_SPEED_M_S)),
-                     _speed(rng), float(rng.uniform(2.0, 3.0))),  # the user drinks
-        TeacherPhase("put down", (KeyPoint(near_mouth, 1.0, NEAR_FACE_SPEED_M_S),
-                                  KeyPoint(_carry_via(near_mouth, above_spot, 0.04, rng), 1.0),
-                                  KeyPoint(above_spot, 1.0), KeyPoint(put_spot, 1.0, CONTACT_SPEED_M_S),
-                                  KeyPoint(put_spot, 0.0)),
-                     _speed(rng), float(rng.uniform(0.2, 0.6))),
+                                       KeyPoint(near_mouth, 1.0, NEAR_FACE_SPEED_M_S)), _speed(rng)),
+        TeacherPhase("move to mouth", (KeyPoint(drink, 1.0, NEAR_FACE_SPEED_M_S),), _speed(rng),
+                     float(rng.uniform(1.8, 2.5)), cartesian=True),  # the user drinks
+        TeacherPhase("put down", (KeyPoint(near_mouth, 1.0, NEAR_FACE_SPEED_M_S),), _speed(rng), cartesian=True),
+        TeacherPhase("put down", (KeyPoint(_carry_via(near_mouth, above_spot, 0.04, rng), 1.0),
+                                  KeyPoint(above_spot, 1.0)), _speed(rng)),
+        TeacherPhase("put down", (KeyPoint(put_spot, 1.0, CONTACT_SPEED_M_S), KeyPoint(put_spot, 0.0)),
+                     _speed(rng), float(rng.uniform(0.2, 0.6)), cartesian=True),
     ]
 
 
@@ -223,29 +232,32 @@ def pouring_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home_
     lift = 0.04 + rng.uniform(-0.01, 0.01)   # a small, quick lift (the paper's pick-up rolled into the grasp)
     lifted = _translated(grasp, [0.0, 0.0, lift])
     cup_top = cup[:3] + [0.0, 0.0, lay.cup_height_m] + [*rng.uniform(-0.01, 0.01, 2), 0.0]
-    # The bottle leans back towards the arm over the cup, so the hand (round its top) stays on the arm's side.
-    towards_base = -cup_top
+    # The bottle leans over the cup towards the arm's side, so the hand (round its top) stays near the arm.
+    radial = _horizontal_unit(cup_top)
+    lean = POUR_DIRECTION_RADIAL * -radial + POUR_DIRECTION_TANGENT * np.cross([0.0, 0.0, 1.0], radial)
     tilt = math.radians(POUR_TILT_DEG + rng.uniform(-8.0, 8.0))
-    pour_bottle = pouring_bottle_pose(cup_top, _rot(bottle), towards_base, lay.bottle_height_m, tilt,
+    pour_bottle = pouring_bottle_pose(cup_top, _rot(bottle), lean, lay.bottle_height_m, tilt,
                                       POUR_CLEARANCE_M + rng.uniform(-0.01, 0.01))
     pour = hand_pose_for_bottle(pour_bottle, g)
     # Before pouring the bottle stands upright just beyond the cup, its bottom above the rim.
-    stance = _pose(pour[:3] - 0.04 * _horizontal_unit(towards_base) + [0.0, 0.0, 0.13], _rot(grasp))
+    stance = _pose(pour[:3] - 0.04 * _horizontal_unit(lean) + [0.0, 0.0, 0.13], _rot(grasp))
     stance = _translated(stance, _scatter(rng, 0.015))
     put_spot = _translated(grasp, [*rng.uniform(-0.01, 0.01, 2), 0.003])
     above_spot = _translated(put_spot, [0.0, 0.0, lift + 0.03] + _scatter(rng, 0.015) * [1, 1, 0])
     return [
-        TeacherPhase("grasp", (KeyPoint(_pregrasp(grasp, rng), 0.0), KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S),
-                               KeyPoint(grasp, 1.0)), _speed(rng), _maybe_pause(rng)),
-        TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng) * 1.2, 0.0),
+        TeacherPhase("grasp", (KeyPoint(_pregrasp(grasp, rng), 0.0),), _speed(rng)),
+        TeacherPhase("grasp", (KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S), KeyPoint(grasp, 1.0)), _speed(rng),
+                     _maybe_pause(rng), cartesian=True),
+        TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng) * 1.2, 0.0, cartesian=True),
         TeacherPhase("move to cup", (KeyPoint(_carry_via(lifted, stance, 0.05, rng), 1.0), KeyPoint(stance, 1.0)),
                      _speed(rng), _maybe_pause(rng)),
-        TeacherPhase("pour", (KeyPoint(pour, 1.0),), _speed(rng), float(rng.uniform(2.0, 3.0))),  # water runs
-        TeacherPhase("pour", (KeyPoint(stance, 1.0),), _speed(rng), _maybe_pause(rng)),
+        TeacherPhase("pour", (KeyPoint(pour, 1.0),), _speed(rng), float(rng.uniform(1.5, 2.5)),
+                     cartesian=True),  # the water runs
+        TeacherPhase("pour", (KeyPoint(stance, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
         TeacherPhase("put down", (KeyPoint(_carry_via(stance, above_spot, 0.03, rng), 1.0),
-                                  KeyPoint(above_spot, 1.0), KeyPoint(put_spot, 1.0, CONTACT_SPEED_M_S),
-                                  KeyPoint(put_spot, 0.0)),
-                     _speed(rng), float(rng.uniform(2.5, 4.0))),  # the arm stays still: the paper's last bar
+                                  KeyPoint(above_spot, 1.0)), _speed(rng)),
+        TeacherPhase("put down", (KeyPoint(put_spot, 1.0, CONTACT_SPEED_M_S), KeyPoint(put_spot, 0.0)),
+                     _speed(rng), float(rng.uniform(2.0, 3.0)), cartesian=True),  # still: the paper's last bar
     ]
 
 
@@ -297,11 +309,11 @@ def _clearance_m(scene: ExperimentScene, q_path: np.ndarray) -> float:
     return float(heights.min())
 
 
-def solve_keypoints(scene: ExperimentScene, phases: list[TeacherPhase], q_start_rad: np.ndarray,
-                    n_seeds: int = 24, min_clearance_m: float = 0.04) -> list[list[np.ndarray]]:
-    """The arm configuration for every key point, as the teacher would place the arm: each the IK solution
-    nearest (largest joint step smallest) to the previous one whose straight joint-space move keeps the arm clear
-    of the table. Raises ValueError naming the phase and key point when none is found."""
+def solve_phase_keypoints(scene: ExperimentScene, phase: TeacherPhase, q_start_rad: np.ndarray,
+                          n_seeds: int = 24, min_clearance_m: float = 0.04) -> list[np.ndarray]:
+    """The arm configuration for each key point of a phase, as the teacher would place the arm: each the IK
+    solution nearest (largest joint step smallest) to the previous one whose straight joint-space move keeps the
+    arm clear of the table. Raises ValueError naming the phase and key point when none is found."""
     from drivers.jaco.kinematics import solve_ik
     from drivers.jaco.limits import JACO_LIMITS
 
@@ -309,37 +321,63 @@ def solve_keypoints(scene: ExperimentScene, phases: list[TeacherPhase], q_start_
     upper = np.where(np.isfinite(JACO_LIMITS.upper_rad), JACO_LIMITS.upper_rad, math.pi)
     seeds = np.random.default_rng(12345).uniform(lower, upper, (n_seeds, 6))
     previous = np.asarray(q_start_rad, dtype=float)
-    out: list[list[np.ndarray]] = []
+    configs = []
     steps = np.linspace(0.0, 1.0, 25)[:, None]
-    for phase in phases:
-        configs = []
-        for k, kp in enumerate(phase.keypoints):
-            best, best_step = None, math.inf
-            for seed in [previous, *seeds]:
-                sol = solve_ik(kp.pose, seed, max_iterations=300)
-                if not sol.ok:
-                    continue
-                q = _wrap_near(np.array(sol.q_rad), previous)
-                step = float(np.max(np.abs(q - previous)))
-                if step >= best_step:
-                    continue
-                if _clearance_m(scene, previous + steps * (q - previous)) < min_clearance_m and step > 1e-6:
-                    continue
-                best, best_step = q, step
-                if step < 0.05:    # the seed from the previous key point already lands next to it
-                    break
-            if best is None:
-                raise ValueError(f"{scene.name}: teacher phase {phase.label!r}, key point {k + 1}: no arm "
-                                 f"configuration reaches {np.round(kp.pose, 3).tolist()} clear of the table")
-            configs.append(best)
-            previous = best
-        out.append(configs)
-    return out
+    for k, kp in enumerate(phase.keypoints):
+        best, best_step = None, math.inf
+        for seed in [previous, *seeds]:
+            sol = solve_ik(kp.pose, seed, max_iterations=300)
+            if not sol.ok:
+                continue
+            q = _wrap_near(np.array(sol.q_rad), previous)
+            step = float(np.max(np.abs(q - previous)))
+            if step >= best_step:
+                continue
+            if _clearance_m(scene, previous + steps * (q - previous)) < min_clearance_m and step > 1e-6:
+                continue
+            best, best_step = q, step
+            if step < 0.05:    # the seed from the previous key point already lands next to it
+                break
+        if best is None:
+            raise ValueError(f"{scene.name}: teacher phase {phase.label!r}, key point {k + 1}: no arm "
+                             f"configuration reaches {np.round(kp.pose, 3).tolist()} clear of the table")
+        configs.append(best)
+        previous = best
+    return configs
+
+
+def _cartesian_path(scene: ExperimentScene, phase: TeacherPhase, knots: np.ndarray, poses: np.ndarray,
+                    progress: np.ndarray, q_start_rad: np.ndarray) -> np.ndarray:
+    """Joint angles along straight-line, slerped hand poses through the key points, by IK seeded sample to
+    sample (so the arm keeps its configuration). Raises ValueError where the arm cannot follow."""
+    from drivers.jaco.kinematics import solve_ik
+
+    positions = np.column_stack([np.interp(progress, knots, poses[:, j]) for j in range(3)])
+    quats = np.array(poses[:, 3:7])
+    for i in range(1, len(quats)):
+        if np.dot(quats[i], quats[i - 1]) < 0:
+            quats[i] = -quats[i]
+    if len(knots) > 1 and knots[-1] > knots[0]:
+        rotations = Slerp(knots, Rotation.from_quat(quats))(np.clip(progress, knots[0], knots[-1]))
+    else:
+        rotations = Rotation.from_quat(np.repeat(quats[:1], len(progress), axis=0))
+    q = np.empty((len(progress), 6))
+    seed = np.asarray(q_start_rad, dtype=float)
+    for i, (p, r) in enumerate(zip(positions, rotations)):
+        sol = solve_ik(_pose(p, r), seed, max_iterations=200)
+        if not sol.ok:
+            raise ValueError(f"{scene.name}: teacher phase {phase.label!r}: the arm cannot follow the straight "
+                             f"move at {np.round(p, 3).tolist()} (IK {sol.reason})")
+        seed = _wrap_near(np.array(sol.q_rad), seed)
+        q[i] = seed
+    if _clearance_m(scene, q[::10]) < 0.0:
+        raise ValueError(f"{scene.name}: teacher phase {phase.label!r}: the straight move runs into the table")
+    return q
 
 
 def _ramp_profile(effort_s: float, rate_hz: float, rng: np.random.Generator | None) -> np.ndarray:
     """Progress 0..1 at each sample of a phase: speed rises and falls smoothly (raised cosine over `RAMP_S`) with a
-    plateau between, plus a slow +-8% wobble of the teacher's hand on the joystick."""
+    plateau between, plus a slow +-4% wobble of the teacher's hand on the joystick."""
     ramp = min(RAMP_S, effort_s)
     duration = effort_s + ramp
     n = max(int(math.ceil(duration * rate_hz)), 2)
@@ -350,7 +388,7 @@ def _ramp_profile(effort_s: float, rate_hz: float, rng: np.random.Generator | No
     down = t > duration - ramp
     speed[down] = 0.5 * (1 - np.cos(math.pi * np.clip(duration - t[down], 0, None) / ramp))
     if rng is not None:
-        speed *= 1.0 + 0.08 * np.sin(2 * math.pi * t / rng.uniform(2.0, 4.0) + rng.uniform(0, 2 * math.pi))
+        speed *= 1.0 + 0.04 * np.sin(2 * math.pi * t / rng.uniform(2.0, 4.0) + rng.uniform(0, 2 * math.pi))
     progress = np.concatenate([[0.0], np.cumsum((speed[1:] + speed[:-1]) / 2)])
     return progress / progress[-1]
 
@@ -379,7 +417,6 @@ def joint_reference(scene: ExperimentScene, phases: list[TeacherPhase], q_start_
     exceed its share of the speed profile (the spline can overshoot the chords' speed between key points)."""
     from drivers.jaco.kinematics import ee_pose
 
-    configs = solve_keypoints(scene, phases, q_start_rad)
     speed = np.asarray(joint_speed_rad_s, dtype=float)
     lead = max(int(round(lead_in_s * rate_hz)), 1)
     q_parts = [np.repeat(np.asarray(q_start_rad, dtype=float)[None], lead, axis=0)]
@@ -387,7 +424,9 @@ def joint_reference(scene: ExperimentScene, phases: list[TeacherPhase], q_start_
     labels: list[str] = [phases[0].label] * lead
     q_now, f_now = np.asarray(q_start_rad, dtype=float), 0.0
     pose_now = ee_pose(q_now)
-    for phase, q_keys in zip(phases, configs):
+    for phase in phases:
+        q_keys = ([q_now] * len(phase.keypoints) if phase.cartesian
+                  else solve_phase_keypoints(scene, phase, q_now))
         knots, qs, fs = [0.0], [q_now], [f_now]
         pose_a, f_a, q_a = pose_now, f_now, q_now
         for kp, q_b in zip(phase.keypoints, q_keys):
@@ -397,7 +436,10 @@ def joint_reference(scene: ExperimentScene, phases: list[TeacherPhase], q_start_
             pose_a, f_a, q_a = kp.pose, kp.fingers, q_b
         knots_arr = np.array(knots)
         progress = _ramp_profile(knots_arr[-1], rate_hz, rng) * knots_arr[-1]
-        if len(qs) > 2:
+        if phase.cartesian:
+            key_poses = np.array([pose_now] + [kp.pose for kp in phase.keypoints])
+            q_path = _cartesian_path(scene, phase, knots_arr, key_poses, progress, q_now)
+        elif len(qs) > 2:
             q_path = CubicSpline(knots_arr, np.array(qs), bc_type="natural")(progress)
         else:
             q_path = qs[0] + np.outer(progress / knots_arr[-1], qs[1] - qs[0])
