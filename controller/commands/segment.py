@@ -37,6 +37,8 @@ def register(sub, common) -> None:
                    help="moving-average smoothing radius in rows before scaling (default 0: none)")
     p.add_argument("--out", required=True, metavar="RESULT.json", help="where to write the result")
     p.add_argument("--plot", metavar="PNG", help="also write the segmentation figure")
+    p.add_argument("--resume", metavar="RESULT.json",
+                   help="go on from a previous result of the same files and seed for --iterations more")
     p.set_defaults(func=run)
 
 
@@ -92,11 +94,25 @@ def run(args, config) -> int:
         if target is not None and not target.parent.is_dir():
             raise ValueError(f"{flag} {target}: folder {target.parent} does not exist")
     names, series = read_demonstrations(args.files, columns)
+    resume = None
+    if args.resume:
+        try:
+            resume = json.loads(Path(args.resume).read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--resume {args.resume}: not JSON: {e}") from None
+        if not isinstance(resume, dict) or "chains" not in resume:
+            raise ValueError(f"--resume {args.resume}: not a wmra segment result (no 'chains')")
+        if resume.get("files") != list(args.files):
+            raise ValueError(f"--resume {args.resume}: it segmented other files ({resume.get('files')})")
+        if args.chains is None:
+            chains = len(resume["chains"])
+        if args.seed is None:
+            seed = int(resume.get("seed", seed))
     settings = SegmentationSettings(chains=chains, iterations=iterations, seed=seed, workers=workers,
                                     select=args.select, smooth_radius=args.smooth)
     log.info("segment: %d files, %d channels (%s), %d chains x %d iterations, seed %d, %s workers",
              len(series), len(names), ", ".join(names), chains, iterations, seed, workers or os.cpu_count())
-    result = segment(series, settings, progress=log.info)
+    result = segment(series, settings, progress=log.info, resume=resume)
     result.files = list(args.files)
     content = result.to_json_dict()
     content["channels"] = names

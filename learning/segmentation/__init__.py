@@ -39,8 +39,10 @@ def _check_series(series: list[np.ndarray], ar_order: int) -> list[np.ndarray]:
 
 
 def segment(series: list[np.ndarray], settings: SegmentationSettings | None = None,
-            progress: Callable[[str], None] | None = None) -> SegmentationResult:
-    """Segment raw (unscaled) series (each (T_i, d)) into shared primitives; progress(str) gets per-chain lines."""
+            progress: Callable[[str], None] | None = None, resume: dict | None = None) -> SegmentationResult:
+    """Segment raw (unscaled) series (each (T_i, d)) into shared primitives; progress(str) gets per-chain lines.
+    resume: a previous result's to_json_dict() for the same series and seed: every chain goes on from its saved
+    final state and generator for settings.iterations more iterations (the traces cover the new ones)."""
     from learning.segmentation.chains import run_chains, select_chain
     from learning.segmentation.preprocess import fit_preprocessing
 
@@ -48,7 +50,9 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
     series = _check_series(series, settings.ar_order)
     pre = fit_preprocessing(series, settings.smooth_radius)
     scaled = pre.apply(series)
-    outputs = run_chains(scaled, settings, progress)
+    if resume is not None and int(resume.get("seed", settings.seed)) != settings.seed:
+        raise ValueError(f"resume: the saved run used seed {resume.get('seed')}, these settings seed {settings.seed}")
+    outputs = run_chains(scaled, settings, progress, resume=resume["chains"] if resume is not None else None)
     best, which = select_chain(outputs, settings.select)
     out = outputs[best]
     z = out.best_z if which == "best" else out.final_z
@@ -56,14 +60,14 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
     segs = [segments_of(lab) for lab in labels]
     n_primitives = len({int(v) for lab in labels for v in lab})
     log_joint = out.best_log_joint if which == "best" else out.final_log_joint
-    it = out.best_iteration if which == "best" else settings.iterations - 1
+    it = out.best_iteration if which == "best" else settings.iterations - 1   # index into this run's traces
     log_lik = out.traces.log_likelihood[it]
     chains = [{"chain": o.chain, "final_log_joint": o.final_log_joint,
                "final_log_likelihood": o.final_log_likelihood, "best_log_joint": o.best_log_joint,
                "best_iteration": o.best_iteration, "final_n_features": int(o.final_F.shape[1]),
                "final_state": {"F": o.final_F.astype(int).tolist(), "z": [zz.tolist() for zz in o.final_z],
                                "hyperparameters": o.final_hyper},
-               "rng_state": o.rng_state} for o in outputs]
+               "rng_state": o.rng_state, "iterations_done": o.iterations_done} for o in outputs]
     selected = {"rule": settings.select, "chain": best,
                 "sample": "best post-annealing sample by collapsed joint" if which == "best" else "final sample",
                 "iteration": int(it), "annealing_ended_at_iteration": int(settings.anneal_iterations),

@@ -156,19 +156,34 @@ class ChainOutput:
     anneal_end: int
     final_hyper: dict
     rng_state: dict
+    iterations_done: int = 0
 
 
 def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettings, seed_seq: np.random.SeedSequence,
-              progress: Callable[[str], None] | None = None, progress_every: int = 100) -> ChainOutput:
-    """Run one chain for settings.iterations sweeps with its own Generator (from `seed_seq`)."""
+              progress: Callable[[str], None] | None = None, progress_every: int = 100,
+              resume: dict | None = None) -> ChainOutput:
+    """Run one chain for settings.iterations sweeps with its own Generator (from `seed_seq`).
+    resume: a chain's saved {"final_state": {"F", "z", "hyperparameters"}, "rng_state", "iterations_done"} to go
+    on from (the generator continues where it stopped; iteration numbers, hence annealing, continue too)."""
     rng = np.random.default_rng(seed_seq)
     data = SeriesData.from_scaled(scaled, settings.ar_order)
     prior = make_prior(scaled, settings)
-    state = initial_state(data, prior, settings, rng)
+    first = 0
+    if resume is None:
+        state = initial_state(data, prior, settings, rng)
+    else:
+        saved = resume["final_state"]
+        F = np.array(saved["F"], dtype=bool).reshape(data.n_series, -1)
+        z = np.concatenate([np.asarray(zz, dtype=np.int64) for zz in saved["z"]])
+        if z.size != data.W_all.shape[0] or (F.shape[1] and z.max() >= F.shape[1]):
+            raise ValueError(f"resume: chain {chain}'s saved state does not fit these series")
+        state = ChainState(data, prior, F, z, Hyperparameters(**saved["hyperparameters"]))
+        rng.bit_generator.state = resume["rng_state"]
+        first = int(resume.get("iterations_done", 0))
     traces = Traces()
     best = (-math.inf, None, None, -1)
     anneal_end = settings.anneal_iterations
-    for it in range(settings.iterations):
+    for it in range(first, first + settings.iterations):
         loglik = sweep(state, settings, rng, it, traces)
         joint = state.log_joint() + hyper.log_hyperprior(state, settings)
         traces.log_joint.append(float(joint))
@@ -177,9 +192,10 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
         for name, v in state.hyper.as_dict().items():
             traces.hyper[name].append(float(v))
         if it >= anneal_end and joint > best[0]:
-            best = (joint, state.z_all.copy(), state.F.copy(), it)
-        if progress is not None and ((it + 1) % progress_every == 0 or it + 1 == settings.iterations):
-            progress(f"chain {chain}: iteration {it + 1}/{settings.iterations}, features {state.K}, "
+            best = (joint, state.z_all.copy(), state.F.copy(), it - first)
+        done = it + 1 - first
+        if progress is not None and (done % progress_every == 0 or done == settings.iterations):
+            progress(f"chain {chain}: iteration {done}/{settings.iterations}, features {state.K}, "
                      f"log joint {joint:.1f}, log likelihood {loglik:.1f}")
     if best[1] is None:  # annealing longer than the run: take the final sample
         best = (traces.log_joint[-1], state.z_all.copy(), state.F.copy(), settings.iterations - 1)
@@ -188,4 +204,4 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
                        final_log_joint=traces.log_joint[-1], final_log_likelihood=traces.log_likelihood[-1],
                        best_z=split(best[1]), best_F=best[2], best_log_joint=float(best[0]), best_iteration=best[3],
                        anneal_end=anneal_end, final_hyper=state.hyper.as_dict(),
-                       rng_state=rng.bit_generator.state)
+                       rng_state=rng.bit_generator.state, iterations_done=first + settings.iterations)

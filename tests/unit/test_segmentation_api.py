@@ -96,3 +96,16 @@ def test_read_numeric_csv_keeps_other_columns(tmp_path):
     assert kept["time"].tolist() == [0.0, 0.1]
     with pytest.raises(ValueError, match=r"d.csv: line 2, column 'label': not a number"):
         read_numeric_csv(f, keep=("label",), keep_numeric=True)
+
+
+def test_a_run_can_be_resumed_from_its_saved_chains():
+    rng = np.random.default_rng(8)
+    series, _ = switching_var([60, 50], stable_dynamics(2, 2, rng), 0.2, 20, [[0, 1]] * 2, rng)
+    straight = segment(series, SegmentationSettings(chains=2, iterations=10, workers=1, select="loglik"))
+    half = segment(series, SegmentationSettings(chains=2, iterations=5, workers=1, select="loglik"))
+    rest = segment(series, SegmentationSettings(chains=2, iterations=5, workers=1, select="loglik"),
+                   resume=half.to_json_dict())
+    for resumed, full in zip(rest.traces, straight.traces):
+        np.testing.assert_allclose(resumed["log_joint"], full["log_joint"][5:], rtol=1e-9)
+    assert [lab.tolist() for lab in rest.labels] == [lab.tolist() for lab in straight.labels]
+    assert rest.chains[0]["iterations_done"] == 10

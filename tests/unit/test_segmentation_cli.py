@@ -57,6 +57,7 @@ def test_segment_writes_the_result_and_the_plot(demos, tmp_path, capsys):
 def _expect_error(tmp_path, capsys, files, *extra, needles=()):
     out = tmp_path / "never.json"
     png = tmp_path / "never.png"
+    capsys.readouterr()
     code = main(["segment", *map(str, files), "--iterations", "2", "--chains", "1", "--out", str(out),
                  "--plot", str(png), *extra])
     err = capsys.readouterr().err.strip().splitlines()
@@ -112,3 +113,13 @@ def test_columns_select_channels_and_bad_numbers_are_refused(tmp_path, capsys):
     assert main(["segment", str(f), "--columns", "a", "--chains", "1", "--iterations", "3", "--out", str(out)]) == 0
     r = json.loads(out.read_text())
     assert r["channels"] == ["a"] and len(r["preprocessing"]["scale"]) == 1
+
+
+def test_resume_goes_on_from_a_previous_result(demos, tmp_path, capsys):
+    first, second = tmp_path / "a.json", tmp_path / "b.json"
+    common = ["--chains", "2", "--iterations", "4", "--workers", "1"]
+    assert main(["segment", *map(str, demos), *common, "--out", str(first)]) == 0
+    assert main(["segment", *map(str, demos), *common, "--resume", str(first), "--out", str(second)]) == 0
+    r = json.loads(second.read_text())
+    assert [c["iterations_done"] for c in r["chains"]] == [8, 8]
+    _expect_error(tmp_path, capsys, demos[:1], "--resume", str(first), needles=("--resume", "other files"))
