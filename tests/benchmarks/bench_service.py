@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -48,6 +49,29 @@ SUBSCRIBER = textwrap.dedent("""
 """)
 
 
+BASELINE = textwrap.dedent("""
+    # A bare 100 Hz loop (SCHED_FIFO where permitted, sleep-paced) in its own process: what this machine allows.
+    import json, os, sys, threading, time
+    def run(out):
+        try:
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(10))
+        except OSError:
+            pass
+        ev, nxt, last = threading.Event(), time.monotonic(), None
+        for _ in range(int(float(sys.argv[1]) * 100)):
+            now = time.monotonic()
+            if last is not None:
+                out.append(abs(now - last - 0.01))
+            last = now
+            nxt += 0.01
+            if nxt > time.monotonic():
+                ev.wait(nxt - time.monotonic())
+    out = []
+    t = threading.Thread(target=run, args=(out,)); t.start(); t.join()
+    print(json.dumps(out))
+""")
+
+
 def percentiles(values, unit=1e3) -> dict:
     a = np.asarray(values) * unit
     return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
@@ -58,6 +82,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="measurement time for jitter and latency")
     parser.add_argument("--stops", type=int, default=20, help="number of stop and e-stop trials each")
+    parser.add_argument("--no-planning", action="store_true", help="leave the planner idle (for comparison)")
     args = parser.parse_args()
 
     from controller.api import messages as msg
@@ -68,7 +93,8 @@ def main() -> int:
     from drivers.jaco.limits import HOME_RAD, arm_info
     from drivers.jaco.kinematics import ee_pose
     from drivers.sim.driver import SimDriver
-    from test_service import KEYS, Client, free_port, service_config
+    from controller.api.session import SessionSettings, open_session
+    from test_service import KEYS, free_port, service_config
     from test_service_replay import NEW_MARKER, build_library
 
     class ProbeDriver(SimDriver):
@@ -86,6 +112,8 @@ def main() -> int:
             self.log.append((time.time(), f"stop:{kind.value}", np.zeros(6)))
             super().stop(kind)
 
+    baseline = subprocess.run([sys.executable, "-c", BASELINE, "5"], capture_output=True, text=True, check=True)
+    baseline_jitter = json.loads(baseline.stdout)
     tmp = Path(tempfile.mkdtemp(prefix="wmra-bench-"))
     build_library(tmp / "demos", tmp / "library.sqlite")
     config = service_config(tmp)
@@ -97,12 +125,27 @@ def main() -> int:
     driver = ProbeDriver()
     service = ControllerService(config, driver, listen=[endpoint], planner=planner)
     service.start()
-    client = Client(endpoint)
-    client.wait_for(lambda s: s.mode == "idle", 10.0)
+    # No state subscriber in this process: parsing 100 states a second here would compete with the loop for the
+    # GIL, which a deployed service does not have to do. Commands go out on a bare session.
+    session = open_session(SessionSettings(mode="client", connect=(endpoint,)))
+
+    def wait_mode(mode: str, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while service.loop.mode.value != mode:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"service did not reach {mode} (is {service.loop.mode.value})")
+            time.sleep(0.01)
+
+    def joystick(linear) -> None:
+        cmd = msg.JoystickCommand(np.array(linear, float), np.zeros(3), 0.0, time.time(), None)
+        session.put(KEYS.joystick, cmd.encode())
+
+    wait_mode("idle", 10.0)
 
     # Keep the planner busy: plan the task again as soon as the previous plan is done.
     planning = threading.Event()
-    planning.set()
+    if not args.no_planning:
+        planning.set()
     plans = []
 
     def plan_again(trajectory=None, error=None):
@@ -129,15 +172,15 @@ def main() -> int:
     def stop_trials(key: str) -> list[float]:
         out = []
         for _ in range(args.stops):
-            client.wait_for(lambda s: s.mode == "idle", 5.0)
+            wait_mode("idle", 5.0)
             end = time.monotonic() + 0.6
             while time.monotonic() < end:
-                client.joystick(linear=(0.0, 0.0, 0.03) if len(out) % 2 == 0 else (0.0, 0.0, -0.03))
+                joystick((0.0, 0.0, 0.03) if len(out) % 2 == 0 else (0.0, 0.0, -0.03))
                 time.sleep(0.02)
             mark = len(driver.log)
             previous = np.abs(driver.log[-1][2]).max()
             t_sent = time.time()
-            client.session.put(key, msg.encode({}))
+            session.put(key, msg.encode({}))
             deadline = time.monotonic() + 1.0
             found = None
             while found is None and time.monotonic() < deadline:
@@ -150,7 +193,8 @@ def main() -> int:
                         break
             out.append((found - t_sent) if found is not None else float("nan"))
             if key == KEYS.estop:
-                client.query("resume", msg.encode({}))
+                wait_mode("estopped", 2.0)
+                service.loop.call(service.loop.resume)
         return out
 
     stops = stop_trials(KEYS.stop)
@@ -159,6 +203,8 @@ def main() -> int:
     result = {
         "machine": "shared 2-core machine (other work running); simulated arm in real time",
         "plans_completed_during_run": len(plans),
+        "load_average_1min": os.getloadavg()[0],
+        "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
         "loop_jitter_ms": percentiles(jitter_ms / 1e3),
         "loop_overruns": service.loop.stats.overruns,
         "loop_status": service.loop.timing(),
@@ -166,11 +212,12 @@ def main() -> int:
         "stop_to_driver_ms": percentiles(stops),
         "estop_to_driver_ms": percentiles(estops),
     }
-    client.close()
+    session.close()
     service.close()
     planner.close()
     print(json.dumps(result, indent=2))
-    print(f"loop jitter p99 {result['loop_jitter_ms']['p99']:.3f} ms (target 1 ms), "
+    print(f"loop jitter p99 {result['loop_jitter_ms']['p99']:.3f} ms (target 1 ms; a bare loop here: "
+          f"{result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms), "
           f"state latency p99 {result['state_latency_ms']['p99']:.3f} ms (target 2 ms), "
           f"stop p99 {result['stop_to_driver_ms']['p99']:.1f} ms, e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
           f"(target 20 ms); {len(plans)} plans made meanwhile")
