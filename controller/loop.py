@@ -166,6 +166,8 @@ class ControlLoop:
         self._dq_cmd = np.zeros_like(self._dq_sent)
         self._limited: tuple[str, ...] = ()
         self._jacobian: np.ndarray | None = None
+        self._joystick_arrival = -math.inf
+        self._neutral_needed = False
         self._teleop: JoystickCommand | None = None
         self._teleop_time = -math.inf
         self.owner: str | None = None               # client id of the joystick that owns the motion
@@ -378,6 +380,7 @@ class ControlLoop:
         """Forget every motion source: teleop, replay (and the finger targets)."""
         self._teleop = None
         self.owner = None
+        self._neutral_needed = True
         self._finger_target = None
         if self._replay is not None or self.run_id is not None:
             self._finish_replay("cancelled", ok=False)
@@ -386,6 +389,7 @@ class ControlLoop:
     def _soft_stop(self, reason: str) -> None:
         self._teleop = None
         self.owner = None
+        self._neutral_needed = True
         if self.run_id is not None:
             self._finish_replay(f"stopped: {reason}", ok=False, done_event=False)
         self._close_recording(f"stopped: {reason}")
@@ -420,6 +424,7 @@ class ControlLoop:
         if item is None:
             return
         command, arrived = item
+        previous_arrival, self._joystick_arrival = self._joystick_arrival, arrived
         mode = self.mode
         if mode not in ACCEPTS_JOYSTICK:
             self.stats.joystick_ignored += 1
@@ -427,6 +432,13 @@ class ControlLoop:
         linear, angular, fingers = command.magnitude()
         s = self.settings
         active = linear > s.preempt_linear_m_s or angular > s.preempt_angular_rad_s or fingers > s.preempt_fingers_1_s
+        if self._neutral_needed:
+            # After a stop, an e-stop or a fault, a joystick still held must return to neutral (or go silent
+            # for the timeout) before it moves the arm again: a stuck key never restarts a motion.
+            if active and arrived - previous_arrival <= s.joystick_timeout_s:
+                self.stats.joystick_ignored += 1
+                return
+            self._neutral_needed = False
         if mode in (Mode.IDLE, Mode.REPLAYING) and not active:
             return  # zeros neither start teaching nor preempt a replay
         if mode is Mode.REPLAYING:

@@ -179,6 +179,20 @@ def test_joystick_moves_the_arm_and_stop_brings_it_to_rest(running):
     assert "stop" in client.event_kinds()
 
 
+def test_a_joystick_held_through_a_stop_must_return_to_neutral_first(running):
+    service, client, _ = running
+    client.stream(0.5, linear=(0.0, 0.04, 0.0))
+    client.session.put(KEYS.stop, b"")
+    client.stream(1.0, linear=(0.0, 0.04, 0.0))  # still held: the stop wins, and it stays stopped
+    assert client.state.mode == "idle"
+    held = position(client.state)
+    client.stream(0.3, linear=(0.0, 0.04, 0.0))
+    assert np.linalg.norm(position(client.state) - held) < 0.002
+    client.stream(0.1)  # back to neutral
+    client.stream(0.5, linear=(0.0, 0.04, 0.0))
+    assert client.state.mode == "teaching" and position(client.state)[1] > held[1] + 0.005
+
+
 def test_watchdog_stops_the_arm_when_the_client_goes_silent(running):
     service, client, _ = running
     client.stream(0.6, linear=(0.04, 0.0, 0.0))
@@ -365,3 +379,23 @@ def test_fuzzed_payloads_never_move_the_arm_and_never_stop_the_service(running):
         time.sleep(0.02)
     assert client.state.mode == "teaching"
     assert position(client.state)[1] - start[1] > 0.01
+
+
+def test_a_driver_fault_stops_everything_and_resume_never_moves(running):
+    service, client, _ = running
+    client.stream(0.5, linear=(0.0, 0.04, 0.0))
+    assert client.state.mode == "teaching"
+    service.driver.inject_fault("motor overheated")
+    state = client.wait_for(lambda s: s.mode == "fault", 1.0)
+    assert "motor overheated" in state.faults
+    assert "fault" in client.event_kinds()
+    faulted = position(client.state)
+    client.stream(0.4, linear=(0.0, 0.04, 0.0))  # refused while in fault
+    assert client.state.mode == "fault" and np.linalg.norm(position(client.state) - faulted) < 0.003
+    assert client.query("task", msg.TaskRequest("anything").encode())["ok"] is False
+    time.sleep(0.3)  # release the joystick (silence counts as neutral)
+    reply = client.query("resume")
+    assert reply["ok"] and reply["mode"] == "idle"
+    time.sleep(0.3)
+    assert client.state.mode == "idle" and client.state.faults == []
+    assert np.linalg.norm(position(client.state) - faulted) < 0.003
