@@ -7,8 +7,9 @@ Pipeline (all of it in a separate planning process, `Planner`, so the 100 Hz loo
    solution (the first from the arm's configuration), so the arm follows one continuous branch; a sample the
    IK cannot reach fails the plan with its time.
 3. `retime`: the path is slowed down where it would exceed the joint speeds of the safety profile or the
-   end-effector speed limit (slower near the face), each scaled by `limit_fraction` to leave the safety filter
-   headroom for position feedback; the path itself is unchanged.
+   end-effector speed limit (slower near the face), then where its joint accelerations or jerks would exceed
+   theirs, each scaled by `limit_fraction` to leave the safety filter headroom for position feedback; the path
+   itself is unchanged.
 4. `ruckig_trajectory`: ruckig state-to-state segments between keypoints of the retimed joint path (position and
    velocity at each keypoint, a minimum duration equal to the plan's), within the joint speed, acceleration and
    jerk limits. Never ruckig waypoints (in the community build they call a cloud service). ruckig ignores
@@ -39,6 +40,18 @@ log = logging.getLogger("wmra.replay")
 
 class ReplayError(ValueError):
     """A task that cannot be replayed; the message says why (and where in the plan)."""
+
+
+class _SegmentFailure(ReplayError):
+    """No segment within the limits follows the plan from this plan sample (a retry may slow the plan there)."""
+
+    def __init__(self, index: int, message: str) -> None:
+        super().__init__(message)
+        self.index = index
+
+
+SLOWDOWN_FACTOR = 1.5
+MAX_SLOWDOWNS = 8
 
 
 @dataclass(frozen=True)
@@ -74,17 +87,24 @@ class PlanJob:
 
 # ----- pure steps -------------------------------------------------------------------------------------------
 
+MAX_JOINT_STEP_RAD = 0.2
+IK_SUBSTEPS = 8
+
+
 def joint_path(poses: np.ndarray, q_seed: np.ndarray, t_s: np.ndarray, limits) -> np.ndarray:
-    """IK of every pose (N, 7), each seeded from the previous solution; raises ReplayError at the first
-    unreachable sample. `limits` are the joint position limits (with the safety margin)."""
+    """IK of every pose (N, 7), each seeded from the previous solution; raises ReplayError at the first sample
+    the IK cannot reach, or where it would jump to another arm configuration (a joint step above
+    MAX_JOINT_STEP_RAD between neighbouring samples even when approached in IK_SUBSTEPS smaller steps: the plan
+    passes too close to a singular configuration). `limits` are the joint position limits (with the margin)."""
     from drivers.base import JointLimits
     from drivers.jaco.kinematics import solve_ik
+    from scipy.spatial.transform import Rotation, Slerp
 
     joint_limits = JointLimits(limits.lower_rad, limits.upper_rad, limits.speed_rad_s, limits.speed_rad_s,
                                limits.accel_rad_s2)
-    q = np.empty((poses.shape[0], q_seed.shape[0]))
-    seed = np.asarray(q_seed, float)
-    for i, pose in enumerate(poses):
+    unbounded = ~(np.isfinite(limits.lower_rad) | np.isfinite(limits.upper_rad))
+
+    def solve(pose: np.ndarray, seed: np.ndarray, i: int) -> np.ndarray:
         solution = solve_ik(pose, seed, limits=joint_limits)
         if not solution.ok:
             raise ReplayError(f"the plan is out of the arm's reach at t = {t_s[i]:.2f} s "
@@ -92,9 +112,27 @@ def joint_path(poses: np.ndarray, q_seed: np.ndarray, t_s: np.ndarray, limits) -
                               f"error {solution.position_error_m * 1000:.1f} mm")
         # Continuous joints: keep the solution on the seed's turn (no 2 pi jumps between samples).
         step = solution.q_rad - seed
-        unbounded = ~(np.isfinite(limits.lower_rad) | np.isfinite(limits.upper_rad))
         step[unbounded] = (step[unbounded] + np.pi) % (2 * np.pi) - np.pi
-        seed = seed + step
+        return seed + step
+
+    q = np.empty((poses.shape[0], q_seed.shape[0]))
+    seed = np.asarray(q_seed, float)
+    for i, pose in enumerate(poses):
+        candidate = solve(pose, seed, i)
+        if i > 0 and np.max(np.abs(candidate - seed)) > MAX_JOINT_STEP_RAD:
+            # Approach the pose in smaller steps from the previous one, to stay on the same branch.
+            ends = Rotation.from_quat([poses[i - 1][3:], pose[3:]])
+            slerp = Slerp([0.0, 1.0], ends)
+            candidate = seed
+            for f in np.linspace(0.0, 1.0, IK_SUBSTEPS + 1)[1:]:
+                sub = np.concatenate([(1 - f) * poses[i - 1][:3] + f * pose[:3], slerp([f]).as_quat()[0]])
+                nxt = solve(sub, candidate, i)
+                if np.max(np.abs(nxt - candidate)) > MAX_JOINT_STEP_RAD:
+                    raise ReplayError(f"the plan passes too close to a singular arm configuration at t = "
+                                      f"{t_s[i]:.2f} s (position {np.round(pose[:3], 3).tolist()} m): the IK would "
+                                      f"jump to another configuration")
+                candidate = nxt
+        seed = candidate
         q[i] = seed
     return q
 
@@ -109,16 +147,44 @@ def ee_speed_limit(limits: SafetyLimits, positions_m: np.ndarray, mouth_m: np.nd
 
 
 def retime(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, limits: SafetyLimits,
-           mouth_m: np.ndarray | None, fraction: float) -> np.ndarray:
+           mouth_m: np.ndarray | None, fraction: float, passes: int = 12) -> np.ndarray:
     """New sample times: each interval stretched (never shortened) so that joint and end-effector speeds stay
-    within `fraction` of the limits."""
+    within `fraction` of the limits, then, over a few passes, so that the joint accelerations and jerks of the
+    retimed path do too (stretching time by s divides acceleration by s^2 and jerk by s^3: a cheap stand-in for
+    time-optimal path parameterisation, with the path itself unchanged)."""
     dt = np.diff(t_s)
     joint_dt = np.max(np.abs(np.diff(q, axis=0)) / (fraction * limits.speed_rad_s), axis=1)
     v_max = fraction * np.minimum(ee_speed_limit(limits, positions_m[:-1], mouth_m),
                                   ee_speed_limit(limits, positions_m[1:], mouth_m))
     ee_dt = np.linalg.norm(np.diff(positions_m, axis=0), axis=1) / v_max
-    new_dt = np.maximum.reduce([dt, joint_dt, ee_dt])
-    return np.concatenate([[t_s[0]], t_s[0] + np.cumsum(new_dt)])
+    dt = _smooth_profile(np.maximum.reduce([dt, joint_dt, ee_dt]), np.maximum.reduce([dt, joint_dt, ee_dt]))
+    a_max, j_max = fraction * limits.accel_rad_s2, fraction * limits.jerk_rad_s3
+    for _ in range(passes):
+        t = np.concatenate([[t_s[0]], t_s[0] + np.cumsum(dt)])
+        v = _velocities(t, q)
+        a = np.gradient(v, t, axis=0)
+        jerk = np.gradient(a, t, axis=0)
+        stretch = np.maximum.reduce([np.ones(len(t)), np.sqrt(np.max(np.abs(a) / a_max, axis=1)),
+                                     np.cbrt(np.max(np.abs(jerk) / j_max, axis=1))])
+        if np.max(stretch) <= 1.0 + 1e-3:
+            break
+        # the interval on either side of a sample shares its stretch; spread it so the timing stays smooth
+        dt = _smooth_profile(dt * np.maximum(stretch[:-1], stretch[1:]), dt)
+    return np.concatenate([[t_s[0]], t_s[0] + np.cumsum(dt)])
+
+
+SMOOTHING_SAMPLES = 10
+
+
+def _smooth_profile(dt: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """Interval lengths made smooth (a running maximum, then a running mean, over SMOOTHING_SAMPLES on each
+    side), never below `floor`: abrupt changes of the time scale are accelerations of their own."""
+    w = SMOOTHING_SAMPLES
+    padded = np.pad(dt, w, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1)
+    peak = windows.max(axis=1)
+    mean = np.convolve(np.pad(peak, w, mode="edge"), np.ones(2 * w + 1) / (2 * w + 1), mode="valid")
+    return np.maximum(mean, floor)
 
 
 def _velocities(t_s: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -167,10 +233,10 @@ def _segment(q: np.ndarray, v: np.ndarray, a: int, b: int, t_s: np.ndarray, stat
     trajectory = Trajectory(n)
     try:
         result = Ruckig(n).calculate(inp, trajectory)
-    except RuntimeError as e:
-        raise ReplayError(f"ruckig could not connect plan samples {a} and {b}: {e}") from None
+    except (RuntimeError, ValueError) as e:  # RuckigError, or a result code the binding cannot name
+        raise _SegmentFailure(a, f"ruckig could not connect plan samples {a} and {b}: {e}") from None
     if result not in (Result.Working, Result.Finished):
-        raise ReplayError(f"ruckig could not connect plan samples {a} and {b} ({result})")
+        raise _SegmentFailure(a, f"ruckig could not connect plan samples {a} and {b} ({result})")
     return trajectory
 
 
@@ -186,14 +252,43 @@ def ruckig_trajectory(t_s: np.ndarray, q: np.ndarray, fingers: np.ndarray, primi
                       run: str = "", task: str = "") -> JointTrajectory:
     """Connect keypoints of a (retimed) joint path with ruckig state-to-state segments, splitting any segment
     that leaves the position limits or strays from the path by more than `path_tolerance_m`; sample at the
-    control period. See the module docstring."""
+    control period. See the module docstring.
+
+    Retiming for speed does not bound acceleration: where even a one-sample segment cannot follow the path
+    within the acceleration and jerk limits, the plan is slowed down around that place (its intervals stretched
+    by SLOWDOWN_FACTOR, the path unchanged) and connected again, at most MAX_SLOWDOWNS times."""
+    t = np.asarray(t_s, dtype=float).copy()
+    stride = _stride(t, keypoint_interval_s)
+    for _ in range(MAX_SLOWDOWNS):
+        try:
+            return _connect(t, q, fingers, primitive, limits, keypoint_interval_s, path_tolerance_m, fraction,
+                            run, task)
+        except _SegmentFailure as failure:
+            dt = np.diff(t)
+            window = slice(max(0, failure.index - stride), min(dt.size, failure.index + 3 * stride))
+            dt[window] *= SLOWDOWN_FACTOR
+            t = np.concatenate([[t[0]], t[0] + np.cumsum(dt)])
+    try:
+        return _connect(t, q, fingers, primitive, limits, keypoint_interval_s, path_tolerance_m, fraction, run,
+                        task)
+    except _SegmentFailure as failure:
+        raise ReplayError(str(failure)) from None
+
+
+def _stride(t_s: np.ndarray, keypoint_interval_s: float) -> int:
+    return max(1, int(round(keypoint_interval_s / max(float(np.median(np.diff(t_s))), 1e-6))))
+
+
+def _connect(t_s: np.ndarray, q: np.ndarray, fingers: np.ndarray, primitive: np.ndarray, limits: SafetyLimits,
+             keypoint_interval_s: float, path_tolerance_m: float, fraction: float, run: str,
+             task: str) -> JointTrajectory:
     from drivers.jaco.kinematics import forward_kinematics
 
     dt = limits.dt_s
     positions = forward_kinematics(q)[:, :3, 3]
     v = _velocities(t_s, q)
     n = q.shape[1]
-    stride = max(1, int(round(keypoint_interval_s / max(float(np.median(np.diff(t_s))), 1e-6))))
+    stride = _stride(t_s, keypoint_interval_s)
     segments: list[_Segment] = []
     state = (q[0], np.zeros(n), np.zeros(n))
     a = 0
@@ -211,7 +306,8 @@ def ruckig_trajectory(t_s: np.ndarray, q: np.ndarray, fingers: np.ndarray, primi
             if ok:
                 break
             if b - a <= 1:
-                raise ReplayError(f"no smooth segment within the limits follows the plan near t = {t_s[a]:.2f} s")
+                raise _SegmentFailure(a, f"no smooth segment within the limits follows the plan near "
+                                         f"t = {t_s[a]:.2f} s")
             b = a + (b - a) // 2
         segments.append(_Segment(a, b, trajectory, float(trajectory.duration)))
         end = trajectory.at_time(trajectory.duration)

@@ -157,3 +157,84 @@ def test_joystick_preempts_a_replay_but_streaming_zeros_does_not(running):
     failed = events(client, "task_failed")
     assert failed and "joystick" in failed[-1]["error"]
     client.wait_for(lambda s: s.mode == "idle", 3.0)  # released joystick: watchdog, soft stop
+
+
+# ----- the replay pipeline's pure steps ------------------------------------------------------------------------
+
+def _limits():
+    return limits_from_config(load_config(None)["safety"], arm_info(), 100.0)
+
+
+def _plan_arc(seconds, scale=1.0):
+    """A smooth Cartesian plan (home orientation) from the home pose along a curve, at rest at both ends, 100 Hz."""
+    t = np.arange(0.0, seconds + 1e-9, 0.01)
+    s = _min_jerk(t / seconds)
+    theta = 0.5 * np.pi * s
+    offset = scale * np.column_stack([0.12 * (1 - np.cos(theta)), -0.08 * np.sin(theta), -0.1 * s])
+    poses = np.hstack([HOME[:3] + offset, np.tile(HOME[3:], (t.size, 1))])
+    return t, poses
+
+
+def test_retimed_ruckig_trajectory_stays_within_the_limits_and_on_the_path():
+    from controller.replay import joint_path, retime, ruckig_trajectory
+    from drivers.jaco.kinematics import forward_kinematics
+
+    limits = _limits()
+    # far too fast for the limits: 0.25 m in 0.5 s
+    t, poses = _plan_arc(0.5)
+    q = joint_path(poses, np.array(HOME_RAD), t, limits)
+    mouth = HOME[:3] + np.array([0.25, -0.08, -0.1])  # the path passes within 0.2 m of it
+    t2 = retime(t, q, poses[:, :3], limits, mouth, 0.9)
+    assert np.all(np.diff(t2) >= np.diff(t) - 1e-12) and t2[-1] > 2 * t[-1]
+    traj = ruckig_trajectory(t2, q, np.zeros(t.size), np.zeros(t.size, int), limits, 0.2, 0.003, 0.9)
+    assert np.all(np.abs(traj.dq_rad_s) <= 0.9 * limits.speed_rad_s + 1e-9)
+    assert np.allclose(traj.dq_rad_s[0], 0) and np.allclose(traj.dq_rad_s[-1], 0)
+    assert np.allclose(traj.q_rad[0], q[0], atol=1e-9) and np.allclose(traj.q_rad[-1], q[-1], atol=1e-6)
+    ee = forward_kinematics(traj.q_rad)[:, :3, 3]
+    speed = np.linalg.norm(np.diff(ee, axis=0), axis=1) / limits.dt_s
+    near = np.linalg.norm(ee[1:] - mouth, axis=1) <= limits.face_radius_m
+    assert near.any() and np.all(speed[near] <= limits.face_speed_m_s * 1.05)
+    assert np.all(speed <= limits.ee_speed_m_s * 1.05)
+    # the planned path follows the Cartesian plan (distance to its polyline)
+    from controller.replay import _distance_to_polyline
+    assert np.max(_distance_to_polyline(ee, poses[:, :3])) < 0.003
+
+
+def test_position_extrema_beyond_the_limits_are_caught():
+    from ruckig import InputParameter, Ruckig, Trajectory
+
+    from controller.replay import _within_position_limits
+
+    limits = _limits()
+    inp = InputParameter(6)
+    upper = limits.upper_rad[1]
+    inp.current_position = [0.0, upper - 0.01, 3.0, 0.0, 0.0, 0.0]
+    inp.current_velocity = [0.0, 0.15, 0.0, 0.0, 0.0, 0.0]  # heading for joint 2's limit
+    inp.target_position = [0.0, upper - 0.02, 3.0, 0.0, 0.0, 0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [0.2] * 6, [1.0] * 6, [10.0] * 6
+    trajectory = Trajectory(6)
+    Ruckig(6).calculate(inp, trajectory)
+    assert trajectory.position_extrema[1].max > upper  # ruckig itself ignores position limits
+    assert not _within_position_limits(trajectory, limits)
+
+
+def test_an_unreachable_plan_sample_is_refused_with_its_time():
+    from controller.replay import ReplayError, joint_path
+
+    t, poses = _plan_arc(1.0, scale=8.0)
+    with pytest.raises(ReplayError, match=r"out of the arm's reach at t = \d+\.\d\d s"):
+        joint_path(poses, np.array(HOME_RAD), t, _limits())
+
+
+def test_a_plan_through_a_singular_configuration_is_refused_not_jumped_through():
+    from controller.replay import MAX_JOINT_STEP_RAD, ReplayError, joint_path
+
+    t = np.arange(0.0, 0.5 + 1e-9, 0.01)
+    s = _min_jerk(t / 0.5)
+    theta = 0.5 * np.pi * s
+    offset = np.column_stack([0.15 * (1 - np.cos(theta)), 0.1 * np.sin(theta), -0.1 * s])
+    poses = np.hstack([HOME[:3] + offset, np.tile(HOME[3:], (t.size, 1))])
+    # Seeded from the previous sample, plain IK flips joint 1 by about 2.8 rad on this path (checked by hand).
+    with pytest.raises(ReplayError, match="singular arm configuration at t = 0.2"):
+        joint_path(poses, np.array(HOME_RAD), t, _limits())
+    assert MAX_JOINT_STEP_RAD <= 0.2
