@@ -4,15 +4,15 @@ safety-filter interventions on one timeline (`time`, unix seconds).
 It runs in its own process (`TelemetryProcess`), a zenoh client of the service that subscribes to `state` and
 `events`, so logging never costs the control loop anything beyond publishing what it publishes anyway. It writes
 an .rrd file by default and streams to a viewer only when asked, on 127.0.0.1 (a viewer started with
-`rerun --bind 127.0.0.1`). rerun's usage analytics are turned off by the project's set-up
-(`rerun analytics disable`), and the environment of this process disables them as well.
+`rerun --bind 127.0.0.1`). rerun's usage analytics are turned off (`rerun analytics disable`, which writes the
+opt-out to the user's rerun configuration) before the first recording stream is made, as the project's set-up
+also does.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing
-import os
 import re
 import signal
 import threading
@@ -82,9 +82,26 @@ class TelemetryLogger:
         self.stream.disconnect()
 
 
+def disable_rerun_analytics() -> bool:
+    """Run `rerun analytics disable` (the rerun command installed next to this Python); True if it succeeded."""
+    import subprocess
+    import sys
+
+    cli = Path(sys.executable).with_name("rerun")
+    if not cli.exists():
+        log.warning("telemetry: %s not found; could not turn rerun's analytics off", cli)
+        return False
+    try:
+        done = subprocess.run([str(cli), "analytics", "disable"], capture_output=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        log.warning("telemetry: `rerun analytics disable` failed: %s", e)
+        return False
+    return done.returncode == 0
+
+
 def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event=None) -> None:
     """The telemetry process's main: subscribe and log until told to stop (or SIGTERM)."""
-    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    disable_rerun_analytics()
     from controller.api import messages as msg
     from controller.api.keys import ArmKeys
     from controller.api.session import SessionSettings, open_session

@@ -23,8 +23,10 @@ id -u wmra >/dev/null 2>&1 || useradd --system --home-dir /var/lib/wmra --shell 
 "$PYTHON" -m venv "$PREFIX/venv"
 "$PREFIX/venv/bin/pip" install --quiet --upgrade pip
 "$PREFIX/venv/bin/pip" install --quiet "$SRC"
-# rerun's command line collects usage analytics unless told not to.
+# rerun collects usage analytics unless told not to (for root and for the service's user).
 "$PREFIX/venv/bin/rerun" analytics disable >/dev/null 2>&1 || true
+install -d -m 0750 -o wmra -g wmra /var/lib/wmra
+runuser -u wmra -- env HOME=/var/lib/wmra "$PREFIX/venv/bin/rerun" analytics disable >/dev/null 2>&1 || true
 
 install -d -m 0755 /etc/wmra
 if [ -e /etc/wmra/wmra.toml ]; then
