@@ -22,10 +22,10 @@ Pipeline (all of it in a separate planning process, `Planner`, so the 100 Hz loo
 from __future__ import annotations
 
 import logging
-import math
 import multiprocessing
 import threading
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping
@@ -434,7 +434,13 @@ class Planner:
         with self._lock:
             if self._executor is None:
                 raise RuntimeError("the planner is not running")
-            future: Future = self._executor.submit(plan_trajectory, job)
+            try:
+                future: Future = self._executor.submit(plan_trajectory, job)
+            except BrokenProcessPool:
+                # The planning process died (killed, out of memory): start a new one, once.
+                log.warning("planner process lost; starting a new one")
+                self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                future = self._executor.submit(plan_trajectory, job)
         finished = threading.Event()
 
         def on_done(f: Future) -> None:

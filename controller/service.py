@@ -29,7 +29,6 @@ from controller.api import messages as msg
 from controller.api.keys import ArmKeys
 from controller.api.session import open_session, settings_from_config
 from controller.loop import ControlLoop, JointTrajectory, LoopSettings
-from controller.modes import Mode
 from controller.notify import Notifier
 from controller.recorder import Recorder
 from drivers.base import ArmDriver
@@ -67,12 +66,14 @@ def jacobian_for(info) -> Any:
 
 class ControllerService:
     def __init__(self, config, driver: ArmDriver, *, listen: list[str] | None = None, arm: str | None = None,
-                 rrd: str | None = None, planner: Any = None, telemetry: bool | None = None) -> None:
+                 rrd: str | None = None, viewer: str | None = None, planner: Any = None,
+                 telemetry: bool | None = None) -> None:
         self.config = config
         self.driver = driver
         self.keys = ArmKeys(arm or config["zenoh"]["arm"])
         self.listen = list(listen if listen is not None else config["zenoh"]["listen"])
         self.rrd = config["telemetry"]["rrd"] if rrd is None else rrd
+        self.viewer = config["telemetry"]["viewer"] if viewer is None else viewer
         self.telemetry_enabled = config["telemetry"]["enabled"] if telemetry is None else telemetry
         self.counters = Counters()
         self.objects: dict[str, np.ndarray] = {}
@@ -114,11 +115,10 @@ class ControllerService:
 
             self._planner = Planner.from_config(self.config, info)
         self._planner.start()
-        if self.telemetry_enabled and (self.rrd or self.config["telemetry"]["viewer"]):
+        if self.telemetry_enabled and (self.rrd or self.viewer):
             from controller.telemetry import TelemetryProcess
 
-            self._telemetry = TelemetryProcess(self.listen[0], self.keys.arm, self.rrd,
-                                               self.config["telemetry"]["viewer"])
+            self._telemetry = TelemetryProcess(self.listen[0], self.keys.arm, self.rrd, self.viewer)
             self._telemetry.start()
         self.notifier.ready(f"arm {self.keys.arm} on {', '.join(self.listen)}")
         log.info("wmra serve: arm %s (%s, driver %s) on %s", self.keys.arm, info.model, self.driver.name,
@@ -332,9 +332,13 @@ class ControllerService:
             except Exception as e:  # noqa: BLE001 - the reply carries it
                 _reply(query, msg.reply_error(str(e), run=run_id))
 
-        self._planner.submit(run_id, request.instruction, objects, np.asarray(state.q_rad, float),
-                             np.asarray(state.ee_pose, float), float(np.mean(state.fingers)) if len(state.fingers)
-                             else 0.0, planned)
+        try:
+            self._planner.submit(run_id, request.instruction, objects, np.asarray(state.q_rad, float),
+                                 np.asarray(state.ee_pose, float),
+                                 float(np.mean(state.fingers)) if len(state.fingers) else 0.0, planned)
+        except Exception as e:  # noqa: BLE001 - the run must not stay in `replaying` without a planner
+            self.loop.call(lambda: self.loop.fail_task(run_id, f"planner unavailable: {e}"))
+            raise RuntimeError(f"planner unavailable: {e}") from None
         return _DEFERRED
 
     # ----- objects ------------------------------------------------------------------------------------------

@@ -19,6 +19,8 @@ def register(sub, common) -> None:
                    help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)")
     p.add_argument("--arm", metavar="NAME", help="arm name: keys live under wmra/<arm>/ (default jaco)")
     p.add_argument("--rrd", metavar="PATH", help="rerun .rrd file to write (default from [telemetry] rrd; '' none)")
+    p.add_argument("--viewer", metavar="127.0.0.1:PORT",
+                   help="also stream telemetry to a rerun viewer on this loopback address")
     p.set_defaults(func=run)
 
 
@@ -38,7 +40,7 @@ def run(args, config) -> int:
             raise ValueError(f"--transport is an option of the kinova driver, not of {name!r}")
         config.override("kinova.transport", args.transport)
     driver = create_driver(name, **driver_options(config, name))
-    service = ControllerService(config, driver, listen=args.listen, arm=args.arm, rrd=args.rrd)
+    service = ControllerService(config, driver, listen=args.listen, arm=args.arm, rrd=args.rrd, viewer=args.viewer)
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())

@@ -1,7 +1,6 @@
 """The recorder: states from the loop become a demonstration in the library's format, written by an I/O thread
 with learning.demonstrations.DemonstrationWriter; a killed process loses at most the last second."""
 
-import os
 import subprocess
 import sys
 import textwrap
