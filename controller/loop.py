@@ -263,9 +263,10 @@ class ControlLoop:
             next_deadline += self.period_s
             now = self.clock()
             if now > next_deadline + self.period_s:
-                # Far behind (a stall): start a fresh schedule instead of bursting to catch up.
+                # Far behind (a stall, or periods that take longer than a period): start a fresh schedule one
+                # period from now instead of bursting to catch up, so that this real-time thread always sleeps.
                 self.stats.overruns += 1
-                next_deadline = now
+                next_deadline = now + self.period_s
             while self._running.is_set():
                 remaining = next_deadline - self.clock()
                 if remaining <= 0:
