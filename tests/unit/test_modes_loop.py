@@ -1,0 +1,145 @@
+"""The control loop's logic, period by period and deterministically: the simulated arm on its batch clock and the
+loop's clock advanced by hand (no threads, no network). The service-level behaviour is in tests/integration."""
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.api.messages import JoystickCommand
+from controller.config import load_config
+from controller.loop import ControlLoop, LoopSettings, Mailbox
+from controller.modes import Mode
+from controller.safety import limits_from_config
+from drivers.jaco.kinematics import jacobian
+
+pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
+from drivers.registry import create_driver  # noqa: E402
+
+
+class Clock:
+    def __init__(self):
+        self.now = 1000.0
+
+    def __call__(self):
+        return self.now
+
+
+@pytest.fixture
+def rig():
+    config = load_config(None)
+    driver = create_driver("sim", clock="batch")
+    driver.connect()
+    clock = Clock()
+    states, events = [], []
+    loop = ControlLoop(driver, limits_from_config(config["safety"], driver.info, 100.0),
+                       LoopSettings.from_config(config), jacobian, publish_state=states.append,
+                       publish_event=lambda kind, **f: events.append((kind, f)), clock=clock)
+    loop.mouth_m = np.array([5.0, 5.0, 5.0])  # far away: the general speed limit applies
+
+    def run(periods, joystick=None):
+        for _ in range(periods):
+            if joystick is not None:
+                loop.offer_joystick(joystick())
+            loop.tick()
+            driver.advance(0.01)
+            clock.now += 0.01
+    yield loop, driver, run, states, events
+    driver.disconnect()
+
+
+def up(speed=0.04):
+    return lambda: JoystickCommand(np.array([0.0, 0.0, speed]), np.zeros(3), 0.0, None, "pad")
+
+
+def test_mailbox_keeps_only_the_latest():
+    box = Mailbox()
+    box.put("a")
+    box.put("b")
+    assert box.take() == "b" and box.dropped == 1 and box.take() is None
+
+
+def test_connect_gives_idle_and_joystick_starts_teaching_at_once(rig):
+    loop, driver, run, states, events = rig
+    assert loop.mode is Mode.DISCONNECTED
+    run(1)
+    assert loop.mode is Mode.IDLE and states[-1].mode == "idle"
+    z0 = driver.read_state().ee_pose[2]
+    run(1, up())
+    assert loop.mode is Mode.TEACHING and loop.owner == "pad"
+    run(100, up())
+    assert driver.read_state().ee_pose[2] > z0 + 0.02
+    assert states[-1].cmd and any(abs(v) > 0 for v in states[-1].sent)
+
+
+def test_watchdog_after_200_ms_of_silence_then_rest(rig):
+    loop, driver, run, states, events = rig
+    run(1)
+    run(50, up())
+    run(20)  # 200 ms of silence: not yet
+    assert loop.mode is Mode.TEACHING
+    run(2)
+    assert loop.mode is Mode.STOPPING
+    assert [f["reason"] for kind, f in events if kind == "watchdog"] == ["joystick silent for more than 200 ms"]
+    speeds = []
+    for _ in range(100):
+        run(1)
+        speeds.append(np.abs(np.array(states[-1].sent)).max())
+    assert loop.mode is Mode.IDLE
+    assert all(b <= a + 1e-12 for a, b in zip(speeds, speeds[1:]))  # decelerating, never speeding up
+
+
+def test_soft_stop_decelerates_and_estop_zeroes_at_once_and_latches(rig):
+    loop, driver, run, states, events = rig
+    run(1)
+    run(60, up())
+    moving = np.abs(np.array(states[-1].sent)).max()
+    loop.request_stop("test")
+    run(1, up())
+    assert loop.mode is Mode.STOPPING
+    first = np.abs(np.array(states[-1].sent)).max()
+    assert 0 < first < moving  # the first command after the stop already decelerates
+    run(100)
+    assert loop.mode is Mode.IDLE
+    run(1)
+    run(60, up())
+    loop.request_estop("test")
+    run(1)
+    assert loop.mode is Mode.ESTOPPED and np.all(np.array(states[-1].sent) == 0)
+    z = driver.read_state().ee_pose[2]
+    run(50, up())
+    assert loop.mode is Mode.ESTOPPED and abs(driver.read_state().ee_pose[2] - z) < 0.003
+    assert loop.resume()["mode"] == "idle"
+    run(10)
+    assert abs(driver.read_state().ee_pose[2] - z) < 0.003  # resuming never moves
+
+
+def test_a_client_losing_its_token_stops_only_if_it_owns_the_motion(rig):
+    loop, driver, run, states, events = rig
+    run(1)
+    run(30, up())
+    loop.client_lost("someone-else")
+    run(2, up())
+    assert loop.mode is Mode.TEACHING
+    loop.client_lost("pad")
+    run(1)
+    assert loop.mode is Mode.STOPPING
+
+
+def test_a_driver_fault_stops_everything(rig):
+    loop, driver, run, states, events = rig
+    run(1)
+    run(30, up())
+    driver.inject_fault("encoder")
+    run(1, up())
+    assert loop.mode is Mode.FAULT and "encoder" in states[-1].faults
+    run(20, up())
+    assert loop.mode is Mode.FAULT
+    assert loop.resume()["mode"] == "idle"
+
+
+def test_timing_statistics(rig):
+    loop, driver, run, states, events = rig
+    run(50)
+    timing = loop.timing()
+    assert timing["periods"] == 50 and math.isclose(timing["period_ms_p50"], 10.0, abs_tol=1e-6)
