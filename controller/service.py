@@ -27,7 +27,8 @@ import numpy as np
 from controller import safety
 from controller.api import messages as msg
 from controller.api.keys import ArmKeys
-from controller.api.session import open_session, settings_from_config
+from controller.api.session import config_dict, open_session, settings_from_config
+from controller.errors import WmraError
 from controller.loop import ControlLoop, JointTrajectory, LoopSettings
 from controller.notify import Notifier
 from controller.recorder import Recorder
@@ -97,6 +98,9 @@ class ControllerService:
         # A thread that wants the GIL waits at most this long for another to hand it over (the default 5 ms
         # would cost the control loop half a period whenever a zenoh callback holds it).
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        # Refuse a bad endpoint or remote-access setting before touching the arm.
+        settings = settings_from_config(self.config["zenoh"], "service", listen=self.listen)
+        config_dict(settings)
         self.driver.connect()
         info = self.driver.info
         limits = safety.limits_from_config(self.config["safety"], info, float(self.config["control"]["rate_hz"]))
@@ -106,8 +110,11 @@ class ControllerService:
                                 record_sample=self.recorder.sample, on_recording_end=self._recording_ended,
                                 on_tick=self.notifier.tick)
         self._update_mouth()
-        settings = settings_from_config(self.config["zenoh"], "service", listen=self.listen)
-        self.session = open_session(settings)
+        try:
+            self.session = open_session(settings)
+        except Exception as e:  # zenoh.ZError: the port is taken, a certificate is unreadable, ...
+            raise WmraError(f"zenoh: cannot open the service's session on {', '.join(self.listen)}: "
+                            f"{str(e).split(' at /')[0]}") from None
         self._declare()
         self.loop.start()
         if self._planner is None:

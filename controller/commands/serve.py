@@ -44,7 +44,11 @@ def run(args, config) -> int:
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
-    service.start()
+    try:
+        service.start()
+    except BaseException:
+        service.close()  # whatever did start (the driver, the loop) is stopped and released
+        raise
     try:
         while not done.wait(0.5):
             pass
