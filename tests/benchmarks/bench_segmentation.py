@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import time
 from dataclasses import replace
@@ -83,6 +84,15 @@ def jaco_like_demos(rng: np.random.Generator, n: int = 6, T: int = 300, d: int =
     return demos
 
 
+def cpu_seconds() -> float:
+    """CPU time of this process and its finished children (the chain workers), user + system."""
+    total = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        r = resource.getrusage(who)
+        total += r.ru_utime + r.ru_stime
+    return total
+
+
 def parse_overrides(items: list[str]) -> dict:
     out = {}
     for item in items:
@@ -110,33 +120,38 @@ def main() -> int:
         series, truth = load_mocap6(Path(args.mocap6))
         truth = [t[base.ar_order:] for t in truth]
         s = replace(base, chains=args.chains or base.chains, iterations=args.iterations or base.iterations)
-        scores, per_it, joints, nprims = [], [], [], []
+        scores, per_it, cpu_per_it, joints, nprims = [], [], [], [], []
         for seed in range(args.seeds):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_seconds()
             r = segment(series, replace(s, seed=seed))
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
             workers = min(s.workers or os.cpu_count() or 1, s.chains)
             per_it.append(wall * workers / (s.chains * s.iterations))
+            cpu_per_it.append(cpu / (s.chains * s.iterations))
             est = [lab[s.ar_order:] for lab in r.labels]
             scores.append(hamming(est, truth))
             joints.append(r.log_joint)
             nprims.append(r.n_primitives)
             print(f"mocap6 seed {seed}: Hamming {scores[-1]:.3f}, {r.n_primitives} primitives, log joint "
-                  f"{r.log_joint:.1f}, wall {wall:.1f} s ({s.chains} chains x {s.iterations} it, {workers} workers)",
+                  f"{r.log_joint:.1f}, wall {wall:.1f} s, CPU {cpu:.1f} s ({s.chains} chains x {s.iterations} it, "
+                  f"{workers} workers)",
                   flush=True)
         print(f"mocap6 Hamming over {args.seeds} seeds: median {np.median(scores):.3f}, worst {max(scores):.3f} "
               f"(target <= 0.25, aim 0.20; AOAS best 'nearly 0.20' after 25 chains x 10 h)")
-        print(f"mocap6 seconds per iteration per chain: {np.median(per_it):.4f} s (wall x workers / (chains x "
-              f"iterations), includes start-up); quoted references, not rerun: Fox toolbox "
+        print(f"mocap6 seconds per iteration per chain: {np.median(per_it):.4f} s wall-based (wall x workers / "
+              f"(chains x iterations), includes start-up and other users' load), {np.median(cpu_per_it):.4f} s of "
+              f"CPU; quoted references, not rerun: Fox toolbox "
               f"{FOX_TOOLBOX_S_PER_IT} s, Hughes NPBayesHMM {HUGHES_S_PER_IT} s (Octave, 2 cores); aim 0.025 s")
     if not args.skip_jaco:
         demos = jaco_like_demos(np.random.default_rng(12345))
         s = replace(base, chains=15, iterations=1500)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         r = segment(demos, s)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
         print(f"JACO-like: 6 demos x ~300 steps x 7 channels, 15 chains x 1500 iterations on {s.workers} workers: "
-              f"wall {wall:.1f} s (target < 300 s on 2 cores); {r.n_primitives} primitives")
+              f"wall {wall:.1f} s (target < 300 s on 2 cores), CPU {cpu:.1f} s (= {cpu / 2:.1f} s wall on 2 idle "
+              f"cores), {cpu / (15 * 1500) * 1e3:.1f} ms CPU per iteration per chain; {r.n_primitives} primitives, "
+              f"load average {os.getloadavg()[0]:.2f} at the end")
     return 0
 
 
