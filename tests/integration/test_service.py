@@ -389,13 +389,15 @@ def test_a_driver_fault_stops_everything_and_resume_never_moves(running):
     state = client.wait_for(lambda s: s.mode == "fault", 1.0)
     assert "motor overheated" in state.faults
     assert "fault" in client.event_kinds()
+    time.sleep(0.2)  # the simulated arm settles after its emergency stop
     faulted = position(client.state)
     client.stream(0.4, linear=(0.0, 0.04, 0.0))  # refused while in fault
     assert client.state.mode == "fault" and np.linalg.norm(position(client.state) - faulted) < 0.003
     assert client.query("task", msg.TaskRequest("anything").encode())["ok"] is False
     time.sleep(0.3)  # release the joystick (silence counts as neutral)
+    before = position(client.state)
     reply = client.query("resume")
-    assert reply["ok"] and reply["mode"] == "idle"
+    assert reply["ok"] and reply["mode"] == "idle", reply
     time.sleep(0.3)
     assert client.state.mode == "idle" and client.state.faults == []
-    assert np.linalg.norm(position(client.state) - faulted) < 0.003
+    assert np.linalg.norm(position(client.state) - before) < 0.002
