@@ -36,7 +36,7 @@ def register(sub, common) -> None:
 
 def run(args, config) -> int:
     from controller.experiments.pipeline import run_pipeline
-    from controller.experiments.report import write_summary
+    from controller.experiments.report import results_table, write_summary
 
     out = Path(args.out)
     learning = config["learning"]
@@ -52,6 +52,7 @@ def run(args, config) -> int:
     summary = run_pipeline(out, config, chains, iterations, seed, workers)
     summary["settings"]["quick"] = bool(args.quick)
     path = write_summary(out, summary)
+    (out / "results.md").write_text(results_table(summary))
     for task, entry in summary["tasks"].items():
         log.info("%s: %s segments per demonstration, %s primitives (repeated %s), Hamming %s, replay %s",
                  task, entry.get("n_segments"), entry.get("n_primitives"), entry.get("repeated_primitives"),

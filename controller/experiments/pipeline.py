@@ -200,8 +200,14 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[
         content = read_library(library)
         plan = plan_task(content, scene.task, objects,
                          start=np.concatenate([state.ee_pose, [float(np.mean(state.fingers))]]))
+        events: list[dict[str, Any]] = []
+
+        def publish_event(kind: str, **fields) -> None:
+            events.append({"t_s": round(driver.sim_time_s, 2), "event": kind,
+                           **{k: v for k, v in fields.items() if isinstance(v, (str, int, float, bool, list))}})
+
         loop = ControlLoop(driver, limits, LoopSettings.from_config(config), jacobian,
-                           clock=lambda: driver.sim_time_s)
+                           clock=lambda: driver.sim_time_s, publish_event=publish_event)
         loop.mouth_m = world.mouth_position() if "mouth" in scene.objects else None
         loop.tick()                                   # disconnected -> idle
         driver.advance(driver.timing.control_period_s)
@@ -225,7 +231,7 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[
         result = monitor.result(world, driver.held_object)
         result["replay_finished"] = bool(finished)
         result["success"] = bool(result["success"] and finished)
-        result["max_tracking_error_m"] = round(float(loop._replay_max_error_m), 4)
+        result["events"] = [e for e in events if e["event"] != "mode" or e.get("mode") != "replaying"]
         result["stats"] = {"planning_s": round(plan_s, 2), "trajectory_s": round(float(trajectory.t_s[-1]), 2),
                            "plan_s": round(float(plan.duration_s), 2)}
         return {"verdict": result, "plan": plan, "objects": objects, "executed": np.array(executed),

@@ -131,3 +131,47 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, (np.bool_,)):
         return bool(value)
     return str(value)
+
+
+# What the seed paper reports (section "Robot experiment", Figures 7 and 10).
+PAPER = {
+    "drink water": {"segments": "5 in every demonstration", "primitives": "3: reach, pick up and put down are one "
+                    "(vertical moves), grasp, move to the mouth", "repeated": "the vertical primitive (3 times)",
+                    "replay": "success at location 4"},
+    "pour water": {"segments": "5, the same in all 8", "primitives": "4: grasp (pick-up merged into it), move to "
+                   "the cup, pour, put down; an extra still phase at the end has pour's colour",
+                   "repeated": "pour's primitive, again in the still end phase", "replay": "success at location 5"},
+}
+
+
+def results_table(summary: dict[str, Any]) -> str:
+    """A markdown table of this run side by side with what the paper reports (for the README)."""
+    rows = ["| | paper | this run |", "|---|---|---|"]
+    for task, entry in summary["tasks"].items():
+        paper = PAPER.get(task, {})
+        n_seg = entry.get("n_segments")
+        rows.append(f"| **{task}**: demonstrations | {entry.get('n_demos')} | {entry.get('n_demos')} "
+                    f"({entry.get('demos_succeeded_in_sim', '?')} succeed in the simulator) |")
+        rows.append(f"| segments per demonstration | {paper.get('segments', '')} | {n_seg} |")
+        rows.append(f"| distinct primitives | {paper.get('primitives', '')} | {entry.get('n_primitives')} |")
+        rows.append(f"| repeated primitives | {paper.get('repeated', '')} | {entry.get('repeated_primitives')} |")
+        rows.append(f"| Hamming vs teacher phases (matched) | not reported | {entry.get('hamming')} "
+                    f"(boundaries: recall {entry.get('boundary_recall')}, precision "
+                    f"{entry.get('boundary_precision')}) |")
+        d = entry.get("distances", {})
+        if task == "drink water":
+            measured = (f"straw-mouth min {d.get('min_straw_to_mouth_m')} m, held "
+                        f"{d.get('longest_straw_at_mouth_s')} s; bottle upright on table: "
+                        f"{d.get('bottle_upright_on_table')}")
+        else:
+            measured = (f"max tilt {d.get('max_bottle_tilt_deg')} deg, opening-cup "
+                        f"{d.get('min_opening_to_cup_xy_while_tilted_m')} m while tilted; upright on table: "
+                        f"{d.get('bottle_upright_on_table')}")
+        if "error" in d:
+            measured = f"not replayed: {d['error']}"
+        rows.append(f"| replay at the new spot | {paper.get('replay', '')} | "
+                    f"{'success' if entry.get('replay_success') else 'failure'} ({measured}) |")
+    s = summary.get("settings", {})
+    rows.append(f"| budget, wall time | 15 chains x 1500 iterations | {s.get('chains')} x {s.get('iterations')}, "
+                f"{summary.get('wall_time_s')} s |")
+    return "\n".join(rows) + "\n"

@@ -201,18 +201,18 @@ def drinking_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home
     near_mouth = _translated(drink, -0.08 * _horizontal_unit(user))
     put_spot = _translated(grasp, [*rng.uniform(-0.01, 0.01, 2), 0.003])
     above_spot = _translated(put_spot, [0.0, 0.0, lift] + _scatter(rng, 0.015) * [1, 1, 0])
+    # The arm stops only where the task needs it (closing and opening the hand, the straw at the mouth) and after
+    # the straight lift and before the straight descent (the bottle must leave and meet the table vertically).
     return [
-        TeacherPhase("reach", (KeyPoint(_pregrasp(grasp, rng), 0.0),), _speed(rng)),
-        TeacherPhase("reach", (KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S),), _speed(rng), _maybe_pause(rng),
-                     cartesian=True),
+        TeacherPhase("reach", (KeyPoint(_pregrasp(grasp, rng), 0.0), KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S)),
+                     _speed(rng), _maybe_pause(rng)),
         TeacherPhase("grasp", (KeyPoint(grasp, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
-        TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
+        TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng), cartesian=True),
         TeacherPhase("move to mouth", (KeyPoint(_carry_via(lifted, near_mouth, 0.04, rng), 1.0),
-                                       KeyPoint(near_mouth, 1.0, NEAR_FACE_SPEED_M_S)), _speed(rng)),
-        TeacherPhase("move to mouth", (KeyPoint(drink, 1.0, NEAR_FACE_SPEED_M_S),), _speed(rng),
-                     float(rng.uniform(1.8, 2.5)), cartesian=True),  # the user drinks
-        TeacherPhase("put down", (KeyPoint(near_mouth, 1.0, NEAR_FACE_SPEED_M_S),), _speed(rng), cartesian=True),
-        TeacherPhase("put down", (KeyPoint(_carry_via(near_mouth, above_spot, 0.04, rng), 1.0),
+                                       KeyPoint(near_mouth, 1.0), KeyPoint(drink, 1.0, NEAR_FACE_SPEED_M_S)),
+                     _speed(rng), float(rng.uniform(1.8, 2.5))),  # the user drinks
+        TeacherPhase("put down", (KeyPoint(near_mouth, 1.0, NEAR_FACE_SPEED_M_S),
+                                  KeyPoint(_carry_via(near_mouth, above_spot, 0.04, rng), 1.0),
                                   KeyPoint(above_spot, 1.0)), _speed(rng)),
         TeacherPhase("put down", (KeyPoint(put_spot, 1.0, CONTACT_SPEED_M_S), KeyPoint(put_spot, 0.0)),
                      _speed(rng), float(rng.uniform(0.2, 0.6)), cartesian=True),
@@ -245,15 +245,15 @@ def pouring_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home_
     put_spot = _translated(grasp, [*rng.uniform(-0.01, 0.01, 2), 0.003])
     above_spot = _translated(put_spot, [0.0, 0.0, lift + 0.03] + _scatter(rng, 0.015) * [1, 1, 0])
     return [
-        TeacherPhase("grasp", (KeyPoint(_pregrasp(grasp, rng), 0.0),), _speed(rng)),
-        TeacherPhase("grasp", (KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S), KeyPoint(grasp, 1.0)), _speed(rng),
-                     _maybe_pause(rng), cartesian=True),
+        TeacherPhase("grasp", (KeyPoint(_pregrasp(grasp, rng), 0.0), KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S)),
+                     _speed(rng)),
+        TeacherPhase("grasp", (KeyPoint(grasp, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
         TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng) * 1.2, 0.0, cartesian=True),
         TeacherPhase("move to cup", (KeyPoint(_carry_via(lifted, stance, 0.05, rng), 1.0), KeyPoint(stance, 1.0)),
-                     _speed(rng), _maybe_pause(rng)),
+                     _speed(rng)),
         TeacherPhase("pour", (KeyPoint(pour, 1.0),), _speed(rng), float(rng.uniform(1.5, 2.5)),
                      cartesian=True),  # the water runs
-        TeacherPhase("pour", (KeyPoint(stance, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
+        TeacherPhase("pour", (KeyPoint(stance, 1.0),), _speed(rng), cartesian=True),
         TeacherPhase("put down", (KeyPoint(_carry_via(stance, above_spot, 0.03, rng), 1.0),
                                   KeyPoint(above_spot, 1.0)), _speed(rng)),
         TeacherPhase("put down", (KeyPoint(put_spot, 1.0, CONTACT_SPEED_M_S), KeyPoint(put_spot, 0.0)),
@@ -424,33 +424,42 @@ def joint_reference(scene: ExperimentScene, phases: list[TeacherPhase], q_start_
     labels: list[str] = [phases[0].label] * lead
     q_now, f_now = np.asarray(q_start_rad, dtype=float), 0.0
     pose_now = ee_pose(q_now)
-    for phase in phases:
-        q_keys = ([q_now] * len(phase.keypoints) if phase.cartesian
-                  else solve_phase_keypoints(scene, phase, q_now))
+    for group in ([phase] for phase in phases):
+        first, last = group[0], group[-1]
+        keypoints = [kp for phase in group for kp in phase.keypoints]
+        key_labels = [phase.label for phase in group for _ in phase.keypoints]
+        merged = TeacherPhase(first.label, tuple(keypoints), first.speed_factor, last.hold_s, first.cartesian)
+        q_keys = ([q_now] * len(keypoints) if first.cartesian else solve_phase_keypoints(scene, merged, q_now))
         knots, qs, fs = [0.0], [q_now], [f_now]
         pose_a, f_a, q_a = pose_now, f_now, q_now
-        for kp, q_b in zip(phase.keypoints, q_keys):
-            knots.append(knots[-1] + _effort_s(pose_a, f_a, q_a, kp, q_b, phase.speed_factor, speed))
-            qs.append(q_b)
-            fs.append(kp.fingers)
-            pose_a, f_a, q_a = kp.pose, kp.fingers, q_b
+        for phase in group:
+            for kp in phase.keypoints:
+                q_b = q_keys[len(qs) - 1]
+                knots.append(knots[-1] + _effort_s(pose_a, f_a, q_a, kp, q_b, phase.speed_factor, speed))
+                qs.append(q_b)
+                fs.append(kp.fingers)
+                pose_a, f_a, q_a = kp.pose, kp.fingers, q_b
         knots_arr = np.array(knots)
         progress = _ramp_profile(knots_arr[-1], rate_hz, rng) * knots_arr[-1]
-        if phase.cartesian:
-            key_poses = np.array([pose_now] + [kp.pose for kp in phase.keypoints])
-            q_path = _cartesian_path(scene, phase, knots_arr, key_poses, progress, q_now)
+        if first.cartesian:
+            key_poses = np.array([pose_now] + [kp.pose for kp in keypoints])
+            q_path = _cartesian_path(scene, merged, knots_arr, key_poses, progress, q_now)
         elif len(qs) > 2:
             q_path = CubicSpline(knots_arr, np.array(qs), bc_type="natural")(progress)
         else:
             q_path = qs[0] + np.outer(progress / knots_arr[-1], qs[1] - qs[0])
         f_path = np.interp(progress, knots_arr, np.array(fs))
-        hold = int(round(phase.hold_s * rate_hz))
+        # Each sample is labelled with the phase of the key point it is heading for.
+        segment = np.clip(np.searchsorted(knots_arr, progress, side="left") - 1, 0, len(keypoints) - 1)
+        sample_labels = [key_labels[i] for i in segment]
+        hold = int(round(last.hold_s * rate_hz))
         if hold:
             q_path = np.vstack([q_path, np.repeat(q_path[-1:], hold, axis=0)])
             f_path = np.concatenate([f_path, np.repeat(f_path[-1:], hold)])
+            sample_labels += [last.label] * hold
         q_parts.append(q_path[1:])
         f_parts.append(f_path[1:])
-        labels += [phase.label] * (len(f_path) - 1)
+        labels += sample_labels[1:]
         q_now, f_now, pose_now = q_path[-1], float(f_path[-1]), pose_a
     return _retime(np.vstack(q_parts), np.concatenate(f_parts), tuple(labels), speed, rate_hz)
 
