@@ -13,16 +13,21 @@ import os
 import socket
 import time
 
+SEND_TIMEOUT_S = 0.5
+
 
 class Notifier:
     def __init__(self, environ: dict[str, str] | None = None) -> None:
         env = os.environ if environ is None else environ
         address = env.get("NOTIFY_SOCKET", "")
         self._address = ("\0" + address[1:]) if address.startswith("@") else address
-        self._socket: socket.socket | None = None
+        self._socket: socket.socket | None = None       # READY, STOPPING, STATUS: may wait a little
+        self._watchdog_socket: socket.socket | None = None  # WATCHDOG, from the control loop: never waits
         if self._address:
             self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
-            self._socket.setblocking(False)
+            self._socket.settimeout(SEND_TIMEOUT_S)
+            self._watchdog_socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self._watchdog_socket.setblocking(False)
         watchdog_usec = env.get("WATCHDOG_USEC", "")
         watchdog_pid = env.get("WATCHDOG_PID", "")
         self.watchdog_interval_s: float | None = None
@@ -38,12 +43,15 @@ class Notifier:
     def enabled(self) -> bool:
         return self._socket is not None
 
-    def notify(self, *fields: str) -> bool:
-        """Send one datagram of newline-separated fields; never raises (a full or missing socket is counted)."""
-        if self._socket is None:
+    def notify(self, *fields: str, wait: bool = True) -> bool:
+        """Send one datagram of newline-separated fields; never raises (a full or missing socket is counted).
+        With `wait`, a full queue is waited on for at most SEND_TIMEOUT_S (a datagram socket's queue is short:
+        net.unix.max_dgram_qlen, 10 by default)."""
+        sock = self._socket if wait else self._watchdog_socket
+        if sock is None:
             return False
         try:
-            self._socket.sendto("\n".join(fields).encode(), self._address)
+            sock.sendto("\n".join(fields).encode(), self._address)
             self.sent += 1
             return True
         except OSError:
@@ -68,9 +76,13 @@ class Notifier:
         if now - self._last_watchdog < self.watchdog_interval_s:
             return False
         self._last_watchdog = now
-        return self.notify("WATCHDOG=1")
+        return self.notify("WATCHDOG=1", wait=False)
 
     def close(self) -> None:
-        if self._socket is not None:
-            self._socket.close()
-            self._socket = None
+        for sock in (self._socket, self._watchdog_socket):
+            if sock is not None:
+                sock.close()
+        self._socket = self._watchdog_socket = None
+
+    def __del__(self) -> None:
+        self.close()

@@ -22,6 +22,8 @@ from typing import Any
 log = logging.getLogger("wmra.telemetry")
 
 _VIEWER = re.compile(r"^127\.0\.0\.1:(\d{1,5})$")
+PATH_POINTS = 500   # the recent end-effector path drawn as a line (5 s at 100 Hz)
+PATH_EVERY = 100    # states between two path drawings
 
 
 def check_viewer(address: str) -> str:
@@ -47,6 +49,7 @@ class TelemetryLogger:
         self._mode = None
         self._primitive = None
         self._path: list[list[float]] = []
+        self._count = 0
         self.logged = 0
 
     def state(self, s) -> None:
@@ -57,8 +60,10 @@ class TelemetryLogger:
                 rec.log(f"joints/q/{name}" if name == "measured" else f"joints/dq/{name}", rr.Scalars(values))
         rec.log("joints/dq/measured", rr.Scalars(s.dq))
         self._path.append(s.pose[:3])
-        if len(self._path) % 10 == 1:  # the path as a growing line strip, 10 Hz is plenty for a picture
-            rec.log("world/end_effector/path", rr.LineStrips3D([self._path[-2000:]]))
+        del self._path[:-PATH_POINTS]
+        self._count += 1
+        if self._count % PATH_EVERY == 0:  # the recent path as a line strip, once a second (the points
+            rec.log("world/end_effector/path", rr.LineStrips3D([self._path]))  # are on the timeline anyway)
         rec.log("world/end_effector", rr.Points3D([s.pose[:3]], radii=[0.01]))
         if s.mode != self._mode:
             self._mode = s.mode

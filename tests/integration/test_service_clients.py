@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -69,6 +70,37 @@ def test_say_matches_phrases_and_asks_when_unclear():
     assert match_instruction("STOP", TASKS).stop and match_instruction("stop now", []).stop
 
 
+class NotifyReader:
+    """Collects sd_notify datagrams in a thread."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock, self.messages, self._running = sock, [], True
+        sock.settimeout(0.2)
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while self._running:
+            try:
+                self.messages.append(self.sock.recv(4096).decode())
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+
+    def wait_for(self, message: str, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if message in self.messages:
+                return True
+            time.sleep(0.02)
+        return False
+
+    def stop(self) -> None:
+        self._running = False
+        self._thread.join(2.0)
+
+
 @pytest.fixture
 def served(tmp_path):
     """`wmra serve` in its own process, with a systemd-style notify socket and a library."""
@@ -87,7 +119,9 @@ def served(tmp_path):
     try:
         first = notify.recv(4096).decode()
         assert first.startswith("READY=1"), first
-        yield proc, endpoint, config, notify, tmp_path
+        received = NotifyReader(notify)  # read continuously, as systemd does
+        yield proc, endpoint, config, received, tmp_path
+        received.stop()
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -106,7 +140,7 @@ def test_served_process_replays_a_spoken_task_and_shuts_down_cleanly(served):
     try:
         client.wait_for(lambda s: s.mode == "idle", 10.0)
         # the watchdog is fed by the control loop at half of WATCHDOG_USEC
-        assert notify.recv(4096).decode() == "WATCHDOG=1"
+        assert notify.wait_for("WATCHDOG=1", 3.0)
         client.session.put(ArmKeys().objects, json.dumps({"v": 1, "objects": {"marker": NEW_MARKER.tolist()}}))
         time.sleep(0.2)
         unclear = wmra("say", "make coffee", "--yes", "--connect", endpoint, "--config", str(config))
@@ -126,14 +160,7 @@ def test_served_process_replays_a_spoken_task_and_shuts_down_cleanly(served):
         client.close()
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(20) == 0
-    messages = []
-    notify.settimeout(1.0)
-    try:
-        while True:
-            messages.append(notify.recv(4096).decode())
-    except socket.timeout:
-        pass
-    assert "STOPPING=1" in messages
+    assert notify.wait_for("STOPPING=1", 2.0)
     rrd = tmp_path / "telemetry.rrd"
     assert rrd.exists() and rrd.stat().st_size > 1000
     rerun = os.path.join(os.path.dirname(sys.executable), "rerun")

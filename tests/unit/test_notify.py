@@ -75,3 +75,31 @@ def test_without_systemd_nothing_happens_and_nothing_raises(tmp_path):
     assert not n.enabled and not n.ready() and not n.tick(1.0)
     gone = Notifier({"NOTIFY_SOCKET": str(tmp_path / "missing.sock")})
     assert not gone.ready() and gone.errors == 1
+
+
+def test_a_full_queue_never_blocks_the_watchdog_and_stopping_still_arrives(systemd_socket):
+    import threading
+    import time
+
+    path, server = systemd_socket
+    n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2", "WATCHDOG_PID": str(os.getpid())})
+    n.ready()
+    start = time.monotonic()
+    for k in range(200):  # far more than a datagram queue holds, nobody reading
+        n.tick(float(k))
+    assert time.monotonic() - start < 0.5 and n.errors > 0  # dropped, never waited for
+    received = []
+
+    def read() -> None:
+        try:
+            while True:
+                received.append(server.recv(4096))
+        except OSError:  # socket.timeout once drained
+            pass
+
+    reader = threading.Thread(target=read, daemon=True)
+    server.settimeout(0.5)
+    threading.Timer(0.1, reader.start).start()  # systemd gets round to reading a moment later
+    assert n.stopping()
+    reader.join(3.0)
+    assert b"STOPPING=1" in received
