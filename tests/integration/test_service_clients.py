@@ -23,7 +23,7 @@ from controller.clients.say import match_instruction
 from controller.teleop import JoystickMode, twist_from_axes
 
 pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
-from test_service import Client, free_port  # noqa: E402
+from test_service import Client, free_port, planner  # noqa: E402,F401  (planner: a fixture)
 from test_service_replay import NEW_MARKER, build_library  # noqa: E402
 
 TASKS = [{"name": "drink water", "phrases": ["drink", "i am thirsty"]},
@@ -190,3 +190,42 @@ def test_joystick_client_session_moves_the_arm_and_its_departure_stops_it(served
         assert "watchdog" in kinds
     finally:
         watcher.close()
+
+
+def test_terminal_joystick_client_in_a_pseudo_terminal(tmp_path, planner):
+    """`wmra joystick` as a user runs it: keys typed into its terminal move the arm; quitting releases it."""
+    import pty
+
+    from controller.service import ControllerService
+    from drivers.registry import create_driver
+    from test_service import service_config
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    service = ControllerService(service_config(tmp_path), create_driver("sim"), listen=[endpoint],
+                                planner=planner)
+    service.start()
+    watcher = Client(endpoint)
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "joystick", "--connect", endpoint,
+                             "--no-gamepad"], stdin=slave, stdout=slave, stderr=slave, close_fds=True)
+    os.close(slave)
+    try:
+        watcher.wait_for(lambda s: s.mode == "idle", 10.0)
+        start = np.array(watcher.state.pose[:3])
+        time.sleep(2.0)  # the client starts (imports, session)
+        os.write(master, b"r")  # +z, latched
+        watcher.wait_for(lambda s: s.mode == "teaching", 10.0)
+        time.sleep(0.8)
+        assert watcher.state.pose[2] > start[2] + 0.01
+        os.write(master, b" ")  # release
+        time.sleep(0.5)
+        os.write(master, b"q")
+        assert proc.wait(10) == 0
+        watcher.wait_for(lambda s: s.mode == "idle", 3.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        os.close(master)
+        watcher.close()
+        service.close()
