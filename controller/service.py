@@ -125,8 +125,13 @@ class ControllerService:
         if self.telemetry_enabled and (self.rrd or self.viewer):
             from controller.telemetry import TelemetryProcess
 
-            self._telemetry = TelemetryProcess(self.listen[0], self.keys.arm, self.rrd, self.viewer)
-            self._telemetry.start()
+            # The telemetry process is a local client: it needs a loopback endpoint among those listened on.
+            local = [e for e in self.listen if e.startswith("tcp/127.0.0.1:")]
+            if local:
+                self._telemetry = TelemetryProcess(local[0], self.keys.arm, self.rrd, self.viewer)
+                self._telemetry.start()
+            else:
+                log.warning("telemetry off: the service listens on no tcp/127.0.0.1 endpoint")
         self.notifier.ready(f"arm {self.keys.arm} on {', '.join(self.listen)}")
         log.info("wmra serve: arm %s (%s, driver %s) on %s", self.keys.arm, info.model, self.driver.name,
                  ", ".join(self.listen))
