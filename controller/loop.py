@@ -502,10 +502,12 @@ class ControlLoop:
 
     def _send(self, state: ArmState, target: np.ndarray, fingers: np.ndarray | None) -> None:
         self._dq_cmd = target
-        moving_before = bool(np.any(self._dq_sent != 0))
         if self.mode in (Mode.ESTOPPED, Mode.FAULT, Mode.DISCONNECTED):
             self._limited = ()
             return
+        if fingers is not None:
+            self._send_fingers(state, fingers)
+        moving_before = bool(np.any(self._dq_sent != 0))
         if not moving_before and not np.any(target != 0):
             self._limited = ()
             self._maybe_stopped(state)
@@ -522,15 +524,16 @@ class ControlLoop:
             self._enter_fault(f"driver send_joint_velocity failed: {e}")
             return
         self._dq_sent, self._ddq_sent = result.dq_rad_s, result.ddq_rad_s2
-        if fingers is not None:
-            f = safety.filter_fingers(fingers, np.asarray(state.fingers, float))
-            if self._finger_sent is None or np.max(np.abs(f - self._finger_sent)) > 1e-3:
-                try:
-                    self.driver.send_fingers(f)
-                except Exception:  # noqa: BLE001
-                    self.stats.driver_errors += 1
-                self._finger_sent = f
         self._maybe_stopped(state)
+
+    def _send_fingers(self, state: ArmState, fingers: np.ndarray) -> None:
+        f = safety.filter_fingers(fingers, np.asarray(state.fingers, float))
+        if self._finger_sent is None or np.max(np.abs(f - self._finger_sent)) > 1e-3:
+            try:
+                self.driver.send_fingers(f)
+            except Exception:  # noqa: BLE001 - never raises by contract
+                self.stats.driver_errors += 1
+            self._finger_sent = f
 
     def _maybe_stopped(self, state: ArmState) -> None:
         if self.mode is not Mode.STOPPING:

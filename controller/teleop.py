@@ -14,14 +14,22 @@ import enum
 import numpy as np
 
 
+SINGULAR_REGION = 0.05
+"""Smallest singular value of the Jacobian below which damping sets in (Chiaverini's singular region)."""
+
+
 def joint_velocity_from_twist(jacobian: np.ndarray, linear_m_s: np.ndarray, angular_rad_s: np.ndarray,
-                              damping: float) -> np.ndarray:
-    """dq = J^T (J J^T + lambda^2 I)^-1 [v; w]: damped least squares (Wampler 1986; Nakamura and Hanafusa 1986),
-    which stays bounded near singular configurations where the plain inverse blows up. `jacobian` is the 6 x n
-    geometric Jacobian (linear rows first) in the base frame."""
+                              damping: float, singular_region: float = SINGULAR_REGION) -> np.ndarray:
+    """dq = J^T (J J^T + lambda^2 I)^-1 [v; w]: damped least squares (Wampler 1986; Nakamura and Hanafusa 1986)
+    with the damping that varies with the smallest singular value s of J (Chiaverini, Siciliano and Egeland 1994):
+    lambda^2 = damping^2 (1 - (s / singular_region)^2) inside the singular region, 0 outside it. So the twist is
+    followed exactly away from singular configurations and the joint speeds stay bounded near them.
+    `jacobian` is the 6 x n geometric Jacobian (linear rows first) in the base frame."""
     twist = np.concatenate([np.asarray(linear_m_s, float), np.asarray(angular_rad_s, float)])
+    smallest = float(np.linalg.svd(jacobian, compute_uv=False)[-1])
+    lam2 = damping ** 2 * (1.0 - (smallest / singular_region) ** 2) if smallest < singular_region else 0.0
     jjt = jacobian @ jacobian.T
-    return jacobian.T @ np.linalg.solve(jjt + (damping ** 2) * np.eye(jjt.shape[0]), twist)
+    return jacobian.T @ np.linalg.solve(jjt + lam2 * np.eye(jjt.shape[0]), twist)
 
 
 class JoystickMode(str, enum.Enum):

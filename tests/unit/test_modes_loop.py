@@ -143,3 +143,40 @@ def test_timing_statistics(rig):
     run(50)
     timing = loop.timing()
     assert timing["periods"] == 50 and math.isclose(timing["period_ms_p50"], 10.0, abs_tol=1e-6)
+
+
+def test_teleop_twist_maps_through_the_jacobian_and_stays_bounded_near_singularities():
+    from controller.teleop import joint_velocity_from_twist
+    from drivers.jaco.limits import HOME_RAD
+
+    q = np.array(HOME_RAD)
+    jac = jacobian(q)
+    twist = np.array([0.03, -0.02, 0.01, 0.0, 0.1, -0.05])
+    dq = joint_velocity_from_twist(jac, twist[:3], twist[3:], damping=0.03)
+    assert np.allclose(jac @ dq, twist, atol=1e-9)  # exact away from singular configurations
+    singular = q.copy()
+    singular[2] = singular[1] - np.pi  # elbow stretched out (joint 3 aligned with joint 2)
+    dq_singular = joint_velocity_from_twist(jacobian(singular), np.array([0.2, 0.0, 0.0]), np.zeros(3), 0.03)
+    assert np.all(np.isfinite(dq_singular)) and np.max(np.abs(dq_singular)) < 10.0
+
+
+def test_wrist_rotation_from_the_joystick_turns_the_hand_in_place(rig):
+    from scipy.spatial.transform import Rotation
+
+    loop, driver, run, states, events = rig
+    run(1)
+    before = driver.read_state().ee_pose
+    turn = lambda: JoystickCommand(np.zeros(3), np.array([0.0, 0.0, 0.3]), 0.0, None, "pad")  # noqa: E731
+    run(100, turn)
+    after = driver.read_state().ee_pose
+    angle = (Rotation.from_quat(after[3:]) * Rotation.from_quat(before[3:]).inv()).magnitude()
+    assert angle > 0.1
+    assert np.linalg.norm(after[:3] - before[:3]) < 0.01  # the hand turned about itself, it did not travel
+
+
+def test_finger_rate_closes_the_hand(rig):
+    loop, driver, run, states, events = rig
+    run(1)
+    close = lambda: JoystickCommand(np.zeros(3), np.zeros(3), 1.0, None, "pad")  # noqa: E731
+    run(150, close)
+    assert np.min(driver.read_state().fingers) > 0.5
