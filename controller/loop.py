@@ -384,7 +384,8 @@ class ControlLoop:
         self._neutral_needed = True
         self._finger_target = None
         if self._replay is not None or self.run_id is not None:
-            self._finish_replay("cancelled", ok=False)
+            # (no task_done transition: the caller's e-stop or fault sets the mode)
+            self._finish_replay("cancelled", ok=False, done_event=False)
         self._close_recording("motion ended")
 
     def _soft_stop(self, reason: str) -> None:
@@ -566,16 +567,16 @@ class ControlLoop:
         mode = self.mode
         if mode not in (Mode.ESTOPPED, Mode.FAULT):
             return {"mode": mode.value, "note": "nothing to resume"}
-        state = self.state
-        if state is not None and state.faults:
-            try:
-                self.driver.reconnect()
-                state = self.driver.read_state()
-            except Exception as e:  # noqa: BLE001
-                raise RuntimeError(f"reconnect failed: {e}") from None
-            self.state = state
-            if state.faults:
-                raise RuntimeError(f"the arm still reports faults: {'; '.join(state.faults)}")
+        # Re-establish control after the driver's emergency or quick stop (on a real arm the stop may have
+        # released API control); reconnecting never moves the arm.
+        try:
+            self.driver.reconnect()
+            state = self.driver.read_state()
+        except Exception as e:  # noqa: BLE001
+            raise RuntimeError(f"reconnect failed: {e}") from None
+        self.state = state
+        if state.faults:
+            raise RuntimeError(f"the arm still reports faults: {'; '.join(state.faults)}")
         self._reset_filter()
         self._transition(Event.RESUME, "resume requested")
         return {"mode": self.mode.value}

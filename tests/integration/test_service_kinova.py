@@ -59,3 +59,7 @@ def test_joystick_stop_and_estop_on_the_emulated_kinova_arm(running):
     assert client.state.mode == "estopped" and np.linalg.norm(position(client.state) - latched) < 0.003
     time.sleep(0.3)
     assert client.query("resume")["mode"] == "idle"
+    time.sleep(0.3)
+    assert np.linalg.norm(position(client.state) - latched) < 0.003  # resuming never moves
+    client.stream(0.6, linear=(0.0, 0.0, 0.03))  # and the arm answers the joystick again
+    assert client.state.mode == "teaching" and position(client.state)[2] > latched[2] + 0.005
