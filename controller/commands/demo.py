@@ -19,6 +19,12 @@ log = logging.getLogger("wmra.demo")
 
 QUICK_CHAINS = 2
 QUICK_ITERATIONS = 150
+# The demo's own default budget. The paper's (15 chains x 1500 iterations, [learning]) took 1410 s for the
+# segmentation alone on these 14 demonstrations on 2 shared cores, beyond the demo's 15-minute limit, and gave no
+# closer agreement with the teacher's phases than this one (README, "The demo"); `--chains 15 --iterations 1500`
+# runs it.
+DEMO_CHAINS = 4
+DEMO_ITERATIONS = 500
 
 
 def register(sub, common) -> None:
@@ -28,8 +34,9 @@ def register(sub, common) -> None:
     p.add_argument("--quick", action="store_true",
                    help=f"a small sampling budget for a first look ({QUICK_CHAINS} chains x {QUICK_ITERATIONS} "
                         f"iterations)")
-    p.add_argument("--chains", type=int, help="segmentation chains (default [learning] chains)")
-    p.add_argument("--iterations", type=int, help="iterations per chain (default [learning] iterations)")
+    p.add_argument("--chains", type=int, help=f"segmentation chains (default {DEMO_CHAINS}; the paper's 15)")
+    p.add_argument("--iterations", type=int,
+                   help=f"iterations per chain (default {DEMO_ITERATIONS}; the paper's 1500)")
     p.add_argument("--seed", type=int, help="random seed of the teacher and the sampler (default [learning] seed)")
     p.set_defaults(func=run)
 
@@ -40,9 +47,9 @@ def run(args, config) -> int:
 
     out = Path(args.out)
     learning = config["learning"]
-    chains = args.chains if args.chains is not None else (QUICK_CHAINS if args.quick else int(learning["chains"]))
+    chains = args.chains if args.chains is not None else (QUICK_CHAINS if args.quick else DEMO_CHAINS)
     iterations = (args.iterations if args.iterations is not None
-                  else (QUICK_ITERATIONS if args.quick else int(learning["iterations"])))
+                  else (QUICK_ITERATIONS if args.quick else DEMO_ITERATIONS))
     if chains < 1 or iterations < 1:
         raise ValueError(f"--chains and --iterations must be at least 1 (got {chains}, {iterations})")
     seed = args.seed if args.seed is not None else int(learning["seed"])
