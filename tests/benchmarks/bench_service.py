@@ -73,9 +73,10 @@ BASELINE = textwrap.dedent("""
 
 
 def percentiles(values, unit=1e3) -> dict:
-    a = np.asarray(values) * unit
-    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(np.max(a))}
+    a = np.asarray(values, dtype=float) * unit
+    found = a[np.isfinite(a)]
+    return {"n": int(a.size), "missed": int(a.size - found.size), "p50": float(np.percentile(found, 50)),
+            "p99": float(np.percentile(found, 99)), "max": float(np.max(found))}
 
 
 def main() -> int:
@@ -83,6 +84,9 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=20.0, help="measurement time for jitter and latency")
     parser.add_argument("--stops", type=int, default=20, help="number of stop and e-stop trials each")
     parser.add_argument("--no-planning", action="store_true", help="leave the planner idle (for comparison)")
+    parser.add_argument("--plan-interval", type=float, default=0.0, metavar="S",
+                        help="seconds between the end of one plan and the next request (default 0: back to back, "
+                             "the planner process always busy)")
     args = parser.parse_args()
 
     from controller.api import messages as msg
@@ -148,13 +152,15 @@ def main() -> int:
         planning.set()
     plans = []
 
-    def plan_again(trajectory=None, error=None):
-        if trajectory is not None or error is not None:
-            plans.append(error or "ok")
+    def submit():
         if planning.is_set():
             planner.submit("bench", "touch", {"marker": NEW_MARKER}, np.array(HOME_RAD), ee_pose(np.array(HOME_RAD)),
                            0.0, plan_again)
-    plan_again()
+
+    def plan_again(trajectory=None, error=None):
+        plans.append(error or "ok")
+        threading.Timer(args.plan_interval, submit).start()
+    submit()
 
     sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, str(args.seconds)], stdout=subprocess.PIPE,
                            text=True, cwd=ROOT)
@@ -173,6 +179,8 @@ def main() -> int:
         out = []
         for _ in range(args.stops):
             wait_mode("idle", 5.0)
+            joystick((0.0, 0.0, 0.0))  # neutral first: a joystick held through a stop is ignored until then
+            time.sleep(0.03)
             end = time.monotonic() + 0.6
             while time.monotonic() < end:
                 joystick((0.0, 0.0, 0.03) if len(out) % 2 == 0 else (0.0, 0.0, -0.03))
@@ -203,6 +211,7 @@ def main() -> int:
     result = {
         "machine": "shared 2-core machine (other work running); simulated arm in real time",
         "plans_completed_during_run": len(plans),
+        "plan_interval_s": args.plan_interval,
         "load_average_1min": os.getloadavg()[0],
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
         "loop_jitter_ms": percentiles(jitter_ms / 1e3),
