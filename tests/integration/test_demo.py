@@ -89,3 +89,18 @@ def test_boundary_agreement():
     r = scoring.boundary_agreement(pred, truth, rate_hz=10.0, tolerance_s=0.15)
     assert r["boundary_recall"] == 1.0 and r["boundary_precision"] == 0.5
     assert math.isfinite(r["tolerance_s"])
+
+
+def test_results_table_puts_this_run_beside_the_paper():
+    from controller.experiments.report import results_table
+
+    summary = {"tasks": {"drink water": {"n_demos": 6, "demos_succeeded_in_sim": 6, "n_segments": [5] * 6,
+                                         "n_primitives": 3, "repeated_primitives": [0], "hamming": 0.1,
+                                         "boundary_recall": 1.0, "boundary_precision": 1.0,
+                                         "replay_success": False, "distances": {"error": "no library"}}},
+               "settings": {"chains": 2, "iterations": 3}, "wall_time_s": 1.0}
+    table = results_table(summary)
+    assert "5 in every demonstration" in table          # the paper's figure
+    assert "[5, 5, 5, 5, 5, 5]" in table                 # this run's
+    assert "failure (not replayed: no library)" in table
+    assert "2 x 3" in table
