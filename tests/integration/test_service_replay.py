@@ -238,3 +238,67 @@ def test_a_plan_through_a_singular_configuration_is_refused_not_jumped_through()
     with pytest.raises(ReplayError, match="singular arm configuration at t = 0.2"):
         joint_path(poses, np.array(HOME_RAD), t, _limits())
     assert MAX_JOINT_STEP_RAD <= 0.2
+
+
+# ----- a task about an object of the simulated world, asked for by its instruction alone ------------------------
+
+CUP_START_Q = [0.444, 2.305, 4.097, 6.764, -1.612, 2.496]   # the hand 0.25 m above the scene's cup, pointing down
+ABOVE_CUP = np.array([0.0, 0.0, 0.12])
+
+
+def build_cup_library(directory, path, cup_pose):
+    from learning.demonstrations import DemonstrationWriter, read_demonstration_dir
+    from learning.library import write_library
+    from learning.skills import LearnSettings, SegmentationOutcome, learn_library, stored_from_files
+
+    start = ee_pose(np.array(CUP_START_Q))
+    retreat = start[:3] + np.array([0.0, 0.05, 0.03])
+    directory.mkdir(parents=True)
+    for i, shift in enumerate(([0.05, 0.0, 0.0], [-0.04, 0.04, 0.0], [0.0, -0.05, 0.0])):
+        cup = np.array(cup_pose, float)
+        cup[:3] += shift
+        goal = cup[:3] + ABOVE_CUP
+        meta = {"task": "touch cup", "phrases": ["tap the cup"], "objects": {"cup": cup.tolist()}}
+        with DemonstrationWriter(directory / f"cup_{i}.csv", meta) as writer:
+            n0 = n1 = 100
+            for k in range(n0 + 1):
+                writer.append([k / 50, *(start[:3] + _min_jerk(k / n0) * (goal - start[:3])), *start[3:], 0.0])
+            for k in range(1, n1 + 1):
+                writer.append([2.0 + k / 50, *(goal + _min_jerk(k / n1) * (retreat - goal)), *start[3:], 0.0])
+    demos = read_demonstration_dir(directory)
+    content = learn_library([stored_from_files(d) for d in demos], demos, LearnSettings(chains=1, iterations=1),
+                            segmenter=lambda series: SegmentationOutcome(
+                                [(np.arange(s.shape[0]) / 10.0 >= 2.0).astype(int) for s in series], {}))
+    assert {p.frame.frame for p in content.primitives.values()} == {"cup", "robot"}
+    write_library(path, content)
+
+
+def test_instruction_alone_replays_on_where_the_simulated_cup_now_stands(tmp_path, planner):
+    driver = create_driver("sim", start_q_rad=CUP_START_Q)
+    driver.connect()
+    cup = driver.world.object_pose("cup")
+    build_cup_library(tmp_path / "demos", tmp_path / "cup.sqlite", cup)
+    moved = np.array(cup, float)
+    moved[:3] += [0.03, 0.03, 0.0]  # a place no demonstration had
+    driver.world.set_object_pose("cup", moved)
+    cup_planner = Planner(ReplaySettings(library=str(tmp_path / "cup.sqlite")), planner.limits)
+    cup_planner.start()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = service_config(tmp_path)
+    service = ControllerService(config, driver, listen=[endpoint], planner=cup_planner)
+    service.start()
+    client = Client(endpoint)
+    try:
+        client.wait_for(lambda s: s.mode == "idle", 5.0)
+        reply = client.query("task", msg.TaskRequest("tap the cup").encode(), timeout_s=60)  # no objects given
+        assert reply["ok"], reply
+        client.wait_for(lambda s: s.mode == "idle" and s.run is None, reply["duration_s"] + 10.0)
+        finished = events(client, "task_finished")
+        assert finished and finished[-1]["run"] == reply["run"] and finished[-1]["max_path_error_m"] < 0.005
+        path = np.array([s.pose[:3] for s in client.states if s.run == reply["run"]])
+        now = driver.world.object_pose("cup")
+        assert np.min(np.linalg.norm(path - (now[:3] + ABOVE_CUP), axis=1)) < 0.01
+    finally:
+        client.close()
+        service.close()
+        cup_planner.close()
