@@ -296,7 +296,7 @@ def test_recording_writes_a_demonstration_the_library_can_read(running, tmp_path
     assert client.state.mode == "recording"
     stop = client.query("record", msg.RecordRequest("stop").encode())
     assert stop["ok"] and stop["rows"] > 100
-    assert client.state.mode in ("teaching", "stopping", "idle")
+    client.wait_for(lambda s: s.mode in ("teaching", "stopping", "idle"), 1.0)
     demo = read_demonstration(stop["path"])
     assert demo.task == "wave" and demo.phrases == ("say hello",)
     assert {"bottle", "cup"} <= set(demo.objects)

@@ -134,7 +134,7 @@ def test_instruction_alone_uses_the_latest_published_poses_and_unknown_objects_a
     service, client = running
     refused = client.query("task", msg.TaskRequest("touch the marker").encode(), timeout_s=60)
     assert refused["ok"] is False and "marker" in refused["error"]
-    assert client.state.mode == "idle"
+    client.wait_for(lambda s: s.mode == "idle", 1.0)
     client.session.put(KEYS.objects, msg.ObjectsMessage({"marker": NEW_MARKER}).encode())
     time.sleep(0.2)
     reply = client.query("task", msg.TaskRequest("touch the marker").encode(), timeout_s=60)
