@@ -554,7 +554,8 @@ class ControlLoop:
             t=time.time(), seq=int(state.seq), mode=self.mode.value, q=_list(state.q_rad), dq=_list(state.dq_rad_s),
             pose=_list(state.ee_pose), fingers=_list(state.fingers), task=self.task, primitive=self.primitive,
             run=self.run_id, recording=self.recording, faults=list(state.faults), cmd=_list(self._dq_cmd),
-            sent=_list(self._dq_sent), limits=list(self._limited))
+            sent=_list(self._dq_sent), limits=list(self._limited),
+            loop=self.timing() if self.stats.periods % int(round(self.settings.rate_hz)) == 0 else None)
         try:
             self.publish_state(message)
         except Exception:  # noqa: BLE001 - a publishing failure must not stop the control loop

@@ -73,6 +73,9 @@ class TelemetryLogger:
             rec.log("tasks/primitive", rr.TextLog(f"primitive {s.primitive} ({s.task})"))
         if s.limits:
             rec.log("safety/limited", rr.TextLog(", ".join(s.limits)))
+        if s.loop and "jitter_ms_p99" in s.loop:
+            rec.log("loop/jitter_ms_p99", rr.Scalars([s.loop["jitter_ms_p99"]]))
+            rec.log("loop/tick_ms_p99", rr.Scalars([s.loop["tick_ms_p99"]]))
         self.logged += 1
 
     def event(self, data: dict[str, Any]) -> None:

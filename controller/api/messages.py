@@ -256,12 +256,16 @@ class StateMessage:
     cmd: list[float] = field(default_factory=list)
     sent: list[float] = field(default_factory=list)
     limits: list[str] = field(default_factory=list)
+    loop: dict[str, Any] | None = None  # once a second: the loop's timing statistics (else absent)
 
     def encode(self) -> bytes:
-        return encode({"t": self.t, "seq": self.seq, "mode": self.mode, "q": self.q, "dq": self.dq,
-                       "pose": self.pose, "fingers": self.fingers, "task": self.task, "primitive": self.primitive,
-                       "run": self.run, "recording": self.recording, "faults": self.faults, "cmd": self.cmd,
-                       "sent": self.sent, "limits": self.limits})
+        data = {"t": self.t, "seq": self.seq, "mode": self.mode, "q": self.q, "dq": self.dq, "pose": self.pose,
+                "fingers": self.fingers, "task": self.task, "primitive": self.primitive, "run": self.run,
+                "recording": self.recording, "faults": self.faults, "cmd": self.cmd, "sent": self.sent,
+                "limits": self.limits}
+        if self.loop is not None:
+            data["loop"] = self.loop
+        return encode(data)
 
 
 def parse_state(payload: bytes) -> StateMessage:
@@ -281,7 +285,7 @@ def parse_state(payload: bytes) -> StateMessage:
         task=data.get("task"), primitive=data.get("primitive"), run=data.get("run"),
         recording=data.get("recording"), faults=list(data.get("faults", [])),
         cmd=[float(x) for x in data.get("cmd", [])], sent=[float(x) for x in data.get("sent", [])],
-        limits=list(data.get("limits", [])))
+        limits=list(data.get("limits", [])), loop=data.get("loop") if isinstance(data.get("loop"), dict) else None)
 
 
 def event(kind: str, t: float, **fields: Any) -> bytes:

@@ -154,6 +154,10 @@ def test_state_is_published_at_100_hz_with_the_documented_fields(running):
     s = states[-1]
     assert s.mode == "idle" and len(s.q) == 6 and len(s.pose) == 7 and len(s.fingers) == 3
     assert s.task is None and s.primitive is None and s.faults == []
+    timing = [m.loop for m in states if m.loop is not None]  # loop statistics, once a second
+    assert 0 <= len(timing) <= 2 and all(t["periods"] > 0 and "jitter_ms_p99" in t for t in timing)
+    time.sleep(1.1)
+    assert any(m.loop is not None for m in client.states_since(time.time() - 1.05))
     status = client.query("status")
     assert status["ok"] and status["mode"] == "idle" and status["loop"]["periods"] > 50
     assert status["safety"]["ee_speed_max_m_s"] == 0.2 and status["safety"]["mouth_m"] is not None
