@@ -201,11 +201,13 @@ def drinking_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home
     near_mouth = _translated(drink, -0.08 * _horizontal_unit(user))
     put_spot = _translated(grasp, [*rng.uniform(-0.01, 0.01, 2), 0.003])
     above_spot = _translated(put_spot, [0.0, 0.0, lift] + _scatter(rng, 0.015) * [1, 1, 0])
-    # The arm stops only where the task needs it (closing and opening the hand, the straw at the mouth) and after
-    # the straight lift and before the straight descent (the bottle must leave and meet the table vertically).
+    # The arm stops only where the task needs it (closing and opening the hand, the straw at the mouth) and around
+    # the straight moves: down onto the bottle, the lift, the descent to the table (the hand must meet the bottle
+    # from above, and the bottle must leave and meet the table vertically).
     return [
-        TeacherPhase("reach", (KeyPoint(_pregrasp(grasp, rng), 0.0), KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S)),
-                     _speed(rng), _maybe_pause(rng)),
+        TeacherPhase("reach", (KeyPoint(_pregrasp(grasp, rng), 0.0),), _speed(rng)),
+        TeacherPhase("reach", (KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S),), _speed(rng), _maybe_pause(rng),
+                     cartesian=True),
         TeacherPhase("grasp", (KeyPoint(grasp, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
         TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng), cartesian=True),
         TeacherPhase("move to mouth", (KeyPoint(_carry_via(lifted, near_mouth, 0.04, rng), 1.0),
@@ -245,9 +247,9 @@ def pouring_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home_
     put_spot = _translated(grasp, [*rng.uniform(-0.01, 0.01, 2), 0.003])
     above_spot = _translated(put_spot, [0.0, 0.0, lift + 0.03] + _scatter(rng, 0.015) * [1, 1, 0])
     return [
-        TeacherPhase("grasp", (KeyPoint(_pregrasp(grasp, rng), 0.0), KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S)),
-                     _speed(rng)),
-        TeacherPhase("grasp", (KeyPoint(grasp, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
+        TeacherPhase("grasp", (KeyPoint(_pregrasp(grasp, rng), 0.0),), _speed(rng)),
+        TeacherPhase("grasp", (KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S), KeyPoint(grasp, 1.0)), _speed(rng),
+                     _maybe_pause(rng), cartesian=True),
         TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng) * 1.2, 0.0, cartesian=True),
         TeacherPhase("move to cup", (KeyPoint(_carry_via(lifted, stance, 0.05, rng), 1.0), KeyPoint(stance, 1.0)),
                      _speed(rng)),
