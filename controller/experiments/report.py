@@ -25,7 +25,8 @@ def plot_segmentation(path: Path, task: str, seg: dict[str, Any], demo_dir: Path
     from learning.demonstrations import read_demonstration, resample
 
     names, labels, phases, rate = seg["segmented_demonstrations"], seg["labels"], seg["phases"], seg["rate_hz"]
-    cmap = plt.get_cmap("tab10")
+    # One colour per primitive id, the same in every panel (60 distinct colours before they repeat).
+    palette = np.array([plt.get_cmap(name)(i)[:3] for name in ("tab20", "tab20b", "tab20c") for i in range(20)])
     phase_names = list(dict.fromkeys(p for ph in phases for p in ph))
     fig, axes = plt.subplots(2, len(names), figsize=(3.2 * len(names), 5.5), squeeze=False,
                              gridspec_kw={"height_ratios": [1, 3]}, constrained_layout=True)
@@ -33,7 +34,7 @@ def plot_segmentation(path: Path, task: str, seg: dict[str, Any], demo_dir: Path
         lab = np.asarray(labels[k])
         t = np.arange(lab.size) / rate
         bar = axes[0, k]
-        bar.imshow(np.vstack([lab, lab]), aspect="auto", cmap=cmap, vmin=0, vmax=9, interpolation="nearest",
+        bar.imshow(palette[lab % len(palette)][None], aspect="auto", interpolation="nearest",
                    extent=(0, t[-1], 1, 2))
         ph = np.array([phase_names.index(p) for p in phases[k]])
         bar.imshow(np.vstack([ph, ph]), aspect="auto", cmap="Greys", vmin=-1, vmax=len(phase_names),
