@@ -1,6 +1,12 @@
 """The motion-primitive and task library: one SQLite file (seed paper, "Learning from demonstration", Figure 4:
 a task library of ordered primitive ids and a motion primitive library), plus export/import as plain files.
 
+A task is an ordered list of steps. A step is one occurrence of a primitive in the task, with its own frame,
+goal in that frame, finger goal and duration: one primitive (one DMP, one shape) recurs within a task with
+different goals in different frames (the seed paper's "Robot experiment": reach, pick up and put down are one
+vertical-move primitive, "even if they are allocated to similar motion primitives, they may occur in different
+frames of reference"; Niekum et al. 2012 split skills by frame the same way).
+
 Safety of the store:
 - The file is recognised by SQLite's `application_id` (0x574D5241, "WMRA") and its schema by `user_version`
   (`SCHEMA_VERSION`). Anything else - not SQLite, another application's database, a newer schema, a failed
@@ -9,13 +15,14 @@ Safety of the store:
   content in one transaction (rollback journal), so a crash or SIGKILL at any point leaves either the previous
   library or the new one, never a mix.
 
-Schema (version 1):
+Schema (version 2; version 1 stored a task as primitive ids only and is refused with a request to re-learn):
   meta(key, value)                       JSON values: format, schema_version, created_at, updated_at, settings,
                                          orientation_reference, next_primitive_id
   demonstrations(id, name, task, csv, metadata, sha256, added_at)   the raw files, verbatim
   segments(demonstration_id, position, start_row, end_row, t_start, t_end, primitive_id)
   primitives(id, frame, frame_choice, dmp_format, dmp, stats)       the DMP as its serialized file (JSON text)
-  tasks(id, name, phrases, start, info)  task_primitives(task_id, position, primitive_id)
+  tasks(id, name, phrases, start, info)
+  task_steps(task_id, position, primitive_id, frame, frame_choice, fingers_goal, duration_s, stats)
   learn_runs(id, at, settings, summary)  one row per learn, with the primitive id mapping it applied
 """
 
@@ -25,6 +32,7 @@ import contextlib
 import datetime as _dt
 import hashlib
 import json
+import math
 import os
 import sqlite3
 from dataclasses import dataclass, field
@@ -33,9 +41,9 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from learning.frames import FrameChoice
+from learning.frames import ROBOT_FRAME, FrameChoice
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 APPLICATION_ID = 0x574D5241  # "WMRA"
 FORMAT_NAME = "wmra-library"
 EXPORT_FORMAT = "wmra-library-export"
@@ -56,9 +64,10 @@ CREATE TABLE segments(
     primitive_id INTEGER NOT NULL REFERENCES primitives(id), PRIMARY KEY(demonstration_id, position));
 CREATE TABLE tasks(id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, phrases TEXT NOT NULL, start TEXT NOT NULL,
     info TEXT NOT NULL);
-CREATE TABLE task_primitives(
+CREATE TABLE task_steps(
     task_id INTEGER NOT NULL REFERENCES tasks(id), position INTEGER NOT NULL,
-    primitive_id INTEGER NOT NULL REFERENCES primitives(id), PRIMARY KEY(task_id, position));
+    primitive_id INTEGER NOT NULL REFERENCES primitives(id), frame TEXT NOT NULL, frame_choice TEXT NOT NULL,
+    fingers_goal REAL NOT NULL, duration_s REAL NOT NULL, stats TEXT NOT NULL, PRIMARY KEY(task_id, position));
 CREATE TABLE learn_runs(id INTEGER PRIMARY KEY, at TEXT NOT NULL, settings TEXT NOT NULL, summary TEXT NOT NULL);
 """
 
@@ -111,18 +120,47 @@ class Primitive:
 
 
 @dataclass(frozen=True)
+class TaskStep:
+    """One occurrence of a primitive in a task: the primitive's DMP gives the shape; the frame, the goal in that
+    frame, the finger goal and the duration are this step's own, learned from the segments that fill this step
+    in the task's demonstrations (learning.skills)."""
+
+    primitive: int
+    frame: FrameChoice       # frame, goal_in_frame (x y z qx qy qz qw), how it was chosen, ties
+    fingers_goal: float      # 0 open .. 1 closed, mean of the step's segments' final fingers
+    duration_s: float        # mean duration of the step's segments
+    stats: Mapping[str, Any] = field(default_factory=dict)  # n_segments, duration_range_s, demonstrations
+
+    def to_json_dict(self) -> dict:
+        return {"primitive": int(self.primitive), "frame_choice": self.frame.to_json_dict(),
+                "fingers_goal": float(self.fingers_goal), "duration_s": float(self.duration_s),
+                "stats": _plain(self.stats)}
+
+    @classmethod
+    def from_json_dict(cls, d: Mapping) -> "TaskStep":
+        return cls(int(d["primitive"]), FrameChoice.from_json_dict(d["frame_choice"]), float(d["fingers_goal"]),
+                   float(d["duration_s"]), dict(d.get("stats", {})))
+
+
+@dataclass(frozen=True)
 class Task:
-    """A task: name, phrases, and its ordered primitives (seed paper Figure 4)."""
+    """A task: name, phrases, and its ordered steps (seed paper Figure 4; one primitive may fill several)."""
 
     name: str
     phrases: tuple[str, ...]
-    primitives: tuple[int, ...]
+    steps: tuple[TaskStep, ...]
     start: np.ndarray        # demonstrated start: x y z qx qy qz qw fingers (mean over its demonstrations)
-    info: Mapping[str, Any] = field(default_factory=dict)  # objects, variants of the order, n_demonstrations
+    info: Mapping[str, Any] = field(default_factory=dict)  # variants of the order, alignment, n_demonstrations
+
+    @property
+    def primitives(self) -> tuple[int, ...]:
+        """The primitive id of every step, in order (a primitive recurs where the task repeats it)."""
+        return tuple(s.primitive for s in self.steps)
 
     @property
     def objects(self) -> tuple[str, ...]:
-        return tuple(self.info.get("objects", ()))
+        """The objects the task's steps are relative to: a plan needs their poses."""
+        return tuple(sorted({s.frame.frame for s in self.steps} - {ROBOT_FRAME}))
 
 
 @dataclass
@@ -147,9 +185,19 @@ class LibraryContent:
             if s.primitive_id not in self.primitives:
                 raise LibraryError(f"{where}: a segment refers to unknown primitive {s.primitive_id}")
         for t in self.tasks.values():
-            for p in t.primitives:
-                if p not in self.primitives:
-                    raise LibraryError(f"{where}: task '{t.name}' refers to unknown primitive {p}")
+            for k, step in enumerate(t.steps):
+                if step.primitive not in self.primitives:
+                    raise LibraryError(f"{where}: task '{t.name}' step {k} refers to unknown primitive "
+                                       f"{step.primitive}")
+                goal = np.asarray(step.frame.goal_in_frame, dtype=float)
+                if goal.shape != (7,) or not np.all(np.isfinite(goal)):
+                    raise LibraryError(f"{where}: task '{t.name}' step {k}: goal_in_frame must be 7 finite numbers")
+                if not (step.duration_s > 0 and math.isfinite(step.duration_s)):
+                    raise LibraryError(f"{where}: task '{t.name}' step {k}: duration_s must be > 0 "
+                                       f"(got {step.duration_s!r})")
+                if not 0.0 <= step.fingers_goal <= 1.0:
+                    raise LibraryError(f"{where}: task '{t.name}' step {k}: fingers_goal must be in 0..1 "
+                                       f"(got {step.fingers_goal!r})")
         if self.primitives and self.next_primitive_id <= max(self.primitives):
             raise LibraryError(f"{where}: next_primitive_id {self.next_primitive_id} is not above every id")
 
@@ -208,9 +256,8 @@ class Library:
             conn.execute("PRAGMA synchronous = FULL")
             version = conn.execute("PRAGMA user_version").fetchone()[0]
             if version != SCHEMA_VERSION:
-                newer = "newer" if version > SCHEMA_VERSION else "older"
-                raise LibraryError(f"{path}: library schema version {version} ({newer}); this wmra reads version "
-                                   f"{SCHEMA_VERSION}; left untouched")
+                raise LibraryError(f"{path}: library schema version {version} {_version_advice(version)}; left "
+                                   f"untouched")
             result = conn.execute("PRAGMA quick_check").fetchone()[0]
             if result != "ok":
                 raise LibraryError(f"{path}: corrupt library (SQLite quick_check: {result}); left untouched")
@@ -299,7 +346,7 @@ class Library:
         """Replace the whole content in one transaction (the previous content survives any crash before commit)."""
         content.check(str(self.path))
         with self.transaction() as conn:
-            for table in ("task_primitives", "tasks", "segments", "primitives", "demonstrations"):
+            for table in ("task_steps", "tasks", "segments", "primitives", "demonstrations"):
                 conn.execute(f"DELETE FROM {table}")
             _write_content(conn, content)
 
@@ -332,9 +379,11 @@ class Library:
         tasks = {}
         for tid, name, phrases, start, info in c.execute(
                 "SELECT id, name, phrases, start, info FROM tasks ORDER BY id"):
-            order = tuple(p for (p,) in c.execute(
-                "SELECT primitive_id FROM task_primitives WHERE task_id = ? ORDER BY position", (tid,)))
-            tasks[name] = Task(name, tuple(json.loads(phrases)), order, np.asarray(json.loads(start), dtype=float),
+            steps = tuple(TaskStep(p, FrameChoice.from_json_dict(json.loads(choice)), float(fingers),
+                                   float(duration), json.loads(stats)) for p, choice, fingers, duration, stats in
+                          c.execute("SELECT primitive_id, frame_choice, fingers_goal, duration_s, stats "
+                                    "FROM task_steps WHERE task_id = ? ORDER BY position", (tid,)))
+            tasks[name] = Task(name, tuple(json.loads(phrases)), steps, np.asarray(json.loads(start), dtype=float),
                                json.loads(info))
         ref = meta.get("orientation_reference")
         content = LibraryContent(demos, segments, primitives, tasks, dict(meta.get("settings", {})),
@@ -342,6 +391,16 @@ class Library:
                                  int(meta.get("next_primitive_id", 0)), dict(meta.get("last_run", {})))
         content.check(str(self.path))
         return content
+
+
+def _version_advice(version: Any) -> str:
+    """Why a library or export of another schema version is refused, and what to do."""
+    if isinstance(version, int) and version > SCHEMA_VERSION:
+        return f"(newer); this wmra reads version {SCHEMA_VERSION}: update wmra"
+    if isinstance(version, int) and version >= 1:
+        return (f"(older); this wmra reads version {SCHEMA_VERSION} (tasks as steps, each with its own frame and "
+                f"goal): re-learn it from its demonstrations with `wmra learn DEMO_DIR --library NEW_LIB`")
+    return f"(unknown); this wmra reads version {SCHEMA_VERSION}"
 
 
 def _remove_stale_temporaries(path: Path) -> None:
@@ -384,8 +443,10 @@ def _write_content(conn: sqlite3.Connection, content: LibraryContent) -> None:
         cur = conn.execute("INSERT INTO tasks(name, phrases, start, info) VALUES (?, ?, ?, ?)",
                            (t.name, json.dumps(list(t.phrases)), json.dumps([float(v) for v in t.start]),
                             json.dumps(_plain(t.info))))
-        for k, pid in enumerate(t.primitives):
-            conn.execute("INSERT INTO task_primitives VALUES (?, ?, ?)", (cur.lastrowid, k, pid))
+        for k, step in enumerate(t.steps):
+            conn.execute("INSERT INTO task_steps VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                         (cur.lastrowid, k, step.primitive, step.frame.frame, json.dumps(step.frame.to_json_dict()),
+                          float(step.fingers_goal), float(step.duration_s), json.dumps(_plain(step.stats))))
     _write_meta(conn, "settings", _plain(content.settings))
     _write_meta(conn, "orientation_reference",
                 None if content.orientation_reference is None else [float(v) for v in content.orientation_reference])
@@ -434,8 +495,8 @@ def _safe_file_name(name: str) -> str:
 
 
 def export_library(content: LibraryContent, directory: str | os.PathLike) -> Path:
-    """Write a library as plain files: `library.json` (manifest: tasks, primitives with frames, segments,
-    settings), `demonstrations/NAME.csv` + `.json` (the demonstration format, verbatim) and
+    """Write a library as plain files: `library.json` (manifest: tasks with their steps, primitives with frames,
+    segments, settings), `demonstrations/NAME.csv` + `.json` (the demonstration format, verbatim) and
     `primitives/ID.dmp.FORMAT` (each DMP as learning.dmp saves it). The directory must be new or empty."""
     root = Path(directory)
     if root.exists() and (not root.is_dir() or any(root.iterdir())):
@@ -464,7 +525,7 @@ def export_library(content: LibraryContent, directory: str | os.PathLike) -> Pat
         "demonstrations": demos, "primitives": prims,
         "segments": [{"demonstration": s.demonstration, "start_row": s.start_row, "end_row": s.end_row,
                       "t_start": s.t_start, "t_end": s.t_end, "primitive": s.primitive_id} for s in content.segments],
-        "tasks": [{"name": t.name, "phrases": list(t.phrases), "primitives": list(t.primitives),
+        "tasks": [{"name": t.name, "phrases": list(t.phrases), "steps": [s.to_json_dict() for s in t.steps],
                    "start": [float(v) for v in t.start], "info": _plain(t.info)} for t in content.tasks.values()],
     }
     (root / EXPORT_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
@@ -486,8 +547,8 @@ def import_library(directory: str | os.PathLike) -> LibraryContent:
     if not isinstance(manifest, dict) or manifest.get("format") != EXPORT_FORMAT:
         raise LibraryError(f"{mpath}: key 'format' must be '{EXPORT_FORMAT}'")
     if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise LibraryError(f"{mpath}: schema_version {manifest.get('schema_version')!r}; this wmra reads "
-                           f"{SCHEMA_VERSION}")
+        raise LibraryError(f"{mpath}: schema_version {manifest.get('schema_version')!r} "
+                           f"{_version_advice(manifest.get('schema_version'))}")
 
     def read(rel: str, key: str, binary: bool = False):
         p = (root / rel).resolve()
@@ -517,7 +578,8 @@ def import_library(directory: str | os.PathLike) -> LibraryContent:
                                    dict(p.get("stats", {})))
         segments = [StoredSegment(s["demonstration"], int(s["start_row"]), int(s["end_row"]), float(s["t_start"]),
                                   float(s["t_end"]), int(s["primitive"])) for s in manifest["segments"]]
-        tasks = {t["name"]: Task(t["name"], tuple(t["phrases"]), tuple(int(p) for p in t["primitives"]),
+        tasks = {t["name"]: Task(t["name"], tuple(t["phrases"]),
+                                 tuple(TaskStep.from_json_dict(step) for step in t["steps"]),
                                  np.asarray(t["start"], dtype=float), dict(t.get("info", {})))
                  for t in manifest["tasks"]}
         ref = manifest.get("orientation_reference")

@@ -1,6 +1,7 @@
 """The seed paper's DMP figure: the demonstrated trajectories and the trajectory replayed for a new configuration
 (PNG). Left, the end-effector path in 3-D with the object poses of the request and every primitive's goal;
-right, x, y, z and fingers over time, the plan coloured by primitive and the demonstrations in grey."""
+right, x, y, z and fingers over time, the plan coloured by primitive (drawn step by step) and the
+demonstrations in grey."""
 
 from __future__ import annotations
 
@@ -31,12 +32,14 @@ def plot_plan(path: str | os.PathLike, plan: Plan, demonstrations: Sequence[Demo
     for k, d in enumerate(demonstrations):
         ax3.plot(d.pose[:, 0], d.pose[:, 1], d.pose[:, 2], color="0.6", lw=0.8,
                  label="demonstrated" if k == 0 else None)
-    for pid in ids:
-        m = plan.primitive == pid
-        idx = np.flatnonzero(m)
-        idx = np.append(idx, min(idx[-1] + 1, plan.t.shape[0] - 1))   # join to the next primitive's first sample
+    labelled = set()
+    for k, step in enumerate(plan.steps):   # per step: a primitive the task repeats is drawn once per occurrence
+        idx = np.flatnonzero(plan.step == k)
+        idx = np.append(idx, min(idx[-1] + 1, plan.t.shape[0] - 1))   # join to the next step's first sample
+        pid = step.primitive
         ax3.plot(plan.pose[idx, 0], plan.pose[idx, 1], plan.pose[idx, 2], color=colour_of[pid], lw=2.2,
-                 label=f"replayed: primitive {pid}")
+                 label=None if pid in labelled else f"replayed: primitive {pid}")
+        labelled.add(pid)
     for step in plan.steps:
         ax3.scatter(*step.goal[:3], color=colour_of[step.primitive], marker="x", s=60)
     for name, pose in (objects or {}).items():
@@ -54,9 +57,9 @@ def plot_plan(path: str | os.PathLike, plan: Plan, demonstrations: Sequence[Demo
         for d in demonstrations:
             ax.plot(d.t - d.t[0], get(d.pose, d.fingers), color="0.65", lw=0.8)
         values = get(plan.pose, plan.fingers)
-        for pid in ids:
-            idx = np.flatnonzero(plan.primitive == pid)
-            ax.plot(plan.t[idx], values[idx], color=colour_of[pid], lw=1.8)
+        for k, step in enumerate(plan.steps):
+            idx = np.flatnonzero(plan.step == k)
+            ax.plot(plan.t[idx], values[idx], color=colour_of[step.primitive], lw=1.8)
         ax.set_ylabel(label)
         if row == len(channels) - 1:
             ax.set_xlabel("t (s)")

@@ -1,7 +1,8 @@
-"""Task replay planning (seed paper, "Task replay"): find the task by its instruction, chain its primitives' DMPs
-(each starting where the previous one ended, the first from the arm's start), set every goal from the
-primitive's frame and the new object poses (a primitive in the robot frame keeps its demonstrated goal), and
-sample the plan at 100 Hz in the demonstration columns plus the primitive id.
+"""Task replay planning (seed paper, "Task replay"): find the task by its instruction, chain its steps (each rolls
+out its primitive's DMP from where the previous step ended, the first from the arm's start), set every step's
+goal from the step's own frame and the new object poses (a step in the robot frame keeps its demonstrated goal)
+with the step's finger goal and duration, and sample the plan at 100 Hz in the demonstration columns plus the
+primitive id.
 
 Learning never imports the arm's drivers: reachability is asked of an `ArmModel` the caller passes in.
 """
@@ -43,6 +44,7 @@ class PlanningError(ValueError):
 
 @dataclass(frozen=True)
 class PlannedStep:
+    step: int                  # index into the task's steps
     primitive: int
     frame: str
     start: np.ndarray          # x y z qx qy qz qw fingers
@@ -53,7 +55,8 @@ class PlannedStep:
     goal_error_rad: float
 
     def to_json_dict(self) -> dict:
-        return {"primitive": self.primitive, "frame": self.frame, "start": [float(v) for v in self.start],
+        return {"step": self.step, "primitive": self.primitive, "frame": self.frame,
+                "start": [float(v) for v in self.start],
                 "goal": [float(v) for v in self.goal], "t_start": self.t_start, "t_end": self.t_end,
                 "goal_error_m": self.goal_error_m, "goal_error_rad": self.goal_error_rad}
 
@@ -66,6 +69,7 @@ class Plan:
     fingers: np.ndarray        # (N,)
     primitive: np.ndarray      # (N,) int, the primitive each sample belongs to
     steps: tuple[PlannedStep, ...]
+    step: np.ndarray           # (N,) int, the task step each sample belongs to (index into `steps`)
     rate_hz: float = PLAN_RATE_HZ
 
     @property
@@ -74,7 +78,7 @@ class Plan:
 
     def to_json_dict(self) -> dict:
         return {"task": self.task, "primitives": [s.primitive for s in self.steps],
-                "frames": {str(s.primitive): s.frame for s in self.steps},
+                "frames": [s.frame for s in self.steps],
                 "goals": [s.to_json_dict() for s in self.steps], "duration_s": self.duration_s,
                 "rate_hz": self.rate_hz, "n_samples": int(self.t.shape[0])}
 
@@ -104,7 +108,8 @@ def _roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) -
 
 
 def needed_objects(content: LibraryContent, task: Task) -> list[str]:
-    return sorted({content.primitives[p].frame.frame for p in task.primitives} - {ROBOT_FRAME})
+    """The objects whose poses a plan of `task` needs: those its steps' frames are."""
+    return sorted({s.frame.frame for s in task.steps} - {ROBOT_FRAME})
 
 
 def _check_start(start: np.ndarray) -> np.ndarray:
@@ -125,8 +130,9 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
     """The Cartesian plan of a task for new object poses (see the module docstring).
 
     start: x y z qx qy qz qw [fingers]; default the task's demonstrated start (its mean).
-    arm: checked at every goal and every `path_check_interval_s` along the plan; an unreachable pose is a
-    PlanningError naming the primitive and time. dmps: already loaded DMPs by primitive id (else loaded).
+    arm: checked at every step's goal (all before any roll-out) and every `path_check_interval_s` along the
+    plan; an unreachable pose is a PlanningError naming the primitive, step and time. dmps: already loaded DMPs
+    by primitive id (else loaded; a DMP is reset before each step, so steps of one primitive share it).
     """
     from learning.skills import load_dmp
 
@@ -139,8 +145,8 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
         given = ", ".join(sorted(objects)) or "none"
         raise PlanningError(f"task '{task.name}' needs the pose of object(s) {', '.join(missing)}, which the "
                             f"request lacks (given: {given})")
-    if not task.primitives:
-        raise PlanningError(f"task '{task.name}' has no primitives")
+    if not task.steps:
+        raise PlanningError(f"task '{task.name}' has no steps")
     dt = 1.0 / rate_hz
     state = np.asarray(task.start, dtype=float).copy()
     if start is not None:
@@ -149,35 +155,41 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
     if arm is not None and not arm.reachable(state[:7]):
         raise PlanningError(f"the start pose {np.round(state[:7], 4).tolist()} is out of the arm's reach")
 
-    chunks, labels, steps = [], [], []
-    t0 = 0.0
-    for pid in task.primitives:
-        prim = content.primitives[pid]
-        dmp = dmps[pid] if dmps and pid in dmps else load_dmp(prim)
-        pose_goal = goal_in_base(prim.frame, objects)
-        goal = np.concatenate([pose_goal, [prim.stats.get("fingers_goal", state[7])]])
+    loaded = dict(dmps or {})
+    goals = []
+    for k, step in enumerate(task.steps):
+        goal = np.concatenate([goal_in_base(step.frame, objects), [step.fingers_goal]])
         if arm is not None and not arm.reachable(goal[:7]):
-            raise PlanningError(f"the goal of primitive {pid} (frame {prim.frame.frame}) at "
-                                f"{np.round(goal[:3], 4).tolist()} m is out of the arm's reach")
-        Y = _roll_out(dmp, state, goal, float(prim.stats["duration_s"]), dt)
+            raise PlanningError(f"the goal of primitive {step.primitive} (step {k} of {len(task.steps)}, frame "
+                                f"{step.frame.frame}) at {np.round(goal[:3], 4).tolist()} m is out of the arm's "
+                                f"reach")
+        goals.append(goal)
+    chunks, labels, step_labels, steps = [], [], [], []
+    t0 = 0.0
+    for k, (step, goal) in enumerate(zip(task.steps, goals)):
+        if step.primitive not in loaded:
+            loaded[step.primitive] = load_dmp(content.primitives[step.primitive])
+        Y = _roll_out(loaded[step.primitive], state, goal, float(step.duration_s), dt)
         first = 0 if not chunks else 1   # the previous step's last sample is this one's start
         chunks.append(Y[first:])
-        labels.append(np.full(Y.shape[0] - first, pid, dtype=int))
+        labels.append(np.full(Y.shape[0] - first, step.primitive, dtype=int))
+        step_labels.append(np.full(Y.shape[0] - first, k, dtype=int))
         t1 = t0 + (Y.shape[0] - 1) * dt
-        steps.append(PlannedStep(pid, prim.frame.frame, state.copy(), goal, t0, t1,
+        steps.append(PlannedStep(k, step.primitive, step.frame.frame, state.copy(), goal, t0, t1,
                                  float(np.linalg.norm(Y[-1, :3] - goal[:3])), _angle_between(Y[-1, 3:7], goal[3:7])))
         state = Y[-1].copy()
         t0 = t1
     Y = np.concatenate(chunks)
     prim_col = np.concatenate(labels)
+    step_col = np.concatenate(step_labels)
     t = np.arange(Y.shape[0]) * dt
     if arm is not None and path_check_interval_s > 0:
         stride = max(1, int(round(path_check_interval_s * rate_hz)))
         for i in range(0, Y.shape[0], stride):
             if not arm.reachable(Y[i, :7]):
                 raise PlanningError(f"the plan leaves the arm's reach at t = {t[i]:.2f} s (primitive "
-                                    f"{prim_col[i]}, position {np.round(Y[i, :3], 4).tolist()} m)")
-    return Plan(task.name, t, Y[:, :7], np.clip(Y[:, 7], 0.0, 1.0), prim_col, tuple(steps), rate_hz)
+                                    f"{prim_col[i]}, step {step_col[i]}, position {np.round(Y[i, :3], 4).tolist()} m)")
+    return Plan(task.name, t, Y[:, :7], np.clip(Y[:, 7], 0.0, 1.0), prim_col, tuple(steps), step_col, rate_hz)
 
 
 def write_plan_csv(plan: Plan, path: str | os.PathLike) -> Path:

@@ -9,15 +9,24 @@ result (one transaction). Steps:
    tasks is one primitive;
 3. segment boundaries become times on each demonstration's own clock; every primitive's segments, sampled at
    `dmp_rate_hz` from the raw demonstration, fit one pose + fingers DMP (`CartesianDMP.fit_many`);
-4. every primitive's frame is inferred from its segments' end points (learning.frames);
+4. every primitive's frame is inferred from all its segments' end points (learning.frames): kept for display
+   and as a summary; replay uses the frames of the task steps (7.);
 5. primitive ids are kept stable across re-learning: new primitives are matched to the previous library's by
    the Hungarian method on their overlap (in time) on the demonstrations both runs saw; matched ones keep the
    old id, the rest get ids never used before;
-6. a task's primitive order is the most frequent order among its demonstrations (ties: the earliest).
+6. a task's primitive order is the most frequent order among its demonstrations (ties: the earliest); every
+   position of that order is a step;
+7. every demonstration of the task is aligned to that order (`align_to_order`: difflib's SequenceMatcher on
+   the primitive-id sequences), so a demonstration with an extra or a missing segment still gives its matched
+   segments to their steps; an unmatched segment fills no step (it still shapes its primitive's DMP). Each
+   step's frame and goal are inferred from the end points of the segments that fill it (the paper's rule,
+   per step rather than pooled over the primitive: one primitive recurs in a task with different goals in
+   different frames), its finger goal and duration are the means over those segments.
 """
 
 from __future__ import annotations
 
+import difflib
 import json
 import logging
 import math
@@ -35,7 +44,7 @@ from learning.demonstrations import (Demonstration, demonstration_csv_text, orie
                                      read_demonstration, resample, sample_at, segmentation_channels,
                                      SEGMENTATION_CHANNELS)
 from learning.frames import ROBOT_FRAME, FrameSettings, SegmentEnd, infer_frame
-from learning.library import (LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task)
+from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
 
 log = logging.getLogger("wmra.learn")
 
@@ -281,6 +290,51 @@ def load_dmp(primitive: Primitive):
             raise ValueError(f"primitive {primitive.id}: its stored DMP cannot be read: {e}") from None
 
 
+# ----------------------------------------------------------------------------------------------- task steps
+
+def align_to_order(order: Sequence[int], sequence: Sequence[int]) -> list[int | None]:
+    """For every segment of one demonstration (its primitive ids, `sequence`), the step of the task's `order` it
+    fills, or None for a segment the order does not have (an extra one). Matching blocks of difflib's
+    SequenceMatcher (longest common runs first, no junk heuristic) pair equal ids in order; a step no segment
+    matches is one this demonstration skipped."""
+    out: list[int | None] = [None] * len(sequence)
+    matcher = difflib.SequenceMatcher(None, list(order), list(sequence), autojunk=False)
+    for block in matcher.get_matching_blocks():
+        for k in range(block.size):
+            out[block.b + k] = block.a + k
+    return out
+
+
+def _task_steps(order: Sequence[int], members: Sequence[int], segments: Sequence[_Segment],
+                samples: Sequence[tuple[np.ndarray, np.ndarray]], demos: Sequence[Demonstration],
+                pid_of: Mapping[int, int], settings: LearnSettings) -> tuple[list[TaskStep], list[dict]]:
+    """The steps of one task: its demonstrations (`members`) aligned to `order`, each step's frame, goal, finger
+    goal and duration from the segments that fill it. Returns the steps and the alignment of every demonstration."""
+    filling: list[list[int]] = [[] for _ in order]      # segment indices per step
+    alignment = []
+    for i in members:
+        mine = [k for k, s in enumerate(segments) if s.demo == i]
+        steps_of = align_to_order(order, [pid_of[segments[k].label] for k in mine])
+        for k, step in zip(mine, steps_of):
+            if step is not None:
+                filling[step].append(k)
+        alignment.append({"demonstration": demos[i].name, "steps": steps_of,
+                          "unmatched_segments": [n for n, step in enumerate(steps_of) if step is None],
+                          "missing_steps": sorted(set(range(len(order))) - set(steps_of))})
+    steps = []
+    for position, (pid, ks) in enumerate(zip(order, filling)):
+        # never empty: the order is one demonstration's own sequence, which aligns to it entirely
+        ends = [SegmentEnd(samples[k][1][-1, :7], demos[segments[k].demo].objects, demos[segments[k].demo].name)
+                for k in ks]
+        choice = infer_frame(ends, settings.frames)
+        durations = [segments[k].t_end - segments[k].t_start for k in ks]
+        fingers = float(np.clip(np.mean([samples[k][1][-1, 7] for k in ks]), 0.0, 1.0))
+        stats = {"n_segments": len(ks), "duration_range_s": [float(min(durations)), float(max(durations))],
+                 "demonstrations": [demos[segments[k].demo].name for k in ks]}
+        steps.append(TaskStep(pid, choice, fingers, float(np.mean(durations)), stats))
+    return steps, alignment
+
+
 # ----------------------------------------------------------------------------------------------- learning
 
 def _mean_start(demos: Sequence[Demonstration]) -> np.ndarray:
@@ -327,21 +381,20 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
     ids, next_id, id_report = match_primitive_ids(new_labels, previous, len(labels_used))
     pid_of = {lab: ids[compact[lab]] for lab in labels_used}
 
+    samples = [_segment_samples(demos[s.demo], s.t_start, s.t_end, settings.dmp_rate_hz) for s in segments]
     primitives: dict[int, Primitive] = {}
-    ties = []
     for lab in labels_used:
         pid = pid_of[lab]
-        mine = [s for s in segments if s.label == lab]
-        samples = [_segment_samples(demos[s.demo], s.t_start, s.t_end, settings.dmp_rate_hz) for s in mine]
-        dmp_data, fit_info = fit_primitive_dmp(samples, settings.dmp_n_basis)
-        ends = [SegmentEnd(Y[-1, :7], demos[s.demo].objects, demos[s.demo].name) for (_, Y), s in zip(samples, mine)]
+        ks = [k for k, s in enumerate(segments) if s.label == lab]
+        mine = [segments[k] for k in ks]
+        dmp_data, fit_info = fit_primitive_dmp([samples[k] for k in ks], settings.dmp_n_basis)
+        # The primitive's frame over all its segments: a summary (`wmra tasks`); replay uses each step's frame.
+        ends = [SegmentEnd(samples[k][1][-1, :7], demos[s.demo].objects, demos[s.demo].name) for k, s in zip(ks, mine)]
         choice = infer_frame(ends, settings.frames)
-        if choice.tied_with:
-            ties.append({"primitive": pid, "frame": choice.frame, "tied_with": list(choice.tied_with)})
         durations = [s.t_end - s.t_start for s in mine]
         stats = {"n_segments": len(mine), "duration_s": float(np.mean(durations)),
                  "duration_range_s": [float(min(durations)), float(max(durations))],
-                 "fingers_goal": float(np.mean([Y[-1, 7] for _, Y in samples])),
+                 "fingers_goal": float(np.mean([samples[k][1][-1, 7] for k in ks])),
                  "tasks": sorted({demos[s.demo].task for s in mine}), **fit_info}
         primitives[pid] = Primitive(pid, choice, DMP_FORMAT, dmp_data, stats)
         log.info("primitive %d: %d segments, %.2f s, frame %s (%s)", pid, len(mine), stats["duration_s"],
@@ -350,24 +403,36 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
     stored_segments = [StoredSegment(demos[s.demo].name, s.start_row, s.end_row, s.t_start, s.t_end,
                                      pid_of[s.label]) for s in segments]
     tasks: dict[str, Task] = {}
+    ties = []
     for name in dict.fromkeys(d.task for d in demos):
         members = [i for i, d in enumerate(demos) if d.task == name]
         orders = [tuple(pid_of[s.label] for s in segments if s.demo == i) for i in members]
         counts = Counter(orders)
         best = max(counts.values())
         order = next(o for o in orders if counts[o] == best)
+        steps, alignment = _task_steps(order, members, segments, samples, demos, pid_of, settings)
+        for k, step in enumerate(steps):
+            log.info("task %r step %d: primitive %d, %d segments, %.2f s, frame %s (%s), fingers %.2f", name, k,
+                     step.primitive, step.stats["n_segments"], step.duration_s, step.frame.frame, step.frame.method,
+                     step.fingers_goal)
+            if step.frame.tied_with:
+                ties.append({"task": name, "step": k, "primitive": step.primitive, "frame": step.frame.frame,
+                             "tied_with": list(step.frame.tied_with)})
         phrases = tuple(dict.fromkeys(p for i in members for p in demos[i].phrases))
-        objects = sorted({primitives[p].frame.frame for p in order} - {ROBOT_FRAME})
+        objects = sorted({s.frame.frame for s in steps} - {ROBOT_FRAME})
         info = {"objects": objects, "n_demonstrations": len(members),
                 "demonstrations": [demos[i].name for i in members],
                 "objects_demonstrated": sorted({o for i in members for o in demos[i].objects}),
-                "orders": [{"primitives": list(o), "count": c} for o, c in counts.most_common()]}
-        tasks[name] = Task(name, phrases, order, _mean_start([demos[i] for i in members]), info)
+                "orders": [{"primitives": list(o), "count": c} for o, c in counts.most_common()],
+                "alignment": alignment}
+        tasks[name] = Task(name, phrases, tuple(steps), _mean_start([demos[i] for i in members]), info)
 
     used = sorted(primitives)
     summary = {"segmentation": outcome.summary, "n_primitives": len(primitives), "primitive_ids": used,
                "ids": id_report, "frame_ties": ties,
-               "tasks": {t.name: list(t.primitives) for t in tasks.values()}}
+               "tasks": {t.name: list(t.primitives) for t in tasks.values()},
+               "steps": {t.name: [{"primitive": s.primitive, "frame": s.frame.frame} for s in t.steps]
+                         for t in tasks.values()}}
     content = LibraryContent(list(stored), stored_segments, primitives, tasks, settings.to_json_dict(), reference,
                              next_id, summary)
     content.check("learned library")

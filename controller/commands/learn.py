@@ -79,14 +79,16 @@ def run(args, config) -> int:
         "n_primitives": len(content.primitives),
         "tasks": {t.name: list(t.primitives) for t in content.tasks.values()},
         "frames": {str(p.id): p.frame.frame for p in content.primitives.values()},
+        "steps": content.last_run.get("steps", {}),
         "frame_ties": content.last_run.get("frame_ties", []), "ids": content.last_run.get("ids", {}),
         "segmentation": content.last_run.get("segmentation", {}),
     }
     for tie in summary["frame_ties"]:
-        log.info("primitive %d: frame %s cannot be told apart from %s by the demonstrations (went to the object)",
-                 tie["primitive"], tie["frame"], ", ".join(tie["tied_with"]))
-    for name, order in summary["tasks"].items():
-        log.info("task %r: primitives %s", name, " ".join(map(str, order)))
+        log.info("task %r step %d (primitive %d): frame %s cannot be told apart from %s by the demonstrations "
+                 "(went to the object)", tie["task"], tie["step"], tie["primitive"], tie["frame"],
+                 ", ".join(tie["tied_with"]))
+    for name, steps in summary["steps"].items():
+        log.info("task %r: steps %s", name, " ".join(f"{s['primitive']}@{s['frame']}" for s in steps))
     log.info("wrote %s: %d primitives", lib, summary["n_primitives"])
     if args.json:
         print(json.dumps(summary))

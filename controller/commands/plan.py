@@ -95,7 +95,7 @@ def run(args, config) -> int:
         log.info("drew %s", summary["plot"])
     out = write_plan_csv(plan, args.out)
     summary["out"] = str(out)
-    log.info("task %r: %d primitives, %.1f s, wrote %s", plan.task, len(plan.steps), plan.duration_s, out)
+    log.info("task %r: %d steps, %.1f s, wrote %s", plan.task, len(plan.steps), plan.duration_s, out)
     if args.json:
         print(json.dumps(summary))
     return 0

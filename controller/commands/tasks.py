@@ -1,4 +1,4 @@
-"""`wmra tasks`: the tasks of a library with their phrases and primitives (frame, duration, segments)."""
+"""`wmra tasks`: the tasks of a library with their phrases and steps (primitive, frame, duration, segments)."""
 
 from __future__ import annotations
 
@@ -21,12 +21,13 @@ def run(args, config) -> int:
     content = read_library(lib)
     tasks = []
     for t in content.tasks.values():
-        prims = []
-        for pid in t.primitives:
-            p = content.primitives[pid]
-            prims.append({"id": pid, "frame": p.frame.frame, "frame_method": p.frame.method,
-                          "tied_with": list(p.frame.tied_with), "duration_s": p.stats.get("duration_s"),
-                          "n_segments": p.stats.get("n_segments")})
+        prims = []   # one entry per step: a primitive the task repeats appears once per occurrence
+        for k, step in enumerate(t.steps):
+            prims.append({"step": k, "id": step.primitive, "frame": step.frame.frame,
+                          "frame_method": step.frame.method, "tied_with": list(step.frame.tied_with),
+                          "duration_s": step.duration_s, "fingers_goal": step.fingers_goal,
+                          "n_segments": step.stats.get("n_segments"),
+                          "primitive_frame": content.primitives[step.primitive].frame.frame})
         tasks.append({"name": t.name, "phrases": list(t.phrases), "objects": list(t.objects),
                       "n_demonstrations": t.info.get("n_demonstrations"), "primitives": prims})
     shared = sorted(pid for pid, p in content.primitives.items() if len(p.stats.get("tasks", [])) > 1)
@@ -42,8 +43,8 @@ def run(args, config) -> int:
               f"objects: {', '.join(t['objects']) or 'none'})")
         for p in t["primitives"]:
             tie = f", cannot be told apart from {', '.join(p['tied_with'])}" if p["tied_with"] else ""
-            print(f"  primitive {p['id']:>3}  frame {p['frame']:<10} {p['duration_s']:6.2f} s  "
-                  f"{p['n_segments']} segments ({p['frame_method']}{tie})")
+            print(f"  step {p['step']:>2}  primitive {p['id']:>3}  frame {p['frame']:<10} {p['duration_s']:6.2f} s  "
+                  f"fingers {p['fingers_goal']:.2f}  {p['n_segments']} segments ({p['frame_method']}{tie})")
     if shared:
         print(f"shared by several tasks: primitives {', '.join(map(str, shared))}")
     return 0

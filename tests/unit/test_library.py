@@ -15,9 +15,22 @@ import numpy as np
 import pytest
 
 from learning.frames import FrameChoice
-from learning.library import (APPLICATION_ID, Library, LibraryContent, LibraryError, Primitive, StoredDemonstration,
-                              StoredSegment, Task, export_library, find_task, import_library, read_library,
-                              write_library)
+from learning.library import (APPLICATION_ID, SCHEMA_VERSION, Library, LibraryContent, LibraryError, Primitive,
+                              StoredDemonstration, StoredSegment, Task, TaskStep, export_library, find_task,
+                              import_library, read_library, write_library)
+
+
+def step(pid, frame="robot", x=0.0, fingers=0.5, duration_s=1.0):
+    return TaskStep(pid, FrameChoice(frame, np.array([x, 0, 0, 0, 0, 0, 1.0]), "largest-cluster"), fingers,
+                    duration_s, {"n_segments": 1})
+
+
+def assert_same_steps(got, want):
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        assert (g.primitive, g.frame.frame, g.frame.method, g.fingers_goal, g.duration_s, dict(g.stats)) == \
+            (w.primitive, w.frame.frame, w.frame.method, w.fingers_goal, w.duration_s, dict(w.stats))
+        np.testing.assert_array_equal(g.frame.goal_in_frame, w.frame.goal_in_frame)
 
 
 def content(n_prims=2, tag="v1"):
@@ -27,9 +40,12 @@ def content(n_prims=2, tag="v1"):
                           {"duration_s": 1.0 + i, "fingers_goal": 0.5})
              for i in range(n_prims)}
     segs = [StoredSegment("demo_00", 0, 5, 0.0, 0.5, 0), StoredSegment("demo_00", 5, 9, 0.5, 0.9, n_prims - 1)]
-    tasks = {"drink water": Task("drink water", ("drink", "I am thirsty!"), tuple(range(n_prims)),
-                                 np.array([0.3, 0, 0.4, 0, 0, 0, 1, 0.0]), {"objects": ["bottle"]}),
-             "pour water": Task("pour water", ("pour",), (0,), np.zeros(8), {"objects": []})}
+    # primitive 0 recurs in "drink water" with another frame, goal, finger goal and duration
+    drink = tuple(step(i, "bottle" if i else "robot", 0.1 * i, duration_s=1.0 + i) for i in range(n_prims))
+    drink += (step(0, "mouth", 0.05, fingers=1.0, duration_s=2.5),)
+    tasks = {"drink water": Task("drink water", ("drink", "I am thirsty!"), drink,
+                                 np.array([0.3, 0, 0.4, 0, 0, 0, 1, 0.0]), {"n_demonstrations": 1}),
+             "pour water": Task("pour water", ("pour",), (step(0),), np.zeros(8), {})}
     return LibraryContent([demo], segs, prims, tasks, {"rate_hz": 10.0, "tag": tag}, np.array([0, 0, 0, 1.0]),
                           n_prims, {"tag": tag})
 
@@ -39,14 +55,16 @@ def test_create_read_replace_roundtrip(tmp_path):
     write_library(path, content())
     got = read_library(path)
     assert sorted(got.primitives) == [0, 1] and got.primitives[1].dmp_data == b"v1-dmp-1"
-    assert got.primitives[1].frame.frame == "bottle" and got.tasks["drink water"].primitives == (0, 1)
+    assert got.primitives[1].frame.frame == "bottle" and got.tasks["drink water"].primitives == (0, 1, 0)
+    assert_same_steps(got.tasks["drink water"].steps, content().tasks["drink water"].steps)
+    assert got.tasks["drink water"].objects == ("bottle", "mouth") and got.tasks["pour water"].objects == ()
     assert got.settings["tag"] == "v1" and got.next_primitive_id == 2
     assert got.segments[1].primitive_id == 1 and got.demonstrations[0].csv_text == "t,x\n0,1\n"
     write_library(path, content(n_prims=3, tag="v2"))
     got = read_library(path)
     assert sorted(got.primitives) == [0, 1, 2] and got.settings["tag"] == "v2"
     with sqlite3.connect(path) as conn:
-        assert conn.execute("PRAGMA user_version").fetchone()[0] == 1
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 2
         assert conn.execute("SELECT COUNT(*) FROM learn_runs").fetchone()[0] == 2
     with pytest.raises(LibraryError, match="exists"):
         Library.create(path, content())
@@ -57,6 +75,13 @@ def test_inconsistent_content_is_refused(tmp_path):
     bad.segments.append(StoredSegment("demo_00", 9, 10, 0.9, 1.0, 7))
     with pytest.raises(LibraryError, match="unknown primitive 7"):
         write_library(tmp_path / "lib.sqlite", bad)
+    for wrong, needle in ((step(5), "step 0 refers to unknown primitive 5"), (step(0, duration_s=0.0), "duration_s"),
+                          (step(0, fingers=1.5), "fingers_goal"), (step(0, x=float("nan")), "goal_in_frame")):
+        bad = content()
+        bad.tasks["pour water"] = Task("pour water", ("pour",), (wrong,), np.zeros(8), {})
+        with pytest.raises(LibraryError, match=f"task 'pour water' {needle}" if "refers" in needle else needle):
+            write_library(tmp_path / "lib.sqlite", bad)
+    assert not (tmp_path / "lib.sqlite").exists()
 
 
 def _sqlite_of_another_app(path):
@@ -68,6 +93,12 @@ def _newer_schema(path):
     write_library(path, content())
     with sqlite3.connect(path) as conn:
         conn.execute("PRAGMA user_version = 99")
+
+
+def _older_schema(path):
+    write_library(path, content())
+    with sqlite3.connect(path) as conn:
+        conn.execute("PRAGMA user_version = 1")
 
 
 def _corrupt_pages(path):
@@ -82,6 +113,7 @@ def _corrupt_pages(path):
     (lambda p: p.write_bytes(b""), "empty file"),
     (_sqlite_of_another_app, "another application"),
     (_newer_schema, "schema version 99 (newer)"),
+    (_older_schema, "schema version 1 (older); this wmra reads version 2 (tasks as steps"),
     (_corrupt_pages, "corrupt"),
 ])
 def test_foreign_or_corrupt_files_are_reported_and_never_overwritten(tmp_path, make, needle):
@@ -106,7 +138,7 @@ def test_sigkill_inside_a_write_transaction_leaves_the_old_library(tmp_path):
         from learning.library import Library
         lib = Library.open({str(path)!r})
         with lib.transaction() as conn:
-            conn.execute("DELETE FROM task_primitives")
+            conn.execute("DELETE FROM task_steps")
             conn.execute("DELETE FROM tasks")
             conn.execute("UPDATE meta SET value = '\\"new\\"' WHERE key = 'updated_at'")
             for i in range(2000):
@@ -136,6 +168,8 @@ def test_export_import_roundtrip_and_checks(tmp_path):
     assert (out / "primitives" / "1.dmp.json").read_bytes() == b"v1-dmp-1"
     back = import_library(out)
     assert back.tasks["drink water"].phrases == ("drink", "I am thirsty!")
+    assert_same_steps(back.tasks["drink water"].steps, content().tasks["drink water"].steps)
+    assert_same_steps(read_library(lib).tasks["pour water"].steps, back.tasks["pour water"].steps)
     assert back.primitives[1].frame.frame == "bottle" and back.next_primitive_id == 2
     write_library(tmp_path / "lib2.sqlite", back)
     assert read_library(tmp_path / "lib2.sqlite").primitives[0].dmp_data == b"v1-dmp-0"
@@ -150,6 +184,10 @@ def test_export_import_roundtrip_and_checks(tmp_path):
     manifest["schema_version"] = 7
     (out / "library.json").write_text(json.dumps(manifest))
     with pytest.raises(LibraryError, match="schema_version 7"):
+        import_library(out)
+    manifest["schema_version"] = 1
+    (out / "library.json").write_text(json.dumps(manifest))
+    with pytest.raises(LibraryError, match="schema_version 1 \\(older\\).*re-learn"):
         import_library(out)
 
 

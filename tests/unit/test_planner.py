@@ -53,6 +53,11 @@ def test_learned_library_has_the_known_structure(library):
     task = content.tasks["place bottle"]
     assert task.primitives == (0, 1, 2, 3, 4)
     assert [content.primitives[p].frame.frame for p in task.primitives] == EXPECTED_FRAMES
+    # each step (here each primitive occurs once) has the same frame, and its own finger goal and duration
+    assert [s.frame.frame for s in task.steps] == EXPECTED_FRAMES
+    assert all(s.stats["n_segments"] == 6 for s in task.steps)
+    np.testing.assert_allclose([s.fingers_goal for s in task.steps], [0, 1, 1, 0, 0], atol=0.02)
+    assert [a["unmatched_segments"] + a["missing_steps"] for a in task.info["alignment"]] == [[]] * 6
     assert task.objects == ("bottle", "cup") and task.phrases == ("place", "put the bottle by the cup")
     assert all(content.primitives[p].stats["n_segments"] == 6 for p in task.primitives)
     assert content.primitives[0].stats["fit_rmse"]["x"] < 0.02   # one weight set for six amplitudes (Pastor 2009)

@@ -1,0 +1,151 @@
+"""Tasks as steps: one primitive recurring within a task with its own frame, goal, finger goal and duration at
+every occurrence (seed paper, "Robot experiment": reach, pick up and put down are one primitive "even if ...
+they may occur in different frames of reference"), and the alignment of every demonstration to the task's order.
+
+Segmentation is given (the teacher's known labels), so these tests check the steps, the alignment and the plan
+exactly."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from learning.demonstrations import read_demonstration_dir
+from learning.library import export_library, import_library, read_library, write_library
+from learning.planner import plan_task
+from learning.skills import LearnSettings, SegmentationOutcome, align_to_order, learn_library, stored_from_files
+from synthetic_tasks import (ABOVE_BOTTLE, ABOVE_CUP, ABOVE_CUP_HIGH, GRASP_IN_BOTTLE, MOVE_FINGERS, MOVE_FRAMES,
+                             MOVE_LABELS, RETREAT, move_goals, move_labels, object_pose, write_move_demos)
+
+SETTINGS = LearnSettings(chains=1, iterations=1)
+NEW_BOTTLE = object_pose([0.50, 0.02, 0.05], 0.3)    # at least 10 cm from every demonstrated location
+NEW_CUP = object_pose([0.35, 0.45, 0.05], -0.6)
+OBJECTS = {"bottle": np.array(NEW_BOTTLE), "cup": np.array(NEW_CUP)}
+KNOWN_IN_FRAME = [ABOVE_BOTTLE, GRASP_IN_BOTTLE, GRASP_IN_BOTTLE, ABOVE_BOTTLE, ABOVE_CUP_HIGH, ABOVE_CUP, ABOVE_CUP,
+                  ABOVE_CUP_HIGH, RETREAT]
+
+
+def learn(demos, edit=None):
+    labels = [move_labels(d) for d in demos]
+    if edit:
+        labels = edit(labels)
+
+    def known(series):
+        assert [s.shape[0] for s in series] == [lab.shape[0] for lab in labels]
+        return SegmentationOutcome(labels, {"given": True})
+    return learn_library([stored_from_files(d) for d in demos], demos, SETTINGS, segmenter=known)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    root = tmp_path_factory.mktemp("move")
+    write_move_demos(root)
+    return read_demonstration_dir(root)
+
+
+@pytest.fixture(scope="module")
+def library(demos, tmp_path_factory):
+    path = tmp_path_factory.mktemp("movelib") / "lib.sqlite"
+    write_library(path, learn(demos))
+    return read_library(path)
+
+
+def assert_plan_reaches_every_step_goal(plan, truth):
+    assert len(plan.steps) == len(truth)
+    for step, (p, q, f) in zip(plan.steps, truth):
+        end = int(round(step.t_end * plan.rate_hz))
+        assert plan.step[end] == step.step and plan.primitive[end] == step.primitive
+        # the plan's sample at the end of the step against the true goal for the new object poses
+        assert np.linalg.norm(plan.pose[end, :3] - p) < 0.005, (step.step, plan.pose[end, :3], p)
+        assert (Rotation.from_quat(plan.pose[end, 3:7]).inv() * q).magnitude() < 0.05, step.step
+        assert abs(plan.fingers[end] - f) < 0.05, step.step
+
+
+def test_align_to_order_pairs_equal_ids_in_order_with_repeats():
+    order = (0, 1, 2, 3, 4, 1, 2, 3, 5)
+    assert align_to_order(order, order) == list(range(9))
+    # an extra segment (9) fills no step; the others keep their steps, repeats included
+    assert align_to_order(order, (0, 1, 2, 3, 9, 4, 1, 2, 3, 5)) == [0, 1, 2, 3, None, 4, 5, 6, 7, 8]
+    # a missing one: the second occurrence of 2 is skipped; the second 3 is still step 7, not step 3
+    assert align_to_order(order, (0, 1, 2, 3, 4, 1, 3, 5)) == [0, 1, 2, 3, 4, 5, 7, 8]
+    assert align_to_order(order, (7, 8)) == [None, None]
+    assert align_to_order(order, ()) == []
+
+
+def test_each_occurrence_of_a_primitive_gets_its_own_frame_goal_and_fingers(library):
+    task = library.tasks["move bottle"]
+    assert task.primitives == tuple(MOVE_LABELS) == (0, 1, 2, 3, 4, 1, 2, 3, 5)
+    assert [s.frame.frame for s in task.steps] == MOVE_FRAMES
+    assert all(s.frame.method == "largest-cluster" and not s.frame.tied_with for s in task.steps)
+    assert all(s.stats["n_segments"] == 6 for s in task.steps)
+    assert task.objects == ("bottle", "cup")
+    for step, known in zip(task.steps, KNOWN_IN_FRAME):
+        # the goal in the step's own frame is the known offset (end-point scatter 3 mm, six demonstrations)
+        np.testing.assert_allclose(step.frame.goal_in_frame[:3], known, atol=0.004)
+    # primitive 1 (descend) goes to the bottle, then to the cup; primitive 2 closes the fingers, then opens them
+    descend_b, descend_c = task.steps[1], task.steps[5]
+    assert descend_b.primitive == descend_c.primitive == 1
+    assert (descend_b.frame.frame, descend_c.frame.frame) == ("bottle", "cup")
+    close, release = task.steps[2], task.steps[6]
+    assert close.primitive == release.primitive == 2
+    assert close.fingers_goal > 0.98 and release.fingers_goal < 0.02
+    np.testing.assert_allclose([s.fingers_goal for s in task.steps], MOVE_FINGERS, atol=0.02)
+    # one DMP per primitive, fitted from every occurrence
+    assert library.primitives[1].stats["n_segments"] == 12 and library.primitives[0].stats["n_segments"] == 6
+    # durations per step: the carry (3 s demonstrated) is not the descend (1.5 s)
+    assert 2.5 < task.steps[4].duration_s < 3.8 and 1.2 < task.steps[5].duration_s < 2.0
+
+
+def test_plan_reaches_each_step_goal_for_new_object_poses(library):
+    plan = plan_task(library, "move the bottle to the cup", OBJECTS)
+    assert_plan_reaches_every_step_goal(plan, move_goals(NEW_BOTTLE, NEW_CUP))
+    assert [s.frame for s in plan.steps] == MOVE_FRAMES
+    assert list(plan.primitive[[int(round(s.t_end * 100)) for s in plan.steps]]) == MOVE_LABELS
+    # fingers: closing during step 2, opening during step 6 (the same primitive)
+    f2, f6 = plan.fingers[plan.step == 2], plan.fingers[plan.step == 6]
+    assert f2[0] < 0.05 < 0.95 < f2[-1] and f6[0] > 0.95 > 0.05 > f6[-1]
+    np.testing.assert_array_equal(np.diff(plan.step) >= 0, True)
+    summary = plan.to_json_dict()
+    assert [g["step"] for g in summary["goals"]] == list(range(9))
+    assert [g["frame"] for g in summary["goals"]] == MOVE_FRAMES == summary["frames"]
+    assert summary["primitives"] == MOVE_LABELS
+
+
+def test_steps_survive_the_library_file_and_export_import(library, tmp_path):
+    before = plan_task(library, "move bottle", OBJECTS)
+    write_library(tmp_path / "a.sqlite", library)
+    again = read_library(tmp_path / "a.sqlite")
+    copy = import_library(export_library(again, tmp_path / "export"))
+    for content in (again, copy):
+        task = content.tasks["move bottle"]
+        assert [s.frame.frame for s in task.steps] == MOVE_FRAMES
+        after = plan_task(content, "move bottle", OBJECTS)
+        np.testing.assert_array_equal(after.pose, before.pose)
+        np.testing.assert_array_equal(after.fingers, before.fingers)
+
+
+def test_a_demonstration_with_an_extra_and_one_with_a_missing_segment_still_fill_their_steps(demos):
+    def edit(labels):
+        labels = [lab.copy() for lab in labels]
+        # demonstration 0: the first half of the carry becomes a primitive of its own (an extra segment)
+        carry = np.flatnonzero(labels[0] == 4)
+        labels[0][carry[: carry.size // 2]] = 9
+        # demonstration 3: the release (second occurrence of primitive 2) merges into the lift after it
+        twos = np.flatnonzero(labels[3] == 2)
+        second = twos[np.flatnonzero(np.diff(twos) > 1)[0] + 1:]
+        labels[3][second] = 3
+        return labels
+    content = learn(demos, edit)
+    task = content.tasks["move bottle"]
+    extra_id = max(content.primitives)
+    assert task.primitives == (0, 1, 2, 3, 4, 1, 2, 3, 5) and extra_id not in task.primitives
+    alignment = {a["demonstration"]: a for a in task.info["alignment"]}
+    first, fourth = alignment[demos[0].name], alignment[demos[3].name]
+    assert first["steps"] == [0, 1, 2, 3, None, 4, 5, 6, 7, 8] and first["unmatched_segments"] == [4]
+    assert fourth["steps"] == [0, 1, 2, 3, 4, 5, 7, 8] and fourth["missing_steps"] == [6]
+    assert [s.stats["n_segments"] for s in task.steps] == [6, 6, 6, 6, 6, 6, 5, 6, 6]
+    assert demos[3].name not in task.steps[6].stats["demonstrations"]
+    assert demos[0].name in task.steps[4].stats["demonstrations"]
+    assert [s.frame.frame for s in task.steps] == MOVE_FRAMES
+    np.testing.assert_allclose([s.fingers_goal for s in task.steps], MOVE_FINGERS, atol=0.02)
+    plan = plan_task(content, "move bottle", OBJECTS)
+    assert_plan_reaches_every_step_goal(plan, move_goals(NEW_BOTTLE, NEW_CUP))
