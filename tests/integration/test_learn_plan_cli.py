@@ -16,8 +16,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
 from synthetic_tasks import object_pose, write_demos, write_objects  # noqa: E402
 
 BUDGET = ["--chains", "1", "--iterations", "20", "--seed", "3", "--workers", "1"]
-NEW_BOTTLE = object_pose([0.50, 0.02, 0.05], 0.3)
-NEW_CUP = object_pose([0.35, 0.45, 0.05], -0.6)
+# This test checks the commands end to end with the real segmenter; how well a tiny budget segments is not its
+# concern (tests/benchmarks/bench_segmentation.py measures that), and such a segmentation may end a step mid-air
+# and give it any frame its end points tie in. So the objects stand within a few centimetres (and 0.15 rad of
+# yaw) of each other in every demonstration, and the new poses among them: whatever frame a step is given, its
+# goal moves by at most ~0.1 m and stays within the arm's reach. (Frames are still told apart: the locations
+# differ by more than the 3 cm cluster distance.) Replay far from the demonstrations with known frames is
+# tests/unit/test_planner*.py.
+LOCATIONS = [(object_pose([0.45, -0.10, 0.05], 0.0), object_pose([0.30, 0.35, 0.05], 0.0)),
+             (object_pose([0.52, -0.05, 0.05], 0.15), object_pose([0.36, 0.40, 0.05], 0.12)),
+             (object_pose([0.40, -0.03, 0.05], -0.15), object_pose([0.25, 0.31, 0.05], -0.12))]
+NEW_BOTTLE = object_pose([0.47, -0.05, 0.05], 0.06)
+NEW_CUP = object_pose([0.31, 0.37, 0.05], -0.05)
 
 
 def wmra(*args, timeout=240):
@@ -35,7 +45,7 @@ def one_line_error(result, needle):
 @pytest.fixture(scope="module")
 def learned(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli")
-    write_demos(root / "demos")
+    write_demos(root / "demos", locations=LOCATIONS)
     lib = root / "lib.sqlite"
     result = wmra("learn", root / "demos", "--library", lib, *BUDGET, "--json")
     assert result.returncode == 0, result.stderr
@@ -70,8 +80,10 @@ def test_plan_reaches_every_goal_and_draws_the_figure(learned):
     data = np.array([[float(v) for v in r.split(",")] for r in rows])
     np.testing.assert_allclose(np.diff(data[:, 0]), 0.01, atol=1e-9)
     assert summary["n_samples"] == len(rows) and abs(summary["duration_s"] - data[-1, 0]) < 1e-9
+    assert [g["step"] for g in summary["goals"]] == list(range(len(summary["primitives"])))
     for goal in summary["goals"]:
-        end = np.flatnonzero(data[:, 9] == goal["primitive"])[-1]
+        end = int(round(goal["t_end"] * 100))   # the step's last sample (a primitive may fill several steps)
+        assert data[end, 9] == goal["primitive"]
         assert np.linalg.norm(data[end, 1:4] - goal["goal"][:3]) < 0.005
     # the plan starts at the demonstrated start (no --start given): the mean of the demonstrations' first poses
     np.testing.assert_allclose(data[0, 1:4], [0.25, -0.30, 0.45], atol=1e-6)
@@ -144,7 +156,7 @@ def test_sigkilled_learn_leaves_the_old_library_readable(learned, tmp_path):
     copy.write_bytes(lib.read_bytes())
     before = _library_state(copy)
     more = tmp_path / "more"
-    write_demos(more, per_location=1, seed=11)
+    write_demos(more, per_location=1, seed=11, locations=LOCATIONS)
     # kill at different stages: while segmenting, and once primitives are being fitted (just before the write)
     for stage in ("segmenting", "primitive"):
         proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "learn", str(more), "--library",
