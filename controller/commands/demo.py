@@ -19,10 +19,10 @@ log = logging.getLogger("wmra.demo")
 
 QUICK_CHAINS = 2
 QUICK_ITERATIONS = 150
-# The demo's own default budget. The paper's (15 chains x 1500 iterations, [learning]) took 1410 s for the
-# segmentation alone on these 14 demonstrations on 2 shared cores, beyond the demo's 15-minute limit, and gave no
-# closer agreement with the teacher's phases than this one (README, "The demo"); `--chains 15 --iterations 1500`
-# runs it.
+# The demo's own default budget. The paper's (15 chains x 1500 iterations, [learning]) took 849 s for the
+# segmentation alone on these 14 demonstrations on 2 shared cores, which with the rest puts `make demo` past its
+# 15-minute limit, and did not give the same segmentation (README, "The demo", has both sets of figures);
+# `--chains 15 --iterations 1500` runs it.
 DEMO_CHAINS = 4
 DEMO_ITERATIONS = 500
 
