@@ -1,13 +1,16 @@
 """Segmentation benchmark (run by hand; prints figures, asserts nothing).
 
     python tests/benchmarks/bench_segmentation.py [--mocap6 DIR] [--seeds 3] [--chains 15] [--iterations 1500]
-        [--workers 2] [--skip-mocap6] [--skip-jaco] [--set key=value ...]
+        [--workers 2] [--skip-mocap6] [--skip-jaco] [--truth-joint] [--set key=value ...]
 
 1. mocap6 (Fox et al.): normalized Hamming distance after Hungarian matching, scored as the data set's README says
    (all sequences concatenated, the first step of each excluded under AR(1), unmatched estimated states count as
    errors), median and worst over several run seeds; seconds per iteration per chain beside the quoted
    references (Fox toolbox 0.78 s, Hughes' NPBayesHMM 0.52 s per iteration under Octave on 2 cores; quoted, not
-   rerun here).
+   rerun here). --truth-joint also prints the collapsed joint log p(y, F, z) (BPARHMM.md section 4) of the
+   ground-truth segmentation (z = the human labels, F = each sequence's set of labels) beside the selected sample's,
+   term by term, under the same priors and preprocessing: a diagnostic of whether the sampler misses a better state
+   (truth higher) or the model prefers more features (truth lower). It reads the labels only to score them.
 2. The binding speed target: 15 chains x 1500 iterations on six synthetic JACO-like demonstrations (about 300 steps,
    7 channels) on the given number of workers, wall time (target < 5 min on 2 cores).
 """
@@ -47,6 +50,52 @@ def hamming(estimated: list[np.ndarray], truth: list[np.ndarray]) -> float:
     np.add.at(overlap, (e, t), 1)
     rows, cols = linear_sum_assignment(-overlap)
     return 1.0 - overlap[rows, cols].sum() / est.size
+
+
+def joint_terms(scaled: list[np.ndarray], labels: list[np.ndarray], settings: SegmentationSettings,
+                hyper: dict | None = None) -> dict:
+    """Collapsed joint of one labelling (per series, one label per modelled step t > r) under the settings' priors:
+    F = each series' set of labels. hyper: hyperparameter values (default: the settings' starting values)."""
+    from learning.segmentation.model import ChainState, Hyperparameters, SeriesData
+    from learning.segmentation.moves.hyper import log_hyperprior
+    from learning.segmentation.sampler import make_prior
+
+    data = SeriesData.from_scaled(scaled, settings.ar_order)
+    ids, z_all = np.unique(np.concatenate(labels), return_inverse=True)
+    F = np.zeros((len(labels), ids.size), dtype=bool)
+    series_of = np.repeat(np.arange(len(labels)), [len(lab) for lab in labels])
+    F[series_of, z_all] = True
+    hyp = Hyperparameters(**hyper) if hyper else Hyperparameters(settings.ibp_mass, settings.ibp_conc,
+                                                                   settings.trans_alpha, settings.sticky_kappa)
+    state = ChainState(data, make_prior(scaled, settings), F, z_all.astype(np.int64), hyp)
+    terms = {"features": int(ids.size), "log_pF": state.log_pF(),
+             "log_pz": sum(state.log_pz(i) for i in range(len(labels))), "log_m": float(state.logm.sum())}
+    terms["log_joint"] = terms["log_pF"] + terms["log_pz"] + terms["log_m"]
+    terms["with_hyperprior"] = terms["log_joint"] + log_hyperprior(state, settings)
+    return terms
+
+
+def print_truth_joint(series: list[np.ndarray], truth: list[np.ndarray], estimated: list[np.ndarray],
+                      result, settings: SegmentationSettings) -> None:
+    from learning.segmentation.preprocess import fit_preprocessing
+
+    scaled = fit_preprocessing(series, settings.smooth_radius).apply(series)
+    final_hyper = result.chains[result.best_chain]["final_state"]["hyperparameters"]
+    # The last case scores the same two labellings on the data in its own units (degrees, zero mean per
+    # sequence, no first-difference scaling: how NPBayesHMM models mocap6) with the same prior rule; K0 = k I is
+    # not invariant to per-channel scaling, so this shows how much the units alone move the comparison.
+    for name, data, hyper in (("starting hyperparameters", scaled, None),
+                              ("the selected chain's final hyperparameters", scaled, final_hyper),
+                              ("starting hyperparameters, unscaled data (NPBayesHMM's units)", series, None)):
+        rows = (("truth", joint_terms(data, truth, settings, hyper)),
+                ("selected sample", joint_terms(data, estimated, settings, hyper)))
+        print(f"  collapsed joint at {name}:")
+        for who, t in rows:
+            print(f"    {who:15s} K+ {t['features']:3d}: log p*(F) {t['log_pF']:9.1f}  sum log p(z|F) "
+                  f"{t['log_pz']:9.1f}  sum log m(Y_k) {t['log_m']:10.1f}  joint {t['log_joint']:10.1f} "
+                  f"(+ hyperprior {t['with_hyperprior']:10.1f})")
+        print(f"    truth - selected: {rows[0][1]['log_joint'] - rows[1][1]['log_joint']:+.1f} "
+              f"({'the sampler misses a better state' if rows[0][1]['log_joint'] > rows[1][1]['log_joint'] else 'the model prefers the sampled state'})")
 
 
 def load_mocap6(folder: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -111,6 +160,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--skip-mocap6", action="store_true")
     ap.add_argument("--skip-jaco", action="store_true")
+    ap.add_argument("--truth-joint", action="store_true",
+                    help="also print the ground truth's collapsed joint beside the selected sample's (mocap6)")
     ap.add_argument("--set", nargs="*", default=[], help="settings overrides key=value (JSON values)")
     args = ap.parse_args()
     base = replace(SegmentationSettings(workers=args.workers), **parse_overrides(args.set))
@@ -136,6 +187,8 @@ def main() -> int:
                   f"{r.log_joint:.1f}, wall {wall:.1f} s, CPU {cpu:.1f} s ({s.chains} chains x {s.iterations} it, "
                   f"{workers} workers)",
                   flush=True)
+            if args.truth_joint:
+                print_truth_joint(series, truth, est, r, replace(s, seed=seed))
         print(f"mocap6 Hamming over {args.seeds} seeds: median {np.median(scores):.3f}, worst {max(scores):.3f} "
               f"(target <= 0.25, aim 0.20; AOAS best 'nearly 0.20' after 25 chains x 10 h)")
         print(f"mocap6 seconds per iteration per chain: {np.median(per_it):.4f} s wall-based (wall x workers / "
