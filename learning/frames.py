@@ -1,11 +1,13 @@
-"""Coordinate-frame inference for motion primitives (seed paper, "Learning from demonstration": each segment's
-final point is expressed in every object's frame and the robot's, the points are clustered per frame, singleton
-clusters are discarded, and the primitive belongs to the frame holding its largest cluster; after Niekum et al.).
+"""Coordinate-frame inference (seed paper, "Learning from demonstration": each segment's final point is expressed
+in every object's frame and the robot's, the points are clustered per frame, singleton clusters are discarded,
+and the primitive belongs to the frame holding its largest cluster; after Niekum et al.). Learning applies it to
+each task step, over the segments that fill that step (a primitive recurring in a task may occur in different
+frames: learning.skills), and to each primitive over all its segments as a summary.
 
 Method, as documented in the README:
 - End points are the segment's final end-effector pose, expressed in frame F as T_F^-1 T_ee, where T_F is the
   object's pose at the start of that demonstration (objects are assumed not to move while demonstrated) and the
-  identity for `robot`. Only frames present in every demonstration of the primitive are candidates.
+  identity for `robot`. Only frames present in every demonstration of the end points are candidates.
 - Clustering: single linkage on the end positions with a distance threshold (default 0.03 m): two end points
   closer than the threshold are in one cluster, and so is any chain of them (scipy's hierarchical clustering).
 - Clusters of one point are discarded. The frame with the largest cluster wins. Ties on size go to the tighter
