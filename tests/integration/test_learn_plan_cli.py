@@ -63,6 +63,9 @@ def test_learn_stores_demonstrations_primitives_and_tasks(learned):
     task = listing["tasks"][0]
     assert task["name"] == "place bottle" and task["phrases"] == ["place", "put the bottle by the cup"]
     assert [p["id"] for p in task["primitives"]] == summary["tasks"]["place bottle"]
+    # one entry per task step, each with the step's own frame (as `learn` reported it)
+    assert [p["step"] for p in task["primitives"]] == list(range(len(task["primitives"])))
+    assert [p["frame"] for p in task["primitives"]] == [s["frame"] for s in summary["steps"]["place bottle"]]
     text = wmra("tasks", "--library", lib)
     assert text.returncode == 0 and "place bottle" in text.stdout and "primitive" in text.stdout
 
