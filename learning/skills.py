@@ -322,7 +322,7 @@ def _task_steps(order: Sequence[int], members: Sequence[int], segments: Sequence
                           "unmatched_segments": [n for n, step in enumerate(steps_of) if step is None],
                           "missing_steps": sorted(set(range(len(order))) - set(steps_of))})
     steps = []
-    for position, (pid, ks) in enumerate(zip(order, filling)):
+    for pid, ks in zip(order, filling):
         # never empty: the order is one demonstration's own sequence, which aligns to it entirely
         ends = [SegmentEnd(samples[k][1][-1, :7], demos[segments[k].demo].objects, demos[segments[k].demo].name)
                 for k in ks]
