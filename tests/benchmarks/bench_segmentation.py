@@ -1,7 +1,8 @@
 """Segmentation benchmark (run by hand; prints figures, asserts nothing).
 
     python tests/benchmarks/bench_segmentation.py [--mocap6 DIR] [--seeds 3] [--chains 15] [--iterations 1500]
-        [--workers 2] [--skip-mocap6] [--skip-jaco] [--truth-joint] [--set key=value ...]
+        [--workers 2] [--skip-mocap6] [--skip-jaco] [--truth-joint] [--truth-start ITERATIONS]
+        [--set key=value ...]
 
 1. mocap6 (Fox et al.): normalized Hamming distance after Hungarian matching, scored as the data set's README says
    (all sequences concatenated, the first step of each excluded under AR(1), unmatched estimated states count as
@@ -11,6 +12,9 @@
    ground-truth segmentation (z = the human labels, F = each sequence's set of labels) beside the selected sample's,
    term by term, under the same priors and preprocessing: a diagnostic of whether the sampler misses a better state
    (truth higher) or the model prefers more features (truth lower). It reads the labels only to score them.
+   --truth-start N runs one chain (the first of seed 0) for N iterations from the ground truth instead of the default
+   initialisation and prints its best joint, features and Hamming: whether states near the truth score higher than
+   what the default chains find (a search problem) or the chain leaves them (the model prefers others).
 2. The binding speed target: 15 chains x 1500 iterations on six synthetic JACO-like demonstrations (about 300 steps,
    7 channels) on the given number of workers, wall time (target < 5 min on 2 cores).
 """
@@ -94,8 +98,36 @@ def print_truth_joint(series: list[np.ndarray], truth: list[np.ndarray], estimat
             print(f"    {who:15s} K+ {t['features']:3d}: log p*(F) {t['log_pF']:9.1f}  sum log p(z|F) "
                   f"{t['log_pz']:9.1f}  sum log m(Y_k) {t['log_m']:10.1f}  joint {t['log_joint']:10.1f} "
                   f"(+ hyperprior {t['with_hyperprior']:10.1f})")
-        print(f"    truth - selected: {rows[0][1]['log_joint'] - rows[1][1]['log_joint']:+.1f} "
-              f"({'the sampler misses a better state' if rows[0][1]['log_joint'] > rows[1][1]['log_joint'] else 'the model prefers the sampled state'})")
+        gap = rows[0][1]["log_joint"] - rows[1][1]["log_joint"]
+        verdict = "the sampler misses a better state" if gap > 0 else "the model prefers the sampled state"
+        print(f"    truth - selected: {gap:+.1f} ({verdict})")
+
+
+def run_from_truth(series: list[np.ndarray], truth: list[np.ndarray], settings: SegmentationSettings,
+                   iterations: int) -> None:
+    """One chain started at the ground-truth labelling (and the settings' starting hyperparameters)."""
+    from learning.segmentation.preprocess import fit_preprocessing
+    from learning.segmentation.sampler import run_chain
+
+    scaled = fit_preprocessing(series, settings.smooth_radius).apply(series)
+    ids, z_all = np.unique(np.concatenate(truth), return_inverse=True)
+    F = np.zeros((len(truth), ids.size), dtype=bool)
+    series_of = np.repeat(np.arange(len(truth)), [len(t) for t in truth])
+    F[series_of, z_all] = True
+    bounds = np.cumsum([0] + [len(t) for t in truth])
+    seed_seq = np.random.SeedSequence(0).spawn(1)[0]
+    start = {"final_state": {"F": F.tolist(), "z": [z_all[a:b].tolist() for a, b in zip(bounds[:-1], bounds[1:])],
+                             "hyperparameters": {"ibp_mass": settings.ibp_mass, "ibp_conc": settings.ibp_conc,
+                                                 "trans_alpha": settings.trans_alpha,
+                                                 "sticky_kappa": settings.sticky_kappa}},
+             "rng_state": np.random.default_rng(seed_seq).bit_generator.state, "iterations_done": 0}
+    t0 = time.perf_counter()
+    out = run_chain(0, scaled, replace(settings, iterations=iterations), seed_seq, resume=start)
+    print(f"mocap6 chain started at the ground truth, {iterations} iterations ({time.perf_counter() - t0:.1f} s): "
+          f"best joint {out.best_log_joint:.1f} at iteration {out.best_iteration + 1} with {out.best_F.shape[1]} "
+          f"features, Hamming {hamming(out.best_z, truth):.3f}; final: {out.final_F.shape[1]} features, Hamming "
+          f"{hamming(out.final_z, truth):.3f}; the truth itself "
+          f"{joint_terms(scaled, truth, settings)['with_hyperprior']:.1f}", flush=True)
 
 
 def load_mocap6(folder: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -162,6 +194,8 @@ def main() -> int:
     ap.add_argument("--skip-jaco", action="store_true")
     ap.add_argument("--truth-joint", action="store_true",
                     help="also print the ground truth's collapsed joint beside the selected sample's (mocap6)")
+    ap.add_argument("--truth-start", type=int, default=0, metavar="ITERATIONS",
+                    help="also run one chain from the ground truth for this many iterations (mocap6 diagnostic)")
     ap.add_argument("--set", nargs="*", default=[], help="settings overrides key=value (JSON values)")
     args = ap.parse_args()
     base = replace(SegmentationSettings(workers=args.workers), **parse_overrides(args.set))
@@ -171,6 +205,8 @@ def main() -> int:
         series, truth = load_mocap6(Path(args.mocap6))
         truth = [t[base.ar_order:] for t in truth]
         s = replace(base, chains=args.chains or base.chains, iterations=args.iterations or base.iterations)
+        if args.truth_start > 0:
+            run_from_truth(series, truth, s, args.truth_start)
         scores, per_it, cpu_per_it, joints, nprims = [], [], [], [], []
         for seed in range(args.seeds):
             t0, c0 = time.perf_counter(), cpu_seconds()
