@@ -41,6 +41,14 @@ class StopKind(str, enum.Enum):
     EMERGENCY = "emergency"  # zero velocity at once and drop the trajectory queue
 
 
+def stop_kind(kind: object) -> StopKind:
+    """The StopKind a `stop` call asked for; an unknown kind still stops, the hardest way (stop never raises)."""
+    try:
+        return StopKind(kind)
+    except ValueError:
+        return StopKind.EMERGENCY
+
+
 @dataclass(frozen=True)
 class JointLimits:
     """Per-joint limits; continuous joints have lower = -inf and upper = +inf."""

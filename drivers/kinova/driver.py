@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind
+from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
 from drivers.jaco.kinematics import ee_pose
 from drivers.jaco.limits import HOME_RAD, JACO_LIMITS, MODEL, arm_info
 from drivers.kinova import commands as cmd
@@ -260,10 +260,7 @@ class KinovaDriver(ArmDriver):
         self.send_joint_position(HOME_RAD)
 
     def stop(self, kind: StopKind = StopKind.SOFT) -> None:
-        try:
-            kind = StopKind(kind)
-        except ValueError:
-            kind = StopKind.EMERGENCY  # an unknown stop kind still stops, the hardest way
+        kind = stop_kind(kind)
         with self._lock:
             self._mail = _Mailbox()   # nothing queued may follow a stop
             if self._mode not in (ControlMode.DISCONNECTED, ControlMode.FAULT):

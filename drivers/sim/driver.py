@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind
+from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
 from drivers.jaco.limits import HOME_RAD, arm_info
 from drivers.jaco.urdf import ARM_JOINT_NAMES, ARM_LINK_NAMES, EE_LINK_NAME, FINGER_JOINT_NAMES, write_urdf
 from drivers.sim.firmware import Firmware, FirmwareTiming
@@ -280,10 +280,7 @@ class SimDriver(ArmDriver):
             self._firmware.command_position(self._info.home_rad)
 
     def stop(self, kind: StopKind = StopKind.SOFT) -> None:
-        try:
-            kind = StopKind(kind)
-        except ValueError:
-            kind = StopKind.EMERGENCY  # an unknown stop kind still stops, the hardest way
+        kind = stop_kind(kind)
         with self._lock:
             if self._client is None:
                 return
