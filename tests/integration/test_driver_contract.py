@@ -209,6 +209,16 @@ def test_every_stop_kind_brings_the_arm_to_rest_where_it_is(dut, kind):
     assert d.read_state().mode == ControlMode.JOINT_VELOCITY
 
 
+def test_an_unknown_stop_kind_still_stops_the_arm(dut):
+    d = dut.driver
+    dut.stream_velocity(VELOCITY_RAD_S, 0.3)
+    q_at_stop = d.read_state().q_rad
+    d.stop("brake-gently-please")                   # not a StopKind: must not raise, must stop
+    dut.wait(0.3)
+    assert float(np.max(np.abs(d.read_state().q_rad - q_at_stop))) < 0.03
+    assert travel_over(dut, 0.3) < STILL_RAD
+
+
 def test_stop_interrupts_a_position_motion(dut):
     d = dut.driver
     target = d.info.home_rad + np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])  # 1.7 s at 10 deg/s
