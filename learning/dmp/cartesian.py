@@ -15,7 +15,7 @@ step's yd columns: vx vy vz wx wy wz e0' .. (world-frame angular velocity in rad
 
 from __future__ import annotations
 
-from learning.dmp import arguments, io
+from learning.dmp import arguments
 from learning.dmp.primitive import MovementPrimitive
 
 
@@ -26,6 +26,7 @@ class CartesianDMP(MovementPrimitive):
     channels' squared units): the default 2500 halves the speed at 2 cm or 1.15 degrees of error."""
 
     _kind = "CartesianDMP"
+    _size_field = "n_extra"   # the constructor argument saved files record the shape with
 
     def __init__(self, n_basis=50, n_extra=0, K=100.0, D=20.0, *, phase_stop_gain=2500.0):
         n_extra = arguments.count(n_extra, "n_extra", 0)
@@ -40,18 +41,3 @@ class CartesianDMP(MovementPrimitive):
 
     def _record(self) -> dict:
         return {"n_extra": self.n_extra, **super()._record()}
-
-    @classmethod
-    def _from_record(cls, record: dict, where: str) -> "CartesianDMP":
-        try:
-            dmp = cls(
-                io.field(record, "n_basis", where),
-                io.field(record, "n_extra", where),
-                io.field(record, "K", where),
-                io.field(record, "D", where),
-                phase_stop_gain=io.field(record, "phase_stop_gain", where),
-            )
-        except ValueError as e:
-            raise ValueError(f"{where}: {e}") from None
-        dmp._restore(record, where)
-        return dmp

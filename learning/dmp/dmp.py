@@ -9,7 +9,7 @@ phase and its gate (forcing exactly zero from t = tau on) in canonical.py.
 
 from __future__ import annotations
 
-from learning.dmp import arguments, io
+from learning.dmp import arguments
 from learning.dmp.primitive import MovementPrimitive
 
 
@@ -22,6 +22,7 @@ class DMP(MovementPrimitive):
     """
 
     _kind = "DMP"
+    _size_field = "n_dims"   # the constructor argument saved files record the shape with
 
     def __init__(self, n_dims, n_basis=50, K=100.0, D=20.0, *, phase_stop_gain=2500.0):
         n_dims = arguments.count(n_dims, "n_dims", 1)
@@ -36,18 +37,3 @@ class DMP(MovementPrimitive):
 
     def _record(self) -> dict:
         return {"n_dims": self._n_lin, **super()._record()}
-
-    @classmethod
-    def _from_record(cls, record: dict, where: str) -> "DMP":
-        try:
-            dmp = cls(
-                io.field(record, "n_dims", where),
-                io.field(record, "n_basis", where),
-                io.field(record, "K", where),
-                io.field(record, "D", where),
-                phase_stop_gain=io.field(record, "phase_stop_gain", where),
-            )
-        except ValueError as e:
-            raise ValueError(f"{where}: {e}") from None
-        dmp._restore(record, where)
-        return dmp

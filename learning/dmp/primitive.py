@@ -41,6 +41,7 @@ class MovementPrimitive:
     """Base of DMP and CartesianDMP (use those)."""
 
     _kind: str = ""
+    _size_field: str = ""   # the constructor argument that sets the number of channels (n_dims, n_extra)
 
     def __init__(self, n_lin: int, with_orientation: bool, n_basis, K, D, phase_stop_gain):
         self._n_basis = arguments.count(n_basis, "n_basis", 2)
@@ -416,7 +417,14 @@ class MovementPrimitive:
 
     @classmethod
     def _from_record(cls, record: dict, where: str):
-        raise NotImplementedError
+        """Rebuild a saved primitive: the constructor from the record's shape fields, then the learned state."""
+        try:
+            fields = {name: io.field(record, name, where) for name in (cls._size_field, "n_basis", "K", "D")}
+            dmp = cls(**fields, phase_stop_gain=io.field(record, "phase_stop_gain", where))
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
+        dmp._restore(record, where)
+        return dmp
 
 
 __all__ = ["FitResidual", "MovementPrimitive", "NotFittedError"]
