@@ -48,6 +48,11 @@ def test_only_authenticated_clients_reach_the_service(tmp_path, planner):
     service = ControllerService(config, create_driver("sim"), listen=[endpoint], planner=planner)
     service.start()
     try:
+        # the loop connects the driver on its own thread: wait for it, as the other service tests do
+        deadline = time.monotonic() + 10.0
+        while service.loop.mode.value != "idle" and time.monotonic() < deadline:
+            time.sleep(0.02)
+
         def client_settings(user, password_file):
             z = dict(config["zenoh"], tls_root_ca_certificate=str(tmp_path / "ca.pem"), auth_user=user,
                      auth_password_file=str(password_file))
