@@ -69,8 +69,9 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
                                "hyperparameters": o.final_hyper},
                "rng_state": o.rng_state, "iterations_done": o.iterations_done} for o in outputs]
     selected = {"rule": settings.select, "chain": best,
-                "sample": "best post-annealing sample by collapsed joint" if which == "best" else "final sample",
+                "sample": "best post-warm-up sample by collapsed joint" if which == "best" else "final sample",
                 "iteration": int(it), "annealing_ended_at_iteration": int(settings.anneal_iterations),
+                "warmup_ended_at_iteration": int(settings.warmup_iterations),
                 "initialisation": (f"{settings.init_blocks} contiguous unique blocks per series"
                                    if settings.init == "blocks" else "one shared feature"),
                 "min_segment_length": 1}

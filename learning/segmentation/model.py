@@ -78,10 +78,15 @@ class SeriesData:
 
 
 class ChainState:
-    """F (N, K) bool, z (all steps, global feature ids), hyperparameters, and cached statistics / scores."""
+    """F (N, K) bool, z (all steps, global feature ids), hyperparameters, and cached statistics / scores.
+
+    `power` is the likelihood exponent beta of tempering: the chain targets p(F, z) p(y | F, z)^beta (beta = 1 is the
+    model itself). A Gaussian likelihood raised to beta is Gaussian in Sigma / beta, so under the conjugate MNIW prior
+    the tempered marginal m_beta(Y_k) and posterior are the ordinary ones of beta-scaled statistics with beta n_k
+    observations; every marginal, posterior and emission density below goes through that one rule."""
 
     def __init__(self, data: SeriesData, prior: mniw.MNIWPrior, F: np.ndarray, z_all: np.ndarray,
-                 hyper: Hyperparameters):
+                 hyper: Hyperparameters, power: float = 1.0):
         self.data = data
         self.prior = prior
         self.P0 = prior.block()
@@ -89,6 +94,7 @@ class ChainState:
         self.F = np.ascontiguousarray(F, dtype=np.bool_)
         self.z_all = np.ascontiguousarray(z_all, dtype=np.int64)
         self.hyper = hyper
+        self.power = float(power)
         self.recompute_stats()
 
     # ------------------------------------------------------------------ structure
@@ -112,8 +118,7 @@ class ChainState:
         self.raw = np.zeros((self.K, D, D))
         self.counts = np.zeros(self.K, dtype=np.int64)
         mniw.accumulate_stats(self.data.W_all, self.z_all, self.K, self.raw, self.counts)
-        self.logm = np.zeros(self.K)
-        mniw.log_marginal_all(self.raw, self.counts, self.P0, self.const, self.logm)
+        self.logm = self.log_marginal_of(self.raw, self.counts)
 
     def series_stats(self, i: int, z_i: np.ndarray, feats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Statistics of series i's steps under labels z_i, per feature of `feats` (global ids)."""
@@ -168,11 +173,38 @@ class ChainState:
         return (self.log_pF() + sum(self.log_pz(i) for i in range(self.data.n_series))
                 + float(self.logm.sum()))
 
+    # ------------------------------------------------------------------ tempered densities (see the class doc)
+    def _tempered(self, raw: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray]:
+        return (np.ascontiguousarray(raw, dtype=np.float64) * self.power,
+                np.ascontiguousarray(counts, dtype=np.float64) * self.power)
+
     def log_marginal_of(self, raw: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """log m_beta(Y_k) for each statistic (raw (n, D, D), counts (n,)); 0 for an empty one."""
         out = np.zeros(raw.shape[0])
-        mniw.log_marginal_all(np.ascontiguousarray(raw), np.ascontiguousarray(counts, dtype=np.int64), self.P0,
-                              self.const, out)
+        mniw.log_marginal_all(*self._tempered(raw, counts), self.P0, self.const, out)
         return out
+
+    def log_marginal_one(self, raw: np.ndarray, n: int) -> float:
+        return float(self.log_marginal_of(raw[None], np.array([n]))[0])
+
+    def posterior_means(self, raw: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Auxiliary emissions (A-hat, lower Cholesky of Sigma-hat) of the tempered posterior, per statistic."""
+        K = raw.shape[0]
+        A = np.empty((K, self.prior.d, self.prior.dr))
+        L = np.empty((K, self.prior.d, self.prior.d))
+        if not mniw.posterior_means_all(*self._tempered(raw, counts), self.P0, self.const, A, L):
+            raise FloatingPointError("auxiliary statistics are not positive definite")
+        return A, L
+
+    def draw_posterior(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """theta_k for every feature from its tempered posterior."""
+        return mniw.draw_posterior(*self._tempered(self.raw, self.counts), self.prior, rng)
+
+    def emission_loglik(self, i: int, A: np.ndarray, Lsig: np.ndarray, out: np.ndarray) -> None:
+        """beta log p(y_t | theta_k) of series i's steps under each given theta, into out (T_i, K)."""
+        hmm.emission_loglik(self.data.W[i], np.ascontiguousarray(A), np.ascontiguousarray(Lsig), out)
+        if self.power != 1.0:
+            out *= self.power
 
     def check(self) -> None:
         """Invariants (used by tests): every series owns a feature; z uses only features its series owns."""

@@ -68,6 +68,12 @@ def annealing_power(iteration: int, settings: SegmentationSettings) -> float:
     return 1.0 if n <= 0 or iteration >= n else iteration / n
 
 
+def tempering_power(iteration: int, settings: SegmentationSettings) -> float:
+    """The likelihood exponent beta: temper_start^(1 - s/S) over the first S = temper_iterations, then exactly 1."""
+    n = settings.temper_iterations
+    return 1.0 if n <= 0 or iteration >= n else settings.temper_start ** (1.0 - iteration / n)
+
+
 @dataclass
 class Traces:
     log_joint: list[float] = field(default_factory=list)
@@ -94,6 +100,7 @@ def sweep(state: ChainState, settings: SegmentationSettings, rng: np.random.Gene
           traces: Traces | None = None) -> float:
     """One iteration; returns the seed paper's log-likelihood score of this sweep."""
     N = state.data.n_series
+    state.power = tempering_power(iteration, settings)   # logm is refreshed by recompute_stats after step 3
     prior_births = settings.births == "prior" and settings.births_per_series > 0
     extra = N * settings.births_per_series if prior_births else 0
     inst = features.instantiate(state, rng, extra)
@@ -182,7 +189,7 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
         first = int(resume.get("iterations_done", 0))
     traces = Traces()
     best = (-math.inf, None, None, -1)
-    anneal_end = settings.anneal_iterations
+    anneal_end = settings.warmup_iterations
     for it in range(first, first + settings.iterations):
         loglik = sweep(state, settings, rng, it, traces)
         joint = state.log_joint() + hyper.log_hyperprior(state, settings)
@@ -197,7 +204,7 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
         if progress is not None and (done % progress_every == 0 or done == settings.iterations):
             progress(f"chain {chain}: iteration {done}/{settings.iterations}, features {state.K}, "
                      f"log joint {joint:.1f}, log likelihood {loglik:.1f}")
-    if best[1] is None:  # annealing longer than the run: take the final sample
+    if best[1] is None:  # warm-up longer than the run: take the final sample
         best = (traces.log_joint[-1], state.z_all.copy(), state.F.copy(), settings.iterations - 1)
     split = lambda z: [z[data.offsets[i]:data.offsets[i + 1]].copy() for i in range(data.n_series)]  # noqa: E731
     return ChainOutput(chain=chain, traces=traces, final_z=split(state.z_all), final_F=state.F.copy(),

@@ -53,6 +53,11 @@ class SegmentationSettings:
     window_max: int = 100
     split_merge: int = 1                # split-merge proposals per iteration (0: off)
     anneal_iterations: int = 0          # 1/T_s goes 0 -> 1 over these first iterations
+    # likelihood tempering: the chain targets p(F, z) p(y | F, z)^beta with beta rising geometrically from
+    # temper_start to exactly 1 over the first temper_iterations (0: off). Weak data first let the prior's few, long,
+    # shared behaviours form; the detail comes as beta rises (see the README for the evidence).
+    temper_iterations: int = 0
+    temper_start: float = 0.1
     init: str = "blocks"                # "blocks": init_blocks contiguous unique features per series; "shared"
     init_blocks: int = 2
 
@@ -79,6 +84,15 @@ class SegmentationSettings:
         need(self.split_merge >= 0 and self.births_per_series >= 0 and self.anneal_iterations >= 0,
              "move counts must be >= 0")
         need(self.init_blocks >= 1, "init_blocks must be >= 1")
+        need(isinstance(self.temper_iterations, int) and self.temper_iterations >= 0,
+             f"temper_iterations must be an integer >= 0 (got {self.temper_iterations})")
+        need(0.0 < self.temper_start <= 1.0, f"temper_start must be in (0, 1] (got {self.temper_start})")
+
+    @property
+    def warmup_iterations(self) -> int:
+        """Iterations before the chain targets the posterior itself (annealing and tempering over): only samples
+        after them are selected and reported."""
+        return max(self.anneal_iterations, self.temper_iterations)
 
     def to_dict(self) -> dict:
         out = asdict(self)

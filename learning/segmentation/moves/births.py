@@ -28,15 +28,9 @@ def _choose_window(T: int, rng: np.random.Generator, wmin: int, wmax: int) -> tu
 
 def _aux_loglik(state: ChainState, i: int, raw: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Emission log-likelihoods of series i under the auxiliary (posterior-mean) theta of each given statistic."""
-    Ka = raw.shape[0]
-    d, dr = state.prior.d, state.prior.dr
-    A = np.empty((Ka, d, dr))
-    Lsig = np.empty((Ka, d, d))
-    if not mniw.posterior_means_all(np.ascontiguousarray(raw), np.ascontiguousarray(counts, dtype=np.int64),
-                                    state.P0, state.const, A, Lsig):
-        raise FloatingPointError("auxiliary statistics are not positive definite")
-    out = np.empty((state.data.length(i), Ka))
-    hmm.emission_loglik(state.data.W[i], A, Lsig, out)
+    A, Lsig = state.posterior_means(raw, counts)
+    out = np.empty((state.data.length(i), raw.shape[0]))
+    state.emission_loglik(i, A, Lsig, out)
     return out
 
 
@@ -182,7 +176,7 @@ def prior_birth_death(state: ChainState, inst: Instantiated, i: int, rng: np.ran
     if birth:
         A, Lsig = mniw.draw_prior(1, state.prior, rng)
         col = np.empty((state.data.length(i), 1))
-        hmm.emission_loglik(state.data.W[i], A, Lsig, col)
+        state.emission_loglik(i, A, Lsig, col)
         ll[:, slot] = col[:, 0]
         cand = np.append(act, slot).astype(np.int64)
         new = hmm.forward_loglik(ll, cand, eta)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from learning.segmentation import hmm, mniw
+from learning.segmentation import hmm
 from learning.segmentation.model import ChainState
 
 
@@ -39,13 +39,13 @@ def draw_eta(state: ChainState, i: int, rng: np.random.Generator, size: int) -> 
 
 def instantiate(state: ChainState, rng: np.random.Generator, extra: int = 0) -> Instantiated:
     """Step 1, plus the per-sweep emission matrices; `extra` spare columns for features born in this block."""
-    A, Lsig = mniw.draw_posterior(state.raw, state.counts, state.prior, rng)
+    A, Lsig = state.draw_posterior(rng)
     size = state.K + extra
     eta, ll = [], []
     for i in range(state.data.n_series):
         eta.append(draw_eta(state, i, rng, size))
         out = np.full((state.data.length(i), size), -np.inf)
-        hmm.emission_loglik(state.data.W[i], A, Lsig, out)
+        state.emission_loglik(i, A, Lsig, out)
         ll.append(out)
     return Instantiated(A, Lsig, eta, ll)
 

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from learning.segmentation import hmm, mniw
+from learning.segmentation import hmm
 from learning.segmentation.model import ChainState, log_ibp_labelled
 
 PAIRS = ((1, 0), (0, 1), (1, 1))
@@ -31,7 +31,7 @@ SPLIT_WEIGHT = 2.0 / 3.0
 
 
 def _logm(state: ChainState, raw: np.ndarray, n: int) -> float:
-    return float(mniw.log_marginal(raw, int(n), state.P0, state.const))
+    return state.log_marginal_one(raw, n)
 
 
 def _kj_log_probs(state: ChainState, ki: int, act_j: np.ndarray, raw: np.ndarray, counts: np.ndarray,
@@ -51,16 +51,6 @@ def _kj_log_probs(state: ChainState, ki: int, act_j: np.ndarray, raw: np.ndarray
         q[act_j == ki] = 1.0
     q = (1.0 - MIX_UNIFORM) * q + MIX_UNIFORM / act_j.size
     return np.log(q)
-
-
-def _aux_params(state: ChainState, raw: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    K = raw.shape[0]
-    A = np.empty((K, state.prior.d, state.prior.dr))
-    L = np.empty((K, state.prior.d, state.prior.d))
-    if not mniw.posterior_means_all(np.ascontiguousarray(raw), np.ascontiguousarray(counts, dtype=np.int64),
-                                    state.P0, state.const, A, L):
-        raise FloatingPointError("split-merge: auxiliary statistics are not positive definite")
-    return A, L
 
 
 def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], raw: np.ndarray, counts: np.ndarray,
@@ -98,7 +88,12 @@ def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], raw: np.nda
     new_z: dict[int, np.ndarray] = {}
     log_q = 0.0
     for l in order + [i, j]:
-        if l in contrib:   # an anchor: remove its own seed before it is resampled
+        # The auxiliary means of ka and kb come from the statistics as they stand before series l is placed. An
+        # anchor's seed leaves the statistics first (so it is not counted twice) but still informs the means it is
+        # judged by, as in NPBayesHMM: fitted without its own steps, ka or kb would often be the prior mean, which
+        # predicts nothing, and the anchor's steps would then be allocated almost at random.
+        aux_a, aux_na, aux_b, aux_nb = raw_a, n_a, raw_b, n_b
+        if l in contrib:
             ca, cna, cb, cnb = contrib.pop(l)
             raw_a, n_a, raw_b, n_b = raw_a - ca, n_a - cna, raw_b - cb, n_b - cnb
             placed.pop(l)
@@ -116,11 +111,11 @@ def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], raw: np.nda
         base = base[base != km]
         zl = z[l]
         on_km = zl == km
-        raw_all = np.concatenate([raw[base], raw_a[None], raw_b[None]])
-        cnt_all = np.concatenate([counts[base], [n_a, n_b]])
-        A, L = _aux_params(state, raw_all, cnt_all)
+        raw_all = np.concatenate([raw[base], aux_a[None], aux_b[None]])
+        cnt_all = np.concatenate([counts[base], [aux_na, aux_nb]])
+        A, L = state.posterior_means(raw_all, cnt_all)
         ll_all = np.empty((zl.size, base.size + 2))
-        hmm.emission_loglik(state.data.W[l], A, L, ll_all)
+        state.emission_loglik(l, A, L, ll_all)
         feats_all = np.concatenate([base, [ka, kb]])
         col_lookup = np.full(K + 2, -1, dtype=np.int64)
         col_lookup[feats_all] = np.arange(feats_all.size)
