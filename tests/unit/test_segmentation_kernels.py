@@ -94,7 +94,12 @@ def _stats(Y, X):
     return W.T @ W, Y.shape[0]
 
 
-def test_marginal_likelihood_matches_numerical_integration_d1():
+@pytest.mark.parametrize("power", [1.0, 0.37])
+def test_marginal_likelihood_matches_numerical_integration_d1(power):
+    """log m_beta(Y) = log of the integral of prior x likelihood^beta (beta = 1: the model; 0.37: tempering, computed
+    by ChainState's rule of beta-scaled statistics with beta n observations)."""
+    from learning.segmentation.model import ChainState, Hyperparameters, SeriesData
+
     rng = np.random.default_rng(4)
     n = 6
     x = rng.normal(size=(n, 1))
@@ -102,7 +107,12 @@ def test_marginal_likelihood_matches_numerical_integration_d1():
     nu0, s0, k0 = 3.0, 0.6, 0.5
     prior = mniw.MNIWPrior(nu0=nu0, S0=np.array([[s0]]), K0=np.array([[k0]]), M=np.zeros((1, 1)))
     raw, cnt = _stats(y, x)
-    lm = mniw.log_marginal(raw, cnt, prior.block(), prior.constants())
+    # the state's own data do not matter here: only its tempering rule is applied to (raw, cnt)
+    state = ChainState(SeriesData.from_scaled([np.vstack([x[0:1], y])], 1), prior, np.ones((1, 1), bool),
+                       np.zeros(n, np.int64), Hyperparameters(1.0, 1.0, 1.0, 1.0), power=power)
+    lm = state.log_marginal_one(raw, cnt)
+    if power == 1.0:
+        assert lm == pytest.approx(mniw.log_marginal(raw, cnt, prior.block(), prior.constants()), abs=1e-12)
 
     # vectorised trapezoid rule over (A, log sigma^2); the prior densities are written out independently
     a = np.linspace(-6.0, 6.0, 1201)[:, None]
@@ -111,7 +121,7 @@ def test_marginal_likelihood_matches_numerical_integration_d1():
     lp = (nu0 / 2) * math.log(s0 / 2) - math.lgamma(nu0 / 2) - (nu0 / 2 + 1) * u - s0 / (2 * sig2)  # IG(nu0/2, s0/2)
     lp = lp - 0.5 * np.log(2 * math.pi * sig2 / k0) - k0 * a ** 2 / (2 * sig2)                   # N(0, sig2 / k0)
     resid2 = ((y[:, 0][None, None, :] - a[..., None] * x[:, 0][None, None, :]) ** 2).sum(-1)
-    lp = lp - 0.5 * n * np.log(2 * math.pi * sig2) - resid2 / (2 * sig2) + u
+    lp = lp + power * (-0.5 * n * np.log(2 * math.pi * sig2) - resid2 / (2 * sig2)) + u
     f = np.exp(lp - lm)
     val = integrate.trapezoid(integrate.trapezoid(f, u[0], axis=1), a[:, 0])
     assert val == pytest.approx(1.0, rel=1e-5)
