@@ -111,11 +111,11 @@ def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], raw: np.nda
         base = base[base != km]
         zl = z[l]
         on_km = zl == km
-        raw_all = np.concatenate([raw[base], aux_a[None], aux_b[None]])
-        cnt_all = np.concatenate([counts[base], [aux_na, aux_nb]])
-        A, L = state.posterior_means(raw_all, cnt_all)
-        ll_all = np.empty((zl.size, base.size + 2))
-        state.emission_loglik(l, A, L, ll_all)
+        # Steps off km keep their labels, so their emission terms are the same factor for every choice below and
+        # cancel from the pair probabilities and from q(z): they enter as 0, and only ka and kb are evaluated.
+        A, L = state.posterior_means(np.stack([aux_a, aux_b]), np.array([aux_na, aux_nb]))
+        ll_ab = np.empty((zl.size, 2))
+        state.emission_loglik(l, A, L, ll_ab)
         feats_all = np.concatenate([base, [ka, kb]])
         col_lookup = np.full(K + 2, -1, dtype=np.int64)
         col_lookup[feats_all] = np.arange(feats_all.size)
@@ -128,9 +128,9 @@ def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], raw: np.nda
             cols = list(range(base.size)) + [base.size + c_ for c_, f in enumerate(pair) if f]
             llp = np.full((zl.size, len(cols)), -np.inf)
             # steps off km keep their label (base columns keep their position); km steps take the chosen pair
-            llp[off, off_cols] = ll_all[off, off_cols]
+            llp[off, off_cols] = 0.0
             for n_, cc in enumerate(cols[base.size:]):
-                llp[on_km, base.size + n_] = ll_all[on_km, cc]
+                llp[on_km, base.size + n_] = ll_ab[on_km, cc - base.size]
             eta = np.full((len(cols), len(cols)), h.trans_alpha) + h.sticky_kappa * np.eye(len(cols))
             lik = hmm.forward_loglik(llp, np.arange(len(cols), dtype=np.int64), eta)
             # an anchor's own new feature is forced, so only the other one carries a prior term
