@@ -51,14 +51,14 @@ class SegmentationSettings:
     births_per_series: int = 1          # birth/death proposals per series per iteration
     window_min: int = 15
     window_max: int = 100
-    split_merge: int = 1                # split-merge proposals per iteration (0: off)
+    split_merge: int = 3                # split-merge proposals per iteration (0: off)
     anneal_iterations: int = 0          # 1/T_s goes 0 -> 1 over these first iterations
     # likelihood tempering: the chain targets p(F, z) p(y | F, z)^beta with beta rising geometrically from
-    # temper_start to exactly 1 over the first temper_iterations (0: off). Weak data first let the prior's few, long,
-    # shared behaviours form; the detail comes as beta rises (see the README for the evidence).
-    temper_iterations: int = 0
+    # temper_start to exactly 1 over the first temper_fraction of the iterations (0: off). Weak data first let few,
+    # long behaviours shared across series form; the detail comes as beta rises (the README gives the evidence).
+    temper_fraction: float = 1.0 / 3.0
     temper_start: float = 0.1
-    init: str = "blocks"                # "blocks": init_blocks contiguous unique features per series; "shared"
+    init: str = "shared"                # "blocks": init_blocks contiguous unique features per series; "shared"
     init_blocks: int = 2
 
     def __post_init__(self) -> None:
@@ -84,9 +84,12 @@ class SegmentationSettings:
         need(self.split_merge >= 0 and self.births_per_series >= 0 and self.anneal_iterations >= 0,
              "move counts must be >= 0")
         need(self.init_blocks >= 1, "init_blocks must be >= 1")
-        need(isinstance(self.temper_iterations, int) and self.temper_iterations >= 0,
-             f"temper_iterations must be an integer >= 0 (got {self.temper_iterations})")
+        need(0.0 <= self.temper_fraction < 1.0, f"temper_fraction must be in [0, 1) (got {self.temper_fraction})")
         need(0.0 < self.temper_start <= 1.0, f"temper_start must be in (0, 1] (got {self.temper_start})")
+
+    @property
+    def temper_iterations(self) -> int:
+        return int(round(self.temper_fraction * self.iterations))
 
     @property
     def warmup_iterations(self) -> int:

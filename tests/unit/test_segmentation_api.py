@@ -101,11 +101,34 @@ def test_read_numeric_csv_keeps_other_columns(tmp_path):
 def test_a_run_can_be_resumed_from_its_saved_chains():
     rng = np.random.default_rng(8)
     series, _ = switching_var([60, 50], stable_dynamics(2, 2, rng), 0.2, 20, [[0, 1]] * 2, rng)
-    straight = segment(series, SegmentationSettings(chains=2, iterations=10, workers=1, select="loglik"))
-    half = segment(series, SegmentationSettings(chains=2, iterations=5, workers=1, select="loglik"))
-    rest = segment(series, SegmentationSettings(chains=2, iterations=5, workers=1, select="loglik"),
-                   resume=half.to_json_dict())
+    # the tempering warm-up is a fraction of each run's own budget, so 10 iterations and 5 + 5 temper differently:
+    # exact continuation is checked without it
+    s = dict(chains=2, workers=1, select="loglik", temper_fraction=0.0)
+    straight = segment(series, SegmentationSettings(iterations=10, **s))
+    half = segment(series, SegmentationSettings(iterations=5, **s))
+    rest = segment(series, SegmentationSettings(iterations=5, **s), resume=half.to_json_dict())
     for resumed, full in zip(rest.traces, straight.traces):
         np.testing.assert_allclose(resumed["log_joint"], full["log_joint"][5:], rtol=1e-9)
     assert [lab.tolist() for lab in rest.labels] == [lab.tolist() for lab in straight.labels]
     assert rest.chains[0]["iterations_done"] == 10
+
+
+def test_tempering_rises_from_its_start_to_exactly_one_and_no_tempered_sample_is_reported():
+    from learning.segmentation.sampler import tempering_power
+
+    s = SegmentationSettings(iterations=300, temper_fraction=1 / 3, temper_start=0.1)
+    betas = [tempering_power(it, s) for it in range(300)]
+    assert s.temper_iterations == 100 and betas[0] == pytest.approx(0.1)
+    assert all(b1 > b0 for b0, b1 in zip(betas[:100], betas[1:101]))        # geometric, strictly rising
+    assert betas[99] < 1.0 and all(b == 1.0 for b in betas[100:])
+    assert all(tempering_power(it, SegmentationSettings(temper_fraction=0.0)) == 1.0 for it in (0, 10, 1000))
+    rng = np.random.default_rng(8)
+    series, _ = switching_var([60, 50], stable_dynamics(2, 2, rng), 0.2, 20, [[0, 1]] * 2, rng)
+    r = segment(series, SegmentationSettings(chains=2, iterations=30, seed=3, workers=1, temper_fraction=0.5))
+    d = r.to_json_dict()
+    assert d["selected"]["warmup_ended_at_iteration"] == 15 and d["selected"]["iteration"] >= 15
+    assert r.log_joint == pytest.approx(d["traces"][r.best_chain]["log_joint"][d["selected"]["iteration"]])
+    with pytest.raises(ValueError, match="temper_fraction"):
+        SegmentationSettings(temper_fraction=1.0)
+    with pytest.raises(ValueError, match="temper_start"):
+        SegmentationSettings(temper_start=0.0)

@@ -119,8 +119,8 @@ def z_scores(chain: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 
 BASE = dict(sample_ibp_mass=False, sample_ibp_conc=False, sample_trans_alpha=False, sample_sticky_kappa=False,
-            anneal_iterations=0, temper_iterations=0, split_merge=0, window_min=1, window_max=3, ibp_mass=MASS, ibp_conc=CONC,
-            trans_alpha=ALPHA, sticky_kappa=KAPPA)
+            anneal_iterations=0, temper_fraction=0.0, split_merge=0, window_min=1, window_max=3, ibp_mass=MASS,
+            ibp_conc=CONC, trans_alpha=ALPHA, sticky_kappa=KAPPA)
 ITERATIONS = 4000
 THRESHOLD = 4.0
 
