@@ -550,12 +550,15 @@ class ControlLoop:
             return
         if self.record_sample is not None and self.recording is not None:
             self.record_sample(state, {"primitive": self.primitive})
-        message = StateMessage(
-            t=time.time(), seq=int(state.seq), mode=self.mode.value, q=_list(state.q_rad), dq=_list(state.dq_rad_s),
+        # Every field is built before `t` is stamped (the loop statistics, once a second, take about 0.5 ms), so
+        # `t` is the moment the message leaves the loop: only its encoding and zenoh's delivery follow it.
+        fields = dict(
+            seq=int(state.seq), mode=self.mode.value, q=_list(state.q_rad), dq=_list(state.dq_rad_s),
             pose=_list(state.ee_pose), fingers=_list(state.fingers), task=self.task, primitive=self.primitive,
             run=self.run_id, recording=self.recording, faults=list(state.faults), cmd=_list(self._dq_cmd),
             sent=_list(self._dq_sent), limits=list(self._limited),
             loop=self.timing() if self.stats.periods % int(round(self.settings.rate_hz)) == 0 else None)
+        message = StateMessage(t=time.time(), **fields)
         try:
             self.publish_state(message)
         except Exception:  # noqa: BLE001 - a publishing failure must not stop the control loop

@@ -116,6 +116,7 @@ def main() -> int:
             self.log.append((time.time(), f"stop:{kind.value}", np.zeros(6)))
             super().stop(kind)
 
+    load_at_start = os.getloadavg()
     baseline = subprocess.run([sys.executable, "-c", BASELINE, "5"], capture_output=True, text=True, check=True)
     baseline_jitter = json.loads(baseline.stdout)
     tmp = Path(tempfile.mkdtemp(prefix="wmra-bench-"))
@@ -212,7 +213,8 @@ def main() -> int:
         "machine": "shared 2-core machine (other work running); simulated arm in real time",
         "plans_completed_during_run": len(plans),
         "plan_interval_s": args.plan_interval,
-        "load_average_1min": os.getloadavg()[0],
+        "load_average_1_5_15min_at_start": load_at_start,
+        "load_average_1_5_15min_at_end": os.getloadavg(),
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
         "loop_jitter_ms": percentiles(jitter_ms / 1e3),
         "loop_overruns": service.loop.stats.overruns,
@@ -225,11 +227,13 @@ def main() -> int:
     service.close()
     planner.close()
     print(json.dumps(result, indent=2))
-    print(f"loop jitter p99 {result['loop_jitter_ms']['p99']:.3f} ms (target 1 ms; a bare loop here: "
+    jitter, latency, stop = result["loop_jitter_ms"], result["state_latency_ms"], result["stop_to_driver_ms"]
+    print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms (target 1 ms; a bare loop here: "
           f"{result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms), "
-          f"state latency p99 {result['state_latency_ms']['p99']:.3f} ms (target 2 ms), "
-          f"stop p99 {result['stop_to_driver_ms']['p99']:.1f} ms, e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
-          f"(target 20 ms); {len(plans)} plans made meanwhile")
+          f"state latency p50 {latency['p50']:.3f} p99 {latency['p99']:.3f} ms (target 2 ms), "
+          f"stop p50 {stop['p50']:.1f} p99 {stop['p99']:.1f} ms, "
+          f"e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
+          f"(target 20 ms); {len(plans)} plans made meanwhile; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
     return 0
 
 

@@ -180,3 +180,24 @@ def test_finger_rate_closes_the_hand(rig):
     close = lambda: JoystickCommand(np.zeros(3), np.zeros(3), 1.0, None, "pad")  # noqa: E731
     run(150, close)
     assert np.min(driver.read_state().fingers) > 0.5
+
+
+def test_state_stamp_follows_the_loop_statistics(rig, monkeypatch):
+    """`t` is stamped once the message's fields are built: the once-a-second loop statistics are not part of
+    the delivery latency a subscriber measures from `t` (only encoding and zenoh follow the stamp)."""
+    loop, driver, run, states, events = rig
+    import controller.loop as loop_module
+
+    wall = [5000.0]
+    monkeypatch.setattr(loop_module.time, "time", lambda: wall[0])
+    timing = loop.timing
+
+    def slow_timing():
+        wall[0] += 1.0  # the statistics "take" one second of wall time
+        return timing()
+
+    monkeypatch.setattr(loop, "timing", slow_timing)
+    run(100)
+    with_stats = [s for s in states if s.loop is not None]
+    assert with_stats, "no state carried the loop statistics"
+    assert with_stats[-1].t == wall[0]
