@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import socket
 import subprocess
@@ -405,3 +406,48 @@ def test_a_driver_fault_stops_everything_and_resume_never_moves(running):
     time.sleep(0.3)
     assert client.state.mode == "idle" and client.state.faults == []
     assert np.linalg.norm(position(client.state) - before) < 0.002
+
+
+def _can_use_sched_fifo() -> bool:
+    result = []
+
+    def attempt():
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            result.append(True)
+        except (OSError, AttributeError):
+            result.append(False)
+
+    t = threading.Thread(target=attempt)
+    t.start()
+    t.join()
+    return result[0]
+
+
+def test_zenoh_transmit_thread_gets_the_configured_real_time_priority(running):
+    """[control] transmit_realtime_priority: zenoh's transmit thread ("tx-N"), started with the first link,
+    is made SCHED_FIFO at that priority (the state's way out on a busy machine)."""
+    if not _can_use_sched_fifo():
+        pytest.skip("this process may not use SCHED_FIFO (needs CAP_SYS_NICE)")
+    service, client, _ = running
+    expected = int(service.config["control"]["transmit_realtime_priority"])
+    assert expected > 0
+
+    def transmit_threads():
+        out = []
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid}/comm") as f:
+                    if re.fullmatch(r"tx-\d+", f.read().strip()):
+                        out.append((os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority))
+            except (FileNotFoundError, ProcessLookupError):
+                pass
+        return out
+
+    deadline = time.monotonic() + 5.0
+    threads = transmit_threads()
+    while not (threads and all(t == (os.SCHED_FIFO, expected) for t in threads)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+        threads = transmit_threads()
+    assert threads, "zenoh started no transmit thread"
+    assert all(t == (os.SCHED_FIFO, expected) for t in threads), threads
