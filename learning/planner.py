@@ -89,7 +89,10 @@ def _angle_between(q1: np.ndarray, q2: np.ndarray) -> float:
 
 def _roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) -> np.ndarray:
     """Integrate a primitive's DMP step by step from `start` to `goal` over `tau`, then let it settle: returns
-    (M, 8) samples at dt, the first being `start`."""
+    (M, 8) samples at dt, the first being `start`. The fingers stay between their start and goal values: a
+    gripper moves one way within a step, and a DMP replaying a shape (Pastor's forcing term is not scaled by
+    g - y0) would otherwise loosen a closed hand mid-step when a primitive learned from closing moves is replayed
+    from closed to closed, dropping what it holds."""
     dmp.reset(start=start, goal=goal, tau=tau)
     out = [np.asarray(start, dtype=float)]
     n_tau = int(round(tau / dt))
@@ -104,6 +107,8 @@ def _roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) -
             break
     Y = np.array(out)
     Y[:, 3:7] /= np.linalg.norm(Y[:, 3:7], axis=1, keepdims=True)
+    lo, hi = np.minimum(start[7:], goal[7:]), np.maximum(start[7:], goal[7:])
+    Y[:, 7:] = np.clip(Y[:, 7:], lo, hi)
     return Y
 
 

@@ -149,3 +149,30 @@ def test_a_demonstration_with_an_extra_and_one_with_a_missing_segment_still_fill
     np.testing.assert_allclose([s.fingers_goal for s in task.steps], MOVE_FINGERS, atol=0.02)
     plan = plan_task(content, "move bottle", OBJECTS)
     assert_plan_reaches_every_step_goal(plan, move_goals(NEW_BOTTLE, NEW_CUP))
+
+
+def test_a_step_never_loosens_a_closed_hand():
+    """A primitive learned from closing moves, replayed from closed to closed, keeps the hand closed (a DMP alone
+    would replay the closing shape as a dip and drop what the hand holds); from open to closed it closes
+    monotonically within [start, goal]."""
+    from learning.dmp import CartesianDMP
+    from learning.planner import _roll_out
+
+    t = np.linspace(0.0, 2.0, 201)
+    s = 10 * (t / 2) ** 3 - 15 * (t / 2) ** 4 + 6 * (t / 2) ** 5
+    pose = np.tile([0.3, -0.2, 0.25, 0.0, 0.0, 0.0, 1.0], (t.size, 1))
+    pose[:, 2] += 0.05 * s
+    dmp = CartesianDMP(n_basis=30, n_extra=1)
+    dmp.fit(t, np.column_stack([pose, 0.9 * np.sin(np.pi * s) + s]))     # overshoots the closed value mid-way
+    closed = np.array([0.3, -0.2, 0.25, 0.0, 0.0, 0.0, 1.0, 1.0])
+    goal = closed.copy()
+    goal[2] += 0.05
+    held = _roll_out(dmp, closed, goal, 2.0, 0.01)
+    assert np.all(held[:, 7] == 1.0)
+    opening = closed.copy()
+    opening[7] = 0.0
+    closing = _roll_out(dmp, opening, goal, 2.0, 0.01)
+    assert closing[0, 7] == 0.0 and closing[-1, 7] == pytest.approx(1.0, abs=0.02)
+    assert closing[:, 7].min() >= 0.0 and closing[:, 7].max() <= 1.0
+    unclamped = dmp.rollout(start=closed, goal=goal, tau=2.0, dt=0.01)[1][:, 7]
+    assert np.abs(unclamped - 1.0).max() > 0.05             # what the clamp prevents is really there
