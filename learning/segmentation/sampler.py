@@ -160,7 +160,7 @@ class ChainOutput:
     best_F: np.ndarray
     best_log_joint: float
     best_iteration: int
-    anneal_end: int
+    warmup_end: int
     final_hyper: dict
     rng_state: dict
     iterations_done: int = 0
@@ -189,7 +189,7 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
         first = int(resume.get("iterations_done", 0))
     traces = Traces()
     best = (-math.inf, None, None, -1)
-    anneal_end = settings.warmup_iterations
+    warmup_end = settings.warmup_iterations
     for it in range(first, first + settings.iterations):
         loglik = sweep(state, settings, rng, it, traces)
         joint = state.log_joint() + hyper.log_hyperprior(state, settings)
@@ -198,7 +198,7 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
         traces.n_features.append(int(state.K))
         for name, v in state.hyper.as_dict().items():
             traces.hyper[name].append(float(v))
-        if it >= anneal_end and joint > best[0]:
+        if it >= warmup_end and joint > best[0]:
             best = (joint, state.z_all.copy(), state.F.copy(), it - first)
         done = it + 1 - first
         if progress is not None and (done % progress_every == 0 or done == settings.iterations):
@@ -210,5 +210,5 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
     return ChainOutput(chain=chain, traces=traces, final_z=split(state.z_all), final_F=state.F.copy(),
                        final_log_joint=traces.log_joint[-1], final_log_likelihood=traces.log_likelihood[-1],
                        best_z=split(best[1]), best_F=best[2], best_log_joint=float(best[0]), best_iteration=best[3],
-                       anneal_end=anneal_end, final_hyper=state.hyper.as_dict(),
+                       warmup_end=warmup_end, final_hyper=state.hyper.as_dict(),
                        rng_state=rng.bit_generator.state, iterations_done=first + settings.iterations)
