@@ -71,7 +71,7 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
     selected = {"rule": settings.select, "chain": best,
                 "sample": "best post-warm-up sample by collapsed joint" if which == "best" else "final sample",
                 "iteration": int(it), "annealing_ended_at_iteration": int(settings.anneal_iterations),
-                "warmup_ended_at_iteration": int(settings.warmup_iterations),
+                "warmup_ended_at_iteration": int(out.warmup_end),   # an index into this run's traces, as `iteration`
                 "initialisation": (f"{settings.init_blocks} contiguous unique blocks per series"
                                    if settings.init == "blocks" else "one shared feature"),
                 "min_segment_length": 1}

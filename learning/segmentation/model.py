@@ -80,10 +80,12 @@ class SeriesData:
 class ChainState:
     """F (N, K) bool, z (all steps, global feature ids), hyperparameters, and cached statistics / scores.
 
-    `power` is the likelihood exponent beta of tempering: the chain targets p(F, z) p(y | F, z)^beta (beta = 1 is the
-    model itself). A Gaussian likelihood raised to beta is Gaussian in Sigma / beta, so under the conjugate MNIW prior
-    the tempered marginal m_beta(Y_k) and posterior are the ordinary ones of beta-scaled statistics with beta n_k
-    observations; every marginal, posterior and emission density below goes through that one rule."""
+    `power` is the likelihood exponent beta of tempering: the chain targets p(F, z, eta, theta) p(y | z, theta)^beta
+    (beta = 1 is the model itself), and its collapsed moves p(F, z) prod_k m_beta(Y_k) with theta integrated out,
+    m_beta(Y_k) = integral of p(theta_k) prod_t p(y_t | theta_k)^beta (not m(Y_k)^beta). A Gaussian likelihood raised
+    to beta is, in (A, Sigma), the likelihood of beta n "observations" with beta-scaled statistics, so under the
+    conjugate MNIW prior m_beta and the tempered posterior are the ordinary formulas of beta-scaled statistics with
+    beta n_k observations; every marginal, posterior and emission density below goes through that one rule."""
 
     def __init__(self, data: SeriesData, prior: mniw.MNIWPrior, F: np.ndarray, z_all: np.ndarray,
                  hyper: Hyperparameters, power: float = 1.0):

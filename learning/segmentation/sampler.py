@@ -97,10 +97,11 @@ class Traces:
 
 
 def sweep(state: ChainState, settings: SegmentationSettings, rng: np.random.Generator, iteration: int,
-          traces: Traces | None = None) -> float:
-    """One iteration; returns the seed paper's log-likelihood score of this sweep."""
+          traces: Traces | None = None, temper: bool = True) -> float:
+    """One iteration; returns the seed paper's log-likelihood score of this sweep. temper=False: beta = 1 whatever
+    the iteration (a resumed chain has done its warm-up)."""
     N = state.data.n_series
-    state.power = tempering_power(iteration, settings)   # logm is refreshed by recompute_stats after step 3
+    state.power = tempering_power(iteration, settings) if temper else 1.0   # logm is refreshed after step 3
     prior_births = settings.births == "prior" and settings.births_per_series > 0
     extra = N * settings.births_per_series if prior_births else 0
     inst = features.instantiate(state, rng, extra)
@@ -189,9 +190,11 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
         first = int(resume.get("iterations_done", 0))
     traces = Traces()
     best = (-math.inf, None, None, -1)
-    warmup_end = settings.warmup_iterations
+    # Annealing goes on by absolute iteration numbers; tempering belongs to the first run only (its length is a
+    # fraction of that run's budget, always shorter than the run, so a saved chain has finished it).
+    warmup_end = settings.warmup_iterations if resume is None else settings.anneal_iterations
     for it in range(first, first + settings.iterations):
-        loglik = sweep(state, settings, rng, it, traces)
+        loglik = sweep(state, settings, rng, it, traces, temper=resume is None)
         joint = state.log_joint() + hyper.log_hyperprior(state, settings)
         traces.log_joint.append(float(joint))
         traces.log_likelihood.append(float(loglik))
@@ -210,5 +213,5 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
     return ChainOutput(chain=chain, traces=traces, final_z=split(state.z_all), final_F=state.F.copy(),
                        final_log_joint=traces.log_joint[-1], final_log_likelihood=traces.log_likelihood[-1],
                        best_z=split(best[1]), best_F=best[2], best_log_joint=float(best[0]), best_iteration=best[3],
-                       warmup_end=warmup_end, final_hyper=state.hyper.as_dict(),
+                       warmup_end=max(warmup_end - first, 0), final_hyper=state.hyper.as_dict(),
                        rng_state=rng.bit_generator.state, iterations_done=first + settings.iterations)

@@ -53,9 +53,10 @@ class SegmentationSettings:
     window_max: int = 100
     split_merge: int = 3                # split-merge proposals per iteration (0: off)
     anneal_iterations: int = 0          # 1/T_s goes 0 -> 1 over these first iterations
-    # likelihood tempering: the chain targets p(F, z) p(y | F, z)^beta with beta rising geometrically from
-    # temper_start to exactly 1 over the first temper_fraction of the iterations (0: off). Weak data first let few,
-    # long behaviours shared across series form; the detail comes as beta rises (the README gives the evidence).
+    # likelihood tempering: the chain targets p(F, z, eta, theta) p(y | z, theta)^beta with beta rising geometrically
+    # from temper_start to exactly 1 over the first temper_fraction of the iterations (0: off; a resumed run is
+    # never tempered again). Weak data first let few, long behaviours shared across series form; the detail comes
+    # as beta rises (the README gives the evidence).
     temper_fraction: float = 1.0 / 3.0
     temper_start: float = 0.1
     init: str = "shared"                # "blocks": init_blocks contiguous unique features per series; "shared"
@@ -86,6 +87,8 @@ class SegmentationSettings:
         need(self.init_blocks >= 1, "init_blocks must be >= 1")
         need(0.0 <= self.temper_fraction < 1.0, f"temper_fraction must be in [0, 1) (got {self.temper_fraction})")
         need(0.0 < self.temper_start <= 1.0, f"temper_start must be in (0, 1] (got {self.temper_start})")
+        need(self.temper_iterations < self.iterations,
+             f"temper_fraction {self.temper_fraction} would temper all {self.iterations} iterations")
 
     @property
     def temper_iterations(self) -> int:

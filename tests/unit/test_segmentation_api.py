@@ -132,3 +132,29 @@ def test_tempering_rises_from_its_start_to_exactly_one_and_no_tempered_sample_is
         SegmentationSettings(temper_fraction=1.0)
     with pytest.raises(ValueError, match="temper_start"):
         SegmentationSettings(temper_start=0.0)
+
+
+def test_a_resumed_run_is_never_tempered_again(monkeypatch):
+    from learning.segmentation import sampler
+
+    powers: list[float] = []
+    original = sampler.sweep
+
+    def spy(state, settings, rng, iteration, traces=None, temper=True):
+        out = original(state, settings, rng, iteration, traces, temper)
+        powers.append(state.power)
+        return out
+
+    monkeypatch.setattr(sampler, "sweep", spy)
+    rng = np.random.default_rng(8)
+    series, _ = switching_var([60, 50], stable_dynamics(2, 2, rng), 0.2, 20, [[0, 1]] * 2, rng)
+    first = segment(series, SegmentationSettings(chains=1, iterations=6, workers=1, temper_fraction=0.5))
+    assert powers[:3] == [pytest.approx(0.1), pytest.approx(0.1 ** (2 / 3)), pytest.approx(0.1 ** (1 / 3))]
+    assert powers[3:] == [1.0] * 3
+    powers.clear()
+    rest = segment(series, SegmentationSettings(chains=1, iterations=30, workers=1, temper_fraction=0.5),
+                   resume=first.to_json_dict())
+    assert powers == [1.0] * 30                      # 30 x 0.5 would otherwise re-temper iterations 6-14
+    assert rest.to_json_dict()["selected"]["warmup_ended_at_iteration"] == 0
+    with pytest.raises(ValueError, match="would temper all"):
+        SegmentationSettings(iterations=1, temper_fraction=0.6)

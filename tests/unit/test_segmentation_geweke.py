@@ -179,3 +179,48 @@ def test_the_joint_test_detects_the_class_form_double_count(reference_one, monke
     settings = SegmentationSettings(flips=False, births="data", **BASE)
     z = z_scores(run_joint_chain(settings, 1500, seed=2, n_series=1), reference_one)
     assert np.max(np.abs(z)) > THRESHOLD, z
+
+
+def _tempered_chain(births: str, power: float, iterations: int, seed: int, y: np.ndarray,
+                    monkeypatch) -> np.ndarray:
+    from learning.segmentation import sampler
+
+    monkeypatch.setattr(sampler, "tempering_power", lambda iteration, settings: power)
+    settings = SegmentationSettings(flips=False, births=births, **BASE)
+    data = SeriesData.from_scaled([y], 1)
+    rng = np.random.default_rng(seed)
+    state = ChainState(data, PRIOR, np.ones((1, 1), dtype=bool), np.zeros(data.length(0), np.int64),
+                       Hyperparameters(MASS, CONC, ALPHA, KAPPA))
+    out = []
+    for it in range(iterations):
+        sweep(state, settings, rng, it)
+        out.append(stats_of(state.F, [state.z(0).copy()]))
+    return np.array(out)
+
+
+def test_tempered_moves_all_target_the_same_tempered_posterior(monkeypatch):
+    """At a fixed beta < 1 the seed paper's prior births (instantiated theta, z summed out by forward passes over
+    tempered emissions) and the collapsed data-driven births (tempered marginals) must leave the same distribution
+    on fixed data. A control in which the emissions are left untempered must be caught."""
+    rng = np.random.default_rng(3)
+    y = np.concatenate([np.cumsum(rng.normal(0, 0.3, 5)), 2.0 * 0.5 ** np.arange(5) + rng.normal(0, 0.3, 5)])[:, None]
+
+    def disagreement() -> np.ndarray:
+        a, b = (_tempered_chain(births, 0.4, 4000, seed, y, monkeypatch)
+                for births, seed in (("prior", 1), ("data", 2)))
+        (ma, sa), (mb, sb) = batch_means(a), batch_means(b)
+        return (ma - mb) / np.sqrt(sa ** 2 + sb ** 2 + 1e-12)
+
+    z = disagreement()
+    assert np.all(np.abs(z) < THRESHOLD), ", ".join(f"{n}: z={v:+.1f}" for n, v in zip(NAMES, z))
+    tempered = ChainState.emission_loglik
+
+    def untempered(self, i, A, Lsig, out):
+        power, self.power = self.power, 1.0
+        try:
+            tempered(self, i, A, Lsig, out)
+        finally:
+            self.power = power
+
+    monkeypatch.setattr(ChainState, "emission_loglik", untempered)
+    assert np.max(np.abs(disagreement())) > THRESHOLD

@@ -69,12 +69,15 @@ def test_split_allocation_target_mode_scores_what_sample_mode_drew(seed):
                                     bad)[0] == -math.inf
 
 
-def test_accepted_splits_and_merges_keep_the_statistics_exact():
-    """After every accepted proposal the running statistics equal those recomputed from (F, z), and every step
-    uses a feature its series owns."""
+@pytest.mark.parametrize("power", [1.0, 0.4])
+def test_accepted_splits_and_merges_keep_the_statistics_exact(power):
+    """After every accepted proposal the running statistics and the cached (tempered, at power < 1) marginals
+    equal those recomputed from (F, z), and every step uses a feature its series owns."""
     accepted = {True: 0, False: 0}
     for lumped in (False, True):
         state = _state(lumped=lumped)
+        state.power = power
+        state.recompute_stats()
         rng = np.random.default_rng(3)
         for _ in range(150):
             a, _, was_split = splitmerge.split_merge(state, rng, 1.0)
