@@ -53,6 +53,25 @@ def _kj_log_probs(state: ChainState, ki: int, act_j: np.ndarray, raw: np.ndarray
     return np.log(q)
 
 
+def _log_choice(state: ChainState, F: np.ndarray, i: int, j: int, ki: int, kj: int, raw: np.ndarray,
+                counts: np.ndarray, logm: np.ndarray) -> float:
+    """log q of choosing ki (uniform among anchor i's features) then kj (`_kj_log_probs` over anchor j's) on the
+    state (F, statistics): the choice part of a reverse move, scored on the proposed state."""
+    act_i = np.flatnonzero(F[i]).astype(np.int64)
+    act_j = np.flatnonzero(F[j]).astype(np.int64)
+    lq = _kj_log_probs(state, ki, act_j, raw, counts, logm)
+    return -math.log(act_i.size) + float(lq[int(np.flatnonzero(act_j == kj)[0])])
+
+
+def _accept(state: ChainState, F: np.ndarray, raw: np.ndarray, counts: np.ndarray, logm: np.ndarray,
+            new_z: dict[int, np.ndarray]) -> None:
+    state.F = np.ascontiguousarray(F)
+    state.raw, state.counts, state.logm = raw, counts, logm
+    for l, zn in new_z.items():
+        state.z(l)[:] = zn
+    state.drop_unowned()
+
+
 def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: int, j: int, order: list[int],
               rng: np.random.Generator, target: dict[int, tuple[tuple[int, int], np.ndarray]] | None):
     """Sequential allocation of km's owners to (ka, kb) = ids (K, K + 1), on the split-start state (F, z). Sample
@@ -209,22 +228,13 @@ def split_merge(state: ChainState, rng: np.random.Generator, anneal: float) -> t
         raw_star = np.concatenate([state.raw, raw_a[None], raw_b[None]])
         cnt_star = np.concatenate([state.counts, [n_a, n_b]])
         logm_star = np.concatenate([state.logm, [logm_a, logm_b]])
-        act_i_star = np.flatnonzero(F_new[i]).astype(np.int64)
-        act_j_star = np.flatnonzero(F_new[j]).astype(np.int64)
-        lq_rev = _kj_log_probs(state, K, act_j_star, raw_star, cnt_star, logm_star)
-        log_rev = -math.log(act_i_star.size) + lq_rev[int(np.flatnonzero(act_j_star == K + 1)[0])]
+        log_rev = _log_choice(state, F_new, i, j, K, K + 1, raw_star, cnt_star, logm_star)
         log_fwd = log_fwd_choice + log_alloc
         log_r = d_m + d_F + d_z + _hastings(anneal, log_rev - log_fwd)
         if not (math.log(rng.random()) < log_r):
             return 0, 1, True
-        state.F = np.ascontiguousarray(F_new)
-        state.raw, state.counts, state.logm = raw_star, cnt_star, logm_star
-        for l, zn in new_z.items():
-            state.z(l)[:] = zn
-        state.raw[km] = 0.0
-        state.counts[km] = 0
-        state.logm[km] = 0.0
-        state.drop_unowned()
+        raw_star[km], cnt_star[km], logm_star[km] = 0.0, 0, 0.0   # km's steps all went to ka and kb
+        _accept(state, F_new, raw_star, cnt_star, logm_star, new_z)
         return 1, 1, True
     # merge ki and kj into km (id K in the extended arrays; ki and kj dropped afterwards)
     km = K
@@ -248,10 +258,7 @@ def split_merge(state: ChainState, rng: np.random.Generator, anneal: float) -> t
     raw_star[ki] = raw_star[kj] = 0.0
     cnt_star[ki] = cnt_star[kj] = 0
     logm_star[ki] = logm_star[kj] = 0.0
-    act_i_star = np.flatnonzero(F_new[i]).astype(np.int64)
-    act_j_star = np.flatnonzero(F_new[j]).astype(np.int64)
-    lq_rev = _kj_log_probs(state, km, act_j_star, raw_star, cnt_star, logm_star)
-    log_rev_choice = -math.log(act_i_star.size) + lq_rev[int(np.flatnonzero(act_j_star == km)[0])]
+    log_rev_choice = _log_choice(state, F_new, i, j, km, km, raw_star, cnt_star, logm_star)
     z_star = [z_new.get(l, z_list[l]) for l in range(N)]
     Kx = F_new.shape[1]     # allocation ids: ka = Kx, kb = Kx + 1
     target = {}
@@ -267,11 +274,7 @@ def split_merge(state: ChainState, rng: np.random.Generator, anneal: float) -> t
     log_r = d_m + d_F + d_z + _hastings(anneal, log_rev - log_fwd_choice)
     if not (math.log(rng.random()) < log_r):
         return 0, 1, False
-    state.F = np.ascontiguousarray(F_new)
-    state.raw, state.counts, state.logm = raw_star, cnt_star, logm_star
-    for l, zn in z_new.items():
-        state.z(l)[:] = zn
-    state.drop_unowned()
+    _accept(state, F_new, raw_star, cnt_star, logm_star, z_new)
     return 1, 1, False
 
 
