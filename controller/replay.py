@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import threading
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -54,6 +55,9 @@ SLOWDOWN_FACTOR = 1.5
 MAX_SLOWDOWNS = 8
 
 
+PLANNER_POLICIES = ("idle", "normal")
+
+
 @dataclass(frozen=True)
 class ReplaySettings:
     library: str
@@ -61,6 +65,12 @@ class ReplaySettings:
     keypoint_interval_s: float = 0.2
     path_tolerance_m: float = 0.003
     limit_fraction: float = 0.9
+    planner_policy: str = "idle"   # CPU scheduling of the planning process: "idle" (SCHED_IDLE) or "normal"
+
+    def __post_init__(self) -> None:
+        if self.planner_policy not in PLANNER_POLICIES:
+            raise ValueError(f"[replay] planner_policy must be one of {', '.join(PLANNER_POLICIES)} "
+                             f"(got {self.planner_policy!r})")
 
     @classmethod
     def from_config(cls, config) -> "ReplaySettings":
@@ -70,7 +80,8 @@ class ReplaySettings:
             raise ValueError("[replay] limit_fraction must be in (0, 1]")
         return cls(library=str(r["library"]), plan_timeout_s=float(r["plan_timeout_s"]),
                    keypoint_interval_s=float(r["keypoint_interval_s"]),
-                   path_tolerance_m=float(r["path_tolerance_m"]), limit_fraction=fraction)
+                   path_tolerance_m=float(r["path_tolerance_m"]), limit_fraction=fraction,
+                   planner_policy=str(r["planner_policy"]))
 
 
 @dataclass(frozen=True)
@@ -388,8 +399,21 @@ def _warm_up() -> bool:
     return True
 
 
+def _set_planner_policy(policy: str) -> None:
+    """Runs first in the planning process. SCHED_IDLE there means any normal thread that wakes (zenoh's receive
+    threads in clients, the service's own threads, the telemetry process) preempts the planner at once instead
+    of waiting for the scheduler's next tick: on two cores a CPU-bound planner otherwise delays the state's
+    delivery to a subscriber by up to 4 ms. The planner still gets every idle cycle, which is most of them."""
+    if policy == "idle" and hasattr(os, "SCHED_IDLE"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError as e:  # lowering one's own priority is always permitted on Linux; keep planning if not
+            log.warning("planner process: SCHED_IDLE refused (%s); planning at normal priority", e)
+
+
 class Planner:
-    """Runs `plan_trajectory` in one separate process (spawned, so it shares no locks with the service)."""
+    """Runs `plan_trajectory` in one separate process (spawned, so it shares no locks with the service), at
+    SCHED_IDLE by default (`ReplaySettings.planner_policy`)."""
 
     def __init__(self, settings: ReplaySettings, limits: SafetyLimits) -> None:
         self.settings = settings
@@ -404,10 +428,14 @@ class Planner:
         return cls(ReplaySettings.from_config(config),
                    limits_from_config(config["safety"], info, float(config["control"]["rate_hz"])))
 
+    def _new_executor(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_set_planner_policy, initargs=(self.settings.planner_policy,))
+
     def start(self) -> None:
         with self._lock:
             if self._executor is None:
-                self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                self._executor = self._new_executor()
                 self._executor.submit(_warm_up)
 
     def close(self) -> None:
@@ -439,7 +467,7 @@ class Planner:
             except BrokenProcessPool:
                 # The planning process died (killed, out of memory): start a new one, once.
                 log.warning("planner process lost; starting a new one")
-                self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                self._executor = self._new_executor()
                 future = self._executor.submit(plan_trajectory, job)
         finished = threading.Event()
 

@@ -17,7 +17,7 @@ import math
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -187,11 +187,7 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[
                 scene, np.array([*world.mouth_position("world"), 0.0, 0.0, 0.0, 1.0]))
         state = driver.read_state()
         limits = safety.limits_from_config(config["safety"], driver.info, float(config["control"]["rate_hz"]))
-        r = config["replay"]
-        settings = ReplaySettings(library=str(library), plan_timeout_s=float(r["plan_timeout_s"]),
-                                  keypoint_interval_s=float(r["keypoint_interval_s"]),
-                                  path_tolerance_m=float(r["path_tolerance_m"]),
-                                  limit_fraction=float(r["limit_fraction"]))
+        settings = replace(ReplaySettings.from_config(config), library=str(library))
         job = PlanJob("demo", scene.task, objects, np.asarray(state.q_rad, float), np.asarray(state.ee_pose, float),
                       float(np.mean(state.fingers)), limits, settings)
         t_plan = time.perf_counter()

@@ -87,6 +87,8 @@ def main() -> int:
     parser.add_argument("--plan-interval", type=float, default=0.0, metavar="S",
                         help="seconds between the end of one plan and the next request (default 0: back to back, "
                              "the planner process always busy)")
+    parser.add_argument("--planner-policy", choices=("idle", "normal"), default="idle",
+                        help="CPU scheduling of the planning process ([replay] planner_policy; default idle)")
     args = parser.parse_args()
 
     from controller.api import messages as msg
@@ -124,7 +126,8 @@ def main() -> int:
     config = service_config(tmp)
     config.override("replay.library", str(tmp / "library.sqlite"))
     limits = limits_from_config(config["safety"], arm_info(), 100.0)
-    planner = Planner(ReplaySettings(library=str(tmp / "library.sqlite")), limits)
+    planner = Planner(ReplaySettings(library=str(tmp / "library.sqlite"), planner_policy=args.planner_policy),
+                      limits)
     planner.start()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     driver = ProbeDriver()
@@ -213,6 +216,7 @@ def main() -> int:
         "machine": "shared 2-core machine (other work running); simulated arm in real time",
         "plans_completed_during_run": len(plans),
         "plan_interval_s": args.plan_interval,
+        "planner_policy": args.planner_policy,
         "load_average_1_5_15min_at_start": load_at_start,
         "load_average_1_5_15min_at_end": os.getloadavg(),
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),

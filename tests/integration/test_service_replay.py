@@ -302,3 +302,19 @@ def test_instruction_alone_replays_on_where_the_simulated_cup_now_stands(tmp_pat
         client.close()
         service.close()
         cup_planner.close()
+
+
+def test_the_planning_process_runs_at_idle_priority_unless_configured_otherwise(planner, library):
+    # Any woken thread must preempt planning at once (state delivery on two cores); "normal" stays available.
+    import os
+
+    assert ReplaySettings.from_config(load_config(None)).planner_policy == "idle"
+    assert planner._executor.submit(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
+    normal = Planner(ReplaySettings(library=str(library), planner_policy="normal"), planner.limits)
+    normal.start()
+    try:
+        assert normal._executor.submit(os.sched_getscheduler, 0).result(timeout=60) == os.SCHED_OTHER
+    finally:
+        normal.close()
+    with pytest.raises(ValueError, match="planner_policy"):
+        ReplaySettings(library=str(library), planner_policy="realtime")
