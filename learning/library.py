@@ -114,7 +114,7 @@ class Primitive:
 
     id: int
     frame: FrameChoice
-    dmp_format: str          # the file suffix learning.dmp reads: "json" or "npz"
+    dmp_format: str          # how dmp_data is encoded: "json" (learning.dmp.io), the only one this wmra reads
     dmp_data: bytes
     stats: Mapping[str, Any] = field(default_factory=dict)  # duration_s, n_segments, fit residual, fingers goal
 

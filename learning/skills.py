@@ -271,23 +271,20 @@ def fit_primitive_dmp(samples: Sequence[tuple[np.ndarray, np.ndarray]], n_basis:
 
 
 def serialize_dmp(dmp) -> bytes:
-    with tempfile.TemporaryDirectory(prefix="wmra-dmp-") as tmp:
-        path = Path(tmp) / f"primitive.{DMP_FORMAT}"
-        dmp.save(path)
-        return path.read_bytes()
+    return dmp.to_bytes()
 
 
 def load_dmp(primitive: Primitive):
     """The primitive's DMP object (learning.dmp.CartesianDMP) from its stored file."""
     from learning.dmp import CartesianDMP
 
-    with tempfile.TemporaryDirectory(prefix="wmra-dmp-") as tmp:
-        path = Path(tmp) / f"primitive.{primitive.dmp_format}"
-        path.write_bytes(primitive.dmp_data)
-        try:
-            return CartesianDMP.load(path)
-        except (ValueError, KeyError, OSError) as e:
-            raise ValueError(f"primitive {primitive.id}: its stored DMP cannot be read: {e}") from None
+    if primitive.dmp_format != DMP_FORMAT:
+        raise ValueError(f"primitive {primitive.id}: its DMP is stored as {primitive.dmp_format!r}, "
+                         f"this wmra reads {DMP_FORMAT!r}")
+    try:
+        return CartesianDMP.from_bytes(primitive.dmp_data, where=f"primitive {primitive.id}'s stored DMP")
+    except (ValueError, KeyError) as e:
+        raise ValueError(f"primitive {primitive.id}: its stored DMP cannot be read: {e}") from None
 
 
 # ----------------------------------------------------------------------------------------------- task steps

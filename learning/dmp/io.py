@@ -20,15 +20,40 @@ FORMAT = "wmra.dmp"
 FORMAT_VERSION = 1
 
 
+def encode(kind: str, fields: dict) -> bytes:
+    """The file's bytes (UTF-8 JSON) for a primitive of `kind` with `fields`."""
+    document = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": kind, **fields}
+    return json.dumps(document, allow_nan=False).encode("utf-8")
+
+
+def decode(data: bytes, kind: str, where: str) -> dict:
+    """The fields of a primitive of `kind` from a file's bytes, after checking format, version and kind; errors
+    name `where` (the file, or the library record the bytes came from)."""
+    try:
+        document = json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{where}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{where}: not JSON (line {e.lineno} column {e.colno}: {e.msg})") from None
+    if not isinstance(document, dict) or document.get("format") != FORMAT:
+        raise ValueError(f"{where}: not a {FORMAT} file (format {document.get('format') if isinstance(document, dict) else None!r})")
+    if document.get("format_version") != FORMAT_VERSION:
+        raise ValueError(
+            f"{where}: format_version {document.get('format_version')!r}, this wmra reads {FORMAT_VERSION}"
+        )
+    if document.get("kind") != kind:
+        raise ValueError(f"{where}: holds a {document.get('kind')!r}, expected a {kind!r}")
+    return document
+
+
 def write(path, kind: str, fields: dict) -> None:
     """Write atomically (temporary file in the same folder, then rename): a crash leaves the old file."""
     path = Path(path)
-    document = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": kind, **fields}
-    text = json.dumps(document, allow_nan=False)
+    data = encode(kind, fields)
     fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(temporary, path)
@@ -42,22 +67,10 @@ def read(path, kind: str) -> dict:
     """The fields of a primitive of `kind` from `path`, after checking format, version and kind."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as e:
         raise ValueError(f"{path}: cannot read: {e.strerror or e}") from None
-    try:
-        document = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not JSON (line {e.lineno} column {e.colno}: {e.msg})") from None
-    if not isinstance(document, dict) or document.get("format") != FORMAT:
-        raise ValueError(f"{path}: not a {FORMAT} file (format {document.get('format') if isinstance(document, dict) else None!r})")
-    if document.get("format_version") != FORMAT_VERSION:
-        raise ValueError(
-            f"{path}: format_version {document.get('format_version')!r}, this wmra reads {FORMAT_VERSION}"
-        )
-    if document.get("kind") != kind:
-        raise ValueError(f"{path}: holds a {document.get('kind')!r}, expected a {kind!r}")
-    return document
+    return decode(data, kind, str(path))
 
 
 def field(record: dict, name: str, where: str):

@@ -345,6 +345,16 @@ class MovementPrimitive:
         record = io.read(path, cls._kind)
         return cls._from_record(record, str(path))
 
+    def to_bytes(self) -> bytes:
+        """The bytes save() writes (for a primitive stored inside another file, such as the library)."""
+        self._require_fitted()
+        return io.encode(self._kind, self._record())
+
+    @classmethod
+    def from_bytes(cls, data: bytes, where: str = "DMP bytes"):
+        """Read what to_bytes() (or save()) wrote; errors name `where`."""
+        return cls._from_record(io.decode(bytes(data), cls._kind, where), where)
+
     def _record(self) -> dict:
         r = self.fit_residual
         return {

@@ -103,3 +103,24 @@ def test_a_failed_save_keeps_the_old_file(tmp_path):
         io.write(path, "DMP", {"weights": object()})
     assert path.read_text() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.json"]
+
+
+def test_bytes_are_the_file_and_bad_bytes_name_where_they_came_from(tmp_path):
+    # The library stores a primitive's bytes in SQLite: they must be exactly what save() writes, and reading
+    # them back must go through the same checks, with errors naming the record instead of a file.
+    dmp = CartesianDMP(n_extra=1)
+    dmp.fit(*pose_demo())
+    dmp.save(tmp_path / "p.json")
+    data = dmp.to_bytes()
+    assert data == (tmp_path / "p.json").read_bytes()
+    loaded = CartesianDMP.from_bytes(data, where="primitive 3")
+    assert np.array_equal(loaded.rollout()[1], dmp.rollout()[1])
+    with pytest.raises(ValueError, match="primitive 3: not JSON"):
+        CartesianDMP.from_bytes(b"{not json", where="primitive 3")
+    with pytest.raises(ValueError, match="primitive 3: not UTF-8"):
+        CartesianDMP.from_bytes(b"\xff\xfe", where="primitive 3")
+    with pytest.raises(ValueError, match="primitive 3: holds a 'CartesianDMP', expected a 'DMP'"):
+        DMP.from_bytes(data, where="primitive 3")
+    from learning.dmp.primitive import NotFittedError
+    with pytest.raises(NotFittedError, match="no demonstration yet"):
+        CartesianDMP(n_extra=1).to_bytes()
