@@ -401,9 +401,10 @@ def _warm_up() -> bool:
 
 def _set_planner_policy(policy: str) -> None:
     """Runs first in the planning process. SCHED_IDLE there means any normal thread that wakes (zenoh's receive
-    threads in clients, the service's own threads, the telemetry process) preempts the planner at once instead
-    of waiting for the scheduler's next tick: on two cores a CPU-bound planner otherwise delays the state's
-    delivery to a subscriber by up to 4 ms. The planner still gets every idle cycle, which is most of them."""
+    threads in clients, the service's own threads, the telemetry process) preempts the planner as soon as the
+    planner is in user space, instead of waiting for its time slice or the scheduler's next tick: on two cores
+    a CPU-bound planner at normal priority delays the state's delivery to a subscriber by up to 4 ms (README,
+    "Measured"). The planner still gets every cycle nobody else wants, which is most of them."""
     if policy == "idle" and hasattr(os, "SCHED_IDLE"):
         try:
             os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))

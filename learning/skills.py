@@ -267,11 +267,7 @@ def fit_primitive_dmp(samples: Sequence[tuple[np.ndarray, np.ndarray]], n_basis:
     # Reproduction RMSE per channel, averaged over the segments (m for x y z, rad for orientation, fingers 0..1).
     rmse = np.asarray(residual.rmse, dtype=float).mean(axis=0)
     info = {"n_basis": n, "fit_rmse": {name: float(v) for name, v in zip(residual.channels, rmse)}}
-    return serialize_dmp(dmp), info
-
-
-def serialize_dmp(dmp) -> bytes:
-    return dmp.to_bytes()
+    return dmp.to_bytes(), info
 
 
 def load_dmp(primitive: Primitive):
