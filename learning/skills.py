@@ -271,7 +271,7 @@ def fit_primitive_dmp(samples: Sequence[tuple[np.ndarray, np.ndarray]], n_basis:
 
 
 def load_dmp(primitive: Primitive):
-    """The primitive's DMP object (learning.dmp.CartesianDMP) from its stored file."""
+    """The primitive's DMP object (learning.dmp.CartesianDMP) from its stored bytes."""
     from learning.dmp import CartesianDMP
 
     if primitive.dmp_format != DMP_FORMAT:

@@ -87,7 +87,9 @@ def main() -> int:
     parser.add_argument("--plan-interval", type=float, default=0.0, metavar="S",
                         help="seconds between the end of one plan and the next request (default 0: back to back, "
                              "the planner process always busy)")
-    parser.add_argument("--planner-policy", choices=("idle", "normal"), default="idle",
+    from controller.replay import PLANNER_POLICIES
+
+    parser.add_argument("--planner-policy", choices=PLANNER_POLICIES, default="idle",
                         help="CPU scheduling of the planning process ([replay] planner_policy; default idle)")
     args = parser.parse_args()
 
