@@ -40,7 +40,7 @@ def test_only_authenticated_clients_reach_the_service(tmp_path, planner):
     (tmp_path / "users.txt").write_text("alice:correct horse\n")
     (tmp_path / "alice.pw").write_text("correct horse\n")
     (tmp_path / "mallory.pw").write_text("guess\n")
-    endpoint = f"tls/localhost:{free_port()}"
+    endpoint = f"tls/127.0.0.1:{free_port()}"
     config = service_config(tmp_path, **{"zenoh.remote_access": True,
                                          "zenoh.tls_listen_certificate": str(tmp_path / "cert.pem"),
                                          "zenoh.tls_listen_private_key": str(tmp_path / "key.pem"),
@@ -72,9 +72,10 @@ def test_only_authenticated_clients_reach_the_service(tmp_path, planner):
             alice.close()
         with pytest.raises(Exception, match="Unable to connect"):
             open_session(client_settings("mallory", tmp_path / "mallory.pw"))
-        # a plain, unencrypted connection to another host than 127.0.0.1 is refused by the configuration itself
+        # a plain, unencrypted connection to another host than 127.0.0.1 (here a name, which may resolve to
+        # anything) is refused by the configuration itself; only the configuration is built, nothing connects
         with pytest.raises(ValueError, match="not allowed"):
-            config_dict(SessionSettings(mode="client", connect=(endpoint.replace("tls/", "tcp/"),)))
+            config_dict(SessionSettings(mode="client", connect=(f"tcp/localhost:{endpoint.rsplit(':', 1)[1]}",)))
         received = service.counters.received.get("cmd/joystick", 0)
         assert received > 10
     finally:
