@@ -25,6 +25,7 @@ import logging
 import multiprocessing
 import os
 import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -399,17 +400,96 @@ def _warm_up() -> bool:
     return True
 
 
+# The starvation guard of a SCHED_IDLE planner: every GUARD_PERIOD_S it looks at the planning thread; runnable
+# but given under STARVED_SHARE of a core for STARVED_PERIODS periods in a row means normal-priority work fills the
+# machine (a learn run on every core, say), and the job goes on at normal priority until the thread next sleeps.
+GUARD_PERIOD_S = 0.2
+STARVED_SHARE = 0.2
+STARVED_PERIODS = 2
+
+
+def _prepare_planner_process(policy: str, parent_pid: int) -> None:
+    """Runs first in the planning process: it ends when the service that started it is gone (killed, crashed),
+    and plans at `policy`."""
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), name="planner-parent", daemon=True).start()
+    _set_planner_policy(policy)
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    # A worker blocked on its job queue does not always notice the service's death; nothing here needs saving.
+    while os.getppid() == parent_pid:
+        time.sleep(0.5)
+    os._exit(0)
+
+
 def _set_planner_policy(policy: str) -> None:
-    """Runs first in the planning process. SCHED_IDLE there means any normal thread that wakes (zenoh's receive
-    threads in clients, the service's own threads, the telemetry process) preempts the planner as soon as the
-    planner is in user space, instead of waiting for its time slice or the scheduler's next tick: on two cores
-    a CPU-bound planner at normal priority delays the state's delivery to a subscriber by up to 4 ms (README,
-    "Measured"). The planner still gets every cycle nobody else wants, which is most of them."""
-    if policy == "idle" and hasattr(os, "SCHED_IDLE"):
+    """Runs in the planning process, in the thread that then runs every job. SCHED_IDLE there means any
+    normal thread that wakes (zenoh's receive threads in clients, the service's own threads, the telemetry
+    process) preempts the planner as soon as the planner is in user space, instead of waiting for its time slice
+    or the scheduler's next tick: on two cores a CPU-bound planner at normal priority delays the state's delivery
+    to a subscriber by up to 4 ms (README, "Measured"). The planner still gets every cycle nobody else wants,
+    which is most of them; where normal work leaves it none, the guard thread lifts it back to normal priority
+    for the rest of that job, so a replay is never starved of its plan."""
+    if policy != "idle" or not hasattr(os, "SCHED_IDLE"):
+        return
+    if not _can_leave_idle():
+        log.warning("planner process: a thread cannot return from SCHED_IDLE here (that needs CAP_SYS_NICE, which "
+                    "the systemd unit grants, or RLIMIT_NICE 20), so the starvation guard could not work; "
+                    "planning at normal priority")
+        return
+    tid, cpu_clock = threading.get_native_id(), time.pthread_getcpuclockid(threading.get_ident())
+    threading.Thread(target=_guard_against_starvation, args=(tid, cpu_clock), name="planner-guard",
+                     daemon=True).start()
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))   # this thread only: the guard stays normal
+
+
+def _can_leave_idle() -> bool:
+    """Whether a thread of this process may go from SCHED_IDLE back to normal (tried on a throwaway thread)."""
+    result = []
+
+    def probe() -> None:
         try:
             os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-        except OSError as e:  # lowering one's own priority is always permitted on Linux; keep planning if not
-            log.warning("planner process: SCHED_IDLE refused (%s); planning at normal priority", e)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            result.append(True)
+        except OSError:
+            result.append(False)
+
+    thread = threading.Thread(target=probe, name="planner-probe")
+    thread.start()
+    thread.join()
+    return result[0]
+
+
+def _thread_is_runnable(tid: int) -> bool:
+    try:
+        with open(f"/proc/self/task/{tid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "R"
+    except OSError:
+        return False
+
+
+def _guard_against_starvation(tid: int, cpu_clock: int) -> None:
+    """The planner process's guard thread (see GUARD_PERIOD_S): it runs at normal priority and sleeps almost
+    always."""
+    promoted, strikes = False, 0
+    cpu, wall = time.clock_gettime(cpu_clock), time.monotonic()
+    while True:
+        time.sleep(GUARD_PERIOD_S)
+        cpu_now, wall_now = time.clock_gettime(cpu_clock), time.monotonic()
+        share = (cpu_now - cpu) / max(wall_now - wall, 1e-9)
+        cpu, wall = cpu_now, wall_now
+        runnable = _thread_is_runnable(tid)
+        if promoted:
+            if not runnable:   # the job is done (waiting for the next one): back to idle
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                promoted = False
+            continue
+        strikes = strikes + 1 if runnable and share < STARVED_SHARE else 0
+        if strikes >= STARVED_PERIODS:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            promoted, strikes = True, 0
+            log.info("planner starved (%.0f%% of a core): normal priority until this job ends", 100 * share)
 
 
 class Planner:
@@ -431,7 +511,8 @@ class Planner:
 
     def _new_executor(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_set_planner_policy, initargs=(self.settings.planner_policy,))
+                                   initializer=_prepare_planner_process,
+                                   initargs=(self.settings.planner_policy, os.getpid()))
 
     def start(self) -> None:
         with self._lock:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import re
 import signal
 import threading
@@ -107,8 +108,11 @@ def disable_rerun_analytics() -> bool:
     return done.returncode == 0
 
 
-def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event=None) -> None:
-    """The telemetry process's main: subscribe and log until told to stop (or SIGTERM)."""
+def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event=None,
+                  parent_pid: int | None = None) -> None:
+    """The telemetry process's main: subscribe and log until told to stop, SIGTERM, or (given `parent_pid`) the
+    service that started it is gone (killed, crashed): the recording is closed properly either way, and no
+    orphan is left subscribing."""
     disable_rerun_analytics()
     from controller.api import messages as msg
     from controller.api.keys import ArmKeys
@@ -143,6 +147,8 @@ def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event
             if stop_event is not None and stop_event.wait(0.2):
                 break
             done.wait(0.2 if stop_event is None else 0.0)
+            if parent_pid is not None and os.getppid() != parent_pid:
+                break
     finally:
         for s in subscribers:
             s.undeclare()
@@ -156,7 +162,8 @@ class TelemetryProcess:
         check_viewer(viewer)
         context = multiprocessing.get_context("spawn")
         self._stop = context.Event()
-        self._process = context.Process(target=run_telemetry, args=(connect, arm, rrd_path, viewer, self._stop),
+        self._process = context.Process(target=run_telemetry,
+                                        args=(connect, arm, rrd_path, viewer, self._stop, os.getpid()),
                                         name="wmra-telemetry", daemon=True)
 
     def start(self) -> None:

@@ -169,6 +169,49 @@ def test_served_process_replays_a_spoken_task_and_shuts_down_cleanly(served):
         assert verified.returncode == 0, verified.stderr
 
 
+def children_of(pid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(entry))
+            except OSError:
+                pass
+    return out
+
+
+def test_a_killed_service_leaves_no_process_behind(served):
+    # Outside systemd (which kills the whole unit) nothing else would end the planner and telemetry processes of
+    # a service that is killed or crashes: they must notice by themselves, the recording closed properly.
+    proc, endpoint, _, _, tmp_path = served
+    client = Client(endpoint)
+    try:
+        client.wait_for(lambda s: s.mode == "idle", 10.0)
+    finally:
+        client.close()
+    deadline = time.monotonic() + 30.0
+    while len(children_of(proc.pid)) < 2 and time.monotonic() < deadline:  # planner and telemetry
+        time.sleep(0.1)
+    children = children_of(proc.pid)
+    assert len(children) >= 2, children
+    proc.kill()
+    proc.wait(10)
+    deadline = time.monotonic() + 20.0
+    while any(os.path.exists(f"/proc/{c}") and open(f"/proc/{c}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+              for c in children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [c for c in children if os.path.exists(f"/proc/{c}")
+            and open(f"/proc/{c}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]
+    assert not left, f"processes of the killed service still running: {left}"
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    if os.path.exists(rerun):   # the telemetry process closed its recording on the way out
+        verified = subprocess.run([rerun, "rrd", "verify", str(tmp_path / "telemetry.rrd")], capture_output=True,
+                                  text=True, timeout=60)
+        assert verified.returncode == 0, verified.stderr
+
+
 def test_joystick_client_session_moves_the_arm_and_its_departure_stops_it(served):
     proc, endpoint, config, notify, tmp_path = served
     watcher = Client(endpoint)

@@ -318,3 +318,32 @@ def test_the_planning_process_runs_at_idle_priority_unless_configured_otherwise(
         normal.close()
     with pytest.raises(ValueError, match="planner_policy"):
         ReplaySettings(library=str(library), planner_policy="realtime")
+
+
+def spin_for_cpu_time(seconds: float) -> int:
+    """A planning job stand-in: busy until its thread has had `seconds` of CPU; returns the policy it ended with."""
+    import os
+    import time as clock
+
+    start = clock.clock_gettime(clock.CLOCK_THREAD_CPUTIME_ID)
+    while clock.clock_gettime(clock.CLOCK_THREAD_CPUTIME_ID) - start < seconds:
+        pass
+    return os.sched_getscheduler(0)
+
+
+def test_a_starved_idle_planner_goes_on_at_normal_priority_for_that_job_only(planner):
+    # Normal-priority work on every core (a learn run, say) leaves a SCHED_IDLE thread almost nothing: the guard
+    # must lift the job to normal priority (else it would end still idle, after minutes), then drop it back.
+    import os
+    import subprocess
+    import sys
+
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+    try:
+        assert planner._executor.submit(spin_for_cpu_time, 0.3).result(timeout=300) == os.SCHED_OTHER
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+    time.sleep(1.0)   # the guard sees the planning thread waiting for work
+    assert planner._executor.submit(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
