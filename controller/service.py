@@ -29,7 +29,7 @@ import numpy as np
 from controller import safety
 from controller.api import messages as msg
 from controller.api.keys import ArmKeys
-from controller.api.session import config_dict, open_session, settings_from_config
+from controller.api.session import config_dict, open_session, settings_from_config, subscribe
 from controller.errors import WmraError
 from controller.loop import ControlLoop, JointTrajectory, LoopSettings
 from controller.notify import Notifier
@@ -183,11 +183,13 @@ class ControllerService:
         self._state_pub = s.declare_publisher(k.state)
         self._events = s.declare_publisher(k.events)
         self._declared += [self._state_pub, self._events]
-        self._declared.append(s.declare_subscriber(k.joystick, self._on_joystick))
-        self._declared.append(s.declare_subscriber(k.stop, self._on_stop))
-        self._declared.append(s.declare_subscriber(k.estop, self._on_estop))
-        self._declared.append(s.declare_subscriber(k.objects, self._on_objects))
-        self._declared.append(s.liveliness().declare_subscriber(k.client_tokens, self._on_liveliness))
+        # Each callback only parses and hands over (a mailbox, an event, a lock held for a dict update): short
+        # enough to run on zenoh's receive thread, which saves a thread wake-up on the way to a stop.
+        self._declared.append(subscribe(s, k.joystick, self._on_joystick))
+        self._declared.append(subscribe(s, k.stop, self._on_stop))
+        self._declared.append(subscribe(s, k.estop, self._on_estop))
+        self._declared.append(subscribe(s, k.objects, self._on_objects))
+        self._declared.append(subscribe(s, k.client_tokens, self._on_liveliness, liveliness=True))
         handlers = {"resume": self._srv_resume, "task": self._srv_task, "record": self._srv_record,
                     "tasks": self._srv_tasks, "status": self._srv_status}
         for name, handler in handlers.items():

@@ -10,9 +10,19 @@ command the arm. The service runs in router mode so that clients connected to it
 from __future__ import annotations
 
 import json
+import os
 import re
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
+
+# zenoh's runtimes for this process, read once when its first session opens (RON, `ZENOH_RUNTIME`). By default
+# a received sample passes through three threads before a subscriber sees it: the "rx" runtime's two workers (one
+# reads the socket and wakes the other) and the "app" worker. Handing "rx" over to "app" leaves one thread, which
+# reads, routes and (with `subscribe`) runs the callback. Each thread wake-up avoided is 0.1-0.2 ms at 100 Hz
+# on a small virtual machine, whose idle cores sleep between messages; measured with a 100 Hz publisher in
+# another process: delivery p99 1.6 ms with zenoh's defaults, 1.2-1.3 with direct callbacks, 0.95-1.05 with both
+# (README, the controller's benchmark). A value the user sets in the environment wins.
+RUNTIME_PARAMETERS = "(rx: (handover: app))"
 
 _LOOPBACK = re.compile(r"^tcp/127\.0\.0\.1:(\d{1,5})$")
 _TLS = re.compile(r"^tls/[^/\s]+:(\d{1,5})$")
@@ -103,7 +113,21 @@ def zenoh_config(settings: SessionSettings):
 def open_session(settings: SessionSettings):
     import zenoh
 
+    os.environ.setdefault("ZENOH_RUNTIME", RUNTIME_PARAMETERS)
     return zenoh.open(zenoh_config(settings))
+
+
+def subscribe(session, key_expr: str, callback: Callable[[Any], None], *, liveliness: bool = False):
+    """Declare a subscriber (or, with `liveliness`, a liveliness subscriber) whose callback runs on zenoh's
+    receive thread, without zenoh-python's default hand-off to a Python thread of its own: one thread wake-up
+    less per sample (see `RUNTIME_PARAMETERS`).
+
+    The callback then holds up every other sample of the session while it runs. It must be short and must
+    never wait for zenoh (no `get`, no blocking put); queryables, which may do more, keep the default."""
+    import zenoh
+
+    declarer = session.liveliness() if liveliness else session
+    return declarer.declare_subscriber(key_expr, zenoh.handlers.Callback(callback, indirect=False))
 
 
 def settings_from_config(zenoh_section: dict[str, Any], role: str, *, listen: list[str] | None = None,

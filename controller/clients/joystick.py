@@ -127,6 +127,7 @@ class JoystickClient:
 
     def __init__(self, session, keys, client_id: str | None = None) -> None:
         from controller.api import messages as msg
+        from controller.api.session import subscribe
 
         self.msg = msg
         self.session = session
@@ -134,7 +135,7 @@ class JoystickClient:
         self.client_id = client_id or f"joystick-{os.getpid()}-{uuid.uuid4().hex[:6]}"
         self.token = session.liveliness().declare_token(keys.client_token(self.client_id))
         self.mode = "?"
-        self._sub = session.declare_subscriber(keys.state, self._on_state)
+        self._sub = subscribe(session, keys.state, self._on_state)
 
     def _on_state(self, sample) -> None:
         try:

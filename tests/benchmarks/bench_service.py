@@ -33,18 +33,22 @@ SUBSCRIBER = textwrap.dedent("""
     import json, sys, time
     from controller.api import messages as msg
     from controller.api.keys import ArmKeys
-    from controller.api.session import SessionSettings, open_session
+    from controller.api.session import SessionSettings, open_session, subscribe
     endpoint, seconds = sys.argv[1], float(sys.argv[2])
-    latencies = []
+    latencies, delivery = [], []
     def on_state(sample):
         now = time.time()
         latencies.append(now - msg.parse_state(sample.payload.to_bytes()).t)
+        # The router (the service) stamps each sample at its put (microseconds, this machine's clock): receive
+        # time minus that stamp is zenoh's delivery alone; the rest of the latency is the service's, t to put.
+        stamp = sample.timestamp
+        delivery.append(now - stamp.get_time().timestamp() if stamp is not None else float("nan"))
     s = open_session(SessionSettings(mode="client", connect=(endpoint,)))
-    sub = s.declare_subscriber(ArmKeys().state, on_state)
+    sub = subscribe(s, ArmKeys().state, on_state)  # as the project's own clients subscribe
     print("ready", flush=True)
     time.sleep(seconds)
     sub.undeclare()
-    print(json.dumps(latencies))
+    print(json.dumps({"latency": latencies, "delivery": delivery}))
     s.close()
 """)
 
@@ -173,7 +177,8 @@ def main() -> int:
     assert sub.stdout.readline().strip() == "ready"
     period_count_before = service.loop._period_count
     time.sleep(args.seconds)
-    latencies = json.loads(sub.stdout.readline())
+    received = json.loads(sub.stdout.readline())
+    latencies, delivery = received["latency"], received["delivery"]
     sub.wait(10)
     n = service.loop._period_count - period_count_before
     periods = service.loop._period_log.copy()
@@ -226,6 +231,8 @@ def main() -> int:
         "loop_overruns": service.loop.stats.overruns,
         "loop_status": service.loop.timing(),
         "state_latency_ms": percentiles(latencies),
+        "state_stamp_to_put_ms": percentiles(np.subtract(latencies, delivery)),
+        "state_put_to_subscriber_ms": percentiles(delivery),
         "stop_to_driver_ms": percentiles(stops),
         "estop_to_driver_ms": percentiles(estops),
     }
@@ -236,7 +243,9 @@ def main() -> int:
     jitter, latency, stop = result["loop_jitter_ms"], result["state_latency_ms"], result["stop_to_driver_ms"]
     print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms (target 1 ms; a bare loop here: "
           f"{result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms), "
-          f"state latency p50 {latency['p50']:.3f} p99 {latency['p99']:.3f} ms (target 2 ms), "
+          f"state latency p50 {latency['p50']:.3f} p99 {latency['p99']:.3f} ms (target 2 ms; t to put p99 "
+          f"{result['state_stamp_to_put_ms']['p99']:.3f}, put to subscriber p99 "
+          f"{result['state_put_to_subscriber_ms']['p99']:.3f}), "
           f"stop p50 {stop['p50']:.1f} p99 {stop['p99']:.1f} ms, "
           f"e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
           f"(target 20 ms); {len(plans)} plans made meanwhile; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")

@@ -21,7 +21,7 @@ import pytest
 
 from controller.api import messages as msg
 from controller.api.keys import ArmKeys
-from controller.api.session import SessionSettings, open_session
+from controller.api.session import SessionSettings, open_session, subscribe
 from controller.config import load_config
 from controller.replay import Planner, ReplaySettings
 from controller.safety import limits_from_config
@@ -66,8 +66,8 @@ class Client:
         self.states: list[msg.StateMessage] = []
         self.events: list[dict] = []
         self._lock = threading.Lock()
-        self._subs = [self.session.declare_subscriber(KEYS.state, self._on_state),
-                      self.session.declare_subscriber(KEYS.events, self._on_event)]
+        self._subs = [subscribe(self.session, KEYS.state, self._on_state),
+                      subscribe(self.session, KEYS.events, self._on_event)]
 
     def _on_state(self, sample) -> None:
         s = msg.parse_state(sample.payload.to_bytes())
