@@ -451,3 +451,31 @@ def test_zenoh_transmit_thread_gets_the_configured_real_time_priority(running):
         threads = transmit_threads()
     assert threads, "zenoh started no transmit thread"
     assert all(t == (os.SCHED_FIFO, expected) for t in threads), threads
+
+
+def test_subscribers_receive_on_zenohs_one_receive_thread(running):
+    """`subscribe` callbacks run on zenoh's receive thread, and that thread is the application runtime's (the
+    receive runtime handed over to it by `open_session`'s ZENOH_RUNTIME): one thread wake-up per sample, not
+    four. With zenoh-python's default the callback runs on a Python thread of its own; without the hand-over,
+    on an "rx-N" thread."""
+    from controller.api.session import RUNTIME_PARAMETERS
+
+    assert os.environ.get("ZENOH_RUNTIME") == RUNTIME_PARAMETERS
+    service, client, _ = running
+    session = open_session(SessionSettings(mode="client", connect=tuple(service.listen)))
+    names: list[str] = []
+    got = threading.Event()
+
+    def on_state(sample) -> None:
+        with open(f"/proc/self/task/{threading.get_native_id()}/comm") as f:
+            names.append(f.read().strip())
+        got.set()
+
+    sub = subscribe(session, KEYS.state, on_state)
+    try:
+        assert got.wait(5.0), "no state arrived"
+        time.sleep(0.1)
+    finally:
+        sub.undeclare()
+        session.close()
+    assert names and all(re.fullmatch(r"app-\d+", n) for n in names), sorted(set(names))
