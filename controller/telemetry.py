@@ -141,6 +141,8 @@ def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event
             logger.event(data)
 
     session = open_session(SessionSettings(mode="client", connect=(connect,)))
+    # zenoh-python's own callback thread, not `subscribe`: writing to rerun may take long, and zenoh's receive
+    # thread must not wait on it.
     subscribers = [session.declare_subscriber(keys.state, on_state), session.declare_subscriber(keys.events, on_event)]
     try:
         while not done.is_set():
