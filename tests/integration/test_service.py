@@ -460,7 +460,10 @@ def test_subscribers_receive_on_zenohs_one_receive_thread(running):
     on an "rx-N" thread."""
     from controller.api.session import RUNTIME_PARAMETERS
 
-    assert os.environ.get("ZENOH_RUNTIME") == RUNTIME_PARAMETERS
+    runtime = os.environ.get("ZENOH_RUNTIME")
+    if runtime is not None and runtime != RUNTIME_PARAMETERS:
+        pytest.skip(f"ZENOH_RUNTIME is set in the environment ({runtime!r}): zenoh's threads are arranged by it")
+    assert runtime == RUNTIME_PARAMETERS, "open_session did not set ZENOH_RUNTIME"
     service, client, _ = running
     session = open_session(SessionSettings(mode="client", connect=tuple(service.listen)))
     names: list[str] = []
