@@ -69,6 +69,9 @@ class ReplaySettings:
     planner_policy: str = "idle"   # CPU scheduling of the planning process: "idle" (SCHED_IDLE) or "normal"
 
     def __post_init__(self) -> None:
+        # Checked on construction: settings built in code (the demo, the benchmarks) meet the config's bounds too.
+        if not 0 < self.limit_fraction <= 1:
+            raise ValueError(f"[replay] limit_fraction must be in (0, 1] (got {self.limit_fraction!r})")
         if self.planner_policy not in PLANNER_POLICIES:
             raise ValueError(f"[replay] planner_policy must be one of {', '.join(PLANNER_POLICIES)} "
                              f"(got {self.planner_policy!r})")
@@ -76,12 +79,9 @@ class ReplaySettings:
     @classmethod
     def from_config(cls, config) -> "ReplaySettings":
         r = config["replay"]
-        fraction = float(r["limit_fraction"])
-        if not 0 < fraction <= 1:
-            raise ValueError("[replay] limit_fraction must be in (0, 1]")
         return cls(library=str(r["library"]), plan_timeout_s=float(r["plan_timeout_s"]),
                    keypoint_interval_s=float(r["keypoint_interval_s"]),
-                   path_tolerance_m=float(r["path_tolerance_m"]), limit_fraction=fraction,
+                   path_tolerance_m=float(r["path_tolerance_m"]), limit_fraction=float(r["limit_fraction"]),
                    planner_policy=str(r["planner_policy"]))
 
 
