@@ -2,8 +2,10 @@
 
 It runs in its own thread and does nothing CPU-heavy: planning, IK of whole plans and file writing happen
 elsewhere (another process, or an I/O thread fed through a queue), because a CPU-bound Python thread delays a
-sleep-paced loop by about 5 ms (../shared/REFERENCE.md section 5). It is paced by sleeping until absolute
-deadlines, never by spinning, so the zenoh callbacks that feed it keep running.
+sleep-paced loop by about 5 ms (../shared/REFERENCE.md section 5). It is paced by absolute deadlines: it sleeps
+until a learned margin before each one and spins the rest (`controller.pacing`), so that a machine slow to wake
+an idle CPU does not shift its periods; the margin is small wherever wakes are prompt, so the zenoh callbacks that
+feed the loop keep running between its periods.
 
 Inputs arrive from other threads through three doors, all cheap and non-blocking for the caller:
 - `offer_joystick`: a size-one mailbox; a newer command replaces an unread one (stale commands are dropped,
@@ -30,6 +32,7 @@ from typing import Any, Callable
 import numpy as np
 
 from controller import safety
+from controller.pacing import WakeMargin
 from controller.api.messages import JoystickCommand, StateMessage
 from controller.modes import (ACCEPTS_JOYSTICK, ACCEPTS_RECORD_START, ACCEPTS_TASK, Event, Mode, ModeMachine,
                               Transition, TransitionError)
@@ -37,6 +40,8 @@ from controller.teleop import joint_velocity_from_twist
 from drivers.base import ArmDriver, ArmState, StopKind
 
 log = logging.getLogger("wmra.loop")
+
+SPIN_STALL_S = 0.5e-3
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,15 @@ class LoopSettings:
     tracking_gain_1_s: float = 4.0
     replay_start_tolerance_rad: float = 0.05
     realtime_priority: int = 0   # SCHED_FIFO priority of the loop thread; 0: normal scheduling
+    spin_max_s: float = 0.0      # cap of the learned wake margin spun before each deadline; 0: sleep only
+
+    def __post_init__(self) -> None:
+        # The spin holds the GIL: bounded so that zenoh's callbacks keep at least three quarters of every period
+        # (an unbounded Python busy-wait starves them: ../shared/REFERENCE.md section 5).
+        quarter_period_s = 0.25 / self.rate_hz
+        if not 0.0 <= self.spin_max_s <= quarter_period_s:
+            raise ValueError(f"[control] spin_max_ms must be between 0 and a quarter of the period "
+                             f"({quarter_period_s * 1e3:g} ms at {self.rate_hz:g} Hz), got {self.spin_max_s * 1e3:g}")
 
     @classmethod
     def from_config(cls, config) -> "LoopSettings":
@@ -61,7 +75,8 @@ class LoopSettings:
                    preempt_angular_rad_s=float(t["preempt_angular_rad_s"]),
                    preempt_fingers_1_s=float(t["preempt_fingers_1_s"]),
                    tracking_gain_1_s=float(r["tracking_gain_1_s"]),
-                   realtime_priority=int(c["realtime_priority"]))
+                   realtime_priority=int(c["realtime_priority"]),
+                   spin_max_s=float(c["spin_max_ms"]) / 1000.0)
 
 
 @dataclass(frozen=True)
@@ -126,6 +141,7 @@ class LoopStats:
     joystick_dropped: int = 0
     joystick_ignored: int = 0  # arrived in a mode that does not accept it
     driver_errors: int = 0
+    spin_stalls: int = 0       # spins before a deadline in which the thread lost its CPU for over SPIN_STALL_S
 
 
 class ControlLoop:
@@ -181,6 +197,8 @@ class ControlLoop:
         self.primitive: int | None = None
         self.recording: str | None = None
         self.state: ArmState | None = None
+        self._margin = WakeMargin(settings.spin_max_s)
+        self._spin_log = np.zeros(1000)         # time spun before each period's deadline (ms)
         self._period_log = np.zeros(1000)
         self._busy_log = np.zeros(1000)         # time spent inside tick (ms)
         self._period_count = 0
@@ -267,20 +285,38 @@ class ControlLoop:
                 # period from now instead of bursting to catch up, so that this real-time thread always sleeps.
                 self.stats.overruns += 1
                 next_deadline = now + self.period_s
-            while self._running.is_set():
-                remaining = next_deadline - self.clock()
-                if remaining <= 0:
-                    break
-                if self._wake.wait(remaining):
-                    self._wake.clear()
-                    if self._estop_reason is not None:
-                        self.stats.wakeups_for_estop += 1
-                        self._handle_estop()
-                    elif self._stop_reason is not None:
-                        # The first decelerating command goes out now, not at the next period; the period
-                        # schedule itself is kept (drivers hold the latest command, so nothing queues up).
-                        self.stats.wakeups_for_stop += 1
-                        self.tick(extra=True)
+            self._wait_until(next_deadline)
+
+    def _wait_until(self, deadline: float) -> None:
+        """Sleep until the wake margin before `deadline`, serving stop wakes meanwhile, then spin to it."""
+        while self._running.is_set():
+            wake_at = deadline - self._margin.margin_s
+            remaining = wake_at - self.clock()
+            if remaining <= 0:
+                break
+            if self._wake.wait(remaining):
+                self._wake.clear()
+                if self._estop_reason is not None:
+                    self.stats.wakeups_for_estop += 1
+                    self._handle_estop()
+                elif self._stop_reason is not None:
+                    # The first decelerating command goes out now, not at the next period; the period
+                    # schedule itself is kept (drivers hold the latest command, so nothing queues up).
+                    self.stats.wakeups_for_stop += 1
+                    self.tick(extra=True)
+                continue
+            self._margin.observe(self.clock() - wake_at)
+            break
+        spin_start = now = self.clock()
+        longest_gap = 0.0
+        while now < deadline:
+            before, now = now, self.clock()
+            longest_gap = max(longest_gap, now - before)
+        if longest_gap > SPIN_STALL_S:
+            # Between two clock reads of a busy real-time thread: the CPU was taken from it (an interrupt, or the
+            # hypervisor running something else). Counted because no code of ours can prevent it.
+            self.stats.spin_stalls += 1
+        self._spin_log[self.stats.periods % self._spin_log.size] = (now - spin_start) * 1e3
 
     # ----- one period ---------------------------------------------------------------------------------------
 
@@ -669,10 +705,12 @@ class ControlLoop:
                 "period_ms_p50": float(np.percentile(p, 50)), "period_ms_p99": float(np.percentile(p, 99)),
                 "jitter_ms_p99": float(np.percentile(jitter, 99)), "jitter_ms_max": float(np.max(jitter)),
                 "tick_ms_p50": float(np.percentile(busy, 50)), "tick_ms_p99": float(np.percentile(busy, 99)),
+                "wake_margin_ms": self._margin.margin_s * 1e3,
+                "spin_ms_mean": float(np.mean(self._spin_log[:min(self.stats.periods, self._spin_log.size)])),
                 "overruns": self.stats.overruns, "estop_wakeups": self.stats.wakeups_for_estop,
                 "stop_wakeups": self.stats.wakeups_for_stop,
                 "joystick_dropped": self.stats.joystick_dropped, "joystick_ignored": self.stats.joystick_ignored,
-                "driver_errors": self.stats.driver_errors}
+                "driver_errors": self.stats.driver_errors, "spin_stalls": self.stats.spin_stalls}
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:

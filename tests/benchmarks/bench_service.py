@@ -22,6 +22,7 @@ import tempfile
 import textwrap
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +96,8 @@ def main() -> int:
 
     parser.add_argument("--planner-policy", choices=PLANNER_POLICIES, default="idle",
                         help="CPU scheduling of the planning process ([replay] planner_policy; default idle)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a service configuration key (a TOML value), e.g. control.spin_max_ms=0")
     args = parser.parse_args()
 
     from controller.api import messages as msg
@@ -131,6 +134,9 @@ def main() -> int:
     build_library(tmp / "demos", tmp / "library.sqlite")
     config = service_config(tmp)
     config.override("replay.library", str(tmp / "library.sqlite"))
+    for setting in args.set:
+        key, _, value = setting.partition("=")
+        config.override(key.strip(), tomllib.loads(f"v = {value}")["v"])
     limits = limits_from_config(config["safety"], arm_info(), 100.0)
     planner = Planner(ReplaySettings(library=str(tmp / "library.sqlite"), planner_policy=args.planner_policy),
                       limits)
@@ -175,12 +181,13 @@ def main() -> int:
     sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, str(args.seconds)], stdout=subprocess.PIPE,
                            text=True, cwd=ROOT)
     assert sub.stdout.readline().strip() == "ready"
-    period_count_before = service.loop._period_count
+    period_count_before, stalls_before = service.loop._period_count, service.loop.stats.spin_stalls
     time.sleep(args.seconds)
     received = json.loads(sub.stdout.readline())
     latencies, delivery = received["latency"], received["delivery"]
     sub.wait(10)
     n = service.loop._period_count - period_count_before
+    spin_stalls = service.loop.stats.spin_stalls - stalls_before
     periods = service.loop._period_log.copy()
     take = min(n, periods.size)
     idx = (np.arange(service.loop._period_count - take, service.loop._period_count)) % periods.size
@@ -224,11 +231,13 @@ def main() -> int:
         "plans_completed_during_run": len(plans),
         "plan_interval_s": args.plan_interval,
         "planner_policy": args.planner_policy,
+        "settings": args.set,
         "load_average_1_5_15min_at_start": load_at_start,
         "load_average_1_5_15min_at_end": os.getloadavg(),
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
         "loop_jitter_ms": percentiles(jitter_ms / 1e3),
         "loop_overruns": service.loop.stats.overruns,
+        "loop_spin_stalls_during_measurement": spin_stalls,
         "loop_status": service.loop.timing(),
         "state_latency_ms": percentiles(latencies),
         "state_stamp_to_put_ms": percentiles(np.subtract(latencies, delivery)),
@@ -242,7 +251,10 @@ def main() -> int:
     print(json.dumps(result, indent=2))
     jitter, latency, stop = result["loop_jitter_ms"], result["state_latency_ms"], result["stop_to_driver_ms"]
     print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms (target 1 ms; a bare loop here: "
-          f"{result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms), "
+          f"{result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; spinning "
+          f"{result['loop_status'].get('spin_ms_mean', 0.0):.2f} ms a period, margin "
+          f"{result['loop_status'].get('wake_margin_ms', 0.0):.2f} ms, CPU lost while spinning "
+          f"{spin_stalls} times in {n} periods), "
           f"state latency p50 {latency['p50']:.3f} p99 {latency['p99']:.3f} ms (target 2 ms; t to put p99 "
           f"{result['state_stamp_to_put_ms']['p99']:.3f}, put to subscriber p99 "
           f"{result['state_put_to_subscriber_ms']['p99']:.3f}), "

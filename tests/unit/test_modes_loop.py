@@ -143,6 +143,9 @@ def test_timing_statistics(rig):
     run(50)
     timing = loop.timing()
     assert timing["periods"] == 50 and math.isclose(timing["period_ms_p50"], 10.0, abs_tol=1e-6)
+    # tick() alone (no pacing thread) spins nothing; the margin is the configured cap until it has learned.
+    assert timing["spin_ms_mean"] == 0.0 and timing["spin_stalls"] == 0
+    assert timing["wake_margin_ms"] == pytest.approx(loop.settings.spin_max_s * 1e3)
 
 
 def test_teleop_twist_maps_through_the_jacobian_and_stays_bounded_near_singularities():
