@@ -1,14 +1,18 @@
 """Benchmark of the controller service on the simulated arm, measured while replays are being planned.
 
 Prints, as JSON and as a table:
-- loop period jitter at 100 Hz: |period - 10 ms| percentiles over the run (target p99 within 1 ms);
+- loop period jitter at 100 Hz: |period - 10 ms| percentiles over the run (target p99 within 1 ms), and over the
+  periods that end while a plan is in progress (from its submission to its result);
 - state latency to a subscriber in another process: receive time minus the state's `t` stamp (target p99 < 2 ms);
 - stop latency: from `cmd/stop` (and `cmd/estop`) leaving a client to the first decelerating (or zero / stop)
   command reaching the driver (target < 20 ms), over repeated stops of a joystick motion.
 
 While it measures, the planner process plans a task over and over (the CPU-bound work the loop must not feel).
 
-    .venv/bin/python tests/benchmarks/bench_service.py [--seconds 20] [--stops 20]
+    .venv/bin/python tests/benchmarks/bench_service.py [--seconds 20] [--stops 20] [--plan-interval S]
+        [--no-planning] [--set control.spin_max_ms=0]
+
+tests/benchmarks/bench_machine.py measures what the computer itself allows a real-time loop.
 """
 
 from __future__ import annotations
@@ -118,6 +122,11 @@ def main() -> int:
         def __init__(self, **kw):
             super().__init__(**kw)
             self.log: list[tuple[float, str, np.ndarray]] = []
+            self.reads: list[float] = []  # monotonic time of each state read: the start of each period
+
+        def read_state(self):
+            self.reads.append(time.monotonic())
+            return super().read_state()
 
         def send_joint_velocity(self, dq):
             self.log.append((time.time(), "velocity", np.array(dq, float)))
@@ -166,15 +175,17 @@ def main() -> int:
     planning = threading.Event()
     if not args.no_planning:
         planning.set()
-    plans = []
+    plans, plan_windows, plan_started = [], [], [0.0]
 
     def submit():
         if planning.is_set():
+            plan_started[0] = time.monotonic()
             planner.submit("bench", "touch", {"marker": NEW_MARKER}, np.array(HOME_RAD), ee_pose(np.array(HOME_RAD)),
                            0.0, plan_again)
 
     def plan_again(trajectory=None, error=None):
         plans.append(error or "ok")
+        plan_windows.append((plan_started[0], time.monotonic()))
         threading.Timer(args.plan_interval, submit).start()
     submit()
 
@@ -182,7 +193,9 @@ def main() -> int:
                            text=True, cwd=ROOT)
     assert sub.stdout.readline().strip() == "ready"
     period_count_before, stalls_before = service.loop._period_count, service.loop.stats.spin_stalls
+    reads_before = len(driver.reads)
     time.sleep(args.seconds)
+    reads = np.array(driver.reads[reads_before:])
     received = json.loads(sub.stdout.readline())
     latencies, delivery = received["latency"], received["delivery"]
     sub.wait(10)
@@ -192,6 +205,14 @@ def main() -> int:
     take = min(n, periods.size)
     idx = (np.arange(service.loop._period_count - take, service.loop._period_count)) % periods.size
     jitter_ms = np.abs(periods[idx] - 10.0)
+
+    # The periods that end while a plan is in progress (from its submission to its result): the loop's jitter
+    # "while a replay is being planned" in the strict sense, whatever the spacing of the plans.
+    windows = np.array([w for w in plan_windows if w[1] >= reads[0]] or np.zeros((0, 2)))
+    inside = np.zeros(reads.size - 1, bool)
+    for begin, end in windows:
+        inside |= (reads[1:] >= begin) & (reads[1:] <= end)
+    jitter_in_plans_s = np.abs(np.diff(reads)[inside] - 0.01)
 
     def stop_trials(key: str) -> list[float]:
         out = []
@@ -236,6 +257,8 @@ def main() -> int:
         "load_average_1_5_15min_at_end": os.getloadavg(),
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
         "loop_jitter_ms": percentiles(jitter_ms / 1e3),
+        "loop_jitter_during_plans_ms": percentiles(jitter_in_plans_s) if jitter_in_plans_s.size else None,
+        "plan_duration_ms": percentiles([end - begin for begin, end in windows]) if len(windows) else None,
         "loop_overruns": service.loop.stats.overruns,
         "loop_spin_stalls_during_measurement": spin_stalls,
         "loop_status": service.loop.timing(),
@@ -250,7 +273,10 @@ def main() -> int:
     planner.close()
     print(json.dumps(result, indent=2))
     jitter, latency, stop = result["loop_jitter_ms"], result["state_latency_ms"], result["stop_to_driver_ms"]
-    print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms (target 1 ms; a bare loop here: "
+    during = result["loop_jitter_during_plans_ms"]
+    during_text = (f"; in the {during['n']} periods ending during a plan p99 {during['p99']:.3f} ms" if during
+                   else "")
+    print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms{during_text} (target 1 ms; a bare loop here: "
           f"{result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; spinning "
           f"{result['loop_status'].get('spin_ms_mean', 0.0):.2f} ms a period, margin "
           f"{result['loop_status'].get('wake_margin_ms', 0.0):.2f} ms, CPU lost while spinning "
