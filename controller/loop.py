@@ -295,21 +295,17 @@ class ControlLoop:
             if remaining <= 0:
                 break
             if self._wake.wait(remaining):
-                self._wake.clear()
-                if self._estop_reason is not None:
-                    self.stats.wakeups_for_estop += 1
-                    self._handle_estop()
-                elif self._stop_reason is not None:
-                    # The first decelerating command goes out now, not at the next period; the period
-                    # schedule itself is kept (drivers hold the latest command, so nothing queues up).
-                    self.stats.wakeups_for_stop += 1
-                    self.tick(extra=True)
+                self._serve_wake()
                 continue
             self._margin.observe(self.clock() - wake_at)
             break
         spin_start = now = self.clock()
         longest_gap = 0.0
         while now < deadline:
+            if self._wake.is_set():
+                self._serve_wake()  # a stop does not wait for the spin to end
+                now = self.clock()
+                continue
             before, now = now, self.clock()
             longest_gap = max(longest_gap, now - before)
         if longest_gap > SPIN_STALL_S:
@@ -317,6 +313,17 @@ class ControlLoop:
             # hypervisor running something else). Counted because no code of ours can prevent it.
             self.stats.spin_stalls += 1
         self._spin_log[self.stats.periods % self._spin_log.size] = (now - spin_start) * 1e3
+
+    def _serve_wake(self) -> None:
+        self._wake.clear()
+        if self._estop_reason is not None:
+            self.stats.wakeups_for_estop += 1
+            self._handle_estop()
+        elif self._stop_reason is not None:
+            # The first decelerating command goes out now, not at the next period; the period schedule itself is
+            # kept (drivers hold the latest command, so nothing queues up).
+            self.stats.wakeups_for_stop += 1
+            self.tick(extra=True)
 
     # ----- one period ---------------------------------------------------------------------------------------
 

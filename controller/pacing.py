@@ -10,8 +10,9 @@ within tens of microseconds.
 So the loop sleeps until `margin` before the deadline and spins (awake, holding the GIL) for the rest. The margin
 is a high quantile of the loop's own recent lateness plus a small allowance, bounded by `max_s`: wherever wakes are
 prompt the loop spins for a fraction of a millisecond, and only where they are not does it buy its timing with
-CPU. Holding the GIL through the spin also means the loop owns the interpreter when its period starts, instead of
-queueing behind another thread of the service for it; that thread waits at most the margin plus one tick.
+CPU. The spin holds the GIL, so the loop owns the interpreter when its period starts instead of queueing behind
+another thread of the service for it; a zenoh callback that needs the GIL meanwhile gets it within the service's
+switch interval (0.5 ms), and the loop serves a stop it brings at once, inside the spin.
 """
 
 from __future__ import annotations

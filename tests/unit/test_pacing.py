@@ -82,3 +82,23 @@ def test_a_period_never_starts_before_its_deadline(spin_max_s):
         assert loop._margin.margin_s == spin_max_s  # 50 sleeps: too few to have learned anything yet
     finally:
         driver.disconnect()
+
+
+def test_a_stop_during_the_spin_is_served_at_once_not_after_it():
+    config = load_config(None)
+    driver = create_driver("sim", clock="batch")
+    driver.connect()
+    try:
+        loop = ControlLoop(driver, limits_from_config(config["safety"], driver.info, 100.0),
+                           LoopSettings(spin_max_s=0.002), jacobian)
+        loop._running.set()
+        loop.tick()
+        loop.request_estop("test")
+        # The deadline is nearer than the margin: no sleep, straight into the spin, with the e-stop already waiting.
+        loop._wait_until(time.monotonic() + 0.001)
+        assert loop.stats.wakeups_for_estop == 1 and loop.mode.value == "estopped"
+        loop.request_stop("test")
+        loop._wait_until(time.monotonic() + 0.001)
+        assert loop.stats.wakeups_for_stop == 1
+    finally:
+        driver.disconnect()
