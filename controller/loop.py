@@ -32,7 +32,7 @@ from typing import Any, Callable
 import numpy as np
 
 from controller import safety
-from controller.pacing import WakeMargin
+from controller.pacing import Spinner, WakeMargin
 from controller.api.messages import JoystickCommand, StateMessage
 from controller.modes import (ACCEPTS_JOYSTICK, ACCEPTS_RECORD_START, ACCEPTS_TASK, Event, Mode, ModeMachine,
                               Transition, TransitionError)
@@ -198,6 +198,7 @@ class ControlLoop:
         self.recording: str | None = None
         self.state: ArmState | None = None
         self._margin = WakeMargin(settings.spin_max_s)
+        self._spinner = Spinner()
         self._spin_log = np.zeros(1000)         # time spun before each period's deadline (ms)
         self._period_log = np.zeros(1000)
         self._busy_log = np.zeros(1000)         # time spent inside tick (ms)
@@ -212,11 +213,15 @@ class ControlLoop:
 
     def request_stop(self, reason: str = "stop") -> None:
         self._stop_reason = reason
-        self._wake.set()
+        self._wake_up()
 
     def request_estop(self, reason: str = "estop") -> None:
         self._estop_reason = reason
+        self._wake_up()
+
+    def _wake_up(self) -> None:
         self._wake.set()
+        self._spinner.wake()
 
     def submit(self, action: Callable[[], dict]) -> Request:
         request = Request(action)
@@ -246,13 +251,15 @@ class ControlLoop:
     def start(self) -> None:
         if self._thread is not None:
             return
+        if self.clock is not time.monotonic:
+            raise ValueError("the loop thread paces itself on time.monotonic; a custom clock is for driving tick()")
         self._running.set()
         self._thread = threading.Thread(target=self._run, name="wmra-control", daemon=True)
         self._thread.start()
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._running.clear()
-        self._wake.set()
+        self._wake_up()
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None
@@ -299,23 +306,23 @@ class ControlLoop:
                 continue
             self._margin.observe(self.clock() - wake_at)
             break
-        spin_start = now = self.clock()
+        spin_start = self.clock()
         longest_gap = 0.0
-        while now < deadline:
-            if self._wake.is_set():
-                self._serve_wake()  # a stop does not wait for the spin to end
-                now = self.clock()
-                continue
-            before, now = now, self.clock()
-            longest_gap = max(longest_gap, now - before)
+        while self._running.is_set():
+            now, gap = self._spinner.spin_until(deadline)
+            longest_gap = max(longest_gap, gap)
+            if now >= deadline:
+                break
+            self._serve_wake()  # woken: a stop does not wait for the spin to end
         if longest_gap > SPIN_STALL_S:
-            # Between two clock reads of a busy real-time thread: the CPU was taken from it (an interrupt, or the
-            # hypervisor running something else). Counted because no code of ours can prevent it.
+            # Between two clock reads of a busy real-time thread that holds no lock: its CPU was taken from it (an
+            # interrupt, or the hypervisor running something else). Counted because no code of ours prevents it.
             self.stats.spin_stalls += 1
-        self._spin_log[self.stats.periods % self._spin_log.size] = (now - spin_start) * 1e3
+        self._spin_log[self.stats.periods % self._spin_log.size] = (self.clock() - spin_start) * 1e3
 
     def _serve_wake(self) -> None:
         self._wake.clear()
+        self._spinner.clear()
         if self._estop_reason is not None:
             self.stats.wakeups_for_estop += 1
             self._handle_estop()

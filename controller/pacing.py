@@ -7,17 +7,67 @@ else running wakes 0.19 ms late at the median, 0.5 ms at p99 and several millise
 jitter p99 ranged from 0.45 to 2.2 ms over repeated 10 s runs (README, controller section). A bare-metal PC wakes
 within tens of microseconds.
 
-So the loop sleeps until `margin` before the deadline and spins (awake, holding the GIL) for the rest. The margin
-is a high quantile of the loop's own recent lateness plus a small allowance, bounded by `max_s`: wherever wakes are
-prompt the loop spins for a fraction of a millisecond, and only where they are not does it buy its timing with
-CPU. The spin holds the GIL, so the loop owns the interpreter when its period starts instead of queueing behind
-another thread of the service for it; a zenoh callback that needs the GIL meanwhile gets it within the service's
-switch interval (0.5 ms), and the loop serves a stop it brings at once, inside the spin.
+So the loop sleeps until `margin` before the deadline and spins (awake) for the rest. The margin is a high
+quantile of the loop's own recent lateness plus a small allowance, bounded by `max_s`: wherever wakes are prompt
+the loop spins for a fraction of a millisecond, and only where they are not does it buy its timing with CPU.
+
+The spin runs compiled, without the GIL (`spin_until`). A spin in Python would hold it, and every other thread of
+the service that wanted it meanwhile (zenoh callbacks, the planner's result handling) would take it by a forced
+switch after the 0.5 ms switch interval and hand it back through a wake-up of the loop's thread: traced during
+planning, the spinning loop went to sleep on the GIL up to ten times in one late period. Without the GIL, those
+threads run beside the spin and the loop takes the GIL once, at its deadline.
 """
 
 from __future__ import annotations
 
+import ctypes
+import time
+
+import numba
 import numpy as np
+
+_clock_gettime = ctypes.CDLL(None, use_errno=True).clock_gettime
+_clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
+_clock_gettime.restype = ctypes.c_int
+_CLOCK_MONOTONIC = time.CLOCK_MONOTONIC  # the clock of time.monotonic()
+
+
+@numba.njit(nogil=True, cache=False)  # not cacheable: it calls a C function by address
+def _spin_until_ns(deadline_ns: int, wake: np.ndarray, timespec: np.ndarray) -> tuple[int, int]:
+    _clock_gettime(_CLOCK_MONOTONIC, timespec.ctypes)
+    now = timespec[0] * 1_000_000_000 + timespec[1]
+    longest_gap = 0
+    while now < deadline_ns and wake[0] == 0:
+        _clock_gettime(_CLOCK_MONOTONIC, timespec.ctypes)
+        later = timespec[0] * 1_000_000_000 + timespec[1]
+        longest_gap = max(longest_gap, later - now)
+        now = later
+    return now, longest_gap
+
+
+class Spinner:
+    """Busy-waits on the monotonic clock without holding the GIL, until a deadline or until woken.
+
+    `wake()` may be called from any thread; the spin returns within microseconds of it, and the flag stays set
+    until `clear()`. One Spinner belongs to one waiting thread (the clock buffer is its own).
+    """
+
+    def __init__(self) -> None:
+        self._wake = np.zeros(1, np.int64)
+        self._timespec = np.zeros(2, np.int64)   # struct timespec: seconds, nanoseconds
+        _spin_until_ns(0, self._wake, self._timespec)  # compiles (about 0.6 s, once per process)
+
+    def wake(self) -> None:
+        self._wake[0] = 1
+
+    def clear(self) -> None:
+        self._wake[0] = 0
+
+    def spin_until(self, deadline_s: float) -> tuple[float, float]:
+        """Spin until time.monotonic() reaches `deadline_s` (or a wake). Returns the time it stopped and the longest
+        gap between two of its clock reads, the time its CPU was taken from it (seconds)."""
+        now_ns, gap_ns = _spin_until_ns(int(deadline_s * 1e9), self._wake, self._timespec)
+        return now_ns * 1e-9, gap_ns * 1e-9
 
 
 class WakeMargin:

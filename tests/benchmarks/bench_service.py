@@ -186,7 +186,12 @@ def main() -> int:
     def plan_again(trajectory=None, error=None):
         plans.append(error or "ok")
         plan_windows.append((plan_started[0], time.monotonic()))
-        threading.Timer(args.plan_interval, submit).start()
+        if args.plan_interval > 0:
+            threading.Timer(args.plan_interval, submit).start()
+        else:
+            # Straight from the planner's result thread, as the service itself goes on from a plan: a thread
+            # started per plan would add GIL traffic to the service process that the service does not have.
+            submit()
     submit()
 
     sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, str(args.seconds)], stdout=subprocess.PIPE,
@@ -201,10 +206,8 @@ def main() -> int:
     sub.wait(10)
     n = service.loop._period_count - period_count_before
     spin_stalls = service.loop.stats.spin_stalls - stalls_before
-    periods = service.loop._period_log.copy()
-    take = min(n, periods.size)
-    idx = (np.arange(service.loop._period_count - take, service.loop._period_count)) % periods.size
-    jitter_ms = np.abs(periods[idx] - 10.0)
+    # Every period of the measurement, from the driver's state reads (the loop's own log keeps only the last 1000).
+    jitter_ms = np.abs(np.diff(reads) - 0.01) * 1e3
 
     # The periods that end while a plan is in progress (from its submission to its result): the loop's jitter
     # "while a replay is being planned" in the strict sense, whatever the spacing of the plans.

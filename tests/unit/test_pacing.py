@@ -2,13 +2,15 @@
 only for what cannot depend on the machine's speed: a period never starts before its deadline)."""
 
 import math
+import sys
+import threading
 import time
 
 import pytest
 
 from controller.config import load_config
 from controller.loop import ControlLoop, LoopSettings
-from controller.pacing import WakeMargin
+from controller.pacing import Spinner, WakeMargin
 from controller.safety import limits_from_config
 from drivers.jaco.kinematics import jacobian
 
@@ -102,3 +104,40 @@ def test_a_stop_during_the_spin_is_served_at_once_not_after_it():
         assert loop.stats.wakeups_for_stop == 1
     finally:
         driver.disconnect()
+
+
+def test_the_spin_leaves_the_gil_to_other_threads_and_ends_when_woken():
+    spinner = Spinner()
+    seen, stop = [], threading.Event()
+
+    def other_thread():
+        while not stop.is_set():
+            seen.append(time.monotonic())
+
+    old_interval = sys.getswitchinterval()
+    # With a long switch interval, a spin that held the GIL would leave the other thread 0.1 s gaps.
+    sys.setswitchinterval(0.1)
+    try:
+        worker = threading.Thread(target=other_thread)
+        worker.start()
+        time.sleep(0.01)
+        start = time.monotonic()
+        now, _ = spinner.spin_until(start + 0.3)
+        stop.set()
+        worker.join()
+    finally:
+        sys.setswitchinterval(old_interval)
+    assert now >= start + 0.3
+    during = [t for t in seen if start <= t <= now]
+    assert len(during) > 1000 and max(b - a for a, b in zip(during, during[1:])) < 0.05
+
+    waker = threading.Timer(0.02, spinner.wake)
+    waker.start()
+    start = time.monotonic()
+    now, _ = spinner.spin_until(start + 5.0)
+    assert now < start + 5.0  # woken, not timed out
+    now, _ = spinner.spin_until(time.monotonic() + 5.0)
+    assert now < start + 5.0  # the wake stays set until cleared
+    spinner.clear()
+    now, _ = spinner.spin_until(time.monotonic() + 0.01)
+    assert now >= start + 0.01
