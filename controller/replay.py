@@ -492,6 +492,52 @@ def _guard_against_starvation(tid: int, cpu_clock: int) -> None:
             log.info("planner starved (%.0f%% of a core): normal priority until this job ends", 100 * share)
 
 
+class Timeouts:
+    """Calls each registered callback once its delay has passed, unless it was cancelled first: plan timeouts on one
+    thread for all plans. A thread started per plan (threading.Timer) would add its start, its wake-up and its end
+    to the GIL traffic of the control loop's process; this thread wakes only when a live deadline falls due."""
+
+    def __init__(self) -> None:
+        self._live: dict[int, tuple[float, Callable[[], None]]] = {}
+        self._next_id = 0
+        self._wake_at = float("inf")      # when the thread will next look
+        self._changed = threading.Condition()
+        self._thread: threading.Thread | None = None
+
+    def add(self, delay_s: float, callback: Callable[[], None]) -> int:
+        deadline = time.monotonic() + delay_s
+        with self._changed:
+            handle, self._next_id = self._next_id, self._next_id + 1
+            self._live[handle] = (deadline, callback)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="wmra-plan-timeouts", daemon=True)
+                self._thread.start()
+            elif deadline < self._wake_at:
+                self._changed.notify()
+        return handle
+
+    def cancel(self, handle: int) -> None:
+        # No notify: the thread, when it wakes for a cancelled deadline, just looks again.
+        with self._changed:
+            self._live.pop(handle, None)
+
+    def _run(self) -> None:
+        while True:
+            with self._changed:
+                now = time.monotonic()
+                due = [h for h, (deadline, _) in self._live.items() if deadline <= now]
+                callbacks = [self._live.pop(h)[1] for h in due]
+                if not callbacks:
+                    self._wake_at = min((d for d, _ in self._live.values()), default=float("inf"))
+                    self._changed.wait(None if self._wake_at == float("inf") else self._wake_at - now)
+                    continue
+            for callback in callbacks:
+                try:
+                    callback()
+                except Exception:  # noqa: BLE001 - one failing callback must not end the others' timeouts
+                    log.exception("plan timeout callback failed")
+
+
 class Planner:
     """Runs `plan_trajectory` in one separate process (spawned, so it shares no locks with the service), at
     SCHED_IDLE by default (`ReplaySettings.planner_policy`)."""
@@ -501,6 +547,7 @@ class Planner:
         self.limits = limits
         self._executor: ProcessPoolExecutor | None = None
         self._lock = threading.Lock()
+        self._timeouts = Timeouts()
 
     @classmethod
     def from_config(cls, config, info) -> "Planner":
@@ -557,7 +604,7 @@ class Planner:
             if finished.is_set():
                 return
             finished.set()
-            timer.cancel()
+            self._timeouts.cancel(timeout)
             if f.cancelled():
                 done(None, "planning was cancelled")
                 return
@@ -574,7 +621,5 @@ class Planner:
                 finished.set()
                 done(None, f"planning took longer than {self.settings.plan_timeout_s:g} s")
 
-        timer = threading.Timer(self.settings.plan_timeout_s, on_timeout)
-        timer.daemon = True
-        timer.start()
+        timeout = self._timeouts.add(self.settings.plan_timeout_s, on_timeout)
         future.add_done_callback(on_done)

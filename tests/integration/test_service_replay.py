@@ -4,6 +4,7 @@ in the planner process, streaming at 100 Hz through the safety filter; preemptio
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -318,6 +319,25 @@ def test_the_planning_process_runs_at_idle_priority_unless_configured_otherwise(
         normal.close()
     with pytest.raises(ValueError, match="planner_policy"):
         ReplaySettings(library=str(library), planner_policy="realtime")
+
+
+def test_a_plan_that_takes_too_long_is_reported_once_and_its_late_result_ignored(planner, library):
+    hasty = Planner(ReplaySettings(library=str(library), plan_timeout_s=0.001), planner.limits)
+    hasty.start()
+    hasty._executor.submit(int).result(timeout=60)  # the planning process is up: the plan alone is timed
+    outcomes, done = [], threading.Event()
+
+    def on_done(trajectory, error):
+        outcomes.append((trajectory, error))
+        done.set()
+    try:
+        hasty.submit("late", "touch", {"marker": NEW_MARKER}, np.array(HOME_RAD), ee_pose(np.array(HOME_RAD)), 0.0,
+                     on_done)
+        assert done.wait(30.0)
+        time.sleep(2.0)  # long enough for the plan itself to finish, too (about 0.05 s here)
+    finally:
+        hasty.close()
+    assert outcomes == [(None, "planning took longer than 0.001 s")]
 
 
 def spin_for_cpu_time(seconds: float) -> int:
