@@ -3,9 +3,8 @@
 It runs in its own thread and does nothing CPU-heavy: planning, IK of whole plans and file writing happen
 elsewhere (another process, or an I/O thread fed through a queue), because a CPU-bound Python thread delays a
 sleep-paced loop by about 5 ms (../shared/REFERENCE.md section 5). It is paced by absolute deadlines: it sleeps
-until a learned margin before each one and spins the rest (`controller.pacing`), so that a machine slow to wake
-an idle CPU does not shift its periods; the margin is small wherever wakes are prompt, so the zenoh callbacks that
-feed the loop keep running between its periods.
+until each one or, where `[control] spin_max_ms` allows it, until a learned margin before it, spinning the rest
+without the GIL (`controller.pacing`; off by default: measured in the README, "Waking early").
 
 Inputs arrive from other threads through three doors, all cheap and non-blocking for the caller:
 - `offer_joystick`: a size-one mailbox; a newer command replaces an unread one (stale commands are dropped,
@@ -198,7 +197,7 @@ class ControlLoop:
         self.recording: str | None = None
         self.state: ArmState | None = None
         self._margin = WakeMargin(settings.spin_max_s)
-        self._spinner = Spinner()
+        self._spinner = Spinner() if settings.spin_max_s > 0 else None
         self._spin_log = np.zeros(1000)         # time spun before each period's deadline (ms)
         self._period_log = np.zeros(1000)
         self._busy_log = np.zeros(1000)         # time spent inside tick (ms)
@@ -221,7 +220,8 @@ class ControlLoop:
 
     def _wake_up(self) -> None:
         self._wake.set()
-        self._spinner.wake()
+        if self._spinner is not None:
+            self._spinner.wake()
 
     def submit(self, action: Callable[[], dict]) -> Request:
         request = Request(action)
@@ -295,17 +295,20 @@ class ControlLoop:
             self._wait_until(next_deadline)
 
     def _wait_until(self, deadline: float) -> None:
-        """Sleep until the wake margin before `deadline`, serving stop wakes meanwhile, then spin to it."""
+        """Sleep until `deadline` (less the wake margin, if spinning), serving stop wakes meanwhile; spin the rest."""
+        timed_out = False
         while self._running.is_set():
             wake_at = deadline - self._margin.margin_s
-            remaining = wake_at - self.clock()
-            if remaining <= 0:
+            now = self.clock()
+            if now >= wake_at:
+                if timed_out:
+                    self._margin.observe(now - wake_at)
                 break
-            if self._wake.wait(remaining):
+            timed_out = not self._wake.wait(wake_at - now)
+            if not timed_out:
                 self._serve_wake()
-                continue
-            self._margin.observe(self.clock() - wake_at)
-            break
+        if self._spinner is None:
+            return
         spin_start = self.clock()
         longest_gap = 0.0
         while self._running.is_set():
@@ -322,7 +325,8 @@ class ControlLoop:
 
     def _serve_wake(self) -> None:
         self._wake.clear()
-        self._spinner.clear()
+        if self._spinner is not None:
+            self._spinner.clear()
         if self._estop_reason is not None:
             self.stats.wakeups_for_estop += 1
             self._handle_estop()

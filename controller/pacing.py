@@ -16,6 +16,10 @@ the service that wanted it meanwhile (zenoh callbacks, the planner's result hand
 switch after the 0.5 ms switch interval and hand it back through a wake-up of the loop's thread: traced during
 planning, the spinning loop went to sleep on the GIL up to ten times in one late period. Without the GIL, those
 threads run beside the spin and the loop takes the GIL once, at its deadline.
+
+Off by default (`[control] spin_max_ms = 0`). It halves a bare loop's jitter p99 on the development VM, but in the
+service there the spinning CPU is missing to the other threads of a 2-core machine: while planning back to back the
+jitter p99 was higher with it in every pair measured, and no better elsewhere (README, "Waking early").
 """
 
 from __future__ import annotations
