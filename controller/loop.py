@@ -189,7 +189,7 @@ class ControlLoop:
         self._finger_target: np.ndarray | None = None
         self._finger_sent: np.ndarray | None = None
         self._replay: JointTrajectory | None = None
-        self._replay_index = 0
+        self._replay_start: float | None = None     # loop clock at the replay's first period
         self._replay_max_error_m = 0.0
         self.run_id: str | None = None
         self.task: str | None = None
@@ -363,7 +363,7 @@ class ControlLoop:
         self._watchdog(start)
 
         self._jacobian = None
-        target, fingers = self._target(state)
+        target, fingers = self._target(state, start)
         self._send(state, target, fingers)
         self._publish(state)
         if self.on_tick is not None:
@@ -512,7 +512,7 @@ class ControlLoop:
 
     # ----- what to send -------------------------------------------------------------------------------------
 
-    def _target(self, state: ArmState) -> tuple[np.ndarray, np.ndarray | None]:
+    def _target(self, state: ArmState, now: float) -> tuple[np.ndarray, np.ndarray | None]:
         n = self._dq_sent.shape[0]
         mode = self.mode
         zero = np.zeros(n)
@@ -530,12 +530,20 @@ class ControlLoop:
                 self._finger_target = fingers
             return dq, fingers
         if mode is Mode.REPLAYING and self._replay is not None:
-            return self._replay_target(state)
+            return self._replay_target(state, now)
         return zero, None
 
-    def _replay_target(self, state: ArmState) -> tuple[np.ndarray, np.ndarray | None]:
+    def _replay_target(self, state: ArmState, now: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """The plan's row for the time since the replay's first period, not for the count of periods. Drivers hold
+        the last command until their command timeout (0.1 s by default, Kinova and simulated), so through a late
+        period the arm goes on along the plan in time; a count would fall behind it, and its tracking term would
+        pull the arm back by the length of the stall (tests/unit/test_modes_loop.py: 3.5 mm against 0.35 mm after
+        a 90 ms stall). After a longer stall the arm has stopped and the plan is ahead of it: the tracking term
+        catches up, within the safety filter's limits like every command."""
         trajectory = self._replay
-        k = self._replay_index
+        if self._replay_start is None:
+            self._replay_start = now
+        k = int(math.floor((now - self._replay_start) / self.period_s + 0.5))
         n = self._dq_sent.shape[0]
         if k >= len(trajectory.t_s):
             self._finish_replay("finished", ok=True)
@@ -545,7 +553,6 @@ class ControlLoop:
         dq = trajectory.dq_rad_s[k] + self.settings.tracking_gain_1_s * _wrap(trajectory.q_rad[k] - state.q_rad)
         self.primitive = int(trajectory.primitive[k])
         f = float(trajectory.fingers[k])
-        self._replay_index = k + 1
         fingers = np.full(len(state.fingers), f) if len(state.fingers) else None
         return dq, fingers
 
@@ -661,7 +668,7 @@ class ControlLoop:
             self._finish_replay(f"the arm moved {offset:.3f} rad since planning", ok=False)
             raise RuntimeError("the arm moved since planning")
         self._replay = trajectory
-        self._replay_index = 0
+        self._replay_start = None
         self._replay_max_error_m = 0.0
         self.publish_event("task_started", run=trajectory.run, task=trajectory.task,
                            duration_s=float(trajectory.t_s[-1] - trajectory.t_s[0]))

@@ -8,10 +8,10 @@ import pytest
 
 from controller.api.messages import JoystickCommand
 from controller.config import load_config
-from controller.loop import ControlLoop, LoopSettings, Mailbox
+from controller.loop import ControlLoop, JointTrajectory, LoopSettings, Mailbox
 from controller.modes import Mode
 from controller.safety import limits_from_config
-from drivers.jaco.kinematics import jacobian
+from drivers.jaco.kinematics import ee_pose, jacobian
 
 pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
 from drivers.registry import create_driver  # noqa: E402
@@ -204,3 +204,28 @@ def test_state_stamp_follows_the_loop_statistics(rig, monkeypatch):
     with_stats = [s for s in states if s.loop is not None]
     assert with_stats, "no state carried the loop statistics"
     assert with_stats[-1].t == wall[0]
+
+
+def test_a_replay_follows_its_plan_in_time_through_a_late_period(rig):
+    # Drivers hold the last command until their command timeout (0.1 s for the simulated arm): through a 90 ms
+    # stall of the loop the arm goes on along the plan, and the loop must pick the plan up where the arm now is, not
+    # one row after the last one it sent (counting rows: 3.5 mm off the plan here; following time: 0.35 mm).
+    loop, driver, run, states, events = rig
+    run(2)
+    q0 = np.asarray(loop.state.q_rad, float)
+    t = np.arange(150) * 0.01
+    speed = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])               # rad/s, within the default limits
+    ramp = np.minimum(t / 0.3, 1.0)[:, None]                      # reaches its speed in 0.3 s, within the filter's
+    dq = speed * ramp
+    q = q0 + np.cumsum(dq, axis=0) * 0.01 - dq[0] * 0.01
+    plan = JointTrajectory("r1", "test", t, q, dq, np.full(t.size, float(loop.state.fingers[0])),
+                           np.zeros(t.size, int), np.array([ee_pose(row)[:3] for row in q]))
+    loop.begin_task("r1", "test")
+    loop.start_trajectory(plan)
+    run(60)
+    driver.advance(0.09)    # the loop stalls; the driver goes on with the last velocity sent
+    loop.clock.now += 0.09
+    run(100)
+    finished = [f for kind, f in events if kind == "task_finished"]
+    assert finished and finished[-1]["run"] == "r1"
+    assert finished[-1]["max_path_error_m"] < 0.001, finished[-1]
