@@ -32,6 +32,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tests" / "benchmarks"))
+from bench_machine import LOOP as BARE_LOOP  # noqa: E402
 sys.path.insert(0, str(ROOT / "tests" / "integration"))
 
 SUBSCRIBER = textwrap.dedent("""
@@ -55,29 +57,6 @@ SUBSCRIBER = textwrap.dedent("""
     sub.undeclare()
     print(json.dumps({"latency": latencies, "delivery": delivery}))
     s.close()
-""")
-
-
-BASELINE = textwrap.dedent("""
-    # A bare 100 Hz loop (SCHED_FIFO where permitted, sleep-paced) in its own process: what this machine allows.
-    import json, os, sys, threading, time
-    def run(out):
-        try:
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(10))
-        except OSError:
-            pass
-        ev, nxt, last = threading.Event(), time.monotonic(), None
-        for _ in range(int(float(sys.argv[1]) * 100)):
-            now = time.monotonic()
-            if last is not None:
-                out.append(abs(now - last - 0.01))
-            last = now
-            nxt += 0.01
-            if nxt > time.monotonic():
-                ev.wait(nxt - time.monotonic())
-    out = []
-    t = threading.Thread(target=run, args=(out,)); t.start(); t.join()
-    print(json.dumps(out))
 """)
 
 
@@ -137,7 +116,9 @@ def main() -> int:
             super().stop(kind)
 
     load_at_start = os.getloadavg()
-    baseline = subprocess.run([sys.executable, "-c", BASELINE, "5"], capture_output=True, text=True, check=True)
+    # A bare 100 Hz loop in its own process, sleep-paced (bench_machine's): what this machine allows.
+    baseline = subprocess.run([sys.executable, "-c", BARE_LOOP, "5", "0"], capture_output=True, text=True,
+                              check=True)
     baseline_jitter = json.loads(baseline.stdout)
     tmp = Path(tempfile.mkdtemp(prefix="wmra-bench-"))
     build_library(tmp / "demos", tmp / "library.sqlite")
