@@ -41,6 +41,9 @@ from drivers.base import ArmDriver, ArmState, StopKind
 log = logging.getLogger("wmra.loop")
 
 SPIN_STALL_S = 0.5e-3
+# How long a driver goes on with its last velocity command when no new one comes (drivers.base: command_timeout_s,
+# 0.1 s in the simulated and the Kinova driver): the most a late period can have moved the arm along a replay.
+COMMAND_HOLD_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -189,7 +192,8 @@ class ControlLoop:
         self._finger_target: np.ndarray | None = None
         self._finger_sent: np.ndarray | None = None
         self._replay: JointTrajectory | None = None
-        self._replay_start: float | None = None     # loop clock at the replay's first period
+        self._replay_last: float | None = None      # loop clock at the replay's latest period
+        self._replay_time_s = 0.0                   # how far along its plan the arm has been driven
         self._replay_max_error_m = 0.0
         self.run_id: str | None = None
         self.task: str | None = None
@@ -534,16 +538,17 @@ class ControlLoop:
         return zero, None
 
     def _replay_target(self, state: ArmState, now: float) -> tuple[np.ndarray, np.ndarray | None]:
-        """The plan's row for the time since the replay's first period, not for the count of periods. Drivers hold
-        the last command until their command timeout (0.1 s by default, Kinova and simulated), so through a late
-        period the arm goes on along the plan in time; a count would fall behind it, and its tracking term would
-        pull the arm back by the length of the stall (tests/unit/test_modes_loop.py: 3.5 mm against 0.35 mm after
-        a 90 ms stall). After a longer stall the arm has stopped and the plan is ahead of it: the tracking term
-        catches up, within the safety filter's limits like every command."""
+        """The plan's row for how long the arm has been driven along it, not for the count of periods. Drivers hold
+        the last command until their command timeout (COMMAND_HOLD_S), so through a late period the arm goes on
+        along the plan for the period's length, up to that timeout, and then stops. A count of periods would fall
+        behind the arm, and the tracking term would pull it back; the wall clock would run ahead of an arm that
+        stopped (tests/unit/test_modes_loop.py, 90 ms and 0.3 s stalls: 0.35 and 0.83 mm off the plan; counting
+        periods 3.5 and 4.0 mm; the wall clock 0.35 and 6.9 mm)."""
         trajectory = self._replay
-        if self._replay_start is None:
-            self._replay_start = now
-        k = int(math.floor((now - self._replay_start) / self.period_s + 0.5))
+        if self._replay_last is not None:
+            self._replay_time_s += min(now - self._replay_last, COMMAND_HOLD_S)
+        self._replay_last = now
+        k = int(math.floor(self._replay_time_s / self.period_s + 0.5))
         n = self._dq_sent.shape[0]
         if k >= len(trajectory.t_s):
             self._finish_replay("finished", ok=True)
@@ -668,7 +673,7 @@ class ControlLoop:
             self._finish_replay(f"the arm moved {offset:.3f} rad since planning", ok=False)
             raise RuntimeError("the arm moved since planning")
         self._replay = trajectory
-        self._replay_start = None
+        self._replay_last, self._replay_time_s = None, 0.0
         self._replay_max_error_m = 0.0
         self.publish_event("task_started", run=trajectory.run, task=trajectory.task,
                            duration_s=float(trajectory.t_s[-1] - trajectory.t_s[0]))

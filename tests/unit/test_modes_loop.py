@@ -206,10 +206,12 @@ def test_state_stamp_follows_the_loop_statistics(rig, monkeypatch):
     assert with_stats[-1].t == wall[0]
 
 
-def test_a_replay_follows_its_plan_in_time_through_a_late_period(rig):
-    # Drivers hold the last command until their command timeout (0.1 s for the simulated arm): through a 90 ms
-    # stall of the loop the arm goes on along the plan, and the loop must pick the plan up where the arm now is, not
-    # one row after the last one it sent (counting rows: 3.5 mm off the plan here; following time: 0.35 mm).
+@pytest.mark.parametrize("stall_s", [0.09, 0.3])
+def test_a_replay_follows_its_plan_in_time_through_a_late_period(rig, stall_s):
+    # Drivers hold the last command until their command timeout (0.1 s for the simulated arm), then stop: through a
+    # stall of the loop the arm goes on along the plan for the stall's length, up to that timeout, and the loop must
+    # pick the plan up where the arm now is. Off the plan here, 90 ms and 0.3 s stalls: 0.35 and 0.83 mm; counting
+    # periods instead 3.5 and 4.0 mm; following the wall clock 0.35 and 6.9 mm.
     loop, driver, run, states, events = rig
     run(2)
     q0 = np.asarray(loop.state.q_rad, float)
@@ -223,8 +225,8 @@ def test_a_replay_follows_its_plan_in_time_through_a_late_period(rig):
     loop.begin_task("r1", "test")
     loop.start_trajectory(plan)
     run(60)
-    driver.advance(0.09)    # the loop stalls; the driver goes on with the last velocity sent
-    loop.clock.now += 0.09
+    driver.advance(stall_s)  # the loop stalls; the driver goes on with the last velocity sent, then stops
+    loop.clock.now += stall_s
     run(100)
     finished = [f for kind, f in events if kind == "task_finished"]
     assert finished and finished[-1]["run"] == "r1"
