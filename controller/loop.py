@@ -61,8 +61,8 @@ class LoopSettings:
     spin_max_s: float = 0.0      # cap of the learned wake margin spun before each deadline; 0: sleep only
 
     def __post_init__(self) -> None:
-        # The spin holds the GIL: bounded so that zenoh's callbacks keep at least three quarters of every period
-        # (an unbounded Python busy-wait starves them: ../shared/REFERENCE.md section 5).
+        # Bounded: the spin takes a CPU that the service's other threads (zenoh's, the planner's result thread) need
+        # on a small machine, so at least three quarters of every period stay free of it.
         quarter_period_s = 0.25 / self.rate_hz
         if not 0.0 <= self.spin_max_s <= quarter_period_s:
             raise ValueError(f"[control] spin_max_ms must be between 0 and a quarter of the period "

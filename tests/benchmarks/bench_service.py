@@ -188,7 +188,7 @@ def main() -> int:
     n = service.loop._period_count - period_count_before
     spin_stalls = service.loop.stats.spin_stalls - stalls_before
     # Every period of the measurement, from the driver's state reads (the loop's own log keeps only the last 1000).
-    jitter_ms = np.abs(np.diff(reads) - 0.01) * 1e3
+    jitter_s = np.abs(np.diff(reads) - 0.01)
 
     # The periods that end while a plan is in progress (from its submission to its result): the loop's jitter
     # "while a replay is being planned" in the strict sense, whatever the spacing of the plans.
@@ -196,7 +196,7 @@ def main() -> int:
     inside = np.zeros(reads.size - 1, bool)
     for begin, end in windows:
         inside |= (reads[1:] >= begin) & (reads[1:] <= end)
-    jitter_in_plans_s = np.abs(np.diff(reads)[inside] - 0.01)
+    jitter_in_plans_s = jitter_s[inside]
 
     def stop_trials(key: str) -> list[float]:
         out = []
@@ -240,7 +240,7 @@ def main() -> int:
         "load_average_1_5_15min_at_start": load_at_start,
         "load_average_1_5_15min_at_end": os.getloadavg(),
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
-        "loop_jitter_ms": percentiles(jitter_ms / 1e3),
+        "loop_jitter_ms": percentiles(jitter_s),
         "loop_jitter_during_plans_ms": percentiles(jitter_in_plans_s) if jitter_in_plans_s.size else None,
         "plan_duration_ms": percentiles([end - begin for begin, end in windows]) if len(windows) else None,
         "loop_overruns": service.loop.stats.overruns,

@@ -54,7 +54,7 @@ def test_a_zero_cap_never_spins_and_a_bad_cap_is_refused():
             WakeMargin(bad)
 
 
-def test_the_configured_cap_leaves_zenohs_callbacks_three_quarters_of_the_period():
+def test_the_configured_cap_is_at_most_a_quarter_of_the_period():
     config = load_config(None)
     assert LoopSettings.from_config(config).spin_max_s == pytest.approx(float(config["control"]["spin_max_ms"]) / 1e3)
     with pytest.raises(ValueError, match=r"\[control\] spin_max_ms must be between 0 and a quarter of the period "
