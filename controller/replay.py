@@ -573,6 +573,19 @@ class Planner:
                 self._executor.shutdown(wait=False, cancel_futures=True)
                 self._executor = None
 
+    def call(self, fn: Callable, *args) -> Future:
+        """Run `fn(*args)` in the planning process, at its scheduling policy (`fn` must pickle by reference)."""
+        with self._lock:
+            if self._executor is None:
+                raise RuntimeError("the planner is not running")
+            try:
+                return self._executor.submit(fn, *args)
+            except BrokenProcessPool:
+                # The planning process died (killed, out of memory): start a new one, once.
+                log.warning("planner process lost; starting a new one")
+                self._executor = self._new_executor()
+                return self._executor.submit(fn, *args)
+
     def list_tasks(self) -> list[dict]:
         from learning.library import read_library
 
@@ -588,16 +601,7 @@ class Planner:
                done: Callable[[JointTrajectory | None, str | None], None]) -> None:
         job = PlanJob(run, instruction, {k: np.asarray(v, float) for k, v in objects.items()}, q_start, ee_start,
                       fingers_start, self.limits, self.settings)
-        with self._lock:
-            if self._executor is None:
-                raise RuntimeError("the planner is not running")
-            try:
-                future: Future = self._executor.submit(plan_trajectory, job)
-            except BrokenProcessPool:
-                # The planning process died (killed, out of memory): start a new one, once.
-                log.warning("planner process lost; starting a new one")
-                self._executor = self._new_executor()
-                future = self._executor.submit(plan_trajectory, job)
+        future = self.call(plan_trajectory, job)
         finished = threading.Event()
 
         def on_done(f: Future) -> None:

@@ -8,9 +8,15 @@ Prints, as JSON and as a table:
   command reaching the driver (target < 20 ms), over repeated stops of a joystick motion.
 
 While it measures, the planner process plans a task over and over (the CPU-bound work the loop must not feel).
+A service hands the planner one request per task and gets one plan back, which it then replays for seconds: so by
+default the planning process plans again and again inside each request and answers every `--result-every` seconds
+(2 s), and the service's process sees a request and a result that often. `--result-every 0` sends every plan's
+result back to the service's process at once (about 25 a second here): a stress beyond what a service can meet,
+since it gets one plan per replay, and where the loop feels the handling of those results (README, controller
+section).
 
-    .venv/bin/python tests/benchmarks/bench_service.py [--seconds 20] [--stops 20] [--plan-interval S]
-        [--no-planning] [--set control.spin_max_ms=0]
+    .venv/bin/python tests/benchmarks/bench_service.py [--seconds 20] [--stops 20] [--result-every S]
+        [--plan-interval S] [--no-planning] [--set control.spin_max_ms=0]
 
 tests/benchmarks/bench_machine.py measures what the computer itself allows a real-time loop.
 """
@@ -60,6 +66,18 @@ SUBSCRIBER = textwrap.dedent("""
 """)
 
 
+def plan_repeatedly(job, seconds: float):
+    """Runs in the planning process: plan `job` over and over for `seconds` (at least once); the last plan and the
+    count. The planning process works exactly as when it plans a replay, and answers once."""
+    from controller.replay import plan_trajectory
+
+    end, count = time.monotonic() + seconds, 0
+    while True:
+        trajectory, count = plan_trajectory(job), count + 1
+        if time.monotonic() >= end:
+            return trajectory, count
+
+
 def percentiles(values, unit=1e3) -> dict:
     a = np.asarray(values, dtype=float) * unit
     found = a[np.isfinite(a)]
@@ -72,9 +90,13 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=20.0, help="measurement time for jitter and latency")
     parser.add_argument("--stops", type=int, default=20, help="number of stop and e-stop trials each")
     parser.add_argument("--no-planning", action="store_true", help="leave the planner idle (for comparison)")
+    parser.add_argument("--result-every", type=float, default=2.0, metavar="S",
+                        help="the planning process plans over and over and answers the service's process every S "
+                             "seconds (default 2, as a service gets one plan per replay); 0: every plan's result "
+                             "goes to the service's process (about 25 a second: a stress)")
     parser.add_argument("--plan-interval", type=float, default=0.0, metavar="S",
-                        help="seconds between the end of one plan and the next request (default 0: back to back, "
-                             "the planner process always busy)")
+                        help="seconds between one answer and the next request (default 0: the planner process "
+                             "always busy)")
     from controller.replay import PLANNER_POLICIES
 
     parser.add_argument("--planner-policy", choices=PLANNER_POLICIES, default="idle",
@@ -84,7 +106,7 @@ def main() -> int:
     args = parser.parse_args()
 
     from controller.api import messages as msg
-    from controller.replay import Planner, ReplaySettings
+    from controller.replay import PlanJob, Planner, ReplaySettings
     from controller.safety import limits_from_config
     from controller.service import ControllerService
     from drivers.base import StopKind
@@ -152,21 +174,37 @@ def main() -> int:
 
     wait_mode("idle", 10.0)
 
-    # Keep the planner busy: plan the task again as soon as the previous plan is done.
+    # Keep the planner busy: plan the task again as soon as the previous answer is in.
     planning = threading.Event()
     if not args.no_planning:
         planning.set()
-    plans, plan_windows, plan_started = [], [], [0.0]
+    plans, plan_windows, plan_started, in_flight = [], [], [0.0], threading.Event()
+    q_home = np.array(HOME_RAD)
+    ee_home = ee_pose(q_home)
 
     def submit():
-        if planning.is_set():
-            plan_started[0] = time.monotonic()
-            planner.submit("bench", "touch", {"marker": NEW_MARKER}, np.array(HOME_RAD), ee_pose(np.array(HOME_RAD)),
-                           0.0, plan_again)
+        if not planning.is_set():
+            return
+        plan_started[0] = time.monotonic()
+        in_flight.set()
+        if args.result_every > 0:
+            job = PlanJob("bench", "touch", {"marker": NEW_MARKER}, q_home, ee_home, 0.0, planner.limits,
+                          planner.settings)
+            planner.call(plan_repeatedly, job, args.result_every).add_done_callback(answered)
+        else:
+            planner.submit("bench", "touch", {"marker": NEW_MARKER}, q_home, ee_home, 0.0, plan_again)
 
-    def plan_again(trajectory=None, error=None):
-        plans.append(error or "ok")
+    def answered(future):
+        try:
+            _, count = future.result()
+            plan_again(count=count)
+        except Exception as e:  # noqa: BLE001 - counted as a failed plan
+            plan_again(error=str(e))
+
+    def plan_again(trajectory=None, error=None, count=1):
+        plans.extend([error or "ok"] * count)
         plan_windows.append((plan_started[0], time.monotonic()))
+        in_flight.clear()
         if args.plan_interval > 0:
             threading.Timer(args.plan_interval, submit).start()
         else:
@@ -192,7 +230,8 @@ def main() -> int:
 
     # The periods that end while a plan is in progress (from its submission to its result): the loop's jitter
     # "while a replay is being planned" in the strict sense, whatever the spacing of the plans.
-    windows = np.array([w for w in plan_windows if w[1] >= reads[0]] or np.zeros((0, 2)))
+    in_progress = [(plan_started[0], reads[-1])] if in_flight.is_set() else []   # answered after the measurement
+    windows = np.array([w for w in plan_windows + in_progress if w[1] >= reads[0]] or np.zeros((0, 2)))
     inside = np.zeros(reads.size - 1, bool)
     for begin, end in windows:
         inside |= (reads[1:] >= begin) & (reads[1:] <= end)
@@ -234,6 +273,8 @@ def main() -> int:
     result = {
         "machine": "shared 2-core machine (other work running); simulated arm in real time",
         "plans_completed_during_run": len(plans),
+        "answers_to_the_service_process": len(plan_windows),
+        "result_every_s": args.result_every,
         "plan_interval_s": args.plan_interval,
         "planner_policy": args.planner_policy,
         "settings": args.set,
@@ -270,7 +311,8 @@ def main() -> int:
           f"{result['state_put_to_subscriber_ms']['p99']:.3f}), "
           f"stop p50 {stop['p50']:.1f} p99 {stop['p99']:.1f} ms, "
           f"e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
-          f"(target 20 ms); {len(plans)} plans made meanwhile; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
+          f"(target 20 ms); {len(plans)} plans made meanwhile, {len(plan_windows)} answers to the service's "
+          f"process; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
     return 0
 
 

@@ -310,11 +310,11 @@ def test_the_planning_process_runs_at_idle_priority_unless_configured_otherwise(
     import os
 
     assert ReplaySettings.from_config(load_config(None)).planner_policy == "idle"
-    assert planner._executor.submit(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
+    assert planner.call(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
     normal = Planner(ReplaySettings(library=str(library), planner_policy="normal"), planner.limits)
     normal.start()
     try:
-        assert normal._executor.submit(os.sched_getscheduler, 0).result(timeout=60) == os.SCHED_OTHER
+        assert normal.call(os.sched_getscheduler, 0).result(timeout=60) == os.SCHED_OTHER
     finally:
         normal.close()
     with pytest.raises(ValueError, match="planner_policy"):
@@ -324,7 +324,7 @@ def test_the_planning_process_runs_at_idle_priority_unless_configured_otherwise(
 def test_a_plan_that_takes_too_long_is_reported_once_and_its_late_result_ignored(planner, library):
     hasty = Planner(ReplaySettings(library=str(library), plan_timeout_s=0.001), planner.limits)
     hasty.start()
-    hasty._executor.submit(int).result(timeout=60)  # the planning process is up: the plan alone is timed
+    hasty.call(int).result(timeout=60)  # the planning process is up: the plan alone is timed
     outcomes, done = [], threading.Event()
 
     def on_done(trajectory, error):
@@ -360,10 +360,10 @@ def test_a_starved_idle_planner_goes_on_at_normal_priority_for_that_job_only(pla
 
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
     try:
-        assert planner._executor.submit(spin_for_cpu_time, 0.3).result(timeout=300) == os.SCHED_OTHER
+        assert planner.call(spin_for_cpu_time, 0.3).result(timeout=300) == os.SCHED_OTHER
     finally:
         for hog in hogs:
             hog.kill()
             hog.wait()
     time.sleep(1.0)   # the guard sees the planning thread waiting for work
-    assert planner._executor.submit(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
+    assert planner.call(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
