@@ -41,9 +41,6 @@ from drivers.base import ArmDriver, ArmState, StopKind
 log = logging.getLogger("wmra.loop")
 
 SPIN_STALL_S = 0.5e-3
-# How long a driver goes on with its last velocity command when no new one comes (drivers.base: command_timeout_s,
-# 0.1 s in the simulated and the Kinova driver): the most a late period can have moved the arm along a replay.
-COMMAND_HOLD_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -194,6 +191,9 @@ class ControlLoop:
         self._replay: JointTrajectory | None = None
         self._replay_last: float | None = None      # loop clock at the replay's latest period
         self._replay_time_s = 0.0                   # how far along its plan the arm has been driven
+        # How long the driver goes on with the last velocity command when no new one comes: the most a late period
+        # can have moved the arm along a replay.
+        self._command_hold_s = float(driver.info.command_timeout_s)
         self._replay_max_error_m = 0.0
         self.run_id: str | None = None
         self.task: str | None = None
@@ -539,14 +539,14 @@ class ControlLoop:
 
     def _replay_target(self, state: ArmState, now: float) -> tuple[np.ndarray, np.ndarray | None]:
         """The plan's row for how long the arm has been driven along it, not for the count of periods. Drivers hold
-        the last command until their command timeout (COMMAND_HOLD_S), so through a late period the arm goes on
-        along the plan for the period's length, up to that timeout, and then stops. A count of periods would fall
-        behind the arm, and the tracking term would pull it back; the wall clock would run ahead of an arm that
+        the last command until their command timeout (`ArmInfo.command_timeout_s`), so through a late period the arm
+        goes on along the plan for the period's length, up to that timeout, and then stops. A count of periods would
+        fall behind the arm, and the tracking term would pull it back; the wall clock would run ahead of an arm that
         stopped (tests/unit/test_modes_loop.py, 90 ms and 0.3 s stalls: 0.35 and 0.83 mm off the plan; counting
         periods 3.5 and 4.0 mm; the wall clock 0.35 and 6.9 mm)."""
         trajectory = self._replay
         if self._replay_last is not None:
-            self._replay_time_s += min(now - self._replay_last, COMMAND_HOLD_S)
+            self._replay_time_s += min(now - self._replay_last, self._command_hold_s)
         self._replay_last = now
         k = int(math.floor(self._replay_time_s / self.period_s + 0.5))
         n = self._dq_sent.shape[0]

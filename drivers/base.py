@@ -69,6 +69,7 @@ class ArmInfo:
     home_rad: np.ndarray
     capabilities: frozenset[str] = frozenset()  # e.g. {"joint_velocity", "joint_position", "fingers", "camera"}
     serial: str = ""
+    command_timeout_s: float = 0.1   # how long the arm goes on with its last velocity command (then stops by itself)
 
 
 @dataclass(frozen=True)

@@ -96,7 +96,7 @@ class KinovaDriver(ArmDriver):
         self.emulator = None            # the in-process emulated arm when transport == "emulator"
         self.transport: Transport | None = None
         self._link: KinovaLink | None = None
-        self._info = arm_info(CAPABILITIES)
+        self._info = arm_info(CAPABILITIES, command_timeout_s=self.command_timeout_s)
         self._io = threading.Lock()     # the transport: one request/reply at a time
         self._lock = threading.Lock()   # mailbox, state and faults
         self._mail = _Mailbox()
@@ -132,7 +132,7 @@ class KinovaDriver(ArmDriver):
                 client = cmd.decode_client_info(self._link.query_message(cmd.CommandId.GET_CLIENT_INFO))
                 if client.model and client.model != MODEL:
                     log.warning("kinova: the arm reports model %r; wmra's model is %s", client.model, MODEL)
-                self._info = arm_info(CAPABILITIES, serial=client.serial)
+                self._info = arm_info(CAPABILITIES, serial=client.serial, command_timeout_s=self.command_timeout_s)
                 self._take_control()
                 self._poll()
             except KinovaLinkError as e:

@@ -74,7 +74,7 @@ class SimDriver(ArmDriver):
         self.physics_step_s = float(physics_step_s)
         self._substeps = int(round(substeps))
         start = np.array(HOME_RAD if start_q_rad is None or len(start_q_rad) == 0 else start_q_rad, dtype=float)
-        self._info = arm_info(CAPABILITIES, serial="sim")
+        self._info = arm_info(CAPABILITIES, serial="sim", command_timeout_s=self.timing.command_timeout_s)
         if start.shape != (self._info.dof,) or not np.all(np.isfinite(start)):
             raise ValueError(f"sim start_q_rad must be {self._info.dof} finite angles, got {start_q_rad!r}")
         lim = self._info.limits

@@ -129,8 +129,10 @@ def test_without_new_commands_the_arm_stops_by_itself(dut):
     dut.wait(0.5)                                    # timeout + braking from 0.3 rad/s at 200 deg/s^2, with room
     s = d.read_state()
     coasted = float(np.max(np.abs(s.q_rad - q_last_command)))
-    # At most the timeout's worth of motion plus braking (0.3 rad/s * (0.1 s + 0.05 s) = 0.045 rad), with slack.
-    assert coasted < 0.3 * 0.25
+    # At most the timeout's worth of motion plus braking (0.3 rad/s * (0.1 s + 0.05 s) = 0.045 rad), with slack:
+    # the timeout the driver reports (the control loop relies on it to follow a replay through a late period).
+    assert d.info.command_timeout_s == pytest.approx(0.1)
+    assert coasted < 0.3 * (d.info.command_timeout_s + 0.15)
     assert s.mode == ControlMode.IDLE and np.max(np.abs(s.dq_rad_s)) < 1e-2
     assert travel_over(dut, 0.3) < STILL_RAD
 

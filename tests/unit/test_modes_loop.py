@@ -27,8 +27,14 @@ class Clock:
 
 @pytest.fixture
 def rig():
+    loop, driver, run, states, events = make_rig()
+    yield loop, driver, run, states, events
+    driver.disconnect()
+
+
+def make_rig(**driver_options):
     config = load_config(None)
-    driver = create_driver("sim", clock="batch")
+    driver = create_driver("sim", clock="batch", **driver_options)
     driver.connect()
     clock = Clock()
     states, events = [], []
@@ -44,8 +50,7 @@ def rig():
             loop.tick()
             driver.advance(0.01)
             clock.now += 0.01
-    yield loop, driver, run, states, events
-    driver.disconnect()
+    return loop, driver, run, states, events
 
 
 def up(speed=0.04):
@@ -206,13 +211,21 @@ def test_state_stamp_follows_the_loop_statistics(rig, monkeypatch):
     assert with_stats[-1].t == wall[0]
 
 
-@pytest.mark.parametrize("stall_s", [0.09, 0.3])
-def test_a_replay_follows_its_plan_in_time_through_a_late_period(rig, stall_s):
-    # Drivers hold the last command until their command timeout (0.1 s for the simulated arm), then stop: through a
+@pytest.mark.parametrize("stall_s, command_timeout_s", [(0.09, 0.1), (0.3, 0.1), (0.3, 0.03)])
+def test_a_replay_follows_its_plan_in_time_through_a_late_period(stall_s, command_timeout_s):
+    # Drivers hold the last command until their command timeout (ArmInfo.command_timeout_s), then stop: through a
     # stall of the loop the arm goes on along the plan for the stall's length, up to that timeout, and the loop must
     # pick the plan up where the arm now is. Off the plan here, 90 ms and 0.3 s stalls: 0.35 and 0.83 mm; counting
-    # periods instead 3.5 and 4.0 mm; following the wall clock 0.35 and 6.9 mm.
-    loop, driver, run, states, events = rig
+    # periods instead 3.5 and 4.0 mm; following the wall clock 0.35 and 6.9 mm. A driver with a 30 ms timeout, 0.3 s
+    # stall: 0.80 mm; with the loop's former fixed 0.1 s hold instead of the driver's own timeout, 1.92 mm.
+    loop, driver, run, states, events = make_rig(command_timeout_s=command_timeout_s)
+    try:
+        _replay_through_a_stall(loop, driver, run, events, stall_s)
+    finally:
+        driver.disconnect()
+
+
+def _replay_through_a_stall(loop, driver, run, events, stall_s):
     run(2)
     q0 = np.asarray(loop.state.q_rad, float)
     t = np.arange(150) * 0.01
