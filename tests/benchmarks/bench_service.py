@@ -11,7 +11,7 @@ While it measures, the planner process plans a task over and over (the CPU-bound
 A service hands the planner one request per task and gets one plan back, which it then replays for seconds: so by
 default the planning process plans again and again inside each request and answers every `--result-every` seconds
 (2 s), and the service's process sees a request and a result that often. `--result-every 0` sends every plan's
-result back to the service's process at once (about 25 a second here): a stress beyond what a service can meet,
+result back to the service's process at once (about 20 a second here): a stress beyond what a service can meet,
 since it gets one plan per replay, and where the loop feels the handling of those results (README, controller
 section).
 
@@ -93,7 +93,7 @@ def main() -> int:
     parser.add_argument("--result-every", type=float, default=2.0, metavar="S",
                         help="the planning process plans over and over and answers the service's process every S "
                              "seconds (default 2, as a service gets one plan per replay); 0: every plan's result "
-                             "goes to the service's process (about 25 a second: a stress)")
+                             "goes to the service's process (about 20 a second: a stress)")
     parser.add_argument("--plan-interval", type=float, default=0.0, metavar="S",
                         help="seconds between one answer and the next request (default 0: the planner process "
                              "always busy)")
