@@ -587,14 +587,15 @@ class Planner:
                 return self._executor.submit(fn, *args)
 
     def list_tasks(self) -> list[dict]:
-        from learning.library import read_library
+        # Runs in the service's process (srv/tasks): the tasks alone, not the whole library, so that the GIL is not
+        # held from the control loop for the tens of milliseconds that decoding the demonstrations takes.
+        from learning.library import read_tasks
 
         library = Path(self.settings.library)
         if not library.exists():
             return []
-        content = read_library(library)
         return [{"name": t.name, "phrases": list(t.phrases), "objects": list(t.objects),
-                 "primitives": list(t.primitives)} for t in content.tasks.values()]
+                 "primitives": list(t.primitives)} for t in read_tasks(library).values()]
 
     def submit(self, run: str, instruction: str, objects: Mapping[str, np.ndarray], q_start: np.ndarray,
                ee_start: np.ndarray, fingers_start: float,

@@ -353,12 +353,33 @@ class Library:
     # -- reading
 
     def read(self) -> LibraryContent:
+        return self._reading(self._read)
+
+    def read_tasks(self) -> dict[str, Task]:
+        """The tasks alone, without the demonstrations and primitives: what a task list needs. The demo's library
+        (13 MB, mostly demonstrations) reads whole in 18-28 ms of Python, its tasks in about 1 ms."""
+        return self._reading(lambda: self._read_tasks(self._conn))
+
+    def _reading(self, read):
         try:
-            return self._read()
+            return read()
         except (sqlite3.DatabaseError, KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
             if isinstance(e, LibraryError):
                 raise
             raise LibraryError(f"{self.path}: corrupt library content ({type(e).__name__}: {e})") from None
+
+    @staticmethod
+    def _read_tasks(c: sqlite3.Connection) -> dict[str, Task]:
+        tasks = {}
+        for tid, name, phrases, start, info in c.execute(
+                "SELECT id, name, phrases, start, info FROM tasks ORDER BY id"):
+            steps = tuple(TaskStep(p, FrameChoice.from_json_dict(json.loads(choice)), float(fingers),
+                                   float(duration), json.loads(stats)) for p, choice, fingers, duration, stats in
+                          c.execute("SELECT primitive_id, frame_choice, fingers_goal, duration_s, stats "
+                                    "FROM task_steps WHERE task_id = ? ORDER BY position", (tid,)))
+            tasks[name] = Task(name, tuple(json.loads(phrases)), steps, np.asarray(json.loads(start), dtype=float),
+                               json.loads(info))
+        return tasks
 
     def _read(self) -> LibraryContent:
         c = self._conn
@@ -376,15 +397,7 @@ class Library:
                 "SELECT id, frame_choice, dmp_format, dmp, stats FROM primitives ORDER BY id"):
             primitives[pid] = Primitive(pid, FrameChoice.from_json_dict(json.loads(choice)), fmt, bytes(blob),
                                         json.loads(stats))
-        tasks = {}
-        for tid, name, phrases, start, info in c.execute(
-                "SELECT id, name, phrases, start, info FROM tasks ORDER BY id"):
-            steps = tuple(TaskStep(p, FrameChoice.from_json_dict(json.loads(choice)), float(fingers),
-                                   float(duration), json.loads(stats)) for p, choice, fingers, duration, stats in
-                          c.execute("SELECT primitive_id, frame_choice, fingers_goal, duration_s, stats "
-                                    "FROM task_steps WHERE task_id = ? ORDER BY position", (tid,)))
-            tasks[name] = Task(name, tuple(json.loads(phrases)), steps, np.asarray(json.loads(start), dtype=float),
-                               json.loads(info))
+        tasks = self._read_tasks(c)
         ref = meta.get("orientation_reference")
         content = LibraryContent(demos, segments, primitives, tasks, dict(meta.get("settings", {})),
                                  None if ref is None else np.asarray(ref, dtype=float),
@@ -474,6 +487,12 @@ def _plain(value: Any) -> Any:
 def read_library(path: str | os.PathLike) -> LibraryContent:
     with Library.open(path) as lib:
         return lib.read()
+
+
+def read_tasks(path: str | os.PathLike) -> dict[str, Task]:
+    """The library's tasks by name (`Library.read_tasks`)."""
+    with Library.open(path) as lib:
+        return lib.read_tasks()
 
 
 def write_library(path: str | os.PathLike, content: LibraryContent) -> None:

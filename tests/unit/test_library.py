@@ -17,7 +17,7 @@ import pytest
 from learning.frames import FrameChoice
 from learning.library import (APPLICATION_ID, SCHEMA_VERSION, Library, LibraryContent, LibraryError, Primitive,
                               StoredDemonstration, StoredSegment, Task, TaskStep, export_library, find_task,
-                              import_library, read_library, write_library)
+                              import_library, read_library, read_tasks, write_library)
 
 
 def step(pid, frame="robot", x=0.0, fingers=0.5, duration_s=1.0):
@@ -68,6 +68,22 @@ def test_create_read_replace_roundtrip(tmp_path):
         assert conn.execute("SELECT COUNT(*) FROM learn_runs").fetchone()[0] == 2
     with pytest.raises(LibraryError, match="exists"):
         Library.create(path, content())
+
+
+def test_the_tasks_alone_read_as_in_the_whole_library(tmp_path):
+    path = tmp_path / "lib.sqlite"
+    write_library(path, content(n_prims=3))
+    whole, tasks = read_library(path).tasks, read_tasks(path)
+    assert list(tasks) == list(whole) == ["drink water", "pour water"]
+    for name, task in tasks.items():
+        assert (task.name, task.phrases, task.primitives, task.objects, dict(task.info)) == \
+            (whole[name].name, whole[name].phrases, whole[name].primitives, whole[name].objects, dict(whole[name].info))
+        assert_same_steps(task.steps, whole[name].steps)
+        np.testing.assert_array_equal(task.start, whole[name].start)
+    with sqlite3.connect(path) as conn:
+        conn.execute("UPDATE tasks SET phrases = 'not json' WHERE name = 'pour water'")
+    with pytest.raises(LibraryError, match="corrupt library content"):
+        read_tasks(path)
 
 
 def test_inconsistent_content_is_refused(tmp_path):
