@@ -19,7 +19,8 @@ threads run beside the spin and the loop takes the GIL once, at its deadline.
 
 Off by default (`[control] spin_max_ms = 0`). It halves a bare loop's jitter p99 on the development VM, but in the
 service there the spinning CPU is missing to the other threads of a 2-core machine: while planning back to back the
-jitter p99 was higher with it in every pair measured, and no better elsewhere (README, "Waking early").
+jitter p99 was higher with it in every pair measured. With the service idle, whose CPUs halt on that VM, a few later
+runs were better with it (README, "Waking early" and "What the benchmark plans").
 """
 
 from __future__ import annotations

@@ -7,7 +7,8 @@ cross this interface.
 
 Command semantics are the JACO firmware's, so that the controller behaves the same on every backend:
 - `send_joint_velocity` holds for one control period; with no new command within `command_timeout_s` the arm
-  stops by itself (the driver-side watchdog).
+  stops by itself (the driver-side watchdog). A backend reports that timeout in `ArmInfo.command_timeout_s`: the
+  control loop relies on it to follow a replay through a late period.
 - `send_joint_position` and `home` start a motion the driver finishes on its own, at the driver's default speed.
 - `stop` always works, from any state, and never raises.
 - Faults are reported in `ArmState.faults`; methods called from the control loop never raise for a fault of the

@@ -1,8 +1,9 @@
 """Benchmark of the controller service on the simulated arm, measured while replays are being planned.
 
 Prints, as JSON and as a table:
-- loop period jitter at 100 Hz: |period - 10 ms| percentiles over the run (target p99 within 1 ms), and over the
-  periods that end while a plan is in progress (from its submission to its result);
+- loop period jitter at 100 Hz: |period - 10 ms| percentiles over the run (target p99 within 1 ms), over the
+  periods that end while a request to the planner is open (from its submission to its answer), and over those that
+  end within 50 ms after an answer reached the service's process (where the loop feels the answer's handling);
 - state latency to a subscriber in another process: receive time minus the state's `t` stamp (target p99 < 2 ms);
 - stop latency: from `cmd/stop` (and `cmd/estop`) leaving a client to the first decelerating (or zero / stop)
   command reaching the driver (target < 20 ms), over repeated stops of a joystick motion.
@@ -66,6 +67,9 @@ SUBSCRIBER = textwrap.dedent("""
 """)
 
 
+AFTER_ANSWER_S = 0.05
+
+
 def plan_repeatedly(job, seconds: float):
     """Runs in the planning process: plan `job` over and over for `seconds` (at least once); the last plan and the
     count. The planning process works exactly as when it plans a replay, and answers once."""
@@ -104,6 +108,8 @@ def main() -> int:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a service configuration key (a TOML value), e.g. control.spin_max_ms=0")
     args = parser.parse_args()
+    if args.result_every < 0 or args.plan_interval < 0:
+        parser.error("--result-every and --plan-interval take seconds >= 0")
 
     from controller.api import messages as msg
     from controller.replay import PlanJob, Planner, ReplaySettings
@@ -178,33 +184,44 @@ def main() -> int:
     planning = threading.Event()
     if not args.no_planning:
         planning.set()
-    plans, plan_windows, plan_started, in_flight = [], [], [0.0], threading.Event()
+    # Requests to the planner: (submitted, answered, plans made), all on the monotonic clock; `open_request` is the
+    # submission time of the one not answered yet. Written from the planner's answer thread, read after the run.
+    plans, requests, submit_errors = [], [], []
+    open_request: list[float] = []
+    lock = threading.Lock()
     q_home = np.array(HOME_RAD)
     ee_home = ee_pose(q_home)
 
     def submit():
         if not planning.is_set():
             return
-        plan_started[0] = time.monotonic()
-        in_flight.set()
-        if args.result_every > 0:
-            job = PlanJob("bench", "touch", {"marker": NEW_MARKER}, q_home, ee_home, 0.0, planner.limits,
-                          planner.settings)
-            planner.call(plan_repeatedly, job, args.result_every).add_done_callback(answered)
-        else:
-            planner.submit("bench", "touch", {"marker": NEW_MARKER}, q_home, ee_home, 0.0, plan_again)
+        with lock:
+            open_request[:] = [time.monotonic()]
+        try:
+            if args.result_every > 0:
+                job = PlanJob("bench", "touch", {"marker": NEW_MARKER}, q_home, ee_home, 0.0, planner.limits,
+                              planner.settings)
+                planner.call(plan_repeatedly, job, args.result_every).add_done_callback(answered)
+            else:
+                planner.submit("bench", "touch", {"marker": NEW_MARKER}, q_home, ee_home, 0.0, plan_again)
+        except Exception as e:  # noqa: BLE001 - planning stops; the result says so
+            submit_errors.append(f"{type(e).__name__}: {e}")
+            with lock:
+                open_request.clear()
 
     def answered(future):
         try:
             _, count = future.result()
-            plan_again(count=count)
         except Exception as e:  # noqa: BLE001 - counted as a failed plan
             plan_again(error=str(e))
+            return
+        plan_again(count=count)
 
     def plan_again(trajectory=None, error=None, count=1):
-        plans.extend([error or "ok"] * count)
-        plan_windows.append((plan_started[0], time.monotonic()))
-        in_flight.clear()
+        with lock:
+            plans.extend([error or "ok"] * count)
+            requests.append((open_request[0], time.monotonic(), count))
+            open_request.clear()
         if args.plan_interval > 0:
             threading.Timer(args.plan_interval, submit).start()
         else:
@@ -220,6 +237,9 @@ def main() -> int:
     reads_before = len(driver.reads)
     time.sleep(args.seconds)
     reads = np.array(driver.reads[reads_before:])
+    with lock:   # what the planner had done by the end of the measurement
+        answered_requests = list(requests)
+        still_open = list(open_request)
     received = json.loads(sub.stdout.readline())
     latencies, delivery = received["latency"], received["delivery"]
     sub.wait(10)
@@ -228,14 +248,22 @@ def main() -> int:
     # Every period of the measurement, from the driver's state reads (the loop's own log keeps only the last 1000).
     jitter_s = np.abs(np.diff(reads) - 0.01)
 
-    # The periods that end while a plan is in progress (from its submission to its result): the loop's jitter
-    # "while a replay is being planned" in the strict sense, whatever the spacing of the plans.
-    in_progress = [(plan_started[0], reads[-1])] if in_flight.is_set() else []   # answered after the measurement
-    windows = np.array([w for w in plan_windows + in_progress if w[1] >= reads[0]] or np.zeros((0, 2)))
-    inside = np.zeros(reads.size - 1, bool)
-    for begin, end in windows:
-        inside |= (reads[1:] >= begin) & (reads[1:] <= end)
+    # The periods that end while a request to the planner is open (from its submission to its answer), and those that
+    # end within AFTER_ANSWER_S of an answer reaching this process: the answer's handling is what the loop feels.
+    begin_s, end_s = reads[0], reads[-1]
+    windows = [(b, a) for b, a, _ in answered_requests] + [(b, end_s) for b in still_open]
+    windows = [(max(b, begin_s), min(a, end_s)) for b, a in windows if b <= end_s and a >= begin_s]
+    period_ends = reads[1:]
+    inside = np.zeros(period_ends.size, bool)
+    for b, a in windows:
+        inside |= (period_ends >= b) & (period_ends <= a)
     jitter_in_plans_s = jitter_s[inside]
+    answers_s = [a for _, a, _ in answered_requests if begin_s <= a <= end_s]
+    after = np.zeros(period_ends.size, bool)
+    for a in answers_s:
+        after |= (period_ends >= a) & (period_ends <= a + AFTER_ANSWER_S)
+    jitter_after_answers_s = jitter_s[after]
+    complete = [(b, a, n) for b, a, n in answered_requests if b >= begin_s and a <= end_s]
 
     def stop_trials(key: str) -> list[float]:
         out = []
@@ -273,7 +301,9 @@ def main() -> int:
     result = {
         "machine": "shared 2-core machine (other work running); simulated arm in real time",
         "plans_completed_during_run": len(plans),
-        "answers_to_the_service_process": len(plan_windows),
+        "answers_to_the_service_process": len(requests),
+        "answers_during_measurement": len(answers_s),
+        "submit_errors": submit_errors,
         "result_every_s": args.result_every,
         "plan_interval_s": args.plan_interval,
         "planner_policy": args.planner_policy,
@@ -283,7 +313,11 @@ def main() -> int:
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
         "loop_jitter_ms": percentiles(jitter_s),
         "loop_jitter_during_plans_ms": percentiles(jitter_in_plans_s) if jitter_in_plans_s.size else None,
-        "plan_duration_ms": percentiles([end - begin for begin, end in windows]) if len(windows) else None,
+        f"loop_jitter_within_{AFTER_ANSWER_S * 1e3:g}ms_after_answers_ms":
+            percentiles(jitter_after_answers_s) if jitter_after_answers_s.size else None,
+        "request_to_answer_ms": percentiles([a - b for b, a, _ in complete]) if complete else None,
+        "planning_ms_per_plan": (1e3 * sum(a - b for b, a, _ in complete) / sum(n for _, _, n in complete)
+                                 if complete else None),
         "loop_overruns": service.loop.stats.overruns,
         "loop_spin_stalls_during_measurement": spin_stalls,
         "loop_status": service.loop.timing(),
@@ -299,8 +333,12 @@ def main() -> int:
     print(json.dumps(result, indent=2))
     jitter, latency, stop = result["loop_jitter_ms"], result["state_latency_ms"], result["stop_to_driver_ms"]
     during = result["loop_jitter_during_plans_ms"]
+    after_answers = result[f"loop_jitter_within_{AFTER_ANSWER_S * 1e3:g}ms_after_answers_ms"]
     during_text = (f"; in the {during['n']} periods ending during a plan p99 {during['p99']:.3f} ms" if during
                    else "")
+    if after_answers:
+        during_text += (f"; in the {after_answers['n']} ending within {AFTER_ANSWER_S * 1e3:g} ms after one of "
+                        f"{len(answers_s)} answers p99 {after_answers['p99']:.3f}, max {after_answers['max']:.3f} ms")
     print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms{during_text} (target 1 ms; a bare loop here: "
           f"{result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; spinning "
           f"{result['loop_status'].get('spin_ms_mean', 0.0):.2f} ms a period, margin "
@@ -311,8 +349,8 @@ def main() -> int:
           f"{result['state_put_to_subscriber_ms']['p99']:.3f}), "
           f"stop p50 {stop['p50']:.1f} p99 {stop['p99']:.1f} ms, "
           f"e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
-          f"(target 20 ms); {len(plans)} plans made meanwhile, {len(plan_windows)} answers to the service's "
-          f"process; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
+          f"(target 20 ms); {len(plans)} plans made meanwhile, {len(requests)} answers to the service's "
+          f"process{'; SUBMIT FAILED: ' + submit_errors[0] if submit_errors else ''}; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
     return 0
 
 

@@ -39,25 +39,27 @@ class DriverUnderTest:
             time.sleep(max(0.0, start + k * period - time.monotonic()))
 
 
-def _sim_batch() -> DriverUnderTest:
+def _sim_batch(**options) -> DriverUnderTest:
     from drivers.sim.driver import SimDriver
-    driver = SimDriver(clock="batch")
+    driver = SimDriver(clock="batch", **options)
     return DriverUnderTest(driver, driver.advance, realtime=False)
 
 
-def _sim_realtime() -> DriverUnderTest:
+def _sim_realtime(**options) -> DriverUnderTest:
     from drivers.sim.driver import SimDriver
-    return DriverUnderTest(SimDriver(clock="realtime"), time.sleep, realtime=True)
+    return DriverUnderTest(SimDriver(clock="realtime", **options), time.sleep, realtime=True)
 
 
-def _kinova_emulator() -> DriverUnderTest:
+def _kinova_emulator(**options) -> DriverUnderTest:
     """The Kinova protocol driver against the emulated JACO on python-can's virtual bus (real time)."""
     from drivers.kinova.driver import KinovaDriver
     # In-process replies take well under a millisecond; the generous timeout rides out a busy CI machine.
-    return DriverUnderTest(KinovaDriver(transport="emulator", reply_timeout_s=0.5), time.sleep, realtime=True)
+    return DriverUnderTest(KinovaDriver(transport="emulator", reply_timeout_s=0.5, **options), time.sleep,
+                           realtime=True)
 
 
-DRIVERS: dict[str, Callable[[], DriverUnderTest]] = {
+# Each factory takes the driver's own options (keyword arguments of its constructor), e.g. command_timeout_s.
+DRIVERS: dict[str, Callable[..., DriverUnderTest]] = {
     "sim": _sim_batch,
     "sim_realtime": _sim_realtime,
     "kinova": _kinova_emulator,

@@ -137,6 +137,18 @@ def test_without_new_commands_the_arm_stops_by_itself(dut):
     assert travel_over(dut, 0.3) < STILL_RAD
 
 
+@pytest.mark.parametrize("name", sorted(DRIVERS))
+def test_the_driver_reports_the_command_timeout_it_was_given(name):
+    """The control loop follows a replay through a late period by this figure (ArmInfo.command_timeout_s)."""
+    for timeout_s in (0.05, 0.2):
+        under_test = DRIVERS[name](command_timeout_s=timeout_s)
+        under_test.driver.connect()   # the Kinova driver builds its ArmInfo anew on connect (the arm's serial)
+        try:
+            assert under_test.driver.info.command_timeout_s == pytest.approx(timeout_s)
+        finally:
+            under_test.driver.disconnect()
+
+
 @pytest.mark.parametrize("bad", [
     np.array([0.1, 0.0, 0.0, math.nan, 0.0, 0.0]),
     np.array([0.1, 0.0, 0.0, math.inf, 0.0, 0.0]),

@@ -80,6 +80,13 @@ def test_the_tasks_alone_read_as_in_the_whole_library(tmp_path):
             (whole[name].name, whole[name].phrases, whole[name].primitives, whole[name].objects, dict(whole[name].info))
         assert_same_steps(task.steps, whole[name].steps)
         np.testing.assert_array_equal(task.start, whole[name].start)
+    with sqlite3.connect(path) as conn:   # what a task list does not need is not read
+        conn.execute("UPDATE primitives SET stats = 'not json'")
+        conn.execute("UPDATE demonstrations SET metadata = 'not json'")
+        conn.execute("UPDATE meta SET value = 'not json' WHERE key = 'settings'")
+    assert list(read_tasks(path)) == ["drink water", "pour water"]
+    with pytest.raises(LibraryError, match="corrupt library content"):
+        read_library(path)
     with sqlite3.connect(path) as conn:
         conn.execute("UPDATE tasks SET phrases = 'not json' WHERE name = 'pour water'")
     with pytest.raises(LibraryError, match="corrupt library content"):
