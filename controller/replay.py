@@ -597,12 +597,16 @@ class Planner:
         return [{"name": t.name, "phrases": list(t.phrases), "objects": list(t.objects),
                  "primitives": list(t.primitives)} for t in read_tasks(library).values()]
 
+    def job(self, run: str, instruction: str, objects: Mapping[str, np.ndarray], q_start: np.ndarray,
+            ee_start: np.ndarray, fingers_start: float) -> PlanJob:
+        """The planning job for a request, with this planner's limits and settings."""
+        return PlanJob(run, instruction, {k: np.asarray(v, float) for k, v in objects.items()}, q_start, ee_start,
+                       fingers_start, self.limits, self.settings)
+
     def submit(self, run: str, instruction: str, objects: Mapping[str, np.ndarray], q_start: np.ndarray,
                ee_start: np.ndarray, fingers_start: float,
                done: Callable[[JointTrajectory | None, str | None], None]) -> None:
-        job = PlanJob(run, instruction, {k: np.asarray(v, float) for k, v in objects.items()}, q_start, ee_start,
-                      fingers_start, self.limits, self.settings)
-        future = self.call(plan_trajectory, job)
+        future = self.call(plan_trajectory, self.job(run, instruction, objects, q_start, ee_start, fingers_start))
         finished = threading.Event()
 
         def on_done(f: Future) -> None:

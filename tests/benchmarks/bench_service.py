@@ -112,7 +112,7 @@ def main() -> int:
         parser.error("--result-every and --plan-interval take seconds >= 0")
 
     from controller.api import messages as msg
-    from controller.replay import PlanJob, Planner, ReplaySettings
+    from controller.replay import Planner, ReplaySettings
     from controller.safety import limits_from_config
     from controller.service import ControllerService
     from drivers.base import StopKind
@@ -199,8 +199,7 @@ def main() -> int:
             open_request[:] = [time.monotonic()]
         try:
             if args.result_every > 0:
-                job = PlanJob("bench", "touch", {"marker": NEW_MARKER}, q_home, ee_home, 0.0, planner.limits,
-                              planner.settings)
+                job = planner.job("bench", "touch", {"marker": NEW_MARKER}, q_home, ee_home, 0.0)
                 planner.call(plan_repeatedly, job, args.result_every).add_done_callback(answered)
             else:
                 planner.submit("bench", "touch", {"marker": NEW_MARKER}, q_home, ee_home, 0.0, plan_again)
