@@ -358,7 +358,7 @@ class Library:
     def read_tasks(self) -> dict[str, Task]:
         """The tasks alone, without the demonstrations and primitives: what a task list needs. The demo's library
         (13 MB, mostly demonstrations) reads whole in 18-28 ms of Python, its tasks in about 1 ms."""
-        return self._reading(lambda: self._read_tasks(self._conn))
+        return self._reading(self._read_tasks)
 
     def _reading(self, read):
         try:
@@ -368,8 +368,8 @@ class Library:
                 raise
             raise LibraryError(f"{self.path}: corrupt library content ({type(e).__name__}: {e})") from None
 
-    @staticmethod
-    def _read_tasks(c: sqlite3.Connection) -> dict[str, Task]:
+    def _read_tasks(self) -> dict[str, Task]:
+        c = self._conn
         tasks = {}
         for tid, name, phrases, start, info in c.execute(
                 "SELECT id, name, phrases, start, info FROM tasks ORDER BY id"):
@@ -397,7 +397,7 @@ class Library:
                 "SELECT id, frame_choice, dmp_format, dmp, stats FROM primitives ORDER BY id"):
             primitives[pid] = Primitive(pid, FrameChoice.from_json_dict(json.loads(choice)), fmt, bytes(blob),
                                         json.loads(stats))
-        tasks = self._read_tasks(c)
+        tasks = self._read_tasks()
         ref = meta.get("orientation_reference")
         content = LibraryContent(demos, segments, primitives, tasks, dict(meta.get("settings", {})),
                                  None if ref is None else np.asarray(ref, dtype=float),

@@ -338,6 +338,7 @@ def main() -> int:
     if after_answers:
         during_text += (f"; in the {after_answers['n']} ending within {AFTER_ANSWER_S * 1e3:g} ms after one of "
                         f"{len(answers_s)} answers p99 {after_answers['p99']:.3f}, max {after_answers['max']:.3f} ms")
+    failed = f"; SUBMIT FAILED: {submit_errors[0]}" if submit_errors else ""
     print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms{during_text} (target 1 ms; a bare loop here: "
           f"{result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; spinning "
           f"{result['loop_status'].get('spin_ms_mean', 0.0):.2f} ms a period, margin "
@@ -349,7 +350,7 @@ def main() -> int:
           f"stop p50 {stop['p50']:.1f} p99 {stop['p99']:.1f} ms, "
           f"e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
           f"(target 20 ms); {len(plans)} plans made meanwhile, {len(requests)} answers to the service's "
-          f"process{'; SUBMIT FAILED: ' + submit_errors[0] if submit_errors else ''}; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
+          f"process{failed}; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
     return 0
 
 
