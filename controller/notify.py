@@ -59,8 +59,11 @@ class Notifier:
             return False
 
     def ready(self, status: str = "") -> bool:
+        sent = self.notify("READY=1", *([f"STATUS={status}"] if status else []))
+        # Only now may the loop feed the watchdog: READY=1 is already queued at systemd, so no WATCHDOG=1 (sent on
+        # the other socket, from the loop's thread) can arrive before it.
         self._ready = True
-        return self.notify("READY=1", *([f"STATUS={status}"] if status else []))
+        return sent
 
     def stopping(self) -> bool:
         return self.notify("STOPPING=1")

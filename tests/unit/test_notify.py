@@ -52,6 +52,32 @@ def test_watchdog_is_fed_at_half_the_interval(systemd_socket):
         server.recv(4096)
 
 
+def test_no_watchdog_before_ready_even_when_the_loop_ticks_while_ready_is_sent(systemd_socket):
+    """The loop's thread may run between any two lines of `ready`: its tick must not overtake READY=1 (systemd
+    would see a watchdog ping from a service that never said it was ready; CI once saw exactly that)."""
+    path, server = systemd_socket
+    n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"})
+
+    class LoopTicksFirst:  # the loop's thread gets its turn just as READY=1 is about to go out
+        def __init__(self, sock):
+            self.sock, self.ticked = sock, None
+
+        def sendto(self, data, address):
+            self.ticked = n.tick(100.0)
+            return self.sock.sendto(data, address)
+
+        def close(self):
+            self.sock.close()
+
+    n._socket = LoopTicksFirst(n._socket)
+    assert n.ready()
+    assert n._socket.ticked is False
+    assert receive(server) == ["READY=1"]
+    assert n.tick(100.0)
+    assert receive(server) == ["WATCHDOG=1"]
+    n.close()
+
+
 def test_watchdog_for_another_pid_is_not_ours(systemd_socket):
     path, _ = systemd_socket
     n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000", "WATCHDOG_PID": "1"})
