@@ -7,6 +7,8 @@ Prints, as JSON and as a table:
 - state latency to a subscriber in another process: receive time minus the state's `t` stamp (target p99 < 2 ms);
 - stop latency: from `cmd/stop` (and `cmd/estop`) leaving a client to the first decelerating (or zero / stop)
   command reaching the driver (target < 20 ms), over repeated stops of a joystick motion.
+- the peer, side by side: the jitter of a bare 100 Hz loop in a process of its own, sharing nothing with the
+  service, measured during the same seconds (what this machine allows a loop then), and for 5 s before the run.
 
 While it measures, the planner process plans a task over and over (the CPU-bound work the loop must not feel).
 A service hands the planner one request per task and gets one plan back, which it then replays for seconds: so by
@@ -232,6 +234,11 @@ def main() -> int:
     sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, endpoint, str(args.seconds)], stdout=subprocess.PIPE,
                            text=True, cwd=ROOT)
     assert sub.stdout.readline().strip() == "ready"
+    # The peer, measured at the same time: a bare 100 Hz loop in a process of its own (SCHED_FIFO where permitted,
+    # as the service's loop), which shares nothing with the service. What it meets is what this machine allows
+    # during these very seconds; the service's loop can only add to it.
+    bare_alongside = subprocess.Popen([sys.executable, "-c", BARE_LOOP, str(args.seconds), "0"],
+                                      stdout=subprocess.PIPE, text=True)
     period_count_before, stalls_before = service.loop._period_count, service.loop.stats.spin_stalls
     reads_before = len(driver.reads)
     time.sleep(args.seconds)
@@ -240,6 +247,7 @@ def main() -> int:
         answered_requests = list(requests)
         still_open = list(open_request)
     received = json.loads(sub.stdout.readline())
+    bare_alongside_jitter = json.loads(bare_alongside.communicate(timeout=30)[0])
     latencies, delivery = received["latency"], received["delivery"]
     sub.wait(10)
     n = service.loop._period_count - period_count_before
@@ -310,6 +318,7 @@ def main() -> int:
         "load_average_1_5_15min_at_start": load_at_start,
         "load_average_1_5_15min_at_end": os.getloadavg(),
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
+        "bare_loop_alongside_jitter_ms (the peer, same seconds)": percentiles(bare_alongside_jitter),
         "loop_jitter_ms": percentiles(jitter_s),
         "loop_jitter_during_plans_ms": percentiles(jitter_in_plans_s) if jitter_in_plans_s.size else None,
         f"loop_jitter_within_{AFTER_ANSWER_S * 1e3:g}ms_after_answers_ms":
@@ -339,8 +348,9 @@ def main() -> int:
         during_text += (f"; in the {after_answers['n']} ending within {AFTER_ANSWER_S * 1e3:g} ms after one of "
                         f"{len(answers_s)} answers p99 {after_answers['p99']:.3f}, max {after_answers['max']:.3f} ms")
     failed = f"; SUBMIT FAILED: {submit_errors[0]}" if submit_errors else ""
-    print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms{during_text} (target 1 ms; a bare loop here: "
-          f"{result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; spinning "
+    print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms{during_text} (target 1 ms; a bare loop "
+          f"alongside: p99 {result['bare_loop_alongside_jitter_ms (the peer, same seconds)']['p99']:.3f} ms, "
+          f"before the run: {result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; spinning "
           f"{result['loop_status'].get('spin_ms_mean', 0.0):.2f} ms a period, margin "
           f"{result['loop_status'].get('wake_margin_ms', 0.0):.2f} ms, CPU lost while spinning "
           f"{spin_stalls} times in {n} periods), "
