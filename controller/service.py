@@ -12,6 +12,7 @@ separate process (`controller.replay.Planner`); rerun logging in another (`contr
 
 from __future__ import annotations
 
+import gc
 import itertools
 import logging
 import os
@@ -118,6 +119,12 @@ class ControllerService:
             raise WmraError(f"zenoh: cannot open the service's session on {', '.join(self.listen)}: "
                             f"{str(e).split(' at /')[0]}") from None
         self._declare()
+        # A full collection of the start-up heap (80 000 objects) holds the GIL for 34-93 ms here (README,
+        # "Garbage collection"): one falling in a replay would cost the loop several periods, and a stop as long.
+        # So collect once now, before the loop runs, and freeze what is left: later collections walk only the objects
+        # made after start-up.
+        gc.collect()
+        gc.freeze()
         self.loop.start()
         transmit_priority = int(self.config["control"]["transmit_realtime_priority"])
         if transmit_priority > 0:

@@ -8,7 +8,9 @@ Prints, as JSON and as a table:
 - stop latency: from `cmd/stop` (and `cmd/estop`) leaving a client to the first decelerating (or zero / stop)
   command reaching the driver (target < 20 ms), over repeated stops of a joystick motion.
 - the peer, side by side: the jitter of a bare 100 Hz loop in a process of its own, sharing nothing with the
-  service, measured during the same seconds (what this machine allows a loop then), and for 5 s before the run.
+  service, measured during the same seconds (what this machine allows a loop then), and for 5 s before the run;
+- how long a full garbage collection holds the GIL in the service's process after the run (the start-up heap is
+  frozen, so it walks only what came after).
 
 While it measures, the planner process plans a task over and over (the CPU-bound work the loop must not feel).
 A service hands the planner one request per task and gets one plan back, which it then replays for seconds: so by
@@ -27,6 +29,7 @@ tests/benchmarks/bench_machine.py measures what the computer itself allows a rea
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import subprocess
@@ -305,6 +308,11 @@ def main() -> int:
     stops = stop_trials(KEYS.stop)
     estops = stop_trials(KEYS.estop)
     planning.clear()
+    # The longest the garbage collector could hold the GIL from the loop now: a full collection, timed here.
+    tracked_objects = len(gc.get_objects())
+    collection_start = time.perf_counter()
+    gc.collect()
+    full_collection_s = time.perf_counter() - collection_start
     result = {
         "machine": "shared 2-core machine (other work running); simulated arm in real time",
         "plans_completed_during_run": len(plans),
@@ -333,6 +341,9 @@ def main() -> int:
         "state_stamp_to_put_ms": percentiles(np.subtract(latencies, delivery)),
         "state_put_to_subscriber_ms": percentiles(delivery),
         "stop_to_driver_ms": percentiles(stops),
+        "full_collection_after_run_ms": full_collection_s * 1e3,
+        "objects_a_collection_walks": tracked_objects,
+        "objects_frozen_at_start_up": gc.get_freeze_count(),
         "estop_to_driver_ms": percentiles(estops),
     }
     session.close()
@@ -359,7 +370,8 @@ def main() -> int:
           f"{result['state_put_to_subscriber_ms']['p99']:.3f}), "
           f"stop p50 {stop['p50']:.1f} p99 {stop['p99']:.1f} ms, "
           f"e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
-          f"(target 20 ms); {len(plans)} plans made meanwhile, {len(requests)} answers to the service's "
+          f"(target 20 ms); a full garbage collection {full_collection_s * 1e3:.1f} ms ({tracked_objects} objects, "
+          f"{gc.get_freeze_count()} frozen); {len(plans)} plans made meanwhile, {len(requests)} answers to the service's "
           f"process{failed}; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
     return 0
 

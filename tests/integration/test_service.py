@@ -4,6 +4,7 @@ from a client, and thousands of fuzzed payloads. Every test uses its own free po
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import random
@@ -162,6 +163,14 @@ def test_state_is_published_at_100_hz_with_the_documented_fields(running):
     status = client.query("status")
     assert status["ok"] and status["mode"] == "idle" and status["loop"]["periods"] > 50
     assert status["safety"]["ee_speed_max_m_s"] == 0.2 and status["safety"]["mouth_m"] is not None
+
+
+def test_the_start_up_heap_is_frozen_so_collections_never_walk_it(running):
+    """What start-up made (the loop among it) sits in the permanent generation, which no collection walks: a full
+    collection of it held the GIL for tens of milliseconds (README, "Garbage collection")."""
+    service, _, _ = running
+    assert gc.get_freeze_count() > 1000
+    assert not any(o is service.loop for o in gc.get_objects())
 
 
 def test_joystick_moves_the_arm_and_stop_brings_it_to_rest(running):
