@@ -7,8 +7,9 @@ cross this interface.
 
 Command semantics are the JACO firmware's, so that the controller behaves the same on every backend:
 - `send_joint_velocity` holds for one control period; with no new command within `command_timeout_s` the arm
-  stops by itself (the driver-side watchdog). A backend reports that timeout in `ArmInfo.command_timeout_s`: the
-  control loop relies on it to follow a replay through a late period.
+  stops by itself (the driver-side watchdog). A backend must report that timeout in `ArmInfo.command_timeout_s`
+  (a required field, so that no backend leaves it out by accident): the control loop relies on it to follow a
+  replay through a late period.
 - `send_joint_position` and `home` start a motion the driver finishes on its own, at the driver's default speed.
 - `stop` always works, from any state, and never raises.
 - Faults are reported in `ArmState.faults`; methods called from the control loop never raise for a fault of the
@@ -68,9 +69,9 @@ class ArmInfo:
     n_fingers: int
     limits: JointLimits
     home_rad: np.ndarray
+    command_timeout_s: float         # how long the arm goes on with its last velocity command (then stops by itself)
     capabilities: frozenset[str] = frozenset()  # e.g. {"joint_velocity", "joint_position", "fingers", "camera"}
     serial: str = ""
-    command_timeout_s: float = 0.1   # how long the arm goes on with its last velocity command (then stops by itself)
 
 
 @dataclass(frozen=True)

@@ -50,8 +50,12 @@ BUSY = textwrap.dedent("""
 
 LOOP = textwrap.dedent("""
     # Paced as controller/loop.py paces its periods, with a fixed margin (the controller learns its own).
+    # Prints the jitter of each period; with a third argument "stamps", {"jitter": [...], "ends": [...]}, where
+    # ends are the periods' ends on the monotonic clock (one clock for every process of the machine).
     import json, os, sys, threading, time
     seconds, spin_s = float(sys.argv[1]), float(sys.argv[2])
+    stamps = sys.argv[3:] == ["stamps"]
+    ends = []
     def run(out):
         try:
             os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(10))
@@ -62,6 +66,7 @@ LOOP = textwrap.dedent("""
             now = time.monotonic()
             if last is not None:
                 out.append(abs(now - last - 0.01))
+                ends.append(now)
             last = now
             deadline += 0.01
             remaining = deadline - spin_s - time.monotonic()
@@ -71,7 +76,7 @@ LOOP = textwrap.dedent("""
                 pass
     out = []
     t = threading.Thread(target=run, args=(out,)); t.start(); t.join()
-    print(json.dumps(out))
+    print(json.dumps({"jitter": out, "ends": ends} if stamps else out))
 """)
 
 

@@ -9,6 +9,8 @@ Prints, as JSON and as a table:
   command reaching the driver (target < 20 ms), over repeated stops of a joystick motion.
 - the peer, side by side: the jitter of a bare 100 Hz loop in a process of its own, sharing nothing with the
   service, measured during the same seconds (what this machine allows a loop then), and for 5 s before the run;
+  and how many of the service's periods over 1 ms the peer shared (late itself within 20 ms of them), and how many
+  of the rest followed an answer;
 - how long a full garbage collection holds the GIL in the service's process after the run (the start-up heap is
   frozen, so it walks only what came after).
 
@@ -73,6 +75,8 @@ SUBSCRIBER = textwrap.dedent("""
 
 
 AFTER_ANSWER_S = 0.05
+LATE_S = 0.001            # the jitter target
+SHARED_WITHIN_S = 0.02    # a late period of the peer this close to one of the service's counts as the same hold-up
 
 
 def plan_repeatedly(job, seconds: float):
@@ -240,7 +244,7 @@ def main() -> int:
     # The peer, measured at the same time: a bare 100 Hz loop in a process of its own (SCHED_FIFO where permitted,
     # as the service's loop), which shares nothing with the service. What it meets is what this machine allows
     # during these very seconds; the service's loop can only add to it.
-    bare_alongside = subprocess.Popen([sys.executable, "-c", BARE_LOOP, str(args.seconds), "0"],
+    bare_alongside = subprocess.Popen([sys.executable, "-c", BARE_LOOP, str(args.seconds), "0", "stamps"],
                                       stdout=subprocess.PIPE, text=True)
     period_count_before, stalls_before = service.loop._period_count, service.loop.stats.spin_stalls
     reads_before = len(driver.reads)
@@ -250,7 +254,9 @@ def main() -> int:
         answered_requests = list(requests)
         still_open = list(open_request)
     received = json.loads(sub.stdout.readline())
-    bare_alongside_jitter = json.loads(bare_alongside.communicate(timeout=30)[0])
+    bare_alongside_run = json.loads(bare_alongside.communicate(timeout=30)[0])
+    bare_alongside_jitter = np.array(bare_alongside_run["jitter"])
+    bare_alongside_ends = np.array(bare_alongside_run["ends"])
     latencies, delivery = received["latency"], received["delivery"]
     sub.wait(10)
     n = service.loop._period_count - period_count_before
@@ -274,6 +280,20 @@ def main() -> int:
         after |= (period_ends >= a) & (period_ends <= a + AFTER_ANSWER_S)
     jitter_after_answers_s = jitter_s[after]
     complete = [(b, a, n) for b, a, n in answered_requests if b >= begin_s and a <= end_s]
+
+    # The service's late periods (over the 1 ms target), and which of them the peer shared: a period of the bare
+    # loop alongside that was late too (over half the target) and ended within SHARED_WITHIN_S of it. A shared
+    # one is the machine's (the whole virtual machine held up); one the peer did not share is the service's, or a
+    # hold-up of the loop's CPU alone.
+    late = np.flatnonzero(jitter_s > LATE_S)
+    peer_late_ends = bare_alongside_ends[bare_alongside_jitter > LATE_S / 2]
+    shared = np.array([bool(np.any(np.abs(peer_late_ends - period_ends[i]) <= SHARED_WITHIN_S)) for i in late],
+                      bool)
+    late_periods = {"over_1ms": int(late.size), "shared_with_the_peer": int(shared.sum()),
+                    "service_only": int((~shared).sum()),
+                    "service_only_within_50ms_after_an_answer": int(np.sum(after[late[~shared]])),
+                    "service_only_worst_ms": sorted((round(float(jitter_s[i]) * 1e3, 2) for i in late[~shared]),
+                                                    reverse=True)[:8]}
 
     def stop_trials(key: str) -> list[float]:
         out = []
@@ -328,6 +348,7 @@ def main() -> int:
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
         "bare_loop_alongside_jitter_ms (the peer, same seconds)": percentiles(bare_alongside_jitter),
         "loop_jitter_ms": percentiles(jitter_s),
+        "loop_periods_over_1ms": late_periods,
         "loop_jitter_during_plans_ms": percentiles(jitter_in_plans_s) if jitter_in_plans_s.size else None,
         f"loop_jitter_within_{AFTER_ANSWER_S * 1e3:g}ms_after_answers_ms":
             percentiles(jitter_after_answers_s) if jitter_after_answers_s.size else None,
@@ -361,7 +382,10 @@ def main() -> int:
     failed = f"; SUBMIT FAILED: {submit_errors[0]}" if submit_errors else ""
     print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms{during_text} (target 1 ms; a bare loop "
           f"alongside: p99 {result['bare_loop_alongside_jitter_ms (the peer, same seconds)']['p99']:.3f} ms, "
-          f"before the run: {result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; spinning "
+          f"before the run: {result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; "
+          f"{late_periods['over_1ms']} periods over 1 ms, {late_periods['shared_with_the_peer']} shared with the peer, "
+          f"{late_periods['service_only_within_50ms_after_an_answer']} of the others within 50 ms after an answer; "
+          f"spinning "
           f"{result['loop_status'].get('spin_ms_mean', 0.0):.2f} ms a period, margin "
           f"{result['loop_status'].get('wake_margin_ms', 0.0):.2f} ms, CPU lost while spinning "
           f"{spin_stalls} times in {n} periods), "

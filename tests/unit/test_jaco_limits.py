@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from drivers.base import ArmInfo, JointLimits
 from drivers.jaco.limits import BOUNDED_JOINTS, HOME_RAD, JACO_LIMITS, arm_info, within_position_limits
@@ -48,3 +49,10 @@ def test_arm_info():
     assert info.capabilities == {"joint_velocity"}
     np.testing.assert_array_equal(info.home_rad, HOME_RAD)
     assert info.limits is JACO_LIMITS
+
+
+def test_a_backend_must_state_its_command_timeout():
+    # The loop follows a replay through a late period by this timeout: no backend may fall back on a guess.
+    with pytest.raises(TypeError, match="command_timeout_s"):
+        ArmInfo(model="j2n6s300", dof=6, n_fingers=3, limits=JACO_LIMITS, home_rad=HOME_RAD.copy())
+    assert arm_info(command_timeout_s=0.05).command_timeout_s == 0.05
