@@ -362,10 +362,10 @@ def main() -> int:
         "state_stamp_to_put_ms": percentiles(np.subtract(latencies, delivery)),
         "state_put_to_subscriber_ms": percentiles(delivery),
         "stop_to_driver_ms": percentiles(stops),
+        "estop_to_driver_ms": percentiles(estops),
         "full_collection_after_run_ms": full_collection_s * 1e3,
         "objects_a_collection_walks": tracked_objects,
         "objects_frozen_at_start_up": gc.get_freeze_count(),
-        "estop_to_driver_ms": percentiles(estops),
     }
     session.close()
     service.close()
@@ -395,8 +395,8 @@ def main() -> int:
           f"stop p50 {stop['p50']:.1f} p99 {stop['p99']:.1f} ms, "
           f"e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
           f"(target 20 ms); a full garbage collection {full_collection_s * 1e3:.1f} ms ({tracked_objects} objects, "
-          f"{gc.get_freeze_count()} frozen); {len(plans)} plans made meanwhile, {len(requests)} answers to the service's "
-          f"process{failed}; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
+          f"{gc.get_freeze_count()} frozen); {len(plans)} plans made meanwhile, {len(requests)} answers to the "
+          f"service's process{failed}; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
     return 0
 
 
