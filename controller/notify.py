@@ -60,9 +60,9 @@ class Notifier:
 
     def ready(self, status: str = "") -> bool:
         sent = self.notify("READY=1", *([f"STATUS={status}"] if status else []))
-        # Only now may the loop feed the watchdog: READY=1 is already queued at systemd, so no WATCHDOG=1 (sent on
-        # the other socket, from the loop's thread) can arrive before it.
-        self._ready = True
+        # Only now, and only if it went out, may the loop feed the watchdog: READY=1 is then already queued at
+        # systemd, so no WATCHDOG=1 (sent on the other socket, from the loop's thread) can arrive before it.
+        self._ready = sent
         return sent
 
     def stopping(self) -> bool:

@@ -2,8 +2,9 @@
 
 Start-up order: driver (connect, never moves), safety limits, control loop (mode `disconnected`, then `idle`
 once the driver reports a healthy state), zenoh (router mode, loopback unless remote access is enabled), the
-planner process, telemetry, then READY=1 to systemd. Shutdown: the loop sends zero and stops the arm, zenoh
-closes, the planner process ends, STOPPING=1.
+planner process, telemetry, one garbage collection and a freeze of the start-up heap, the loop's thread, then
+READY=1 to systemd. Shutdown: the loop sends zero and stops the arm, zenoh closes, the planner process ends,
+STOPPING=1.
 
 Threads: the control loop has its own; zenoh calls the handlers below on its own threads; they parse, validate
 and hand over to the loop (never blocking it). Planning (learning.planner, IK of the whole plan, ruckig) runs in a
@@ -119,17 +120,6 @@ class ControllerService:
             raise WmraError(f"zenoh: cannot open the service's session on {', '.join(self.listen)}: "
                             f"{str(e).split(' at /')[0]}") from None
         self._declare()
-        # A full collection of the start-up heap (80 000 objects) holds the GIL for 34-93 ms here (README,
-        # "Garbage collection"): one falling in a replay would cost the loop several periods, and a stop as long.
-        # So collect once now, before the loop runs, and freeze what is left: later collections walk only the objects
-        # made after start-up.
-        gc.collect()
-        gc.freeze()
-        self.loop.start()
-        transmit_priority = int(self.config["control"]["transmit_realtime_priority"])
-        if transmit_priority > 0:
-            threading.Thread(target=self._raise_transmit_priority, args=(transmit_priority,),
-                             name="wmra-transmit-priority", daemon=True).start()
         if self._planner is None:
             from controller.replay import Planner
 
@@ -145,6 +135,20 @@ class ControllerService:
                 self._telemetry.start()
             else:
                 log.warning("telemetry off: the service listens on no tcp/127.0.0.1 endpoint")
+        # What the request handlers import on first use, imported now so that it is frozen below.
+        import learning.library  # noqa: F401  (srv/tasks)
+
+        # A full collection of the start-up heap (80 000 objects) holds the GIL for 34-117 ms (README, "The peer
+        # alongside, garbage collection"): one falling in a replay would cost the loop several periods, and a stop
+        # as long. So collect once now, before the loop runs, and freeze what is left: later collections walk only
+        # the objects made after start-up. `close` unfreezes it.
+        gc.collect()
+        gc.freeze()
+        self.loop.start()
+        transmit_priority = int(self.config["control"]["transmit_realtime_priority"])
+        if transmit_priority > 0:
+            threading.Thread(target=self._raise_transmit_priority, args=(transmit_priority,),
+                             name="wmra-transmit-priority", daemon=True).start()
         self.notifier.ready(f"arm {self.keys.arm} on {', '.join(self.listen)}")
         log.info("wmra serve: arm %s (%s, driver %s) on %s", self.keys.arm, info.model, self.driver.name,
                  ", ".join(self.listen))
@@ -172,6 +176,9 @@ class ControllerService:
             self._telemetry.close()
         self.driver.disconnect()
         self.notifier.close()
+        # What start-up froze can be collected again once the service is gone (a process that starts services one
+        # after another, as the tests do, would otherwise keep every closed one).
+        gc.unfreeze()
 
     def wait(self, timeout_s: float | None = None) -> bool:
         return self._stopped.wait(timeout_s)

@@ -54,8 +54,8 @@ def within_position_limits(q_rad: np.ndarray, limits: JointLimits = JACO_LIMITS)
     return np.all(np.isfinite(q) & (q >= limits.lower_rad) & (q <= limits.upper_rad), axis=-1)
 
 
-def arm_info(capabilities: frozenset[str] = frozenset(), serial: str = "", command_timeout_s: float = 0.1) -> ArmInfo:
+def arm_info(capabilities: frozenset[str] = frozenset(), serial: str = "", *, command_timeout_s: float) -> ArmInfo:
     """The JACO2 6-DOF's ArmInfo; a driver passes what its backend can do, the unit's serial number and its
-    velocity-command timeout."""
+    velocity-command timeout (required: the control loop relies on it)."""
     return ArmInfo(model=MODEL, dof=DOF, n_fingers=N_FINGERS, limits=JACO_LIMITS, home_rad=HOME_RAD.copy(),
                    capabilities=frozenset(capabilities), serial=serial, command_timeout_s=float(command_timeout_s))

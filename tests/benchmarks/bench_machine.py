@@ -50,8 +50,9 @@ BUSY = textwrap.dedent("""
 
 LOOP = textwrap.dedent("""
     # Paced as controller/loop.py paces its periods, with a fixed margin (the controller learns its own).
-    # Prints the jitter of each period; with a third argument "stamps", {"jitter": [...], "ends": [...]}, where
-    # ends are the periods' ends on the monotonic clock (one clock for every process of the machine).
+    # Prints the jitter of each period; with a third argument "stamps", first "ready" once the loop runs, then
+    # {"jitter": [...], "ends": [...]}, where ends are the periods' ends on the monotonic clock (one clock for every
+    # process of the machine).
     import json, os, sys, threading, time
     seconds, spin_s = float(sys.argv[1]), float(sys.argv[2])
     stamps = sys.argv[3:] == ["stamps"]
@@ -62,6 +63,8 @@ LOOP = textwrap.dedent("""
         except OSError:
             pass
         wake, deadline, last = threading.Event(), time.monotonic(), None
+        if stamps:
+            print("ready", flush=True)
         for _ in range(int(seconds * 100)):
             now = time.monotonic()
             if last is not None:

@@ -9,8 +9,8 @@ Prints, as JSON and as a table:
   command reaching the driver (target < 20 ms), over repeated stops of a joystick motion.
 - the peer, side by side: the jitter of a bare 100 Hz loop in a process of its own, sharing nothing with the
   service, measured during the same seconds (what this machine allows a loop then), and for 5 s before the run;
-  and how many of the service's periods over 1 ms the peer shared (late itself within 20 ms of them), and how many
-  of the rest followed an answer;
+  and how many of the service's periods late by over 1 ms the peer shared (late itself within 20 ms of them; and
+  how many it shares by chance, shifted by 0.5 s), and how many of the rest followed an answer;
 - how long a full garbage collection holds the GIL in the service's process after the run (the start-up heap is
   frozen, so it walks only what came after).
 
@@ -77,6 +77,7 @@ SUBSCRIBER = textwrap.dedent("""
 AFTER_ANSWER_S = 0.05
 LATE_S = 0.001            # the jitter target
 SHARED_WITHIN_S = 0.02    # a late period of the peer this close to one of the service's counts as the same hold-up
+CHANCE_SHIFT_S = 0.5      # the peer's late periods moved this far: what matches then is chance
 
 
 def plan_repeatedly(job, seconds: float):
@@ -164,7 +165,7 @@ def main() -> int:
     for setting in args.set:
         key, _, value = setting.partition("=")
         config.override(key.strip(), tomllib.loads(f"v = {value}")["v"])
-    limits = limits_from_config(config["safety"], arm_info(), 100.0)
+    limits = limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0)
     planner = Planner(ReplaySettings(library=str(tmp / "library.sqlite"), planner_policy=args.planner_policy),
                       limits)
     planner.start()
@@ -242,10 +243,11 @@ def main() -> int:
                            text=True, cwd=ROOT)
     assert sub.stdout.readline().strip() == "ready"
     # The peer, measured at the same time: a bare 100 Hz loop in a process of its own (SCHED_FIFO where permitted,
-    # as the service's loop), which shares nothing with the service. What it meets is what this machine allows
-    # during these very seconds; the service's loop can only add to it.
+    # as the service's loop), which shares nothing with the service: what this machine allowed a loop during these
+    # very seconds. The measurement starts once its loop runs, so that its start-up is not in the window.
     bare_alongside = subprocess.Popen([sys.executable, "-c", BARE_LOOP, str(args.seconds), "0", "stamps"],
                                       stdout=subprocess.PIPE, text=True)
+    assert bare_alongside.stdout.readline().strip() == "ready"
     period_count_before, stalls_before = service.loop._period_count, service.loop.stats.spin_stalls
     reads_before = len(driver.reads)
     time.sleep(args.seconds)
@@ -254,7 +256,10 @@ def main() -> int:
         answered_requests = list(requests)
         still_open = list(open_request)
     received = json.loads(sub.stdout.readline())
-    bare_alongside_run = json.loads(bare_alongside.communicate(timeout=30)[0])
+    bare_output = bare_alongside.communicate(timeout=30)[0]
+    if bare_alongside.returncode != 0:
+        raise RuntimeError(f"the bare loop alongside failed (exit {bare_alongside.returncode})")
+    bare_alongside_run = json.loads(bare_output)
     bare_alongside_jitter = np.array(bare_alongside_run["jitter"])
     bare_alongside_ends = np.array(bare_alongside_run["ends"])
     latencies, delivery = received["latency"], received["delivery"]
@@ -281,17 +286,24 @@ def main() -> int:
     jitter_after_answers_s = jitter_s[after]
     complete = [(b, a, n) for b, a, n in answered_requests if b >= begin_s and a <= end_s]
 
-    # The service's late periods (over the 1 ms target), and which of them the peer shared: a period of the bare
-    # loop alongside that was late too (over half the target) and ended within SHARED_WITHIN_S of it. A shared
-    # one is the machine's (the whole virtual machine held up); one the peer did not share is the service's, or a
-    # hold-up of the loop's CPU alone.
-    late = np.flatnonzero(jitter_s > LATE_S)
-    peer_late_ends = bare_alongside_ends[bare_alongside_jitter > LATE_S / 2]
-    shared = np.array([bool(np.any(np.abs(peer_late_ends - period_ends[i]) <= SHARED_WITHIN_S)) for i in late],
-                      bool)
-    late_periods = {"over_1ms": int(late.size), "shared_with_the_peer": int(shared.sum()),
+    # The service's late periods (longer than 10 ms by over the 1 ms target: a late start, not the short period
+    # that follows it), and which of them the peer shared: a period of the bare loop alongside that was late too
+    # (by over half the target) and ended within SHARED_WITHIN_S of it. A shared one is the machine's (the whole
+    # virtual machine held up); one the peer did not share is the service's, or a hold-up of the loop's CPU alone.
+    # The same count against the peer's periods shifted by CHANCE_SHIFT_S is what sharing by chance alone gives.
+    late = np.flatnonzero(np.diff(reads) - 0.01 > LATE_S)
+    peer_late_ends = bare_alongside_ends[1:][np.diff(bare_alongside_ends) - 0.01 > LATE_S / 2]
+
+    def shared_with(peer_ends: np.ndarray) -> np.ndarray:
+        return np.array([bool(np.any(np.abs(peer_ends - period_ends[i]) <= SHARED_WITHIN_S)) for i in late], bool)
+
+    shared = shared_with(peer_late_ends)
+    after_text = f"service_only_within_{AFTER_ANSWER_S * 1e3:g}ms_after_an_answer"
+    late_periods = {"late_by_over_1ms": int(late.size), "shared_with_the_peer": int(shared.sum()),
+                    f"shared_by_chance (the peer shifted {CHANCE_SHIFT_S:g} s)":
+                        int(shared_with(peer_late_ends + CHANCE_SHIFT_S).sum()),
                     "service_only": int((~shared).sum()),
-                    "service_only_within_50ms_after_an_answer": int(np.sum(after[late[~shared]])),
+                    after_text: int(np.sum(after[late[~shared]])),
                     "service_only_worst_ms": sorted((round(float(jitter_s[i]) * 1e3, 2) for i in late[~shared]),
                                                     reverse=True)[:8]}
 
@@ -348,7 +360,7 @@ def main() -> int:
         "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
         "bare_loop_alongside_jitter_ms (the peer, same seconds)": percentiles(bare_alongside_jitter),
         "loop_jitter_ms": percentiles(jitter_s),
-        "loop_periods_over_1ms": late_periods,
+        "loop_periods_late_by_over_1ms": late_periods,
         "loop_jitter_during_plans_ms": percentiles(jitter_in_plans_s) if jitter_in_plans_s.size else None,
         f"loop_jitter_within_{AFTER_ANSWER_S * 1e3:g}ms_after_answers_ms":
             percentiles(jitter_after_answers_s) if jitter_after_answers_s.size else None,
@@ -383,8 +395,10 @@ def main() -> int:
     print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms{during_text} (target 1 ms; a bare loop "
           f"alongside: p99 {result['bare_loop_alongside_jitter_ms (the peer, same seconds)']['p99']:.3f} ms, "
           f"before the run: {result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; "
-          f"{late_periods['over_1ms']} periods over 1 ms, {late_periods['shared_with_the_peer']} shared with the peer, "
-          f"{late_periods['service_only_within_50ms_after_an_answer']} of the others within 50 ms after an answer; "
+          f"{late_periods['late_by_over_1ms']} periods late by over 1 ms, {late_periods['shared_with_the_peer']} "
+          f"shared with the peer (by chance "
+          f"{late_periods[f'shared_by_chance (the peer shifted {CHANCE_SHIFT_S:g} s)']}), {late_periods[after_text]} "
+          f"of the others within {AFTER_ANSWER_S * 1e3:g} ms after an answer; "
           f"spinning "
           f"{result['loop_status'].get('spin_ms_mean', 0.0):.2f} ms a period, margin "
           f"{result['loop_status'].get('wake_margin_ms', 0.0):.2f} ms, CPU lost while spinning "

@@ -53,7 +53,8 @@ def service_config(tmp_path, **overrides):
 @pytest.fixture(scope="module")
 def planner():
     config = load_config(None)
-    p = Planner(ReplaySettings.from_config(config), limits_from_config(config["safety"], arm_info(), 100.0))
+    limits = limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0)
+    p = Planner(ReplaySettings.from_config(config), limits)
     p.start()
     yield p
     p.close()
@@ -165,12 +166,21 @@ def test_state_is_published_at_100_hz_with_the_documented_fields(running):
     assert status["safety"]["ee_speed_max_m_s"] == 0.2 and status["safety"]["mouth_m"] is not None
 
 
-def test_the_start_up_heap_is_frozen_so_collections_never_walk_it(running):
-    """What start-up made (the loop among it) sits in the permanent generation, which no collection walks: a full
-    collection of it held the GIL for tens of milliseconds (README, "Garbage collection")."""
-    service, _, _ = running
-    assert gc.get_freeze_count() > 1000
-    assert not any(o is service.loop for o in gc.get_objects())
+def test_the_start_up_heap_is_frozen_while_the_service_runs(tmp_path, planner):
+    """What start-up made (the loop among it) sits in the permanent generation while the service runs, so no
+    collection walks it (a full collection of it held the GIL for tens of milliseconds: README, "The peer
+    alongside, garbage collection"); once closed, it can be collected again."""
+    service = ControllerService(service_config(tmp_path), create_driver("sim"), listen=[f"tcp/127.0.0.1:{free_port()}"],
+                                planner=planner)
+    frozen_before = gc.get_freeze_count()
+    service.start()
+    try:
+        assert gc.get_freeze_count() > frozen_before + 1000
+        assert not any(o is service.loop for o in gc.get_objects())
+    finally:
+        service.close()
+    assert gc.get_freeze_count() == 0
+    assert any(o is service.loop for o in gc.get_objects())
 
 
 def test_joystick_moves_the_arm_and_stop_brings_it_to_rest(running):

@@ -25,7 +25,8 @@ def running(tmp_path):
     options = driver_options(load_config(None), "kinova")
     options.update(transport="emulator", emulator_channel=f"wmra-test-{free_port()}")
     driver = create_driver("kinova", **options)
-    planner = Planner(ReplaySettings.from_config(config), limits_from_config(config["safety"], arm_info(), 100.0))
+    limits = limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0)
+    planner = Planner(ReplaySettings.from_config(config), limits)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     service = ControllerService(config, driver, listen=[endpoint], planner=planner)
     service.start()

@@ -43,7 +43,7 @@ def test_home_is_within_limits_and_out_of_range_is_not():
 
 
 def test_arm_info():
-    info = arm_info(frozenset({"joint_velocity"}), serial="PJ00000001")
+    info = arm_info(frozenset({"joint_velocity"}), serial="PJ00000001", command_timeout_s=0.1)
     assert isinstance(info, ArmInfo)
     assert (info.model, info.dof, info.n_fingers, info.serial) == ("j2n6s300", 6, 3, "PJ00000001")
     assert info.capabilities == {"joint_velocity"}
@@ -55,4 +55,6 @@ def test_a_backend_must_state_its_command_timeout():
     # The loop follows a replay through a late period by this timeout: no backend may fall back on a guess.
     with pytest.raises(TypeError, match="command_timeout_s"):
         ArmInfo(model="j2n6s300", dof=6, n_fingers=3, limits=JACO_LIMITS, home_rad=HOME_RAD.copy())
+    with pytest.raises(TypeError, match="command_timeout_s"):
+        arm_info(frozenset({"joint_velocity"}), serial="PJ00000001")
     assert arm_info(command_timeout_s=0.05).command_timeout_s == 0.05

@@ -12,7 +12,7 @@ from controller.config import load_defaults
 from drivers.jaco.limits import arm_info
 
 DEG = math.pi / 180
-INFO = arm_info()
+INFO = arm_info(command_timeout_s=0.1)
 # Joints 1-3 move the hand along x, y, z at 1 m/rad; joints 4-6 only turn it.
 J = np.hstack([np.eye(3), np.zeros((3, 3))])
 FAR_MOUTH = np.array([5.0, 5.0, 5.0])
