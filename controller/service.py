@@ -234,8 +234,8 @@ class ControllerService:
                         os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
                         raised.add(tid)
                         log.info("zenoh transmit thread %s: SCHED_FIFO priority %d", name, priority)
-                except ProcessLookupError:
-                    continue  # the thread ended
+                except (ProcessLookupError, FileNotFoundError):
+                    continue  # the thread ended between the listing and now
                 except (OSError, AttributeError) as e:
                     log.warning("zenoh transmit thread: no real-time priority (%s)", e)
                     return

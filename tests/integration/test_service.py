@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import gc
 import json
+import logging
 import os
 import random
 import re
@@ -470,6 +471,21 @@ def test_zenoh_transmit_thread_gets_the_configured_real_time_priority(running):
         threads = transmit_threads()
     assert threads, "zenoh started no transmit thread"
     assert all(t == (os.SCHED_FIFO, expected) for t in threads), threads
+
+
+def test_a_thread_that_ends_meanwhile_does_not_stop_the_transmit_priority(running, monkeypatch, caplog):
+    """A thread listed in /proc/self/task may be gone when its name is read (FileNotFoundError): that is no reason
+    to give up on zenoh's transmit thread (a `wmra serve` start once logged exactly that and stayed at normal
+    priority)."""
+    if not _can_use_sched_fifo():
+        pytest.skip("this process may not use SCHED_FIFO (needs CAP_SYS_NICE)")
+    service, _, _ = running
+    real_listdir = os.listdir
+    monkeypatch.setattr(os, "listdir", lambda path: ["999999999", *real_listdir(path)])  # a tid that is gone
+    with caplog.at_level(logging.INFO, logger="wmra.service"):
+        service._raise_transmit_priority(int(service.config["control"]["transmit_realtime_priority"]))
+    assert "no real-time priority" not in caplog.text
+    assert "SCHED_FIFO priority" in caplog.text
 
 
 def test_subscribers_receive_on_zenohs_one_receive_thread(running):
