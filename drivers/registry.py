@@ -4,7 +4,8 @@
     [project.entry-points."wmra.drivers"]
     myarm = "myarm_wmra.driver:MyArmDriver"
 
-and `wmra serve --driver myarm` finds it. wmra registers its own `sim` and `kinova` drivers the same way; the
+and `wmra serve --driver myarm` finds it. The object named is an `ArmDriver` subclass, or a function that takes
+the driver's options and returns an `ArmDriver` (as `sim` does, to choose where the simulator runs). wmra registers its own `sim` and `kinova` drivers the same way; the
 table below is the fallback for running from a source tree that was never installed.
 """
 
@@ -12,13 +13,14 @@ from __future__ import annotations
 
 import importlib
 from importlib.metadata import entry_points
+from collections.abc import Callable
 from typing import Any
 
 from drivers.base import ArmDriver
 
 ENTRY_POINT_GROUP = "wmra.drivers"
 BUILTIN_DRIVERS = {
-    "sim": "drivers.sim.driver:SimDriver",
+    "sim": "drivers.sim.process:sim_driver",
     "kinova": "drivers.kinova.driver:KinovaDriver",
 }
 
@@ -31,17 +33,22 @@ def available_drivers() -> dict[str, str]:
     return found
 
 
-def driver_class(name: str) -> type[ArmDriver]:
+def driver_factory(name: str) -> Callable[..., ArmDriver]:
+    """The class (or factory function) registered as `name`."""
     table = available_drivers()
     if name not in table:
         raise ValueError(f"unknown arm driver {name!r}; available: {', '.join(sorted(table))}")
-    module_name, _, class_name = table[name].partition(":")
-    cls = getattr(importlib.import_module(module_name), class_name)
-    if not (isinstance(cls, type) and issubclass(cls, ArmDriver)):
-        raise TypeError(f"driver {name!r} ({table[name]}) is not an ArmDriver subclass")
-    return cls
+    module_name, _, attr = table[name].partition(":")
+    factory = getattr(importlib.import_module(module_name), attr)
+    if isinstance(factory, type) and not issubclass(factory, ArmDriver) or not callable(factory):
+        raise TypeError(f"driver {name!r} ({table[name]}) is neither an ArmDriver subclass nor a function")
+    return factory
 
 
 def create_driver(name: str, **options: Any) -> ArmDriver:
     """Instantiate the driver registered as `name` with its options (from the config's driver table)."""
-    return driver_class(name)(**options)
+    driver = driver_factory(name)(**options)
+    if not isinstance(driver, ArmDriver):
+        raise TypeError(f"driver {name!r} ({available_drivers()[name]}) made a {type(driver).__name__}, "
+                        f"not an ArmDriver")
+    return driver

@@ -50,6 +50,12 @@ def _sim_realtime(**options) -> DriverUnderTest:
     return DriverUnderTest(SimDriver(clock="realtime", **options), time.sleep, realtime=True)
 
 
+def _sim_process(**options) -> DriverUnderTest:
+    """The real-time simulator in a process of its own (what `wmra serve --driver sim` runs)."""
+    from drivers.sim.process import SimProcessDriver
+    return DriverUnderTest(SimProcessDriver(**options), time.sleep, realtime=True)
+
+
 def _kinova_emulator(**options) -> DriverUnderTest:
     """The Kinova protocol driver against the emulated JACO on python-can's virtual bus (real time)."""
     from drivers.kinova.driver import KinovaDriver
@@ -62,5 +68,6 @@ def _kinova_emulator(**options) -> DriverUnderTest:
 DRIVERS: dict[str, Callable[..., DriverUnderTest]] = {
     "sim": _sim_batch,
     "sim_realtime": _sim_realtime,
+    "sim_process": _sim_process,
     "kinova": _kinova_emulator,
 }

@@ -1,6 +1,7 @@
 """SimDriver specifics beyond the shared driver contract (tests/integration/test_driver_contract.py): options and
 configuration, the two clocks, thread safety, quiet pybullet, and tracking of the firmware reference."""
 
+import os
 import subprocess
 import sys
 import threading
@@ -15,6 +16,7 @@ from drivers.base import ControlMode
 from drivers.jaco.limits import HOME_RAD
 from drivers.registry import create_driver
 from drivers.sim.driver import MAX_CATCH_UP_S, SimDriver
+from drivers.sim.process import SimProcessDriver
 
 
 @pytest.fixture
@@ -28,13 +30,23 @@ def batch():
 def test_the_registry_builds_it_from_the_sim_config_section():
     options = load_config()["sim"]
     d = create_driver("sim", **options)
-    assert isinstance(d, SimDriver) and d.name == "sim" and d.clock == "realtime"
-    assert d.timing.command_timeout_s == 0.1 and d.scene == "drinking"
+    # The service's default: the real-time simulator in a process of its own.
+    assert isinstance(d, SimProcessDriver) and d.name == "sim"
+    assert d.info.command_timeout_s == 0.1
     d.connect()
     try:
+        assert d.pid is not None and d.pid != os.getpid()
         np.testing.assert_allclose(d.read_state().q_rad, HOME_RAD, atol=1e-6)
     finally:
         d.disconnect()
+    inline = create_driver("sim", **{**options, "process": False})
+    assert isinstance(inline, SimDriver) and inline.clock == "realtime" and inline.scene == "drinking"
+    batch = create_driver("sim", **{**options, "clock": "batch"})
+    assert isinstance(batch, SimDriver) and batch.clock == "batch"
+    with pytest.raises(ValueError, match="sim process must be true or false"):
+        create_driver("sim", **{**options, "process": "yes"})
+    with pytest.raises(ValueError, match="runs clock='realtime'"):
+        SimProcessDriver(clock="batch")
 
 
 @pytest.mark.parametrize("options, message", [

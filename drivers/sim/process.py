@@ -1,0 +1,588 @@
+"""`SimProcessDriver`: the simulated JACO in a process of its own, as a real arm is hardware of its own.
+
+The control loop's driver calls then cost what a real arm's do (a copy from shared memory, a write to a pipe),
+not a pybullet physics step: in the caller's process `SimDriver(clock="realtime")` steps the physics inside
+`read_state`, about 1.1 ms of every 10 ms period with the GIL held, and a stop that arrives meanwhile waits.
+
+The simulator's process runs a `SimDriver(clock="realtime")` (the same firmware model, physics and world) and
+wakes at every control period, or at once when a command arrives. Between the two processes:
+- the state, after every control period: a seqlock-guarded block of shared memory (`StateBlock`), written by
+  the simulator, copied by `read_state` without waiting for anything;
+- velocity commands: a one-slot mailbox in shared memory (the latest wins, as with the firmware) and a wake-up
+  on the command pipe;
+- every other command (stop, positions, fingers, home, fault injection) and every query (`world`, `held_object`,
+  ...): framed messages on one pipe, written without blocking; queries are answered on a second pipe. All
+  commands carry one sequence number, so a velocity sent after a stop acts after it and one sent before it
+  never undoes it.
+The simulator's process ignores SIGINT (a Ctrl-C in the controller's terminal reaches the whole process group; a
+real arm does not die with it) and exits when its command pipe closes: on `disconnect`, or when the controller's
+process ends however it ends (SIGTERM, as systemd sends the whole service, ends it too).
+If it dies, `read_state` reports a fault and `reconnect` starts a new one where the arm was last seen.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import multiprocessing
+import os
+import pickle
+import signal
+import struct
+import threading
+import time
+import zlib
+from typing import Any
+
+import numpy as np
+
+from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
+from drivers.sim.driver import SimDriver
+
+log = logging.getLogger("wmra.sim")
+
+MODES = tuple(ControlMode)
+FAULTS_BYTES = 4096
+# A message no longer than PIPE_BUF goes into a pipe whole or not at all, even without blocking (POSIX).
+MESSAGE_BYTES_MAX = 4096 - 4
+START_TIMEOUT_S = 30.0        # the first start imports pybullet in the fork server; a loaded CI machine is slow
+QUERY_TIMEOUT_S = 5.0
+SILENT_FAULT_S = 1.0          # no new state for this long: the simulator's process is reported not responding
+STOP_WAIT_S = 2.0
+_FRAME = struct.Struct("!i")  # the length prefix of multiprocessing.Connection's messages
+
+
+class StateBlock:
+    """One `ArmState` in shared memory, for one writer and any readers, none of which ever waits (a seqlock).
+
+    Layout (float64): [version, stamp_s, published (a count), mode, faults_crc, q (dof), dq (dof), ee_pose (7), fingers (n),
+    checksum, version]. The writer makes the version odd, writes, then even again at both ends. A reader takes a
+    copy whose two versions agree, are even and whose weighted checksum matches the data; the checksum also
+    catches a copy torn on a machine that reorders memory accesses, where the versions alone would not.
+    The fault strings (JSON-free: NUL-separated UTF-8) sit in a byte block covered by `faults_crc`."""
+
+    def __init__(self, dof: int, n_fingers: int, values=None, faults=None) -> None:
+        self.dof, self.n_fingers = dof, n_fingers
+        self.data_len = 4 + 2 * dof + 7 + n_fingers
+        size = 1 + self.data_len + 2
+        ctx = multiprocessing.get_context("spawn")
+        self.values_raw = values if values is not None else ctx.RawArray("d", size)
+        self.faults_raw = faults if faults is not None else ctx.RawArray("B", FAULTS_BYTES)
+        self._v = np.frombuffer(self.values_raw, dtype=np.float64)
+        self._f = np.frombuffer(self.faults_raw, dtype=np.uint8)
+        self._weights = np.arange(1.0, self.data_len + 1.0)
+        self._faults_cache: tuple[int, tuple[str, ...]] = (zlib.crc32(b""), ())  # (crc, faults) last decoded
+
+    def __reduce__(self):
+        return StateBlock, (self.dof, self.n_fingers, self.values_raw, self.faults_raw)
+
+    def write(self, state: ArmState, published: int) -> None:
+        text = "\0".join(state.faults).encode("utf-8", "replace")[:FAULTS_BYTES - 2]
+        v = self._v
+        version = v[0] + 1.0
+        v[0] = version
+        v[-1] = version
+        self._f[:2] = (len(text) & 0xFF, len(text) >> 8)
+        self._f[2:2 + len(text)] = np.frombuffer(text, dtype=np.uint8)
+        d, n = self.dof, self.n_fingers
+        data = v[1:1 + self.data_len]
+        data[0:4] = (state.stamp_s, published, MODES.index(state.mode), zlib.crc32(text))
+        data[4:4 + d] = state.q_rad
+        data[4 + d:4 + 2 * d] = state.dq_rad_s
+        data[4 + 2 * d:11 + 2 * d] = state.ee_pose
+        data[11 + 2 * d:11 + 2 * d + n] = state.fingers
+        v[1 + self.data_len] = float(np.dot(data, self._weights))
+        v[-1] = version + 1.0
+        v[0] = version + 1.0
+
+    def read(self, attempts: int = 100) -> tuple[np.ndarray, tuple[str, ...]] | None:
+        """(data, faults) of the latest complete write, or None if none could be had (not yet written, or the
+        writer kept writing through every attempt)."""
+        v = self._v
+        for _ in range(attempts):
+            version = v[0]
+            if version % 2 or version == 0:
+                continue
+            copy = v.copy()
+            if copy[0] != version or copy[-1] != version:
+                continue
+            data = copy[1:1 + self.data_len]
+            if float(np.dot(data, self._weights)) != copy[1 + self.data_len]:
+                continue
+            crc = int(data[3])
+            if crc == self._faults_cache[0]:
+                return data, self._faults_cache[1]
+            raw = self._f.copy()
+            if v[0] != version:
+                continue
+            length = int(raw[0]) | int(raw[1]) << 8
+            text = bytes(raw[2:2 + length])
+            if zlib.crc32(text) != crc:
+                continue
+            faults = tuple(text.decode("utf-8", "replace").split("\0")) if text else ()
+            self._faults_cache = (crc, faults)
+            return data, faults
+        return None
+
+
+class VelocityMailbox:
+    """The latest velocity command and its sequence number, in shared memory (one writer, one reader, a seqlock
+    as `StateBlock`'s): [version, seq, dq (dof), checksum, version]."""
+
+    def __init__(self, dof: int, raw=None) -> None:
+        self.dof = dof
+        self.raw = raw if raw is not None else multiprocessing.get_context("spawn").RawArray("d", dof + 4)
+        self._v = np.frombuffer(self.raw, dtype=np.float64)
+        self._weights = np.arange(1.0, dof + 2.0)
+
+    def __reduce__(self):
+        return VelocityMailbox, (self.dof, self.raw)
+
+    def write(self, seq: int, dq: np.ndarray) -> None:
+        v = self._v
+        version = v[0] + 1.0
+        v[0] = version
+        v[-1] = version
+        v[1] = seq
+        v[2:2 + self.dof] = dq
+        v[2 + self.dof] = float(np.dot(v[1:2 + self.dof], self._weights))
+        v[-1] = version + 1.0
+        v[0] = version + 1.0
+
+    def read(self) -> tuple[int, np.ndarray] | None:
+        for _ in range(100):
+            version = self._v[0]
+            if version % 2 or version == 0:
+                continue
+            copy = self._v.copy()
+            if copy[0] != version or copy[-1] != version:
+                continue
+            if float(np.dot(copy[1:2 + self.dof], self._weights)) != copy[2 + self.dof]:
+                continue
+            return int(copy[1]), copy[2:2 + self.dof]
+        return None
+
+
+class _WorldProxy:
+    """`driver.world` of the simulator's process: each public method call is a query answered there."""
+
+    def __init__(self, driver: "SimProcessDriver") -> None:
+        self._driver = driver
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return lambda *args, **kwargs: self._driver._query("world", name, args, kwargs)
+
+
+class SimProcessDriver(ArmDriver):
+    """The simulated JACO2 6-DOF on the real-time clock, its physics in a process of its own. Options are
+    `SimDriver`'s (the `[sim]` configuration section) except `clock`, which is always "realtime"."""
+
+    name = "sim"
+
+    def __init__(self, **options: Any) -> None:
+        clock = options.pop("clock", "realtime")
+        if clock != "realtime":
+            raise ValueError(f"the simulator in a process of its own runs clock='realtime', got {clock!r} "
+                             f"(the batch clock is stepped by its caller: SimDriver(clock='batch'))")
+        # The options are checked here, where the caller can see the error; the simulator's process gets the same.
+        self._spec = SimDriver(clock="realtime", **options)
+        self._options = options
+        self._info = self._spec.info
+        self._period_s = self._spec.timing.control_period_s
+        self._block = StateBlock(self._info.dof, self._info.n_fingers)
+        self._mailbox = VelocityMailbox(self._info.dof)
+        self._process = None
+        self._cmd_fd = -1
+        self._replies = None
+        self._seq = itertools.count(1)
+        self._send_lock = threading.Lock()
+        self._query_lock = threading.Lock()
+        self._read_seq = 0
+        self._last_published = -1.0
+        self._published_at = 0.0
+        self._last_state = self._spec._initial_state()
+        self._resume: dict | None = None
+        self.dropped_commands = 0     # commands that found the pipe full (the simulator's process is stuck)
+
+    # -- life cycle --------------------------------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self._process is not None
+
+    @property
+    def pid(self) -> int | None:
+        """The simulator's process id while it runs."""
+        return None if self._process is None else self._process.pid
+
+    def connect(self) -> None:
+        if self._process is not None:
+            return
+        ctx = _context()
+        cmd_read, cmd_write = ctx.Pipe(duplex=False)
+        reply_read, reply_write = ctx.Pipe(duplex=False)
+        process = ctx.Process(target=serve, name="wmra-sim",
+                              args=(self._options, self._resume, cmd_read, reply_write, self._block, self._mailbox),
+                              daemon=True)
+        process.start()
+        cmd_read.close()
+        reply_write.close()
+        os.set_blocking(cmd_write.fileno(), False)
+        self._process, self._cmd_conn, self._cmd_fd, self._replies = process, cmd_write, cmd_write.fileno(), \
+            reply_read
+        try:
+            self._await_reply(0, START_TIMEOUT_S, "starting the simulator")
+        except BaseException:
+            self._end_process()
+            raise
+        self._last_published, self._published_at = -1.0, time.monotonic()
+
+    def disconnect(self) -> None:
+        if self._process is None:
+            return
+        try:
+            resume = self._query("disconnect", "", (), {}, timeout_s=STOP_WAIT_S)
+            if resume is not None:
+                self._resume = resume
+                self._last_state = self._disconnected_state(self._last_state)
+        except Exception:  # noqa: BLE001 - never raises: the process goes either way
+            pass
+        self._end_process()
+
+    def reconnect(self) -> None:
+        """Clear injected faults and hold where the arm is (never moves). Starts the simulator's process again if
+        it is not running (after it died: the arm where it was last seen, the objects where the scene puts them)."""
+        if self._process is not None and not self._process.is_alive():
+            last = self._last_state
+            self._end_process()
+            if self._resume is None:
+                self._options = {**self._options, "start_q_rad": [float(x) for x in last.q_rad]}
+        if self._process is None:
+            self.connect()
+            return
+        self._query("driver", "reconnect", (), {})
+
+    def _end_process(self) -> None:
+        process, self._process = self._process, None
+        for conn in (getattr(self, "_cmd_conn", None), self._replies):
+            if conn is not None:
+                conn.close()
+        self._cmd_conn = self._replies = None
+        self._cmd_fd = -1
+        if process is not None:
+            process.join(STOP_WAIT_S)
+            if process.is_alive():
+                process.kill()
+                process.join(STOP_WAIT_S)
+            process.close()
+
+    def __del__(self) -> None:
+        try:
+            self.disconnect()
+        except Exception:  # noqa: BLE001
+            pass
+
+    # -- what callers use --------------------------------------------------------------------------------------
+    @property
+    def info(self) -> ArmInfo:
+        return self._info
+
+    @property
+    def world(self) -> _WorldProxy:
+        """The simulated world (see `drivers.sim.world`): each method call is answered by the simulator's process."""
+        if self._process is None:
+            raise RuntimeError("the sim driver is not connected: call connect() before using its world")
+        return _WorldProxy(self)
+
+    @property
+    def held_object(self) -> str | None:
+        return self._query("attr", "held_object", (), {})
+
+    @property
+    def watchdog_stops(self) -> int:
+        return self._query("attr", "watchdog_stops", (), {})
+
+    @property
+    def lagged_s(self) -> float:
+        return self._query("attr", "lagged_s", (), {})
+
+    def read_state(self) -> ArmState:
+        self._read_seq += 1
+        if self._process is None:
+            return self._disconnected_state(self._last_state)
+        got = self._block.read()
+        now = time.monotonic()
+        if got is not None:
+            data, faults = got
+            if data[1] != self._last_published:
+                self._last_published, self._published_at = data[1], now
+            elif now - self._published_at > 3 * self._period_s:
+                # A late period is the machine's; a process that ended, or a second of silence, is a fault.
+                if self._process.exitcode is not None or now - self._published_at > SILENT_FAULT_S:
+                    faults = (*faults, self._silence_fault(now))
+            d, n = self._info.dof, self._info.n_fingers
+            self._last_state = ArmState(
+                stamp_s=float(data[0]), seq=self._read_seq, q_rad=data[4:4 + d].copy(),
+                dq_rad_s=data[4 + d:4 + 2 * d].copy(), ee_pose=data[4 + 2 * d:11 + 2 * d].copy(),
+                fingers=data[11 + 2 * d:11 + 2 * d + n].copy(),
+                mode=ControlMode.FAULT if faults else MODES[int(data[2])], faults=faults)
+            return self._last_state
+        last = self._last_state
+        return ArmState(stamp_s=last.stamp_s, seq=self._read_seq, q_rad=last.q_rad, dq_rad_s=last.dq_rad_s,
+                        ee_pose=last.ee_pose, fingers=last.fingers, mode=last.mode, faults=last.faults)
+
+    def _silence_fault(self, now: float) -> str:
+        code = self._process.exitcode
+        if code is not None:
+            return f"the simulator's process exited (code {code}); reconnect starts it again"
+        return f"the simulator's process sent no state for {now - self._published_at:.1f} s"
+
+    def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
+        dq = self._spec._check_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
+        if self._process is None:
+            return
+        with self._send_lock:
+            self._mailbox.write(next(self._seq), dq)
+            self._write(b"")  # a wake-up; if the pipe is full the mailbox still holds the command
+
+    def send_joint_position(self, q_rad: np.ndarray) -> None:
+        q = self._spec._check_vector(q_rad, self._info.dof, "send_joint_position: joint angles")
+        lim = self._info.limits
+        outside = np.nonzero((q < lim.lower_rad) | (q > lim.upper_rad))[0]
+        if outside.size:
+            j = int(outside[0])
+            raise ValueError(f"send_joint_position: joint {j + 1} target {q[j]:.4f} rad is outside its limits "
+                             f"[{lim.lower_rad[j]:.4f}, {lim.upper_rad[j]:.4f}]")
+        self._command("send_joint_position", q)
+
+    def send_fingers(self, position: np.ndarray) -> None:
+        f = self._spec._check_vector(position, self._info.n_fingers, "send_fingers: finger positions")
+        if np.any(f < 0) or np.any(f > 1):
+            raise ValueError(f"send_fingers: finger positions must be within 0 (open) .. 1 (closed), got {f.tolist()}")
+        self._command("send_fingers", f)
+
+    def home(self) -> None:
+        self._command("home")
+
+    def stop(self, kind: StopKind = StopKind.SOFT) -> None:
+        try:
+            self._command("stop", stop_kind(kind))
+        except Exception:  # noqa: BLE001 - stop never raises
+            pass
+
+    def inject_fault(self, fault: str) -> None:
+        """As `SimDriver.inject_fault`; returns once the simulator has it."""
+        self._query("driver", "inject_fault", (str(fault),), {})
+
+    # -- the pipes ---------------------------------------------------------------------------------------------
+    def _command(self, method: str, *args: Any) -> None:
+        """A command without an answer, in order with every other."""
+        if self._process is None:
+            return
+        with self._send_lock:
+            self._write(pickle.dumps(("command", next(self._seq), method, args)))
+
+    def _query(self, kind: str, name: str, args: tuple, kwargs: dict, timeout_s: float = QUERY_TIMEOUT_S) -> Any:
+        if self._process is None:
+            raise RuntimeError("the sim driver is not connected: call connect() first")
+        with self._query_lock:
+            with self._send_lock:
+                seq = next(self._seq)
+                if not self._write(pickle.dumps(("query", seq, kind, name, args, kwargs))):
+                    raise RuntimeError(f"the simulator's process takes no commands (its pipe is full); {name} "
+                                       f"was not asked")
+            return self._await_reply(seq, timeout_s, f"{kind} {name}")
+
+    def _await_reply(self, seq: int, timeout_s: float, what: str) -> Any:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                if left <= 0 or not self._replies.poll(left):
+                    raise TimeoutError(f"the simulator's process did not answer {what} within {timeout_s:g} s")
+                got, ok, value = pickle.loads(self._replies.recv_bytes())
+            except (EOFError, OSError):
+                raise RuntimeError(f"the simulator's process ended before it answered {what}") from None
+            if got != seq:
+                continue  # the late answer to a query that timed out
+            if ok:
+                return value
+            raise value
+
+    def _write(self, payload: bytes) -> bool:
+        if len(payload) > MESSAGE_BYTES_MAX:
+            raise ValueError(f"a message to the simulator's process is {len(payload)} bytes, over "
+                             f"{MESSAGE_BYTES_MAX}")
+        try:
+            os.write(self._cmd_fd, _FRAME.pack(len(payload)) + payload)
+            return True
+        except BlockingIOError:
+            self.dropped_commands += 1
+            return False
+        except OSError:  # the process is gone: read_state says so
+            return False
+
+    def _disconnected_state(self, last: ArmState) -> ArmState:
+        return ArmState(stamp_s=last.stamp_s, seq=self._read_seq, q_rad=last.q_rad,
+                        dq_rad_s=np.zeros(self._info.dof), ee_pose=last.ee_pose, fingers=last.fingers,
+                        mode=ControlMode.DISCONNECTED, faults=("disconnected",))
+
+
+def sim_driver(process: bool = True, **options: Any) -> ArmDriver:
+    """The `sim` backend of the registry: `[sim] process` (default true) puts the real-time simulator in a process
+    of its own (`SimProcessDriver`); false, or the batch clock (stepped by its caller), keeps it in the caller's
+    (`SimDriver`)."""
+    if not isinstance(process, bool):
+        raise ValueError(f"sim process must be true or false, got {process!r}")
+    if process and options.get("clock", "realtime") == "realtime":
+        return SimProcessDriver(**options)
+    return SimDriver(**options)
+
+
+_CONTEXT = None
+
+
+def _context():
+    """A fork server that has imported the simulator already, so that a start costs a fork, not an interpreter
+    with pybullet (forking the controller itself is unsafe: it has threads)."""
+    global _CONTEXT
+    if _CONTEXT is None:
+        if "forkserver" in multiprocessing.get_all_start_methods():
+            _CONTEXT = multiprocessing.get_context("forkserver")
+            _CONTEXT.set_forkserver_preload(["drivers.sim.process"])
+        else:
+            _CONTEXT = multiprocessing.get_context("spawn")
+    return _CONTEXT
+
+
+# -- the simulator's process -----------------------------------------------------------------------------------
+def serve(options: dict, resume: dict | None, commands, replies, block: StateBlock,
+          mailbox: VelocityMailbox) -> None:
+    """The simulator's process: run the arm, publish its state every control period, obey commands at once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    answers = _Answers(replies)
+    try:
+        engine = SimDriver(clock="realtime", **options)
+        engine._resume = resume  # a reconnect finds the arm as the last connection left it
+        engine.connect()
+    except Exception as e:  # noqa: BLE001 - the caller's connect raises it
+        answers.put(0, False, e)
+        answers.close()
+        return
+    period = engine.timing.control_period_s
+    published = 0
+
+    def publish() -> None:
+        nonlocal published
+        published += 1
+        block.write(engine.read_state(), published)
+
+    publish()
+    answers.put(0, True, None)
+    velocity_seq = 0
+    next_tick = time.monotonic() + period
+    try:
+        while True:
+            commands.poll(max(0.0, next_tick - time.monotonic()))
+            # The mailbox before the pipe: any message sent before the velocity read here is in the pipe by now.
+            latest = mailbox.read()
+            pending = []
+            if latest is not None and latest[0] > velocity_seq:
+                pending.append((latest[0], ("velocity", latest[1])))
+            while commands.poll(0):
+                frame = commands.recv_bytes()
+                if frame:
+                    message = pickle.loads(frame)
+                    pending.append((message[1], message))
+            pending.sort(key=lambda item: item[0])
+            changed = False
+            for seq, message in pending:
+                if message[0] == "velocity":
+                    velocity_seq = seq
+                    engine.send_joint_velocity(message[1])
+                elif message[0] == "command":
+                    _obey(engine, message)
+                    changed = True
+                elif not _answer(engine, message, answers, publish):
+                    return
+            now = time.monotonic()
+            if now >= next_tick or changed:
+                # A stop or a fault shows in the next read at once, as the in-process simulator's would.
+                publish()
+            if now >= next_tick:
+                next_tick += period
+                if now > next_tick:
+                    next_tick = now + period
+    except EOFError:  # the controller closed the pipe or ended
+        pass
+    finally:
+        engine.disconnect()
+        answers.close()
+
+
+def _obey(engine: SimDriver, message: tuple) -> None:
+    _, _, method, args = message
+    try:
+        if method == "stop":
+            engine.stop(StopKind(args[0]))
+        else:
+            getattr(engine, method)(*args)
+    except Exception:  # noqa: BLE001 - checked by the caller; a bug here must not end the arm
+        log.exception("simulated arm: %s failed", method)
+
+
+def _answer(engine: SimDriver, message: tuple, answers: "_Answers", publish) -> bool:
+    """Answer one query; False when it was the last (disconnect). A driver call's effect (a fault, a reconnect)
+    is published before the answer, so that the caller's next `read_state` shows it."""
+    _, seq, kind, name, args, kwargs = message
+    if kind == "disconnect":
+        engine.disconnect()
+        answers.put(seq, True, engine._resume)
+        return False
+    try:
+        if kind == "world":
+            value = getattr(engine.world, name)(*args, **kwargs)
+        elif kind == "attr":
+            value = getattr(engine, name)
+        else:
+            value = getattr(engine, name)(*args, **kwargs)
+            publish()
+        answers.put(seq, True, value)
+    except Exception as e:  # noqa: BLE001 - goes back to the caller
+        answers.put(seq, False, e)
+    return True
+
+
+class _Answers:
+    """Answers go out from a thread of their own: an answer nobody reads any more (a query that timed out, an
+    image) must not hold up the arm."""
+
+    def __init__(self, conn) -> None:
+        import queue
+        self._conn = conn
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="wmra-sim-answers", daemon=True)
+        self._thread.start()
+
+    def put(self, seq: int, ok: bool, value: Any) -> None:
+        try:
+            payload = pickle.dumps((seq, ok, value))
+        except Exception as e:  # noqa: BLE001 - an answer that cannot travel still answers
+            payload = pickle.dumps((seq, False, RuntimeError(f"the answer could not be sent: {e!r}")))
+        self._queue.put(payload)
+
+    def _run(self) -> None:
+        while True:
+            payload = self._queue.get()
+            if payload is None:
+                return
+            try:
+                self._conn.send_bytes(payload)
+            except OSError:
+                return
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(STOP_WAIT_S)
+        self._conn.close()
