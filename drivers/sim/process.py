@@ -55,8 +55,9 @@ _FRAME = struct.Struct("!i")  # the length prefix of multiprocessing.Connection'
 class StateBlock:
     """One `ArmState` in shared memory, for one writer and any readers, none of which ever waits (a seqlock).
 
-    Layout (float64): [version, stamp_s, published (a count), mode, faults_crc, q (dof), dq (dof), ee_pose (7), fingers (n),
-    checksum, version]. The writer makes the version odd, writes, then even again at both ends. A reader takes a
+    Layout (float64): [version, stamp_s, published_s, mode, faults_crc, q (dof), dq (dof), ee_pose (7),
+    fingers (n), checksum, version]; `published_s` is when it was written, on CLOCK_MONOTONIC (one clock for every
+    process), so that a reader can tell a simulator that stopped publishing. The writer makes the version odd, writes, then even again at both ends. A reader takes a
     copy whose two versions agree, are even and whose weighted checksum matches the data; the checksum also
     catches a copy torn on a machine that reorders memory accesses, where the versions alone would not.
     The fault strings (JSON-free: NUL-separated UTF-8) sit in a byte block covered by `faults_crc`."""
@@ -76,7 +77,7 @@ class StateBlock:
     def __reduce__(self):
         return StateBlock, (self.dof, self.n_fingers, self.values_raw, self.faults_raw)
 
-    def write(self, state: ArmState, published: int) -> None:
+    def write(self, state: ArmState, published_s: float) -> None:
         text = "\0".join(state.faults).encode("utf-8", "replace")[:FAULTS_BYTES - 2]
         v = self._v
         version = v[0] + 1.0
@@ -86,7 +87,7 @@ class StateBlock:
         self._f[2:2 + len(text)] = np.frombuffer(text, dtype=np.uint8)
         d, n = self.dof, self.n_fingers
         data = v[1:1 + self.data_len]
-        data[0:4] = (state.stamp_s, published, MODES.index(state.mode), zlib.crc32(text))
+        data[0:4] = (state.stamp_s, published_s, MODES.index(state.mode), zlib.crc32(text))
         data[4:4 + d] = state.q_rad
         data[4 + d:4 + 2 * d] = state.dq_rad_s
         data[4 + 2 * d:11 + 2 * d] = state.ee_pose
@@ -191,8 +192,6 @@ class SimProcessDriver(ArmDriver):
         self._options = options
         self._info = self._spec.info
         self._period_s = self._spec.timing.control_period_s
-        self._block = StateBlock(self._info.dof, self._info.n_fingers)
-        self._mailbox = VelocityMailbox(self._info.dof)
         self._process = None
         self._cmd_fd = -1
         self._replies = None
@@ -200,8 +199,6 @@ class SimProcessDriver(ArmDriver):
         self._send_lock = threading.Lock()
         self._query_lock = threading.Lock()
         self._read_seq = 0
-        self._last_published = -1.0
-        self._published_at = 0.0
         self._last_state = self._spec._initial_state()
         self._resume: dict | None = None
         self.dropped_commands = 0     # commands that found the pipe full (the simulator's process is stuck)
@@ -220,6 +217,9 @@ class SimProcessDriver(ArmDriver):
         if self._process is not None:
             return
         ctx = _context()
+        # Fresh blocks for every process: a velocity sent to one that died must never reach its successor.
+        self._block = StateBlock(self._info.dof, self._info.n_fingers)
+        self._mailbox = VelocityMailbox(self._info.dof)
         cmd_read, cmd_write = ctx.Pipe(duplex=False)
         reply_read, reply_write = ctx.Pipe(duplex=False)
         process = ctx.Process(target=serve, name="wmra-sim",
@@ -236,7 +236,6 @@ class SimProcessDriver(ArmDriver):
         except BaseException:
             self._end_process()
             raise
-        self._last_published, self._published_at = -1.0, time.monotonic()
 
     def disconnect(self) -> None:
         if self._process is None:
@@ -254,10 +253,11 @@ class SimProcessDriver(ArmDriver):
         """Clear injected faults and hold where the arm is (never moves). Starts the simulator's process again if
         it is not running (after it died: the arm where it was last seen, the objects where the scene puts them)."""
         if self._process is not None and not self._process.is_alive():
-            last = self._last_state
+            lim = self._info.limits
+            q = np.clip(self._last_state.q_rad, lim.lower_rad, lim.upper_rad)
             self._end_process()
-            if self._resume is None:
-                self._options = {**self._options, "start_q_rad": [float(x) for x in last.q_rad]}
+            self._resume = None  # an older disconnect's snapshot: the arm has moved since
+            self._options = {**self._options, "start_q_rad": [float(x) for x in q]}
         if self._process is None:
             self.connect()
             return
@@ -315,12 +315,11 @@ class SimProcessDriver(ArmDriver):
         now = time.monotonic()
         if got is not None:
             data, faults = got
-            if data[1] != self._last_published:
-                self._last_published, self._published_at = data[1], now
-            elif now - self._published_at > 3 * self._period_s:
+            silent_s = now - data[1]
+            if silent_s > 3 * self._period_s:
                 # A late period is the machine's; a process that ended, or a second of silence, is a fault.
-                if self._process.exitcode is not None or now - self._published_at > SILENT_FAULT_S:
-                    faults = (*faults, self._silence_fault(now))
+                if self._process.exitcode is not None or silent_s > SILENT_FAULT_S:
+                    faults = (*faults, self._silence_fault(silent_s))
             d, n = self._info.dof, self._info.n_fingers
             self._last_state = ArmState(
                 stamp_s=float(data[0]), seq=self._read_seq, q_rad=data[4:4 + d].copy(),
@@ -332,11 +331,11 @@ class SimProcessDriver(ArmDriver):
         return ArmState(stamp_s=last.stamp_s, seq=self._read_seq, q_rad=last.q_rad, dq_rad_s=last.dq_rad_s,
                         ee_pose=last.ee_pose, fingers=last.fingers, mode=last.mode, faults=last.faults)
 
-    def _silence_fault(self, now: float) -> str:
+    def _silence_fault(self, silent_s: float) -> str:
         code = self._process.exitcode
         if code is not None:
             return f"the simulator's process exited (code {code}); reconnect starts it again"
-        return f"the simulator's process sent no state for {now - self._published_at:.1f} s"
+        return f"the simulator's process sent no state for {silent_s:.1f} s"
 
     def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
         dq = self._spec._check_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
@@ -471,12 +470,8 @@ def serve(options: dict, resume: dict | None, commands, replies, block: StateBlo
         answers.close()
         return
     period = engine.timing.control_period_s
-    published = 0
-
     def publish() -> None:
-        nonlocal published
-        published += 1
-        block.write(engine.read_state(), published)
+        block.write(engine.read_state(), time.monotonic())
 
     publish()
     answers.put(0, True, None)

@@ -117,6 +117,9 @@ def main() -> int:
                         help="CPU scheduling of the planning process ([replay] planner_policy; default idle)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a service configuration key (a TOML value), e.g. control.spin_max_ms=0")
+    parser.add_argument("--sim-inline", action="store_true",
+                        help="the simulated arm in the service's process ([sim] process = false), its physics "
+                             "stepped in the loop's state reads, for comparison")
     args = parser.parse_args()
     if args.result_every < 0 or args.plan_interval < 0:
         parser.error("--result-every and --plan-interval take seconds >= 0")
@@ -129,12 +132,13 @@ def main() -> int:
     from drivers.jaco.limits import HOME_RAD, arm_info
     from drivers.jaco.kinematics import ee_pose
     from drivers.sim.driver import SimDriver
+    from drivers.sim.process import SimProcessDriver
     from controller.api.session import SessionSettings, open_session
     from test_service import KEYS, free_port, service_config
     from test_service_replay import NEW_MARKER, build_library
 
-    class ProbeDriver(SimDriver):
-        """The simulated arm, recording when each command reaches the driver."""
+    class Probe:
+        """Records when each command reaches the driver, and when each state read starts a period."""
 
         def __init__(self, **kw):
             super().__init__(**kw)
@@ -153,6 +157,12 @@ def main() -> int:
             self.log.append((time.time(), f"stop:{kind.value}", np.zeros(6)))
             super().stop(kind)
 
+    class ProbeDriver(Probe, SimProcessDriver):
+        """The simulated arm in a process of its own, as `wmra serve` runs it."""
+
+    class ProbeInlineDriver(Probe, SimDriver):
+        """The simulated arm in the service's process, its physics stepped in the loop's state reads."""
+
     load_at_start = os.getloadavg()
     # A bare 100 Hz loop in its own process, sleep-paced (bench_machine's): what this machine allows.
     baseline = subprocess.run([sys.executable, "-c", BARE_LOOP, "5", "0"], capture_output=True, text=True,
@@ -170,7 +180,7 @@ def main() -> int:
                       limits)
     planner.start()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    driver = ProbeDriver()
+    driver = ProbeInlineDriver() if args.sim_inline else ProbeDriver()
     service = ControllerService(config, driver, listen=[endpoint], planner=planner)
     service.start()
     # No state subscriber in this process: parsing 100 states a second here would compete with the loop for the
@@ -347,6 +357,7 @@ def main() -> int:
     full_collection_s = time.perf_counter() - collection_start
     result = {
         "machine": "shared 2-core machine (other work running); simulated arm in real time",
+        "simulated_arm": "in the service's process" if args.sim_inline else "in a process of its own",
         "plans_completed_during_run": len(plans),
         "answers_to_the_service_process": len(requests),
         "answers_during_measurement": len(answers_s),

@@ -1,0 +1,195 @@
+"""The simulator in a process of its own (drivers/sim/process.py), beyond the driver contract that it passes too
+(tests/integration/test_driver_contract.py, `sim_process`): the shared-memory blocks refuse torn copies, commands
+keep their order across the mailbox and the pipe, a stuck or dead simulator never blocks or crashes its caller,
+and the process ends with its caller."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from drivers.base import ArmState, ControlMode, StopKind
+from drivers.sim.process import SILENT_FAULT_S, SimProcessDriver, StateBlock, VelocityMailbox
+
+STILL_RAD = 0.003
+
+
+def a_state(faults=()):
+    return ArmState(stamp_s=1.5e9, seq=7, q_rad=np.arange(6.0), dq_rad_s=np.arange(6.0) / 10,
+                    ee_pose=np.array([0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0]), fingers=np.array([0.1, 0.2, 0.3]),
+                    mode=ControlMode.JOINT_VELOCITY, faults=faults)
+
+
+def test_the_state_block_gives_back_what_was_written():
+    block = StateBlock(6, 3)
+    assert block.read() is None  # nothing written yet
+    block.write(a_state(("joint 2 über current", "second")), 4)
+    data, faults = block.read()
+    assert faults == ("joint 2 über current", "second")
+    assert data[0] == 1.5e9 and data[1] == 4
+    np.testing.assert_array_equal(data[4:10], np.arange(6.0))
+    block.write(a_state(), 5)
+    assert block.read()[1] == ()
+
+
+def test_the_state_block_refuses_a_copy_torn_by_a_write():
+    block = StateBlock(6, 3)
+    block.write(a_state(), 1)
+    values = np.frombuffer(block.values_raw, dtype=np.float64)
+    values[6] += 0.5  # one joint angle changed, versions even and equal: only the checksum sees it
+    assert block.read() is None
+    block.write(a_state(), 2)
+    values[0] += 1.0  # a write under way (odd version)
+    assert block.read() is None
+    values[0] -= 1.0
+    assert block.read() is not None
+    block.write(a_state(("fault",)), 3)
+    np.frombuffer(block.faults_raw, dtype=np.uint8)[2] ^= 0x20  # the fault text changed under the reader
+    assert block.read() is None
+
+
+def test_the_velocity_mailbox_keeps_the_latest_and_refuses_a_torn_copy():
+    box = VelocityMailbox(6)
+    assert box.read() is None
+    box.write(3, np.full(6, 0.1))
+    box.write(5, np.full(6, 0.2))
+    seq, dq = box.read()
+    assert seq == 5 and np.all(dq == 0.2)
+    np.frombuffer(box.raw, dtype=np.float64)[3] = 9.0
+    assert box.read() is None
+
+
+@pytest.fixture
+def arm():
+    d = SimProcessDriver()
+    d.connect()
+    yield d
+    d.disconnect()
+
+
+def joint6(d):
+    return d.read_state().q_rad[5]
+
+
+def test_a_stop_after_a_velocity_wins_and_a_velocity_after_a_stop_acts(arm):
+    for _ in range(20):
+        arm.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.3]))
+        time.sleep(0.01)
+    arm.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.3]))
+    arm.stop(StopKind.EMERGENCY)  # in the same instant: the stop is newer
+    time.sleep(0.15)
+    before = joint6(arm)
+    time.sleep(0.2)
+    assert abs(joint6(arm) - before) < STILL_RAD
+    arm.stop(StopKind.SOFT)
+    start = joint6(arm)
+    for _ in range(20):
+        arm.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.3]))
+        time.sleep(0.01)
+    assert joint6(arm) - start > 0.02
+
+
+def test_world_queries_are_answered_by_the_simulator_and_its_errors_come_back(arm):
+    cup = np.asarray(arm.world.object_pose("cup"))
+    moved = cup.copy()
+    moved[1] += 0.05
+    arm.world.set_object_pose("cup", moved)
+    np.testing.assert_allclose(arm.world.object_pose("cup")[:3], moved[:3], atol=2e-3)
+    with pytest.raises(ValueError, match="no object 'teapot'"):
+        arm.world.object_pose("teapot")
+    assert arm.held_object is None and arm.watchdog_stops == 0
+    with pytest.raises(AttributeError):
+        arm.world._private  # noqa: B018 - only public methods travel
+
+
+def test_a_reconnect_finds_the_arm_and_the_objects_where_they_were_left(arm):
+    for _ in range(30):
+        arm.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.3]))
+        time.sleep(0.01)
+    arm.stop(StopKind.EMERGENCY)
+    time.sleep(0.1)
+    q = arm.read_state().q_rad
+    cup = np.asarray(arm.world.object_pose("cup"))
+    cup[0] -= 0.04
+    arm.world.set_object_pose("cup", cup)
+    pid = arm.pid
+    arm.disconnect()
+    assert arm.read_state().mode == ControlMode.DISCONNECTED and not arm.connected
+    arm.connect()
+    assert arm.pid != pid
+    np.testing.assert_allclose(arm.read_state().q_rad, q, atol=1e-4)
+    np.testing.assert_allclose(arm.world.object_pose("cup")[:3], cup[:3], atol=2e-3)
+
+
+def test_a_dead_simulator_is_a_fault_its_caller_survives_and_reconnect_never_moves(arm):
+    q = arm.read_state().q_rad
+    os.kill(arm.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 2.0
+    while not arm.read_state().faulted:
+        assert time.monotonic() < deadline, "a killed simulator was not reported"
+        time.sleep(0.01)
+    state = arm.read_state()
+    assert state.mode == ControlMode.FAULT and "exited" in state.faults[0]
+    arm.send_joint_velocity(np.full(6, 0.2))  # goes nowhere, raises nothing
+    arm.stop(StopKind.EMERGENCY)
+    arm.reconnect()
+    assert arm.connected and not arm.read_state().faulted
+    time.sleep(0.3)
+    np.testing.assert_allclose(arm.read_state().q_rad, q, atol=1e-4)
+
+
+def test_a_stuck_simulator_never_blocks_its_caller_and_is_reported(arm):
+    os.kill(arm.pid, signal.SIGSTOP)
+    try:
+        for _ in range(20000):  # more wake-ups than the pipe holds
+            arm.send_joint_velocity(np.zeros(6))
+        arm.stop(StopKind.EMERGENCY)
+        assert arm.dropped_commands > 0
+        time.sleep(SILENT_FAULT_S + 0.2)
+        state = arm.read_state()
+        assert state.mode == ControlMode.FAULT and "no state" in state.faults[-1]
+    finally:
+        os.kill(arm.pid, signal.SIGCONT)
+    deadline = time.monotonic() + 2.0
+    while arm.read_state().faulted:
+        assert time.monotonic() < deadline, "the simulator did not recover after it was let go on"
+        time.sleep(0.01)
+
+
+def test_a_ctrl_c_in_the_terminal_leaves_the_simulated_arm_running(arm):
+    os.kill(arm.pid, signal.SIGINT)
+    time.sleep(0.1)
+    stamp = arm.read_state().stamp_s
+    time.sleep(0.1)
+    assert arm.read_state().stamp_s > stamp and not arm.read_state().faulted
+
+
+def test_the_simulator_ends_with_its_callers_process():
+    script = textwrap.dedent("""
+        import os, sys
+        from drivers.sim.process import SimProcessDriver
+        if __name__ == "__main__":
+            d = SimProcessDriver()
+            d.connect()
+            print(d.pid, flush=True)
+            os._exit(0)  # no disconnect, no clean-up: as a crash would end it
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
+    pid = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 5.0
+    while _alive(pid):
+        assert time.monotonic() < deadline, f"the simulator's process {pid} outlived its caller"
+        time.sleep(0.05)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[1][0] != "Z"
+    except FileNotFoundError:
+        return False
