@@ -49,6 +49,9 @@ START_TIMEOUT_S = 30.0        # the first start imports pybullet in the fork ser
 QUERY_TIMEOUT_S = 5.0
 SILENT_FAULT_S = 1.0          # no new state for this long: the simulator's process is reported not responding
 STOP_WAIT_S = 2.0
+# A state subscriber woken while the simulator's physics holds a CPU waited for it at nice 0: state latency p99
+# over 2 ms in 3 of 8 benchmark runs, against none of 4 at nice 10 (README, controller, "Measured").
+NICE_DEFAULT = 10
 _FRAME = struct.Struct("!i")  # the length prefix of multiprocessing.Connection's messages
 
 
@@ -178,11 +181,16 @@ class _WorldProxy:
 
 class SimProcessDriver(ArmDriver):
     """The simulated JACO2 6-DOF on the real-time clock, its physics in a process of its own. Options are
-    `SimDriver`'s (the `[sim]` configuration section) except `clock`, which is always "realtime"."""
+    `SimDriver`'s (the `[sim]` configuration section) except `clock`, which is always "realtime", and `nice`: the
+    simulator's process runs at this nice value (0-19), so that it gives way for the CPU to the controller's
+    clients, as a real arm does, computing on hardware of its own."""
 
     name = "sim"
 
-    def __init__(self, **options: Any) -> None:
+    def __init__(self, nice: int = NICE_DEFAULT, **options: Any) -> None:
+        if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
+            raise ValueError(f"sim process_nice must be a whole number 0..19, got {nice!r}")
+        self.nice = nice
         clock = options.pop("clock", "realtime")
         if clock != "realtime":
             raise ValueError(f"the simulator in a process of its own runs clock='realtime', got {clock!r} "
@@ -223,7 +231,8 @@ class SimProcessDriver(ArmDriver):
         cmd_read, cmd_write = ctx.Pipe(duplex=False)
         reply_read, reply_write = ctx.Pipe(duplex=False)
         process = ctx.Process(target=serve, name="wmra-sim",
-                              args=(self._options, self._resume, cmd_read, reply_write, self._block, self._mailbox),
+                              args=(self._options, self._resume, self.nice, cmd_read, reply_write, self._block,
+                                    self._mailbox),
                               daemon=True)
         process.start()
         cmd_read.close()
@@ -428,14 +437,14 @@ class SimProcessDriver(ArmDriver):
                         mode=ControlMode.DISCONNECTED, faults=("disconnected",))
 
 
-def sim_driver(process: bool = True, **options: Any) -> ArmDriver:
+def sim_driver(process: bool = True, process_nice: int = NICE_DEFAULT, **options: Any) -> ArmDriver:
     """The `sim` backend of the registry: `[sim] process` (default true) puts the real-time simulator in a process
-    of its own (`SimProcessDriver`); false, or the batch clock (stepped by its caller), keeps it in the caller's
-    (`SimDriver`)."""
+    of its own (`SimProcessDriver`, at nice `process_nice`); false, or the batch clock (stepped by its caller),
+    keeps it in the caller's (`SimDriver`)."""
     if not isinstance(process, bool):
         raise ValueError(f"sim process must be true or false, got {process!r}")
     if process and options.get("clock", "realtime") == "realtime":
-        return SimProcessDriver(**options)
+        return SimProcessDriver(nice=process_nice, **options)
     return SimDriver(**options)
 
 
@@ -456,10 +465,11 @@ def _context():
 
 
 # -- the simulator's process -----------------------------------------------------------------------------------
-def serve(options: dict, resume: dict | None, commands, replies, block: StateBlock,
+def serve(options: dict, resume: dict | None, nice: int, commands, replies, block: StateBlock,
           mailbox: VelocityMailbox) -> None:
     """The simulator's process: run the arm, publish its state every control period, obey commands at once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.nice(nice)
     answers = _Answers(replies)
     try:
         engine = SimDriver(clock="realtime", **options)
