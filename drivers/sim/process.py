@@ -49,9 +49,6 @@ START_TIMEOUT_S = 30.0        # the first start imports pybullet in the fork ser
 QUERY_TIMEOUT_S = 5.0
 SILENT_FAULT_S = 1.0          # no new state for this long: the simulator's process is reported not responding
 STOP_WAIT_S = 2.0
-# A state subscriber woken while the simulator's physics holds a CPU waited for it at nice 0: state latency p99
-# over 2 ms in 3 of 8 benchmark runs, against none of 4 at nice 10 (README, controller, "Measured").
-NICE_DEFAULT = 10
 _FRAME = struct.Struct("!i")  # the length prefix of multiprocessing.Connection's messages
 
 
@@ -181,16 +178,16 @@ class _WorldProxy:
 
 class SimProcessDriver(ArmDriver):
     """The simulated JACO2 6-DOF on the real-time clock, its physics in a process of its own. Options are
-    `SimDriver`'s (the `[sim]` configuration section) except `clock`, which is always "realtime", and `nice`: the
-    simulator's process runs at this nice value (0-19), so that it gives way for the CPU to the controller's
-    clients, as a real arm does, computing on hardware of its own."""
+    `SimDriver`'s (the `[sim]` configuration section) except `clock`, which is always "realtime".
+
+    The simulator's process runs at normal priority. At nice 10 it starved beside CPU-bound work (a state every
+    15 ms at the median and gaps of 240 ms with three busy processes on two cores, against 20 ms at most at nice 0),
+    and a real arm, computing on hardware of its own, never lags; nor did nice 10 improve the state latency to a
+    subscriber in the benchmark (p99 median 1.82 ms in 15 runs, against 1.74 ms in 9 at nice 0)."""
 
     name = "sim"
 
-    def __init__(self, nice: int = NICE_DEFAULT, **options: Any) -> None:
-        if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
-            raise ValueError(f"sim process_nice must be a whole number 0..19, got {nice!r}")
-        self.nice = nice
+    def __init__(self, **options: Any) -> None:
         clock = options.pop("clock", "realtime")
         if clock != "realtime":
             raise ValueError(f"the simulator in a process of its own runs clock='realtime', got {clock!r} "
@@ -231,8 +228,7 @@ class SimProcessDriver(ArmDriver):
         cmd_read, cmd_write = ctx.Pipe(duplex=False)
         reply_read, reply_write = ctx.Pipe(duplex=False)
         process = ctx.Process(target=serve, name="wmra-sim",
-                              args=(self._options, self._resume, self.nice, cmd_read, reply_write, self._block,
-                                    self._mailbox),
+                              args=(self._options, self._resume, cmd_read, reply_write, self._block, self._mailbox),
                               daemon=True)
         process.start()
         cmd_read.close()
@@ -437,14 +433,14 @@ class SimProcessDriver(ArmDriver):
                         mode=ControlMode.DISCONNECTED, faults=("disconnected",))
 
 
-def sim_driver(process: bool = True, process_nice: int = NICE_DEFAULT, **options: Any) -> ArmDriver:
+def sim_driver(process: bool = True, **options: Any) -> ArmDriver:
     """The `sim` backend of the registry: `[sim] process` (default true) puts the real-time simulator in a process
-    of its own (`SimProcessDriver`, at nice `process_nice`); false, or the batch clock (stepped by its caller),
-    keeps it in the caller's (`SimDriver`)."""
+    of its own (`SimProcessDriver`); false, or the batch clock (stepped by its caller), keeps it in the caller's
+    (`SimDriver`)."""
     if not isinstance(process, bool):
         raise ValueError(f"sim process must be true or false, got {process!r}")
     if process and options.get("clock", "realtime") == "realtime":
-        return SimProcessDriver(nice=process_nice, **options)
+        return SimProcessDriver(**options)
     return SimDriver(**options)
 
 
@@ -465,11 +461,10 @@ def _context():
 
 
 # -- the simulator's process -----------------------------------------------------------------------------------
-def serve(options: dict, resume: dict | None, nice: int, commands, replies, block: StateBlock,
+def serve(options: dict, resume: dict | None, commands, replies, block: StateBlock,
           mailbox: VelocityMailbox) -> None:
     """The simulator's process: run the arm, publish its state every control period, obey commands at once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.nice(nice)
     answers = _Answers(replies)
     try:
         engine = SimDriver(clock="realtime", **options)
@@ -485,26 +480,22 @@ def serve(options: dict, resume: dict | None, nice: int, commands, replies, bloc
 
     publish()
     answers.put(0, True, None)
-    velocity_seq = 0
+    motion_seq = 0
     next_tick = time.monotonic() + period
     try:
         while True:
             commands.poll(max(0.0, next_tick - time.monotonic()))
             # The mailbox before the pipe: any message sent before the velocity read here is in the pipe by now.
             latest = mailbox.read()
-            pending = []
-            if latest is not None and latest[0] > velocity_seq:
-                pending.append((latest[0], ("velocity", latest[1])))
+            messages = []
             while commands.poll(0):
                 frame = commands.recv_bytes()
                 if frame:
-                    message = pickle.loads(frame)
-                    pending.append((message[1], message))
-            pending.sort(key=lambda item: item[0])
+                    messages.append(pickle.loads(frame))
+            pending, motion_seq = in_order(latest, messages, motion_seq)
             changed = False
-            for seq, message in pending:
+            for message in pending:
                 if message[0] == "velocity":
-                    velocity_seq = seq
                     engine.send_joint_velocity(message[1])
                 elif message[0] == "command":
                     _obey(engine, message)
@@ -524,6 +515,28 @@ def serve(options: dict, resume: dict | None, nice: int, commands, replies, bloc
     finally:
         engine.disconnect()
         answers.close()
+
+
+# Commands that end a velocity command's effect: a velocity older than one of these is stale.
+SUPERSEDE_VELOCITY = frozenset({"stop", "send_joint_position", "home"})
+
+
+def in_order(latest_velocity: tuple[int, np.ndarray] | None, messages: list[tuple], motion_seq: int
+             ) -> tuple[list[tuple], int]:
+    """The commands of one round in the order they were sent, and the new `motion_seq`.
+
+    `latest_velocity` is the mailbox's (seq, dq); `messages` came off the pipe, each (kind, seq, ...);
+    `motion_seq` is the sequence number of the newest velocity, stop, position or home command obeyed so far. A
+    velocity not newer than that is stale: it was written after the mailbox was read but before a stop that the
+    same round took off the pipe, and obeying it now would undo that stop."""
+    pending = [(m[1], m) for m in messages]
+    if latest_velocity is not None and latest_velocity[0] > motion_seq:
+        pending.append((latest_velocity[0], ("velocity", latest_velocity[1])))
+    pending.sort(key=lambda item: item[0])
+    for seq, m in pending:
+        if m[0] == "velocity" or (m[0] == "command" and m[2] in SUPERSEDE_VELOCITY):
+            motion_seq = max(motion_seq, seq)
+    return [m for _, m in pending], motion_seq
 
 
 def _obey(engine: SimDriver, message: tuple) -> None:

@@ -160,8 +160,11 @@ def test_state_is_published_at_100_hz_with_the_documented_fields(running):
     assert s.task is None and s.primitive is None and s.faults == []
     timing = [m.loop for m in states if m.loop is not None]  # loop statistics, once a second
     assert 0 <= len(timing) <= 2 and all(t["periods"] > 0 and "jitter_ms_p99" in t for t in timing)
-    time.sleep(1.1)
-    assert any(m.loop is not None for m in client.states_since(time.time() - 1.05))
+    time.sleep(2.2)
+    # Once every `rate_hz` periods (a second at 100 Hz): counted in periods, not seconds, since a loaded machine
+    # stretches a second of periods (the window is wide enough for three and a stretch).
+    periods = [m.loop["periods"] for m in client.states_since(time.time() - 3.1) if m.loop is not None]
+    assert len(periods) >= 2 and all(b - a == 100 for a, b in zip(periods, periods[1:])), periods
     status = client.query("status")
     assert status["ok"] and status["mode"] == "idle" and status["loop"]["periods"] > 50
     assert status["safety"]["ee_speed_max_m_s"] == 0.2 and status["safety"]["mouth_m"] is not None

@@ -36,7 +36,6 @@ def test_the_registry_builds_it_from_the_sim_config_section():
     d.connect()
     try:
         assert d.pid is not None and d.pid != os.getpid()
-        assert os.getpriority(os.PRIO_PROCESS, d.pid) - os.getpriority(os.PRIO_PROCESS, 0) == 10
         np.testing.assert_allclose(d.read_state().q_rad, HOME_RAD, atol=1e-6)
     finally:
         d.disconnect()
@@ -48,9 +47,6 @@ def test_the_registry_builds_it_from_the_sim_config_section():
         create_driver("sim", **{**options, "process": "yes"})
     with pytest.raises(ValueError, match="runs clock='realtime'"):
         SimProcessDriver(clock="batch")
-    for nice in (-1, 20, 2.5, True):
-        with pytest.raises(ValueError, match="process_nice must be a whole number 0..19"):
-            create_driver("sim", **{**options, "process_nice": nice})
 
 
 @pytest.mark.parametrize("options, message", [

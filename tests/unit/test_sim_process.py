@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from drivers.base import ArmState, ControlMode, StopKind
-from drivers.sim.process import SILENT_FAULT_S, SimProcessDriver, StateBlock, VelocityMailbox
+from drivers.sim.process import SILENT_FAULT_S, SimProcessDriver, StateBlock, VelocityMailbox, in_order
 
 STILL_RAD = 0.003
 
@@ -165,8 +165,11 @@ def test_a_ctrl_c_in_the_terminal_leaves_the_simulated_arm_running(arm):
     os.kill(arm.pid, signal.SIGINT)
     time.sleep(0.1)
     stamp = arm.read_state().stamp_s
-    time.sleep(0.1)
-    assert arm.read_state().stamp_s > stamp and not arm.read_state().faulted
+    deadline = time.monotonic() + 2.0
+    while arm.read_state().stamp_s <= stamp:  # it publishes again (a loaded machine may hold it up a while)
+        assert time.monotonic() < deadline, "the simulator stopped publishing after SIGINT"
+        time.sleep(0.01)
+    assert not arm.read_state().faulted and arm.pid is not None and _alive(arm.pid)
 
 
 def test_the_simulator_ends_with_its_callers_process():
@@ -193,3 +196,20 @@ def _alive(pid: int) -> bool:
             return f.read().split(") ")[1][0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_a_velocity_written_between_the_mailbox_read_and_a_stop_is_not_obeyed_after_the_stop():
+    """The simulator reads the mailbox, then the pipe. A velocity (seq 5) written between the two, then a stop
+    (seq 6): the round sees the older velocity (seq 4) and the stop; the next round must not obey seq 5."""
+    stop = ("command", 6, "stop", (StopKind.EMERGENCY,))
+    first, motion_seq = in_order((4, np.full(6, 0.1)), [stop], 3)
+    assert [m[0] for m in first] == ["velocity", "command"] and motion_seq == 6
+    second, motion_seq = in_order((5, np.full(6, 0.1)), [], motion_seq)
+    assert second == [] and motion_seq == 6
+    # A velocity sent after the stop acts; a query or the fingers in between do not make it stale.
+    query = ("query", 7, "world", "object_names", (), {})
+    fingers = ("command", 8, "send_fingers", (np.ones(3),))
+    third, motion_seq = in_order((9, np.full(6, 0.2)), [fingers, query], motion_seq)
+    assert [m[1] if m[0] != "velocity" else "velocity" for m in third] == [7, 8, "velocity"] and motion_seq == 9
+    fourth, _ = in_order((10, np.full(6, 0.2)), [("query", 11, "attr", "held_object", (), {})], motion_seq)
+    assert fourth[0][0] == "velocity"
