@@ -5,8 +5,9 @@
     myarm = "myarm_wmra.driver:MyArmDriver"
 
 and `wmra serve --driver myarm` finds it. The object named is an `ArmDriver` subclass, or a function that takes
-the driver's options and returns an `ArmDriver` (as `sim` does, to choose where the simulator runs). wmra registers its own `sim` and `kinova` drivers the same way; the
-table below is the fallback for running from a source tree that was never installed.
+the driver's options and returns an `ArmDriver` (as `sim` does, to choose where the simulator runs). wmra
+registers its own `sim` and `kinova` drivers the same way; the table below is the fallback for running from a
+source tree that was never installed.
 """
 
 from __future__ import annotations

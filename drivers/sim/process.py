@@ -57,10 +57,11 @@ class StateBlock:
 
     Layout (float64): [version, stamp_s, published_s, mode, faults_crc, q (dof), dq (dof), ee_pose (7),
     fingers (n), checksum, version]; `published_s` is when it was written, on CLOCK_MONOTONIC (one clock for every
-    process), so that a reader can tell a simulator that stopped publishing. The writer makes the version odd, writes, then even again at both ends. A reader takes a
-    copy whose two versions agree, are even and whose weighted checksum matches the data; the checksum also
-    catches a copy torn on a machine that reorders memory accesses, where the versions alone would not.
-    The fault strings (JSON-free: NUL-separated UTF-8) sit in a byte block covered by `faults_crc`."""
+    process), so that a reader can tell a simulator that stopped publishing. The writer makes the version odd,
+    writes, then even again at both ends. A reader takes a copy whose two versions agree, are even and whose
+    weighted checksum matches the data; the checksum also catches a copy torn on a machine that reorders memory
+    accesses, where the versions alone would not. The fault strings (NUL-separated UTF-8, a 2-byte length first)
+    sit in a byte block covered by `faults_crc`."""
 
     def __init__(self, dof: int, n_fingers: int, values=None, faults=None) -> None:
         self.dof, self.n_fingers = dof, n_fingers
