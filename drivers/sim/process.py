@@ -184,7 +184,7 @@ class SimProcessDriver(ArmDriver):
     The simulator's process runs at normal priority. At nice 10 it starved beside CPU-bound work (a state every
     15 ms at the median and gaps of 240 ms with three busy processes on two cores, against 20 ms at most at nice 0),
     and a real arm, computing on hardware of its own, never lags; nor did nice 10 improve the state latency to a
-    subscriber in the benchmark (p99 median 1.82 ms in 15 runs, against 1.74 ms in 9 at nice 0)."""
+    subscriber in the benchmark (p99 median 1.83 ms over 16 runs, against 1.57 ms over 9 at nice 0)."""
 
     name = "sim"
 
