@@ -41,7 +41,7 @@ def driver_factory(name: str) -> Callable[..., ArmDriver]:
         raise ValueError(f"unknown arm driver {name!r}; available: {', '.join(sorted(table))}")
     module_name, _, attr = table[name].partition(":")
     factory = getattr(importlib.import_module(module_name), attr)
-    if isinstance(factory, type) and not issubclass(factory, ArmDriver) or not callable(factory):
+    if (isinstance(factory, type) and not issubclass(factory, ArmDriver)) or not callable(factory):
         raise TypeError(f"driver {name!r} ({table[name]}) is neither an ArmDriver subclass nor a function")
     return factory
 

@@ -240,13 +240,15 @@ class SimDriver(ArmDriver):
             self._last_state = self._measure(mode, self._faults)
             return self._last_state
 
-    def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
+    def send_joint_velocity(self, dq_rad_s: np.ndarray, *, sent_s_ago: float = 0.0) -> None:
+        """`sent_s_ago`: how long ago the command was sent, for a caller that hands it on late (the simulator in a
+        process of its own, after a stall): it holds only for the rest of its command timeout, as on the arm."""
         dq = self._check_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
         with self._lock:
             if not self._accepting():
                 return
             self._catch_up()
-            self._firmware.command_velocity(dq, self.sim_time_s)
+            self._firmware.command_velocity(dq, self.sim_time_s - max(0.0, float(sent_s_ago)))
 
     def send_joint_position(self, q_rad: np.ndarray) -> None:
         q = self._check_vector(q_rad, self._info.dof, "send_joint_position: joint angles")

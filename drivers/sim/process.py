@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 import multiprocessing
 import os
 import pickle
@@ -32,6 +33,7 @@ import struct
 import threading
 import time
 import zlib
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -49,6 +51,7 @@ START_TIMEOUT_S = 30.0        # the first start imports pybullet in the fork ser
 QUERY_TIMEOUT_S = 5.0
 SILENT_FAULT_S = 1.0          # no new state for this long: the simulator's process is reported not responding
 STOP_WAIT_S = 2.0
+NON_FINITE_FAULT = "the simulated physics produced non-finite values; stopped"
 _FRAME = struct.Struct("!i")  # the length prefix of multiprocessing.Connection's messages
 
 
@@ -128,30 +131,34 @@ class StateBlock:
 
 
 class VelocityMailbox:
-    """The latest velocity command and its sequence number, in shared memory (one writer, one reader, a seqlock
-    as `StateBlock`'s): [version, seq, dq (dof), checksum, version]."""
+    """The latest velocity command, its sequence number and when it was sent (CLOCK_MONOTONIC), in shared memory
+    (one writer, one reader, a seqlock as `StateBlock`'s): [version, seq, sent_s, dq (dof), checksum, version].
+    The send time lets the simulator age a command it reads late (after a stall), as the arm's own command
+    timeout would."""
 
     def __init__(self, dof: int, raw=None) -> None:
         self.dof = dof
-        self.raw = raw if raw is not None else multiprocessing.get_context("spawn").RawArray("d", dof + 4)
+        self.raw = raw if raw is not None else multiprocessing.get_context("spawn").RawArray("d", dof + 5)
         self._v = np.frombuffer(self.raw, dtype=np.float64)
-        self._weights = np.arange(1.0, dof + 2.0)
+        self._weights = np.arange(1.0, dof + 3.0)
 
     def __reduce__(self):
         return VelocityMailbox, (self.dof, self.raw)
 
-    def write(self, seq: int, dq: np.ndarray) -> None:
+    def write(self, seq: int, dq: np.ndarray, sent_s: float) -> None:
         v = self._v
         version = v[0] + 1.0
         v[0] = version
         v[-1] = version
         v[1] = seq
-        v[2:2 + self.dof] = dq
-        v[2 + self.dof] = float(np.dot(v[1:2 + self.dof], self._weights))
+        v[2] = sent_s
+        v[3:3 + self.dof] = dq
+        v[3 + self.dof] = float(np.dot(v[1:3 + self.dof], self._weights))
         v[-1] = version + 1.0
         v[0] = version + 1.0
 
-    def read(self) -> tuple[int, np.ndarray] | None:
+    def read(self) -> tuple[int, float, np.ndarray] | None:
+        """(seq, sent_s, dq) of the latest complete write, or None."""
         for _ in range(100):
             version = self._v[0]
             if version % 2 or version == 0:
@@ -159,9 +166,9 @@ class VelocityMailbox:
             copy = self._v.copy()
             if copy[0] != version or copy[-1] != version:
                 continue
-            if float(np.dot(copy[1:2 + self.dof], self._weights)) != copy[2 + self.dof]:
+            if float(np.dot(copy[1:3 + self.dof], self._weights)) != copy[3 + self.dof]:
                 continue
-            return int(copy[1]), copy[2:2 + self.dof]
+            return int(copy[1]), float(copy[2]), copy[3:3 + self.dof]
         return None
 
 
@@ -198,14 +205,20 @@ class SimProcessDriver(ArmDriver):
         self._options = options
         self._info = self._spec.info
         self._period_s = self._spec.timing.control_period_s
+        # What one simulator's process is reached by; swapped whole, under `_send_lock`, by connect and disconnect,
+        # so that a command in flight goes to the process it was meant for or nowhere.
         self._process = None
-        self._cmd_fd = -1
+        self._cmd_conn = None
         self._replies = None
+        self._block: StateBlock | None = None
+        self._mailbox: VelocityMailbox | None = None
         self._seq = itertools.count(1)
         self._send_lock = threading.Lock()
         self._query_lock = threading.Lock()
+        self._life_lock = threading.RLock()   # connect, disconnect, reconnect: one at a time
         self._read_seq = 0
         self._last_state = self._spec._initial_state()
+        self._last_published_s = -math.inf  # CLOCK_MONOTONIC of the last state read whole
         self._resume: dict | None = None
         self.dropped_commands = 0     # commands that found the pipe full (the simulator's process is stuck)
 
@@ -217,71 +230,76 @@ class SimProcessDriver(ArmDriver):
     @property
     def pid(self) -> int | None:
         """The simulator's process id while it runs."""
-        return None if self._process is None else self._process.pid
+        process = self._process
+        return None if process is None else process.pid
 
     def connect(self) -> None:
-        if self._process is not None:
-            return
-        ctx = _context()
-        # Fresh blocks for every process: a velocity sent to one that died must never reach its successor.
-        self._block = StateBlock(self._info.dof, self._info.n_fingers)
-        self._mailbox = VelocityMailbox(self._info.dof)
-        cmd_read, cmd_write = ctx.Pipe(duplex=False)
-        reply_read, reply_write = ctx.Pipe(duplex=False)
-        process = ctx.Process(target=serve, name="wmra-sim",
-                              args=(self._options, self._resume, cmd_read, reply_write, self._block, self._mailbox),
-                              daemon=True)
-        process.start()
-        cmd_read.close()
-        reply_write.close()
-        os.set_blocking(cmd_write.fileno(), False)
-        self._process, self._cmd_conn, self._cmd_fd, self._replies = process, cmd_write, cmd_write.fileno(), \
-            reply_read
-        try:
-            self._await_reply(0, START_TIMEOUT_S, "starting the simulator")
-        except BaseException:
-            self._end_process()
-            raise
+        with self._life_lock:
+            if self._process is not None:
+                return
+            ctx = _context()
+            # Fresh blocks for every process: a velocity sent to one that died must never reach its successor.
+            block = StateBlock(self._info.dof, self._info.n_fingers)
+            mailbox = VelocityMailbox(self._info.dof)
+            cmd_read, cmd_write = ctx.Pipe(duplex=False)
+            reply_read, reply_write = ctx.Pipe(duplex=False)
+            process = ctx.Process(target=serve, name="wmra-sim",
+                                  args=(self._options, self._resume, cmd_read, reply_write, block, mailbox),
+                                  daemon=True)
+            try:
+                process.start()
+            finally:
+                cmd_read.close()
+                reply_write.close()
+            os.set_blocking(cmd_write.fileno(), False)
+            try:
+                _await_reply(reply_read, 0, START_TIMEOUT_S, "starting the simulator")
+            except BaseException:
+                _end(process, (cmd_write, reply_read))
+                raise
+            with self._send_lock:
+                self._process, self._cmd_conn, self._replies = process, cmd_write, reply_read
+                self._block, self._mailbox = block, mailbox
+                self._last_published_s = time.monotonic()
+            self.read_state()  # the state the simulator published before it answered: the fallback from now on
 
     def disconnect(self) -> None:
-        if self._process is None:
-            return
-        try:
-            resume = self._query("disconnect", "", (), {}, timeout_s=STOP_WAIT_S)
-            if resume is not None:
-                self._resume = resume
-                self._last_state = self._disconnected_state(self._last_state)
-        except Exception:  # noqa: BLE001 - never raises: the process goes either way
-            pass
-        self._end_process()
+        with self._life_lock:
+            if self._process is None:
+                return
+            try:
+                resume = self._query("disconnect", "", (), {}, timeout_s=STOP_WAIT_S)
+                if resume is not None:
+                    self._resume = resume
+            except Exception:  # noqa: BLE001 - never raises: the process goes either way
+                pass
+            self._last_state = self._disconnected_state(self._last_state)
+            self._end_process()
 
     def reconnect(self) -> None:
         """Clear injected faults and hold where the arm is (never moves). Starts the simulator's process again if
-        it is not running (after it died: the arm where it was last seen, the objects where the scene puts them)."""
-        if self._process is not None and not self._process.is_alive():
-            lim = self._info.limits
-            q = np.clip(self._last_state.q_rad, lim.lower_rad, lim.upper_rad)
-            self._end_process()
-            self._resume = None  # an older disconnect's snapshot: the arm has moved since
-            self._options = {**self._options, "start_q_rad": [float(x) for x in q]}
-        if self._process is None:
-            self.connect()
-            return
-        self._query("driver", "reconnect", (), {})
+        it has died or has published nothing for `SILENT_FAULT_S` (then killed): the arm where it was last seen,
+        the objects where the scene puts them. A restart takes a fork and a world build, some 0.1-1 s."""
+        with self._life_lock:
+            process = self._process
+            silent = time.monotonic() - self._last_published_s > SILENT_FAULT_S
+            if process is not None and (not process.is_alive() or silent):
+                lim = self._info.limits
+                q = np.clip(self._last_state.q_rad, lim.lower_rad, lim.upper_rad)
+                self._end_process()
+                self._resume = None  # an older disconnect's snapshot: the arm has moved since
+                self._options = {**self._options, "start_q_rad": [float(x) for x in q]}
+            if self._process is None:
+                self.connect()
+                return
+            self._query("driver", "reconnect", (), {})
 
     def _end_process(self) -> None:
-        process, self._process = self._process, None
-        for conn in (getattr(self, "_cmd_conn", None), self._replies):
-            if conn is not None:
-                conn.close()
-        self._cmd_conn = self._replies = None
-        self._cmd_fd = -1
-        if process is not None:
-            process.join(STOP_WAIT_S)
-            if process.is_alive():
-                process.kill()
-                process.join(STOP_WAIT_S)
-            process.close()
+        with self._send_lock:  # no command is being written while the pipe goes
+            process, conns = self._process, (self._cmd_conn, self._replies)
+            self._process = self._cmd_conn = self._replies = None
+            self._mailbox = None
+        _end(process, conns)
 
     def __del__(self) -> None:
         try:
@@ -315,40 +333,46 @@ class SimProcessDriver(ArmDriver):
 
     def read_state(self) -> ArmState:
         self._read_seq += 1
-        if self._process is None:
+        process, block = self._process, self._block
+        if process is None:
             return self._disconnected_state(self._last_state)
-        got = self._block.read()
-        now = time.monotonic()
+        got = block.read()
         if got is not None:
             data, faults = got
-            silent_s = now - data[1]
-            if silent_s > 3 * self._period_s:
-                # A late period is the machine's; a process that ended, or a second of silence, is a fault.
-                if self._process.exitcode is not None or silent_s > SILENT_FAULT_S:
-                    faults = (*faults, self._silence_fault(silent_s))
+            self._last_published_s = float(data[1])
             d, n = self._info.dof, self._info.n_fingers
-            self._last_state = ArmState(
+            state = ArmState(
                 stamp_s=float(data[0]), seq=self._read_seq, q_rad=data[4:4 + d].copy(),
                 dq_rad_s=data[4 + d:4 + 2 * d].copy(), ee_pose=data[4 + 2 * d:11 + 2 * d].copy(),
-                fingers=data[11 + 2 * d:11 + 2 * d + n].copy(),
-                mode=ControlMode.FAULT if faults else MODES[int(data[2])], faults=faults)
-            return self._last_state
-        last = self._last_state
-        return ArmState(stamp_s=last.stamp_s, seq=self._read_seq, q_rad=last.q_rad, dq_rad_s=last.dq_rad_s,
-                        ee_pose=last.ee_pose, fingers=last.fingers, mode=last.mode, faults=last.faults)
+                fingers=data[11 + 2 * d:11 + 2 * d + n].copy(), mode=MODES[int(data[2])], faults=faults)
+        else:  # a write under way (or one that never ended: the writer died in it): the last state, judged below
+            last = self._last_state
+            state = ArmState(stamp_s=last.stamp_s, seq=self._read_seq, q_rad=last.q_rad, dq_rad_s=last.dq_rad_s,
+                             ee_pose=last.ee_pose, fingers=last.fingers, mode=last.mode, faults=last.faults)
+        silent_s = time.monotonic() - self._last_published_s
+        # A late period is the machine's; a process that ended, or a second of silence, is a fault.
+        if silent_s > 3 * self._period_s and (process.exitcode is not None or silent_s > SILENT_FAULT_S):
+            code = process.exitcode
+            fault = (f"the simulator's process exited (code {code}); reconnect starts it again" if code is not None
+                     else f"the simulator's process sent no state for {silent_s:.1f} s; reconnect restarts it")
+            state = replace(state, dq_rad_s=np.zeros(self._info.dof), mode=ControlMode.FAULT,
+                            faults=(*self._last_state_faults(state), fault))
+        elif state.faults:
+            state = replace(state, mode=ControlMode.FAULT)
+        self._last_state = state
+        return state
 
-    def _silence_fault(self, silent_s: float) -> str:
-        code = self._process.exitcode
-        if code is not None:
-            return f"the simulator's process exited (code {code}); reconnect starts it again"
-        return f"the simulator's process sent no state for {silent_s:.1f} s"
+    @staticmethod
+    def _last_state_faults(state: ArmState) -> tuple[str, ...]:
+        """The simulator's own faults, without one this driver added earlier (each read says it afresh)."""
+        return tuple(f for f in state.faults if not f.startswith("the simulator's process"))
 
     def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
         dq = self._spec._check_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
-        if self._process is None:
-            return
         with self._send_lock:
-            self._mailbox.write(next(self._seq), dq)
+            if self._mailbox is None:
+                return
+            self._mailbox.write(next(self._seq), dq, time.monotonic())
             self._write(b"")  # a wake-up; if the pipe is full the mailbox still holds the command
 
     def send_joint_position(self, q_rad: np.ndarray) -> None:
@@ -372,7 +396,13 @@ class SimProcessDriver(ArmDriver):
 
     def stop(self, kind: StopKind = StopKind.SOFT) -> None:
         try:
-            self._command("stop", stop_kind(kind))
+            with self._send_lock:
+                if self._mailbox is None:
+                    return
+                # A zero velocity first, with its own sequence number: should the pipe be full and the stop
+                # itself be dropped, no older velocity can win when the simulator reads its mailbox again.
+                self._mailbox.write(next(self._seq), np.zeros(self._info.dof), time.monotonic())
+                self._write(pickle.dumps(("command", next(self._seq), "stop", (stop_kind(kind),))))
         except Exception:  # noqa: BLE001 - stop never raises
             pass
 
@@ -383,55 +413,80 @@ class SimProcessDriver(ArmDriver):
     # -- the pipes ---------------------------------------------------------------------------------------------
     def _command(self, method: str, *args: Any) -> None:
         """A command without an answer, in order with every other."""
-        if self._process is None:
-            return
         with self._send_lock:
-            self._write(pickle.dumps(("command", next(self._seq), method, args)))
+            if self._cmd_conn is not None:
+                self._write(pickle.dumps(("command", next(self._seq), method, args)))
 
     def _query(self, kind: str, name: str, args: tuple, kwargs: dict, timeout_s: float = QUERY_TIMEOUT_S) -> Any:
-        if self._process is None:
-            raise RuntimeError("the sim driver is not connected: call connect() first")
         with self._query_lock:
             with self._send_lock:
-                seq = next(self._seq)
-                if not self._write(pickle.dumps(("query", seq, kind, name, args, kwargs))):
-                    raise RuntimeError(f"the simulator's process takes no commands (its pipe is full); {name} "
-                                       f"was not asked")
-            return self._await_reply(seq, timeout_s, f"{kind} {name}")
+                if self._cmd_conn is None:
+                    raise RuntimeError("the sim driver is not connected: call connect() first")
+                seq, replies = next(self._seq), self._replies
+                sent = self._write(pickle.dumps(("query", seq, kind, name, args, kwargs)))
+            if sent is not True:
+                raise RuntimeError(f"the simulator's process {sent}; {kind} {name} was not asked")
+            return _await_reply(replies, seq, timeout_s, f"{kind} {name}")
 
-    def _await_reply(self, seq: int, timeout_s: float, what: str) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            left = deadline - time.monotonic()
-            try:
-                if left <= 0 or not self._replies.poll(left):
-                    raise TimeoutError(f"the simulator's process did not answer {what} within {timeout_s:g} s")
-                got, ok, value = pickle.loads(self._replies.recv_bytes())
-            except (EOFError, OSError):
-                raise RuntimeError(f"the simulator's process ended before it answered {what}") from None
-            if got != seq:
-                continue  # the late answer to a query that timed out
-            if ok:
-                return value
-            raise value
-
-    def _write(self, payload: bytes) -> bool:
+    def _write(self, payload: bytes) -> bool | str:
+        """Write one message (under `_send_lock`); True, or why not."""
         if len(payload) > MESSAGE_BYTES_MAX:
             raise ValueError(f"a message to the simulator's process is {len(payload)} bytes, over "
                              f"{MESSAGE_BYTES_MAX}")
         try:
-            os.write(self._cmd_fd, _FRAME.pack(len(payload)) + payload)
+            os.write(self._cmd_conn.fileno(), _FRAME.pack(len(payload)) + payload)
             return True
         except BlockingIOError:
             self.dropped_commands += 1
-            return False
+            return "takes no commands (its pipe is full)"
         except OSError:  # the process is gone: read_state says so
-            return False
+            return "is gone"
 
     def _disconnected_state(self, last: ArmState) -> ArmState:
         return ArmState(stamp_s=last.stamp_s, seq=self._read_seq, q_rad=last.q_rad,
                         dq_rad_s=np.zeros(self._info.dof), ee_pose=last.ee_pose, fingers=last.fingers,
                         mode=ControlMode.DISCONNECTED, faults=("disconnected",))
+
+
+def _await_reply(replies, seq: int, timeout_s: float, what: str) -> Any:
+    """The answer to query `seq` from the reply pipe (a late answer to an earlier query that timed out is skipped);
+    the simulator's exception is raised here."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            if left <= 0 or not replies.poll(left):
+                raise TimeoutError(f"the simulator's process did not answer {what} within {timeout_s:g} s")
+            got, ok, value = pickle.loads(replies.recv_bytes())
+        except (EOFError, OSError):
+            raise RuntimeError(f"the simulator's process ended before it answered {what}") from None
+        if got != seq:
+            continue
+        if ok:
+            return value
+        raise value
+
+
+def _end(process, conns) -> None:
+    """Close the pipes (the simulator's process ends when its command pipe closes) and reap the process; never
+    raises."""
+    for conn in conns:
+        if conn is not None:
+            try:
+                conn.close()
+            except OSError:
+                pass
+    if process is None:
+        return
+    try:
+        process.join(STOP_WAIT_S)
+        if process.is_alive():
+            process.kill()
+            process.join(STOP_WAIT_S)
+        if not process.is_alive():
+            process.close()
+    except Exception:  # noqa: BLE001 - nothing more can be done for it
+        log.exception("ending the simulator's process failed")
 
 
 def sim_driver(process: bool = True, **options: Any) -> ArmDriver:
@@ -476,8 +531,22 @@ def serve(options: dict, resume: dict | None, commands, replies, block: StateBlo
         answers.close()
         return
     period = engine.timing.control_period_s
+    last_finite: list[ArmState] = []
+
     def publish() -> None:
-        block.write(engine.read_state(), time.monotonic())
+        state = engine.read_state()
+        if not all(np.all(np.isfinite(x)) for x in (state.stamp_s, state.q_rad, state.dq_rad_s, state.ee_pose,
+                                                     state.fingers)):
+            # The physics blew up: no reader could take such a state (its checksum never matches). The arm is
+            # stopped and the last finite state goes out with the fault, so that the controller sees one.
+            if NON_FINITE_FAULT not in engine.read_state().faults:
+                engine.inject_fault(NON_FINITE_FAULT)
+            base = last_finite[0] if last_finite else state
+            state = replace(base, mode=ControlMode.FAULT, dq_rad_s=np.zeros_like(base.dq_rad_s),
+                            faults=(*engine.read_state().faults,))
+        else:
+            last_finite[:] = [state]
+        block.write(state, time.monotonic())
 
     publish()
     answers.put(0, True, None)
@@ -497,7 +566,9 @@ def serve(options: dict, resume: dict | None, commands, replies, block: StateBlo
             changed = False
             for message in pending:
                 if message[0] == "velocity":
-                    engine.send_joint_velocity(message[1])
+                    _, _, dq, sent_s = message
+                    _obey(engine, ("command", 0, "send_joint_velocity", (dq,),
+                                   {"sent_s_ago": time.monotonic() - sent_s}))
                 elif message[0] == "command":
                     _obey(engine, message)
                     changed = True
@@ -519,34 +590,38 @@ def serve(options: dict, resume: dict | None, commands, replies, block: StateBlo
 
 
 # Commands that end a velocity command's effect: a velocity older than one of these is stale.
-SUPERSEDE_VELOCITY = frozenset({"stop", "send_joint_position", "home"})
+SUPERSEDE_VELOCITY = frozenset({("command", "stop"), ("command", "send_joint_position"), ("command", "home"),
+                                ("query", "reconnect"), ("query", "inject_fault")})
 
 
-def in_order(latest_velocity: tuple[int, np.ndarray] | None, messages: list[tuple], motion_seq: int
+def in_order(latest_velocity: tuple[int, float, np.ndarray] | None, messages: list[tuple], motion_seq: int
              ) -> tuple[list[tuple], int]:
     """The commands of one round in the order they were sent, and the new `motion_seq`.
 
-    `latest_velocity` is the mailbox's (seq, dq); `messages` came off the pipe, each (kind, seq, ...);
-    `motion_seq` is the sequence number of the newest velocity, stop, position or home command obeyed so far. A
-    velocity not newer than that is stale: it was written after the mailbox was read but before a stop that the
-    same round took off the pipe, and obeying it now would undo that stop."""
-    pending = [(m[1], m) for m in messages]
+    `latest_velocity` is the mailbox's (seq, sent_s, dq), handed on as ("velocity", seq, dq, sent_s); `messages`
+    came off the pipe, each (kind, seq, ...); `motion_seq` is the sequence number of the newest velocity or
+    command that ends one (`SUPERSEDE_VELOCITY`) obeyed so far. A velocity not newer than that is stale: it was
+    written after the mailbox was read but before, say, a stop that the same round took off the pipe, and obeying
+    it now would undo that stop."""
+    pending = list(messages)
     if latest_velocity is not None and latest_velocity[0] > motion_seq:
-        pending.append((latest_velocity[0], ("velocity", latest_velocity[1])))
-    pending.sort(key=lambda item: item[0])
-    for seq, m in pending:
-        if m[0] == "velocity" or (m[0] == "command" and m[2] in SUPERSEDE_VELOCITY):
-            motion_seq = max(motion_seq, seq)
-    return [m for _, m in pending], motion_seq
+        seq, sent_s, dq = latest_velocity
+        pending.append(("velocity", seq, dq, sent_s))
+    pending.sort(key=lambda m: m[1])
+    for m in pending:
+        name = m[2] if m[0] == "command" else m[3] if m[0] == "query" else None
+        if m[0] == "velocity" or (m[0], name) in SUPERSEDE_VELOCITY:
+            motion_seq = max(motion_seq, m[1])
+    return pending, motion_seq
 
 
 def _obey(engine: SimDriver, message: tuple) -> None:
-    _, _, method, args = message
+    _, _, method, args, *kwargs = message
     try:
         if method == "stop":
             engine.stop(StopKind(args[0]))
         else:
-            getattr(engine, method)(*args)
+            getattr(engine, method)(*args, **(kwargs[0] if kwargs else {}))
     except Exception:  # noqa: BLE001 - checked by the caller; a bug here must not end the arm
         log.exception("simulated arm: %s failed", method)
 

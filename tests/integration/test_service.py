@@ -164,7 +164,8 @@ def test_state_is_published_at_100_hz_with_the_documented_fields(running):
     # Once every `rate_hz` periods (a second at 100 Hz): counted in periods, not seconds, since a loaded machine
     # stretches a second of periods (the window is wide enough for three and a stretch).
     periods = [m.loop["periods"] for m in client.states_since(time.time() - 3.1) if m.loop is not None]
-    assert len(periods) >= 2 and all(b - a == 100 for a, b in zip(periods, periods[1:])), periods
+    # (a multiple of 100 apart: a state message lost on the way would skip one)
+    assert len(periods) >= 2 and all(b > a and (b - a) % 100 == 0 for a, b in zip(periods, periods[1:])), periods
     status = client.query("status")
     assert status["ok"] and status["mode"] == "idle" and status["loop"]["periods"] > 50
     assert status["safety"]["ee_speed_max_m_s"] == 0.2 and status["safety"]["mouth_m"] is not None

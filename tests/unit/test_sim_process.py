@@ -56,11 +56,11 @@ def test_the_state_block_refuses_a_copy_torn_by_a_write():
 def test_the_velocity_mailbox_keeps_the_latest_and_refuses_a_torn_copy():
     box = VelocityMailbox(6)
     assert box.read() is None
-    box.write(3, np.full(6, 0.1))
-    box.write(5, np.full(6, 0.2))
-    seq, dq = box.read()
-    assert seq == 5 and np.all(dq == 0.2)
-    np.frombuffer(box.raw, dtype=np.float64)[3] = 9.0
+    box.write(3, np.full(6, 0.1), 10.0)
+    box.write(5, np.full(6, 0.2), 11.0)
+    seq, sent_s, dq = box.read()
+    assert seq == 5 and sent_s == 11.0 and np.all(dq == 0.2)
+    np.frombuffer(box.raw, dtype=np.float64)[4] = 9.0
     assert box.read() is None
 
 
@@ -76,22 +76,34 @@ def joint6(d):
     return d.read_state().q_rad[5]
 
 
-def test_a_stop_after_a_velocity_wins_and_a_velocity_after_a_stop_acts(arm):
-    for _ in range(20):
+def test_commands_that_meet_in_one_round_keep_their_order_and_a_velocity_after_a_stop_acts(arm):
+    q = arm.read_state().q_rad
+    os.kill(arm.pid, signal.SIGSTOP)  # both commands wait, so the simulator takes them in one round
+    try:
         arm.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.3]))
-        time.sleep(0.01)
-    arm.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.3]))
-    arm.stop(StopKind.EMERGENCY)  # in the same instant: the stop is newer
-    time.sleep(0.15)
-    before = joint6(arm)
-    time.sleep(0.2)
-    assert abs(joint6(arm) - before) < STILL_RAD
+        arm.send_joint_position(q)   # newer: the arm holds where it is
+    finally:
+        os.kill(arm.pid, signal.SIGCONT)
+    time.sleep(0.2)  # obeyed the other way round, the velocity would have turned joint 6 by 0.03 rad
+    assert abs(joint6(arm) - q[5]) < STILL_RAD
     arm.stop(StopKind.SOFT)
     start = joint6(arm)
     for _ in range(20):
         arm.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.3]))
         time.sleep(0.01)
     assert joint6(arm) - start > 0.02
+
+
+def test_a_velocity_read_late_holds_only_for_the_rest_of_its_command_timeout(arm):
+    q = arm.read_state().q_rad
+    os.kill(arm.pid, signal.SIGSTOP)
+    try:
+        arm.send_joint_velocity(np.array([0, 0, 0, 0, 0, 0.3]))
+        time.sleep(0.3)  # longer than the 0.1 s command timeout: stale by the time the simulator reads it
+    finally:
+        os.kill(arm.pid, signal.SIGCONT)
+    time.sleep(0.2)
+    assert abs(joint6(arm) - q[5]) < STILL_RAD  # obeyed afresh it would have turned the joint 0.03 rad
 
 
 def test_world_queries_are_answered_by_the_simulator_and_its_errors_come_back(arm):
@@ -141,6 +153,33 @@ def test_a_dead_simulator_is_a_fault_its_caller_survives_and_reconnect_never_mov
     assert arm.connected and not arm.read_state().faulted
     time.sleep(0.3)
     np.testing.assert_allclose(arm.read_state().q_rad, q, atol=1e-4)
+
+
+def test_a_simulator_killed_in_the_middle_of_a_write_is_still_reported(arm):
+    block = arm._block
+    np.frombuffer(block.values_raw, dtype=np.float64)[0] += 1.0  # a write under way, never to end
+    os.kill(arm.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 2.0
+    while not any("exited" in f for f in arm.read_state().faults):
+        assert time.monotonic() < deadline, "a simulator that died mid-write was not reported"
+        time.sleep(0.01)
+    assert "exited" in arm.read_state().faults[-1] and not np.any(arm.read_state().dq_rad_s)
+
+
+def test_reconnect_restarts_a_simulator_that_hangs_and_never_moves_the_arm(arm):
+    q = arm.read_state().q_rad
+    pid = arm.pid
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(SILENT_FAULT_S + 0.2)
+        assert "no state" in arm.read_state().faults[-1]
+        arm.reconnect()
+        assert arm.pid != pid and not arm.read_state().faulted
+        time.sleep(0.3)
+        np.testing.assert_allclose(arm.read_state().q_rad, q, atol=1e-4)
+    finally:
+        if _alive(pid):
+            os.kill(pid, signal.SIGCONT)
 
 
 def test_a_stuck_simulator_never_blocks_its_caller_and_is_reported(arm):
@@ -202,14 +241,18 @@ def test_a_velocity_written_between_the_mailbox_read_and_a_stop_is_not_obeyed_af
     """The simulator reads the mailbox, then the pipe. A velocity (seq 5) written between the two, then a stop
     (seq 6): the round sees the older velocity (seq 4) and the stop; the next round must not obey seq 5."""
     stop = ("command", 6, "stop", (StopKind.EMERGENCY,))
-    first, motion_seq = in_order((4, np.full(6, 0.1)), [stop], 3)
+    first, motion_seq = in_order((4, 0.0, np.full(6, 0.1)), [stop], 3)
     assert [m[0] for m in first] == ["velocity", "command"] and motion_seq == 6
-    second, motion_seq = in_order((5, np.full(6, 0.1)), [], motion_seq)
+    second, motion_seq = in_order((5, 0.0, np.full(6, 0.1)), [], motion_seq)
     assert second == [] and motion_seq == 6
     # A velocity sent after the stop acts; a query or the fingers in between do not make it stale.
     query = ("query", 7, "world", "object_names", (), {})
     fingers = ("command", 8, "send_fingers", (np.ones(3),))
-    third, motion_seq = in_order((9, np.full(6, 0.2)), [fingers, query], motion_seq)
-    assert [m[1] if m[0] != "velocity" else "velocity" for m in third] == [7, 8, "velocity"] and motion_seq == 9
-    fourth, _ = in_order((10, np.full(6, 0.2)), [("query", 11, "attr", "held_object", (), {})], motion_seq)
-    assert fourth[0][0] == "velocity"
+    third, motion_seq = in_order((9, 0.0, np.full(6, 0.2)), [fingers, query], motion_seq)
+    assert [m[0] for m in third] == ["query", "command", "velocity"] and motion_seq == 9
+    fourth, _ = in_order((10, 0.0, np.full(6, 0.2)), [("query", 11, "attr", "held_object", (), {})], motion_seq)
+    assert [m[0] for m in fourth] == ["velocity", "query"]
+    # A reconnect (or an injected fault) ends a velocity too: the arm holds afterwards.
+    fifth, motion_seq = in_order((12, 0.0, np.full(6, 0.2)), [("query", 14, "driver", "reconnect", (), {})], 10)
+    assert [m[0] for m in fifth] == ["velocity", "query"] and motion_seq == 14
+    assert in_order((13, 0.0, np.full(6, 0.2)), [], motion_seq)[0] == []
