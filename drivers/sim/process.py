@@ -6,10 +6,10 @@ not a pybullet physics step: in the caller's process `SimDriver(clock="realtime"
 
 The simulator's process runs a `SimDriver(clock="realtime")` (the same firmware model, physics and world) and
 wakes at every control period, or at once when a command arrives. Between the two processes:
-- the state, after every control period: a seqlock-guarded block of shared memory (`StateBlock`), written by
-  the simulator, copied by `read_state` without waiting for anything;
-- velocity commands: a one-slot mailbox in shared memory (the latest wins, as with the firmware) and a wake-up
-  on the command pipe;
+- the state, after every control period: a record in shared memory (`StateBlock` over `SharedRecord`, two
+  slots each guarded by versions and a CRC), written by the simulator, copied by `read_state` without waiting;
+- velocity commands: a mailbox in shared memory that holds the latest (the latest wins, as with the firmware),
+  and a wake-up on the command pipe;
 - every other command (stop, positions, fingers, home, fault injection) and every query (`world`, `held_object`,
   ...): framed messages on one pipe, written without blocking; queries are answered on a second pipe. All
   commands carry one sequence number, so a velocity sent after a stop acts after it and one sent before it
@@ -32,7 +32,6 @@ import signal
 import struct
 import threading
 import time
-import zlib
 from dataclasses import replace
 from typing import Any
 
@@ -40,11 +39,12 @@ import numpy as np
 
 from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
 from drivers.sim.driver import SimDriver
+from drivers.sim.shared_record import SharedRecord
 
 log = logging.getLogger("wmra.sim")
 
 MODES = tuple(ControlMode)
-FAULTS_BYTES = 4096
+FAULTS_BYTES = 1024
 # A message no longer than PIPE_BUF goes into a pipe whole or not at all, even without blocking (POSIX).
 MESSAGE_BYTES_MAX = 4096 - 4
 START_TIMEOUT_S = 30.0        # the first start imports pybullet in the fork server; a loaded CI machine is slow
@@ -56,120 +56,67 @@ _FRAME = struct.Struct("!i")  # the length prefix of multiprocessing.Connection'
 
 
 class StateBlock:
-    """One `ArmState` in shared memory, for one writer and any readers, none of which ever waits (a seqlock).
+    """One `ArmState` in shared memory (a `SharedRecord`), written by the simulator, read by the driver.
 
-    Layout (float64): [version, stamp_s, published_s, mode, faults_crc, q (dof), dq (dof), ee_pose (7),
-    fingers (n), checksum, version]; `published_s` is when it was written, on CLOCK_MONOTONIC (one clock for every
-    process), so that a reader can tell a simulator that stopped publishing. The writer makes the version odd,
-    writes, then even again at both ends. A reader takes a copy whose two versions agree, are even and whose
-    weighted checksum matches the data; the checksum also catches a copy torn on a machine that reorders memory
-    accesses, where the versions alone would not. The fault strings (NUL-separated UTF-8, a 2-byte length first)
-    sit in a byte block covered by `faults_crc`."""
+    Values: [stamp_s, published_s, mode, q (dof), dq (dof), ee_pose (7), fingers (n), faults' length in bytes,
+    the faults (NUL-separated UTF-8, FAULTS_BYTES at most)]. `published_s` is when it was written, on
+    CLOCK_MONOTONIC (one clock for every process), so that a reader can tell a simulator that stopped publishing."""
 
-    def __init__(self, dof: int, n_fingers: int, values=None, faults=None) -> None:
+    def __init__(self, dof: int, n_fingers: int, record: SharedRecord | None = None) -> None:
         self.dof, self.n_fingers = dof, n_fingers
-        self.data_len = 4 + 2 * dof + 7 + n_fingers
-        size = 1 + self.data_len + 2
-        ctx = multiprocessing.get_context("spawn")
-        self.values_raw = values if values is not None else ctx.RawArray("d", size)
-        self.faults_raw = faults if faults is not None else ctx.RawArray("B", FAULTS_BYTES)
-        self._v = np.frombuffer(self.values_raw, dtype=np.float64)
-        self._f = np.frombuffer(self.faults_raw, dtype=np.uint8)
-        self._weights = np.arange(1.0, self.data_len + 1.0)
-        self._faults_cache: tuple[int, tuple[str, ...]] = (zlib.crc32(b""), ())  # (crc, faults) last decoded
+        self._text_at = 3 + 2 * dof + 7 + n_fingers
+        self.record = record or SharedRecord(self._text_at + 1 + FAULTS_BYTES // 8)
 
     def __reduce__(self):
-        return StateBlock, (self.dof, self.n_fingers, self.values_raw, self.faults_raw)
+        return StateBlock, (self.dof, self.n_fingers, self.record)
 
     def write(self, state: ArmState, published_s: float) -> None:
-        text = "\0".join(state.faults).encode("utf-8", "replace")[:FAULTS_BYTES - 2]
-        v = self._v
-        version = v[0] + 1.0
-        v[0] = version
-        v[-1] = version
-        self._f[:2] = (len(text) & 0xFF, len(text) >> 8)
-        self._f[2:2 + len(text)] = np.frombuffer(text, dtype=np.uint8)
+        text = "\0".join(state.faults).encode("utf-8", "replace")[:FAULTS_BYTES]
         d, n = self.dof, self.n_fingers
-        data = v[1:1 + self.data_len]
-        data[0:4] = (state.stamp_s, published_s, MODES.index(state.mode), zlib.crc32(text))
-        data[4:4 + d] = state.q_rad
-        data[4 + d:4 + 2 * d] = state.dq_rad_s
-        data[4 + 2 * d:11 + 2 * d] = state.ee_pose
-        data[11 + 2 * d:11 + 2 * d + n] = state.fingers
-        v[1 + self.data_len] = float(np.dot(data, self._weights))
-        v[-1] = version + 1.0
-        v[0] = version + 1.0
+        values = np.zeros(self.record.size)
+        values[0:3] = (state.stamp_s, published_s, MODES.index(state.mode))
+        values[3:3 + d] = state.q_rad
+        values[3 + d:3 + 2 * d] = state.dq_rad_s
+        values[3 + 2 * d:10 + 2 * d] = state.ee_pose
+        values[10 + 2 * d:10 + 2 * d + n] = state.fingers
+        values[self._text_at] = len(text)
+        values[self._text_at + 1:].view(np.uint8)[:len(text)] = np.frombuffer(text, dtype=np.uint8)
+        self.record.write(values)
 
-    def read(self, attempts: int = 100) -> tuple[np.ndarray, tuple[str, ...]] | None:
-        """(data, faults) of the latest complete write, or None if none could be had (not yet written, or the
-        writer kept writing through every attempt)."""
-        v = self._v
-        for _ in range(attempts):
-            version = v[0]
-            if version % 2 or version == 0:
-                continue
-            copy = v.copy()
-            if copy[0] != version or copy[-1] != version:
-                continue
-            data = copy[1:1 + self.data_len]
-            if float(np.dot(data, self._weights)) != copy[1 + self.data_len]:
-                continue
-            crc = int(data[3])
-            if crc == self._faults_cache[0]:
-                return data, self._faults_cache[1]
-            raw = self._f.copy()
-            if v[0] != version:
-                continue
-            length = int(raw[0]) | int(raw[1]) << 8
-            text = bytes(raw[2:2 + length])
-            if zlib.crc32(text) != crc:
-                continue
-            faults = tuple(text.decode("utf-8", "replace").split("\0")) if text else ()
-            self._faults_cache = (crc, faults)
-            return data, faults
-        return None
+    def read(self) -> tuple[ArmState, float] | None:
+        """The state last written (its `seq` 0: the reader numbers its reads) and when it was published."""
+        values = self.record.read()
+        if values is None:
+            return None
+        d, n = self.dof, self.n_fingers
+        length = int(values[self._text_at])
+        text = values[self._text_at + 1:].view(np.uint8)[:length].tobytes()
+        faults = tuple(text.decode("utf-8", "replace").split("\0")) if text else ()
+        state = ArmState(stamp_s=float(values[0]), seq=0, q_rad=values[3:3 + d], dq_rad_s=values[3 + d:3 + 2 * d],
+                         ee_pose=values[3 + 2 * d:10 + 2 * d], fingers=values[10 + 2 * d:10 + 2 * d + n],
+                         mode=MODES[int(values[2])], faults=faults)
+        return state, float(values[1])
 
 
 class VelocityMailbox:
     """The latest velocity command, its sequence number and when it was sent (CLOCK_MONOTONIC), in shared memory
-    (one writer, one reader, a seqlock as `StateBlock`'s): [version, seq, sent_s, dq (dof), checksum, version].
-    The send time lets the simulator age a command it reads late (after a stall), as the arm's own command
-    timeout would."""
+    (a `SharedRecord`, written by the driver, read by the simulator): [seq, sent_s, dq (dof)]. The send time lets
+    the simulator age a command it reads late (after a stall), as the arm's own command timeout would."""
 
-    def __init__(self, dof: int, raw=None) -> None:
+    def __init__(self, dof: int, record: SharedRecord | None = None) -> None:
         self.dof = dof
-        self.raw = raw if raw is not None else multiprocessing.get_context("spawn").RawArray("d", dof + 5)
-        self._v = np.frombuffer(self.raw, dtype=np.float64)
-        self._weights = np.arange(1.0, dof + 3.0)
+        self.record = record or SharedRecord(dof + 2)
 
     def __reduce__(self):
-        return VelocityMailbox, (self.dof, self.raw)
+        return VelocityMailbox, (self.dof, self.record)
 
     def write(self, seq: int, dq: np.ndarray, sent_s: float) -> None:
-        v = self._v
-        version = v[0] + 1.0
-        v[0] = version
-        v[-1] = version
-        v[1] = seq
-        v[2] = sent_s
-        v[3:3 + self.dof] = dq
-        v[3 + self.dof] = float(np.dot(v[1:3 + self.dof], self._weights))
-        v[-1] = version + 1.0
-        v[0] = version + 1.0
+        self.record.write(np.concatenate(([seq, sent_s], dq)))
 
     def read(self) -> tuple[int, float, np.ndarray] | None:
-        """(seq, sent_s, dq) of the latest complete write, or None."""
-        for _ in range(100):
-            version = self._v[0]
-            if version % 2 or version == 0:
-                continue
-            copy = self._v.copy()
-            if copy[0] != version or copy[-1] != version:
-                continue
-            if float(np.dot(copy[1:3 + self.dof], self._weights)) != copy[3 + self.dof]:
-                continue
-            return int(copy[1]), float(copy[2]), copy[3:3 + self.dof]
-        return None
+        """(seq, sent_s, dq) of the latest command, or None."""
+        values = self.record.read()
+        return None if values is None else (int(values[0]), float(values[1]), values[2:])
 
 
 class _WorldProxy:
@@ -338,17 +285,10 @@ class SimProcessDriver(ArmDriver):
             return self._disconnected_state(self._last_state)
         got = block.read()
         if got is not None:
-            data, faults = got
-            self._last_published_s = float(data[1])
-            d, n = self._info.dof, self._info.n_fingers
-            state = ArmState(
-                stamp_s=float(data[0]), seq=self._read_seq, q_rad=data[4:4 + d].copy(),
-                dq_rad_s=data[4 + d:4 + 2 * d].copy(), ee_pose=data[4 + 2 * d:11 + 2 * d].copy(),
-                fingers=data[11 + 2 * d:11 + 2 * d + n].copy(), mode=MODES[int(data[2])], faults=faults)
-        else:  # a write under way (or one that never ended: the writer died in it): the last state, judged below
-            last = self._last_state
-            state = ArmState(stamp_s=last.stamp_s, seq=self._read_seq, q_rad=last.q_rad, dq_rad_s=last.dq_rad_s,
-                             ee_pose=last.ee_pose, fingers=last.fingers, mode=last.mode, faults=last.faults)
+            state, self._last_published_s = got
+            state = replace(state, seq=self._read_seq)
+        else:  # the writer lapped this reader on every attempt: the last state, judged below
+            state = replace(self._last_state, seq=self._read_seq)
         silent_s = time.monotonic() - self._last_published_s
         # A late period is the machine's; a process that ended, or a second of silence, is a fault.
         if silent_s > 3 * self._period_s and (process.exitcode is not None or silent_s > SILENT_FAULT_S):

@@ -15,6 +15,7 @@ import pytest
 
 from drivers.base import ArmState, ControlMode, StopKind
 from drivers.sim.process import SILENT_FAULT_S, SimProcessDriver, StateBlock, VelocityMailbox, in_order
+from drivers.sim.shared_record import SharedRecord
 
 STILL_RAD = 0.003
 
@@ -28,40 +29,43 @@ def a_state(faults=()):
 def test_the_state_block_gives_back_what_was_written():
     block = StateBlock(6, 3)
     assert block.read() is None  # nothing written yet
-    block.write(a_state(("joint 2 über current", "second")), 4)
-    data, faults = block.read()
-    assert faults == ("joint 2 über current", "second")
-    assert data[0] == 1.5e9 and data[1] == 4
-    np.testing.assert_array_equal(data[4:10], np.arange(6.0))
-    block.write(a_state(), 5)
-    assert block.read()[1] == ()
+    block.write(a_state(("joint 2 über current", "second")), 4.0)
+    state, published_s = block.read()
+    assert state.faults == ("joint 2 über current", "second") and published_s == 4.0
+    assert state.stamp_s == 1.5e9 and state.mode == ControlMode.JOINT_VELOCITY
+    np.testing.assert_array_equal(state.q_rad, np.arange(6.0))
+    np.testing.assert_array_equal(state.fingers, [0.1, 0.2, 0.3])
+    block.write(a_state(), 5.0)
+    assert block.read()[0].faults == ()
 
 
-def test_the_state_block_refuses_a_copy_torn_by_a_write():
-    block = StateBlock(6, 3)
-    block.write(a_state(), 1)
-    values = np.frombuffer(block.values_raw, dtype=np.float64)
-    values[6] += 0.5  # one joint angle changed, versions even and equal: only the checksum sees it
-    assert block.read() is None
-    block.write(a_state(), 2)
-    values[0] += 1.0  # a write under way (odd version)
-    assert block.read() is None
-    values[0] -= 1.0
-    assert block.read() is not None
-    block.write(a_state(("fault",)), 3)
-    np.frombuffer(block.faults_raw, dtype=np.uint8)[2] ^= 0x20  # the fault text changed under the reader
-    assert block.read() is None
+def test_a_shared_record_gives_the_write_before_while_the_latest_is_overwritten_and_refuses_torn_copies():
+    record = SharedRecord(4)
+    assert record.read() is None
+    record.write(np.full(4, 1.0))
+    record.write(np.full(4, 2.0))
+    np.testing.assert_array_equal(record.read(), np.full(4, 2.0))
+    latest = int(record._v[0])
+    record._slots[latest][0] += 1.0   # a write under way that never ends (the writer lost its CPU, or died)
+    np.testing.assert_array_equal(record.read(), np.full(4, 1.0))  # one write old, not nothing
+    record._slots[latest][0] -= 1.0
+    record._slots[latest][2] = 7.0    # a value changed under the reader, versions even and equal: the CRC sees it
+    np.testing.assert_array_equal(record.read(), np.full(4, 1.0))
+    record._slots[1 - latest][1] = 7.0
+    assert record.read() is None      # nothing whole left
+    record.write(np.full(4, 3.0))
+    np.testing.assert_array_equal(record.read(), np.full(4, 3.0))
+    with pytest.raises(ValueError, match="holds 4 values"):
+        record.write(np.zeros(5))
 
 
-def test_the_velocity_mailbox_keeps_the_latest_and_refuses_a_torn_copy():
+def test_the_velocity_mailbox_keeps_the_latest():
     box = VelocityMailbox(6)
     assert box.read() is None
     box.write(3, np.full(6, 0.1), 10.0)
     box.write(5, np.full(6, 0.2), 11.0)
     seq, sent_s, dq = box.read()
     assert seq == 5 and sent_s == 11.0 and np.all(dq == 0.2)
-    np.frombuffer(box.raw, dtype=np.float64)[4] = 9.0
-    assert box.read() is None
 
 
 @pytest.fixture
@@ -156,8 +160,8 @@ def test_a_dead_simulator_is_a_fault_its_caller_survives_and_reconnect_never_mov
 
 
 def test_a_simulator_killed_in_the_middle_of_a_write_is_still_reported(arm):
-    block = arm._block
-    np.frombuffer(block.values_raw, dtype=np.float64)[0] += 1.0  # a write under way, never to end
+    record = arm._block.record
+    record._slots[int(record._v[0])][0] += 1.0  # a write under way, never to end
     os.kill(arm.pid, signal.SIGKILL)
     deadline = time.monotonic() + 2.0
     while not any("exited" in f for f in arm.read_state().faults):
