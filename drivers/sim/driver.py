@@ -53,6 +53,38 @@ FOLLOWING_ERROR_FAULT_RAD = 0.1
 CAPABILITIES = frozenset({"joint_velocity", "joint_position", "fingers", "camera", "world"})
 
 
+def checked_vector(values, n: int, what: str) -> np.ndarray:
+    """`values` as `n` finite floats, or a ValueError that says what was wrong (nothing reaches the arm)."""
+    try:
+        arr = np.asarray(values, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: expected {n} numbers, got {values!r}") from None
+    if arr.shape != (n,):
+        raise ValueError(f"{what}: expected {n} numbers, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what}: values must be finite, got {arr.tolist()}")
+    return arr
+
+
+def checked_joint_targets(q_rad, info: ArmInfo) -> np.ndarray:
+    """A position target within the joint limits (the firmware refuses one outside them)."""
+    q = checked_vector(q_rad, info.dof, "send_joint_position: joint angles")
+    lim = info.limits
+    outside = np.nonzero((q < lim.lower_rad) | (q > lim.upper_rad))[0]
+    if outside.size:
+        j = int(outside[0])
+        raise ValueError(f"send_joint_position: joint {j + 1} target {q[j]:.4f} rad is outside its limits "
+                         f"[{lim.lower_rad[j]:.4f}, {lim.upper_rad[j]:.4f}]")
+    return q
+
+
+def checked_finger_targets(position, info: ArmInfo) -> np.ndarray:
+    f = checked_vector(position, info.n_fingers, "send_fingers: finger positions")
+    if np.any(f < 0) or np.any(f > 1):
+        raise ValueError(f"send_fingers: finger positions must be within 0 (open) .. 1 (closed), got {f.tolist()}")
+    return f
+
+
 class SimDriver(ArmDriver):
     """The simulated JACO2 6-DOF. Options are the keys of the `[sim]` configuration section."""
 
@@ -243,7 +275,7 @@ class SimDriver(ArmDriver):
     def send_joint_velocity(self, dq_rad_s: np.ndarray, *, sent_s_ago: float = 0.0) -> None:
         """`sent_s_ago`: how long ago the command was sent, for a caller that hands it on late (the simulator in a
         process of its own, after a stall): it holds only for the rest of its command timeout, as on the arm."""
-        dq = self._check_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
+        dq = checked_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
         with self._lock:
             if not self._accepting():
                 return
@@ -251,13 +283,7 @@ class SimDriver(ArmDriver):
             self._firmware.command_velocity(dq, self.sim_time_s - max(0.0, float(sent_s_ago)))
 
     def send_joint_position(self, q_rad: np.ndarray) -> None:
-        q = self._check_vector(q_rad, self._info.dof, "send_joint_position: joint angles")
-        lim = self._info.limits
-        outside = np.nonzero((q < lim.lower_rad) | (q > lim.upper_rad))[0]
-        if outside.size:
-            j = int(outside[0])
-            raise ValueError(f"send_joint_position: joint {j + 1} target {q[j]:.4f} rad is outside its limits "
-                             f"[{lim.lower_rad[j]:.4f}, {lim.upper_rad[j]:.4f}]")
+        q = checked_joint_targets(q_rad, self._info)
         with self._lock:
             if not self._accepting():
                 return
@@ -265,9 +291,7 @@ class SimDriver(ArmDriver):
             self._firmware.command_position(q)
 
     def send_fingers(self, position: np.ndarray) -> None:
-        f = self._check_vector(position, self._info.n_fingers, "send_fingers: finger positions")
-        if np.any(f < 0) or np.any(f > 1):
-            raise ValueError(f"send_fingers: finger positions must be within 0 (open) .. 1 (closed), got {f.tolist()}")
+        f = checked_finger_targets(position, self._info)
         with self._lock:
             if not self._accepting():
                 return
@@ -321,18 +345,6 @@ class SimDriver(ArmDriver):
             self._faults = (*self._faults, str(fault))
 
     # -- internals ---------------------------------------------------------------------------------------------
-    @staticmethod
-    def _check_vector(values, n: int, what: str) -> np.ndarray:
-        try:
-            arr = np.asarray(values, dtype=float).ravel()
-        except (TypeError, ValueError):
-            raise ValueError(f"{what}: expected {n} numbers, got {values!r}") from None
-        if arr.shape != (n,):
-            raise ValueError(f"{what}: expected {n} numbers, got {arr.size}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{what}: values must be finite, got {arr.tolist()}")
-        return arr
-
     def _accepting(self) -> bool:
         """Motion commands reach the firmware only while connected and not faulted (else they are dropped and
         the state says why)."""

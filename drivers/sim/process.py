@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
-from drivers.sim.driver import SimDriver
+from drivers.sim.driver import SimDriver, checked_finger_targets, checked_joint_targets, checked_vector
 from drivers.sim.shared_record import SharedRecord
 
 log = logging.getLogger("wmra.sim")
@@ -308,7 +308,7 @@ class SimProcessDriver(ArmDriver):
         return tuple(f for f in state.faults if not f.startswith("the simulator's process"))
 
     def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
-        dq = self._spec._check_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
+        dq = checked_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
         with self._send_lock:
             if self._mailbox is None:
                 return
@@ -316,20 +316,10 @@ class SimProcessDriver(ArmDriver):
             self._write(b"")  # a wake-up; if the pipe is full the mailbox still holds the command
 
     def send_joint_position(self, q_rad: np.ndarray) -> None:
-        q = self._spec._check_vector(q_rad, self._info.dof, "send_joint_position: joint angles")
-        lim = self._info.limits
-        outside = np.nonzero((q < lim.lower_rad) | (q > lim.upper_rad))[0]
-        if outside.size:
-            j = int(outside[0])
-            raise ValueError(f"send_joint_position: joint {j + 1} target {q[j]:.4f} rad is outside its limits "
-                             f"[{lim.lower_rad[j]:.4f}, {lim.upper_rad[j]:.4f}]")
-        self._command("send_joint_position", q)
+        self._command("send_joint_position", checked_joint_targets(q_rad, self._info))
 
     def send_fingers(self, position: np.ndarray) -> None:
-        f = self._spec._check_vector(position, self._info.n_fingers, "send_fingers: finger positions")
-        if np.any(f < 0) or np.any(f > 1):
-            raise ValueError(f"send_fingers: finger positions must be within 0 (open) .. 1 (closed), got {f.tolist()}")
-        self._command("send_fingers", f)
+        self._command("send_fingers", checked_finger_targets(position, self._info))
 
     def home(self) -> None:
         self._command("home")
