@@ -291,19 +291,19 @@ class SimProcessDriver(ArmDriver):
             state = replace(self._last_state, seq=self._read_seq)
         silent_s = time.monotonic() - self._last_published_s
         # A late period is the machine's; a process that ended, or a second of silence, is a fault.
-        if silent_s > 3 * self._period_s and (process.exitcode is not None or silent_s > SILENT_FAULT_S):
-            code = process.exitcode
+        code = _exit_code(process) if silent_s > 3 * self._period_s else None
+        if code is not None or silent_s > SILENT_FAULT_S:
             fault = (f"the simulator's process exited (code {code}); reconnect starts it again" if code is not None
                      else f"the simulator's process sent no state for {silent_s:.1f} s; reconnect restarts it")
             state = replace(state, dq_rad_s=np.zeros(self._info.dof), mode=ControlMode.FAULT,
-                            faults=(*self._last_state_faults(state), fault))
+                            faults=(*self._simulator_faults(state), fault))
         elif state.faults:
             state = replace(state, mode=ControlMode.FAULT)
         self._last_state = state
         return state
 
     @staticmethod
-    def _last_state_faults(state: ArmState) -> tuple[str, ...]:
+    def _simulator_faults(state: ArmState) -> tuple[str, ...]:
         """The simulator's own faults, without one this driver added earlier (each read says it afresh)."""
         return tuple(f for f in state.faults if not f.startswith("the simulator's process"))
 
@@ -376,6 +376,15 @@ class SimProcessDriver(ArmDriver):
         return ArmState(stamp_s=last.stamp_s, seq=self._read_seq, q_rad=last.q_rad,
                         dq_rad_s=np.zeros(self._info.dof), ee_pose=last.ee_pose, fingers=last.fingers,
                         mode=ControlMode.DISCONNECTED, faults=("disconnected",))
+
+
+def _exit_code(process) -> int | None:
+    """The process's exit code, None while it runs; a process object closed meanwhile (a disconnect on another
+    thread) counts as ended."""
+    try:
+        return process.exitcode
+    except ValueError:
+        return -1
 
 
 def _await_reply(replies, seq: int, timeout_s: float, what: str) -> Any:
