@@ -476,7 +476,7 @@ def serve(options: dict, resume: dict | None, commands, replies, block: StateBlo
         state = engine.read_state()
         if not all(np.all(np.isfinite(x)) for x in (state.stamp_s, state.q_rad, state.dq_rad_s, state.ee_pose,
                                                      state.fingers)):
-            # The physics blew up: no reader could take such a state (its checksum never matches). The arm is
+            # The physics blew up: a NaN pose or angle must not reach the controller as if measured. The arm is
             # stopped and the last finite state goes out with the fault, so that the controller sees one.
             if NON_FINITE_FAULT not in engine.read_state().faults:
                 engine.inject_fault(NON_FINITE_FAULT)
