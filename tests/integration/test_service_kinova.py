@@ -23,7 +23,10 @@ def running(tmp_path):
 
     config = service_config(tmp_path)
     options = driver_options(load_config(None), "kinova")
-    options.update(transport="emulator", emulator_channel=f"wmra-test-{free_port()}")
+    # A reply deadline as generous as the other emulator tests give: the emulated arm is a thread sharing the
+    # cores and the GIL with the whole service (a real arm answers on its own CPU); one reply starved past the
+    # 100 ms default faulted the link before the loop's first state, and the service rightly stayed there.
+    options.update(transport="emulator", emulator_channel=f"wmra-test-{free_port()}", reply_timeout_s=0.5)
     driver = create_driver("kinova", **options)
     limits = limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0)
     planner = Planner(ReplaySettings.from_config(config), limits)
