@@ -21,6 +21,7 @@ Pipeline (all of it in a separate planning process, `Planner`, so the 100 Hz loo
 
 from __future__ import annotations
 
+import atexit
 import logging
 import multiprocessing
 import os
@@ -438,9 +439,26 @@ def _set_planner_policy(policy: str) -> None:
                     "planning at normal priority")
         return
     tid, cpu_clock = threading.get_native_id(), time.pthread_getcpuclockid(threading.get_ident())
-    threading.Thread(target=_guard_against_starvation, args=(tid, cpu_clock), name="planner-guard",
-                     daemon=True).start()
+    ending, policy_lock = threading.Event(), threading.Lock()
+    threading.Thread(target=_guard_against_starvation, args=(tid, cpu_clock, ending, policy_lock),
+                     name="planner-guard", daemon=True).start()
+    atexit.register(_leave_idle_to_end, ending, policy_lock)
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))   # this thread only: the guard stays normal
+
+
+def _leave_idle_to_end(ending: threading.Event, policy_lock: threading.Lock) -> None:
+    """At the planning process's exit (atexit runs in the thread that planned): normal priority for the rest.
+
+    The interpreter's finalization (garbage collection of everything the planner imported) is CPU work done by
+    this thread, and the guard, a daemon thread, is frozen by then. At SCHED_IDLE, beside normal work on every core
+    (a learn run), the process never ended, and the service's own exit, which waits for its worker, hung with it
+    (measured: `wmra serve` still running 20 s after SIGTERM, four times in four beside two busy processes)."""
+    with policy_lock:   # the guard must not put it back
+        ending.set()
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
 
 
 def _can_leave_idle() -> bool:
@@ -469,25 +487,29 @@ def _thread_is_runnable(tid: int) -> bool:
         return False
 
 
-def _guard_against_starvation(tid: int, cpu_clock: int) -> None:
+def _guard_against_starvation(tid: int, cpu_clock: int, ending: threading.Event,
+                              policy_lock: threading.Lock) -> None:
     """The planner process's guard thread (see GUARD_PERIOD_S): it runs at normal priority and sleeps almost
-    always."""
+    always. Once the process is `ending`, the planning thread stays at normal priority."""
     promoted, strikes = False, 0
     cpu, wall = time.clock_gettime(cpu_clock), time.monotonic()
-    while True:
-        time.sleep(GUARD_PERIOD_S)
+    while not ending.wait(GUARD_PERIOD_S):
         cpu_now, wall_now = time.clock_gettime(cpu_clock), time.monotonic()
         share = (cpu_now - cpu) / max(wall_now - wall, 1e-9)
         cpu, wall = cpu_now, wall_now
         runnable = _thread_is_runnable(tid)
         if promoted:
             if not runnable:   # the job is done (waiting for the next one): back to idle
-                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                with policy_lock:
+                    if ending.is_set():
+                        return
+                    os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
                 promoted = False
             continue
         strikes = strikes + 1 if runnable and share < STARVED_SHARE else 0
         if strikes >= STARVED_PERIODS:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            with policy_lock:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
             promoted, strikes = True, 0
             log.info("planner starved (%.0f%% of a core): normal priority until this job ends", 100 * share)
 

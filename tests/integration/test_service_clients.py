@@ -114,8 +114,11 @@ def served(tmp_path):
     notify.bind(str(tmp_path / "notify.sock"))
     notify.settimeout(60.0)
     env = dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify.sock"), WATCHDOG_USEC="1000000")
+    # The service's log goes to a file: a pipe nobody reads fills up and blocks the service mid-log.
+    log = open(tmp_path / "serve.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "serve", "--config", str(config), "--rrd",
-                             str(tmp_path / "telemetry.rrd")], env=env, stderr=subprocess.PIPE, text=True)
+                             str(tmp_path / "telemetry.rrd")], env=env, stderr=log, text=True)
+    log.close()
     try:
         first = notify.recv(4096).decode()
         assert first.startswith("READY=1"), first
@@ -127,6 +130,16 @@ def served(tmp_path):
             proc.kill()
         proc.wait(10)
         notify.close()
+
+
+def exit_code(proc: subprocess.Popen, tmp_path, timeout_s: float) -> int:
+    """The served process's exit code; if it does not end in time, a failure that shows the end of its log."""
+    try:
+        return proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        tail = (tmp_path / "serve.log").read_text().splitlines()[-30:]
+        raise AssertionError(f"wmra serve still running {timeout_s} s after the signal; its log ends:\n"
+                             + "\n".join(tail)) from None
 
 
 def wmra(*args, timeout=90):
@@ -159,7 +172,7 @@ def test_served_process_replays_a_spoken_task_and_shuts_down_cleanly(served):
     finally:
         client.close()
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(20) == 0
+    assert exit_code(proc, tmp_path, 20.0) == 0
     assert notify.wait_for("STOPPING=1", 2.0)
     rrd = tmp_path / "telemetry.rrd"
     assert rrd.exists() and rrd.stat().st_size > 1000

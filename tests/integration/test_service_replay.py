@@ -367,3 +367,37 @@ def test_a_starved_idle_planner_goes_on_at_normal_priority_for_that_job_only(pla
             hog.wait()
     time.sleep(1.0)   # the guard sees the planning thread waiting for work
     assert planner.call(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
+
+
+def test_a_planner_closed_while_every_core_is_busy_still_ends(planner, library):
+    # Its exit is CPU work (the interpreter's finalization) done by the planning thread once the guard is frozen:
+    # at SCHED_IDLE beside busy cores it never ended, and a service's exit waits for it (`wmra serve` hung on
+    # SIGTERM while a learn run kept both cores busy).
+    import os
+    import subprocess
+    import sys
+
+    closing = Planner(ReplaySettings(library=str(library)), planner.limits)
+    closing.start()
+    pid = closing.call(os.getpid).result(timeout=60)
+    assert closing.call(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+    try:
+        closing.close()
+        deadline = time.monotonic() + 30.0
+        while process_is_running(pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not process_is_running(pid), "the planning process did not end while the cores were busy"
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+
+
+def process_is_running(pid: int) -> bool:
+    """Alive and not a zombie (an ended child waits as one until its parent reaps it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
