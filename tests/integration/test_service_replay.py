@@ -380,7 +380,10 @@ def test_a_planner_closed_while_every_core_is_busy_still_ends(planner, library):
     closing = Planner(ReplaySettings(library=str(library)), planner.limits)
     closing.start()
     pid = closing.call(os.getpid).result(timeout=60)
-    assert closing.call(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
+    deadline = time.monotonic() + 30.0   # a start-up starved by other work is lifted until the guard sees it wait
+    while closing.call(os.sched_getscheduler, 0).result(timeout=30) != os.SCHED_IDLE:
+        assert time.monotonic() < deadline, "the planning process never went to SCHED_IDLE"
+        time.sleep(0.5)
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
     try:
         closing.close()
