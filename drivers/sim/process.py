@@ -233,7 +233,7 @@ class SimProcessDriver(ArmDriver):
             if process is not None and (not process.is_alive() or silent):
                 lim = self._info.limits
                 q = np.clip(self._last_state.q_rad, lim.lower_rad, lim.upper_rad)
-                self._end_process()
+                self._end_process(hung=silent)
                 self._resume = None  # an older disconnect's snapshot: the arm has moved since
                 self._options = {**self._options, "start_q_rad": [float(x) for x in q]}
             if self._process is None:
@@ -241,12 +241,12 @@ class SimProcessDriver(ArmDriver):
                 return
             self._query("driver", "reconnect", (), {})
 
-    def _end_process(self) -> None:
+    def _end_process(self, *, hung: bool = False) -> None:
         with self._send_lock:  # no command is being written while the pipe goes
             process, conns = self._process, (self._cmd_conn, self._replies)
             self._process = self._cmd_conn = self._replies = None
             self._mailbox = None
-        _end(process, conns)
+        _end(process, conns, hung=hung)
 
     def __del__(self) -> None:
         try:
@@ -406,9 +406,10 @@ def _await_reply(replies, seq: int, timeout_s: float, what: str) -> Any:
         raise value
 
 
-def _end(process, conns) -> None:
+def _end(process, conns, *, hung: bool = False) -> None:
     """Close the pipes (the simulator's process ends when its command pipe closes) and reap the process; never
-    raises."""
+    raises. A `hung` one is killed at once: it would not read the closed pipe, and waiting for it held `reconnect`
+    (on the control loop's thread) 2.1 s, past the unit's 2 s watchdog."""
     for conn in conns:
         if conn is not None:
             try:
@@ -418,7 +419,8 @@ def _end(process, conns) -> None:
     if process is None:
         return
     try:
-        process.join(STOP_WAIT_S)
+        if not hung:
+            process.join(STOP_WAIT_S)
         if process.is_alive():
             process.kill()
             process.join(STOP_WAIT_S)

@@ -170,14 +170,22 @@ def test_a_simulator_killed_in_the_middle_of_a_write_is_still_reported(arm):
     assert "exited" in arm.read_state().faults[-1] and not np.any(arm.read_state().dq_rad_s)
 
 
-def test_reconnect_restarts_a_simulator_that_hangs_and_never_moves_the_arm(arm):
+def test_reconnect_restarts_a_simulator_that_hangs_and_never_moves_the_arm(arm, monkeypatch):
+    # A hung simulator is killed at once, not given the graceful STOP_WAIT_S to read a closed pipe it never reads:
+    # `reconnect` runs on the control loop's thread (2.1 s there, past the unit's 2 s watchdog). With the wait
+    # made 30 s, the restart would take at least that long.
+    import drivers.sim.process as sim_process
+
+    monkeypatch.setattr(sim_process, "STOP_WAIT_S", 30.0)
     q = arm.read_state().q_rad
     pid = arm.pid
     os.kill(pid, signal.SIGSTOP)
     try:
         time.sleep(SILENT_FAULT_S + 0.2)
         assert "no state" in arm.read_state().faults[-1]
+        started = time.monotonic()
         arm.reconnect()
+        assert time.monotonic() - started < 15.0, "reconnect waited for a hung simulator to end by itself"
         assert arm.pid != pid and not arm.read_state().faulted
         time.sleep(0.3)
         np.testing.assert_allclose(arm.read_state().q_rad, q, atol=1e-4)
