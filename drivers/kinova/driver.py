@@ -38,6 +38,7 @@ from drivers.kinova import units
 from drivers.kinova.errors import KinovaLinkError, LinkClosed
 from drivers.kinova.link import KinovaLink
 from drivers.kinova.transports.base import Transport
+from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
 
 log = logging.getLogger("wmra.kinova")
 
@@ -212,7 +213,7 @@ class KinovaDriver(ArmDriver):
 
     # --- ArmDriver: commands --------------------------------------------------------------------------------
     def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
-        dq = _joint_vector(dq_rad_s, "send_joint_velocity: joint velocities")
+        dq = checked_joint_velocities(dq_rad_s, self._info)
         # Over the hardware maxima: scaled down together so the direction of motion is kept (as the sim does).
         ratio = float(np.max(np.abs(dq) / JACO_LIMITS.speed_max_rad_s))
         if ratio > 1.0:
@@ -229,12 +230,7 @@ class KinovaDriver(ArmDriver):
             self._mode = ControlMode.JOINT_VELOCITY
 
     def send_joint_position(self, q_rad: np.ndarray) -> None:
-        q = _joint_vector(q_rad, "send_joint_position: joint angles")
-        outside = (q < JACO_LIMITS.lower_rad) | (q > JACO_LIMITS.upper_rad)
-        if outside.any():
-            j = int(np.argmax(outside))
-            raise ValueError(f"send_joint_position: joint {j + 1} target {q[j]:.4f} rad is outside its limits "
-                             f"[{JACO_LIMITS.lower_rad[j]:.4f}, {JACO_LIMITS.upper_rad[j]:.4f}] rad")
+        q = checked_joint_targets(q_rad, self._info)
         with self._lock:
             if not self._accepts_motion():
                 return
@@ -244,10 +240,7 @@ class KinovaDriver(ArmDriver):
             self._mode = ControlMode.JOINT_POSITION
 
     def send_fingers(self, position: np.ndarray) -> None:
-        target = np.asarray(position, dtype=float)
-        if target.shape != (3,) or not np.all(np.isfinite(target)) or np.any((target < 0) | (target > 1)):
-            raise ValueError(f"send_fingers: finger positions must be 3 finite values within 0 (open) .. 1 "
-                             f"(closed), got {position!r}")
+        target = checked_finger_targets(position, self._info)
         with self._lock:
             if not self._accepts_motion():
                 return
@@ -459,16 +452,4 @@ class KinovaDriver(ArmDriver):
 
 class _InjectedFault(Exception):
     fault = "injected"
-
-
-def _joint_vector(values: np.ndarray, what: str) -> np.ndarray:
-    try:
-        array = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what}: expected 6 numbers, got {values!r}") from None
-    if array.shape != (6,):
-        raise ValueError(f"{what}: expected 6 numbers (one per joint), got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{what}: values must be finite, got {array.tolist()}")
-    return array
 

@@ -34,6 +34,7 @@ from drivers.sim.firmware import Firmware, FirmwareTiming
 from drivers.sim.grasp import GRASP_MIN_TARGET, Grasp
 from drivers.sim.quiet import import_pybullet, quiet_fds
 from drivers.sim.world import World, scene_layout
+from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
 
 pybullet, bullet_client = import_pybullet()
 
@@ -51,38 +52,6 @@ FINGER_POSITION_GAIN = 0.1
 # reference and lunging when freed. Normal tracking lags by under 5 mrad.
 FOLLOWING_ERROR_FAULT_RAD = 0.1
 CAPABILITIES = frozenset({"joint_velocity", "joint_position", "fingers", "camera", "world"})
-
-
-def checked_vector(values, n: int, what: str) -> np.ndarray:
-    """`values` as `n` finite floats, or a ValueError that says what was wrong (nothing reaches the arm)."""
-    try:
-        arr = np.asarray(values, dtype=float).ravel()
-    except (TypeError, ValueError):
-        raise ValueError(f"{what}: expected {n} numbers, got {values!r}") from None
-    if arr.shape != (n,):
-        raise ValueError(f"{what}: expected {n} numbers, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what}: values must be finite, got {arr.tolist()}")
-    return arr
-
-
-def checked_joint_targets(q_rad, info: ArmInfo) -> np.ndarray:
-    """A position target within the joint limits (the firmware refuses one outside them)."""
-    q = checked_vector(q_rad, info.dof, "send_joint_position: joint angles")
-    lim = info.limits
-    outside = np.nonzero((q < lim.lower_rad) | (q > lim.upper_rad))[0]
-    if outside.size:
-        j = int(outside[0])
-        raise ValueError(f"send_joint_position: joint {j + 1} target {q[j]:.4f} rad is outside its limits "
-                         f"[{lim.lower_rad[j]:.4f}, {lim.upper_rad[j]:.4f}]")
-    return q
-
-
-def checked_finger_targets(position, info: ArmInfo) -> np.ndarray:
-    f = checked_vector(position, info.n_fingers, "send_fingers: finger positions")
-    if np.any(f < 0) or np.any(f > 1):
-        raise ValueError(f"send_fingers: finger positions must be within 0 (open) .. 1 (closed), got {f.tolist()}")
-    return f
 
 
 class SimDriver(ArmDriver):
@@ -275,7 +244,7 @@ class SimDriver(ArmDriver):
     def send_joint_velocity(self, dq_rad_s: np.ndarray, *, sent_s_ago: float = 0.0) -> None:
         """`sent_s_ago`: how long ago the command was sent, for a caller that hands it on late (the simulator in a
         process of its own, after a stall): it holds only for the rest of its command timeout, as on the arm."""
-        dq = checked_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
+        dq = checked_joint_velocities(dq_rad_s, self._info)
         with self._lock:
             if not self._accepting():
                 return

@@ -38,7 +38,8 @@ from typing import Any
 import numpy as np
 
 from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
-from drivers.sim.driver import SimDriver, checked_finger_targets, checked_joint_targets, checked_vector
+from drivers.sim.driver import SimDriver
+from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
 from drivers.sim.shared_record import SharedRecord
 
 log = logging.getLogger("wmra.sim")
@@ -308,7 +309,7 @@ class SimProcessDriver(ArmDriver):
         return tuple(f for f in state.faults if not f.startswith("the simulator's process"))
 
     def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
-        dq = checked_vector(dq_rad_s, self._info.dof, "send_joint_velocity: joint velocities")
+        dq = checked_joint_velocities(dq_rad_s, self._info)
         with self._send_lock:
             if self._mailbox is None:
                 return
