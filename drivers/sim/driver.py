@@ -54,6 +54,13 @@ FOLLOWING_ERROR_FAULT_RAD = 0.1
 CAPABILITIES = frozenset({"joint_velocity", "joint_position", "fingers", "camera", "world"})
 
 
+def disconnected_state(last: ArmState, seq: int) -> ArmState:
+    """The state of an arm that is not connected: where it was last measured, at rest, saying so."""
+    return ArmState(stamp_s=last.stamp_s, seq=seq, q_rad=last.q_rad, dq_rad_s=np.zeros_like(last.dq_rad_s),
+                    ee_pose=last.ee_pose, fingers=last.fingers, mode=ControlMode.DISCONNECTED,
+                    faults=("disconnected",))
+
+
 class SimDriver(ArmDriver):
     """The simulated JACO2 6-DOF. Options are the keys of the `[sim]` configuration section."""
 
@@ -95,8 +102,10 @@ class SimDriver(ArmDriver):
         self._epoch_at_anchor = 0.0
         self._batch_target_s = 0.0
         self.lagged_s = 0.0
-        self._last_state = self._initial_state()
-        self._resume: dict | None = None
+        self._last_state = self.initial_state()
+        # Where a reconnect finds the arm and the room: set by disconnect (joint angles, fingers, object poses,
+        # mouth); None: the scene's start. SimProcessDriver carries it from one simulator process to the next.
+        self.resume_snapshot: dict | None = None
 
     # -- connection --------------------------------------------------------------------------------------------
     @property
@@ -145,7 +154,7 @@ class SimDriver(ArmDriver):
         self._finger_effort = np.array([i[10] for i in finger_info])
         self._finger_speed = np.array([i[11] for i in finger_info])
         # A reconnect finds the arm (and the room) as the last connection left them, as a real arm's would be.
-        resume = self._resume
+        resume = self.resume_snapshot
         q_start = self._start_q if resume is None else resume["q"]
         fingers_start = np.zeros(len(self._finger_joints)) if resume is None else resume["fingers"]
         for j, q in zip(self._arm_joints, q_start):
@@ -175,7 +184,7 @@ class SimDriver(ArmDriver):
             try:
                 self._last_state = self._measure(ControlMode.DISCONNECTED, ("disconnected",))
                 w = self._world
-                self._resume = {"q": self._last_state.q_rad.copy(), "fingers": self._last_state.fingers.copy(),
+                self.resume_snapshot = {"q": self._last_state.q_rad.copy(), "fingers": self._last_state.fingers.copy(),
                                 "objects": {n: w.object_pose(n, "world") for n in w.object_names()},
                                 "mouth": w.mouth_position("world")}
                 with quiet_fds():
@@ -400,7 +409,8 @@ class SimDriver(ArmDriver):
             return self._epoch_at_anchor + self.sim_time_s + self.lagged_s
         return self.sim_time_s
 
-    def _initial_state(self) -> ArmState:
+    def initial_state(self) -> ArmState:
+        """What `read_state` says before the first connect: disconnected, at the start pose."""
         from drivers.jaco.kinematics import ee_pose
         return ArmState(stamp_s=0.0, seq=0, q_rad=self._start_q.copy(), dq_rad_s=np.zeros(self._info.dof),
                         ee_pose=np.asarray(ee_pose(self._start_q), dtype=float),
@@ -409,7 +419,4 @@ class SimDriver(ArmDriver):
 
     def _stale_state(self) -> ArmState:
         self._seq += 1
-        last = self._last_state
-        return ArmState(stamp_s=last.stamp_s, seq=self._seq, q_rad=last.q_rad, dq_rad_s=np.zeros(self._info.dof),
-                        ee_pose=last.ee_pose, fingers=last.fingers, mode=ControlMode.DISCONNECTED,
-                        faults=("disconnected",))
+        return disconnected_state(self._last_state, self._seq)

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
-from drivers.sim.driver import SimDriver
+from drivers.sim.driver import SimDriver, disconnected_state
 from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
 from drivers.sim.shared_record import SharedRecord
 
@@ -165,7 +165,7 @@ class SimProcessDriver(ArmDriver):
         self._query_lock = threading.Lock()
         self._life_lock = threading.RLock()   # connect, disconnect, reconnect: one at a time
         self._read_seq = 0
-        self._last_state = self._spec._initial_state()
+        self._last_state = self._spec.initial_state()
         self._last_published_s = -math.inf  # CLOCK_MONOTONIC of the last state read whole
         self._resume: dict | None = None
         self.dropped_commands = 0     # commands that found the pipe full (the simulator's process is stuck)
@@ -221,7 +221,7 @@ class SimProcessDriver(ArmDriver):
                     self._resume = resume
             except Exception:  # noqa: BLE001 - never raises: the process goes either way
                 pass
-            self._last_state = self._disconnected_state(self._last_state)
+            self._last_state = disconnected_state(self._last_state, self._read_seq)
             self._end_process()
 
     def reconnect(self) -> None:
@@ -283,7 +283,7 @@ class SimProcessDriver(ArmDriver):
         self._read_seq += 1
         process, block = self._process, self._block
         if process is None:
-            return self._disconnected_state(self._last_state)
+            return disconnected_state(self._last_state, self._read_seq)
         got = block.read()
         if got is not None:
             state, self._last_published_s = got
@@ -373,11 +373,6 @@ class SimProcessDriver(ArmDriver):
         except OSError:  # the process is gone: read_state says so
             return "is gone"
 
-    def _disconnected_state(self, last: ArmState) -> ArmState:
-        return ArmState(stamp_s=last.stamp_s, seq=self._read_seq, q_rad=last.q_rad,
-                        dq_rad_s=np.zeros(self._info.dof), ee_pose=last.ee_pose, fingers=last.fingers,
-                        mode=ControlMode.DISCONNECTED, faults=("disconnected",))
-
 
 def _exit_code(process) -> int | None:
     """The process's exit code, None while it runs; a process object closed meanwhile (a disconnect on another
@@ -466,7 +461,7 @@ def serve(options: dict, resume: dict | None, commands, replies, block: StateBlo
     answers = _Answers(replies)
     try:
         engine = SimDriver(clock="realtime", **options)
-        engine._resume = resume  # a reconnect finds the arm as the last connection left it
+        engine.resume_snapshot = resume  # a reconnect finds the arm as the last connection left it
         engine.connect()
     except Exception as e:  # noqa: BLE001 - the caller's connect raises it
         answers.put(0, False, e)
@@ -574,7 +569,7 @@ def _answer(engine: SimDriver, message: tuple, answers: "_Answers", publish) -> 
     _, seq, kind, name, args, kwargs = message
     if kind == "disconnect":
         engine.disconnect()
-        answers.put(seq, True, engine._resume)
+        answers.put(seq, True, engine.resume_snapshot)
         return False
     try:
         if kind == "world":
