@@ -155,7 +155,8 @@ def ee_speed_limit(limits: SafetyLimits, positions_m: np.ndarray, mouth_m: np.nd
     if mouth_m is None:
         return np.full(positions_m.shape[0], limits.face_speed_m_s)
     d = np.linalg.norm(positions_m - mouth_m, axis=1) - limits.ee_speed_m_s * limits.dt_s
-    taper = np.sqrt(limits.face_speed_m_s ** 2 + 2 * limits.cartesian_accel_m_s2 * np.maximum(d - limits.face_radius_m, 0))
+    taper = np.sqrt(limits.face_speed_m_s ** 2
+                    + 2 * limits.cartesian_accel_m_s2 * np.maximum(d - limits.face_radius_m, 0))
     return np.where(d <= limits.face_radius_m, limits.face_speed_m_s, np.minimum(taper, limits.ee_speed_m_s))
 
 

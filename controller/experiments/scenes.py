@@ -8,8 +8,8 @@ sitting at that edge facing +x. The table top spans x 0..0.80, y -0.60..0.60.
 - Drinking (Figure 5): the arm stands on the table to the user's right (right-hand configuration), the mouth is
   0.30 m above spot 0 near the user's edge, the bottle starts at spots 1, 2, 3 (two demonstrations each) and is
   replayed from the new spot 4.
-- Pouring (Figure 8): the arm is on the wheelchair, the cup stands at spot 0 (within easy reach, 0.38 m from the base), the bottle starts at spots 1..4
-  (two demonstrations each) and is replayed from the new spot 5.
+- Pouring (Figure 8): the arm is on the wheelchair, the cup stands at spot 0 (within easy reach, 0.38 m from the
+  base), the bottle starts at spots 1..4 (two demonstrations each) and is replayed from the new spot 5.
 
 Every new spot is at least `MIN_NEW_SPOT_DISTANCE_M` from every demonstrated one (checked by `check_scene`).
 

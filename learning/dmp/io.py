@@ -36,7 +36,8 @@ def decode(data: bytes, kind: str, where: str) -> dict:
     except json.JSONDecodeError as e:
         raise ValueError(f"{where}: not JSON (line {e.lineno} column {e.colno}: {e.msg})") from None
     if not isinstance(document, dict) or document.get("format") != FORMAT:
-        raise ValueError(f"{where}: not a {FORMAT} file (format {document.get('format') if isinstance(document, dict) else None!r})")
+        found = document.get("format") if isinstance(document, dict) else None
+        raise ValueError(f"{where}: not a {FORMAT} file (format {found!r})")
     if document.get("format_version") != FORMAT_VERSION:
         raise ValueError(
             f"{where}: format_version {document.get('format_version')!r}, this wmra reads {FORMAT_VERSION}"

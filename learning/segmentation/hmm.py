@@ -308,7 +308,8 @@ def shared_flips(ll, E, rowmax, eta, f_row, m_minus, u, n_series, ibp_conc):
     """Metropolis-Hastings flips of f_ik for every feature k owned by another series (BPARHMM.md section 3 step 2):
     target p(f_ik | F_-ik) p(y_i | f_i, eta, theta), p(f_ik = 1 | F_-ik) = m_-ik / (N - 1 + c), z summed out by a
     forward pass; accepted flips are kept for the next proposals; the series keeps at least one feature.
-    E, rowmax: scaled_evidence(ll). f_row (K,) bool is updated in place; u (K,) uniforms. Returns (accepted, proposed, final log-likelihood)."""
+    E, rowmax: scaled_evidence(ll). f_row (K,) bool is updated in place; u (K,) uniforms. Returns (accepted,
+    proposed, final log-likelihood)."""
     K = f_row.shape[0]
     n_act = 0
     for k in range(K):

@@ -5,9 +5,10 @@ Prints, as JSON and as a table:
 - CPU lost by a busy thread: a thread pinned to CPU 0 reads the clock in a tight loop for `--seconds` and records
   every gap between two reads over 0.2 ms: time the CPU spent elsewhere (an interrupt, another thread, or on a
   virtual machine the hypervisor running something else; tracing the kernel tells them apart, see the README).
-  (Normal priority: a real-time thread that never sleeps is throttled by the kernel, which would count here.) Measured with the other CPUs idle,
-  then with a busy process pinned to each of them, as when the planner works. The kernel's own steal count
-  (/proc/stat) is printed beside it; some hypervisors report little or none of what they take.
+  (Normal priority: a real-time thread that never sleeps is throttled by the kernel, which would count here.)
+  Measured with the other CPUs idle, then with a busy process pinned to each of them, as when the planner works.
+  The kernel's own steal count (/proc/stat) is printed beside it; some hypervisors report little or none of what
+  they take.
 - A bare 100 Hz loop in a SCHED_FIFO thread (where permitted) paced by sleeping to each deadline, and paced as the
   controller paces it (sleeping until a margin before the deadline and spinning the rest): period jitter
   |period - 10 ms| percentiles.

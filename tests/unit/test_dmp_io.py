@@ -23,7 +23,8 @@ def pose_demo(n=500):
     return t, np.concatenate([Y[:, :3], Q, Y[:, 3:]], axis=1)
 
 
-@pytest.mark.parametrize("make, data", [(lambda: DMP(4, n_basis=30), demo), (lambda: CartesianDMP(n_extra=1), pose_demo)])
+@pytest.mark.parametrize("make, data", [(lambda: DMP(4, n_basis=30), demo),
+                                        (lambda: CartesianDMP(n_extra=1), pose_demo)])
 def test_reload_reproduces_rollouts_and_steps_exactly(tmp_path, make, data):
     dmp = make()
     dmp.fit(*data())
@@ -42,7 +43,8 @@ def test_reload_reproduces_rollouts_and_steps_exactly(tmp_path, make, data):
         assert all(np.array_equal(x, y) for x, y in zip(dmp.step(0.01), loaded.step(0.01)))
     assert np.array_equal(loaded.fit_residual.rmse, dmp.fit_residual.rmse)
     assert loaded.fit_residual.channels == dmp.fit_residual.channels
-    assert (loaded.K, loaded.D, loaded.n_basis, loaded.phase_stop_gain) == (dmp.K, dmp.D, dmp.n_basis, dmp.phase_stop_gain)
+    assert (loaded.K, loaded.D, loaded.n_basis, loaded.phase_stop_gain) == \
+        (dmp.K, dmp.D, dmp.n_basis, dmp.phase_stop_gain)
 
 
 def test_file_states_its_format_and_version(tmp_path):
