@@ -443,12 +443,13 @@ def _set_planner_policy(policy: str) -> None:
     ending, policy_lock = threading.Event(), threading.Lock()
     threading.Thread(target=_guard_against_starvation, args=(tid, cpu_clock, ending, policy_lock),
                      name="planner-guard", daemon=True).start()
-    atexit.register(_leave_idle_to_end, ending, policy_lock)
+    atexit.register(_leave_idle_to_end, tid, ending, policy_lock)
     os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))   # this thread only: the guard stays normal
 
 
-def _leave_idle_to_end(ending: threading.Event, policy_lock: threading.Lock) -> None:
-    """At the planning process's exit (atexit runs in the thread that planned): normal priority for the rest.
+def _leave_idle_to_end(tid: int, ending: threading.Event, policy_lock: threading.Lock) -> None:
+    """At the planning process's exit: normal priority for the planning thread `tid` (the worker's main thread,
+    which ran the initializer and every job, and which, ending, runs atexit and the interpreter's finalization).
 
     The interpreter's finalization (garbage collection of everything the planner imported) is CPU work done by
     this thread, and the guard, a daemon thread, is frozen by then. At SCHED_IDLE, beside normal work on every core
@@ -457,7 +458,7 @@ def _leave_idle_to_end(ending: threading.Event, policy_lock: threading.Lock) -> 
     with policy_lock:   # the guard must not put it back
         ending.set()
         try:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
         except OSError:
             pass
 

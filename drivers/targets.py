@@ -10,13 +10,14 @@ from drivers.base import ArmInfo
 
 
 def checked_vector(values, n: int, what: str) -> np.ndarray:
-    """`values` as `n` finite floats, or a ValueError that says what was wrong."""
+    """`values` as a copy of `n` finite floats in one dimension, or a ValueError that says what was wrong. A copy:
+    a backend may keep the command (the simulated firmware does), and the caller may reuse its buffer."""
     try:
-        arr = np.asarray(values, dtype=float).ravel()
+        arr = np.array(values, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(f"{what}: expected {n} numbers, got {values!r}") from None
     if arr.shape != (n,):
-        raise ValueError(f"{what}: expected {n} numbers, got {arr.size}")
+        raise ValueError(f"{what}: expected {n} numbers, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{what}: values must be finite, got {arr.tolist()}")
     return arr

@@ -32,7 +32,7 @@ import numpy as np
 
 from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
 from drivers.jaco.kinematics import ee_pose
-from drivers.jaco.limits import HOME_RAD, JACO_LIMITS, MODEL, arm_info
+from drivers.jaco.limits import HOME_RAD, MODEL, arm_info
 from drivers.kinova import commands as cmd
 from drivers.kinova import units
 from drivers.kinova.errors import KinovaLinkError, LinkClosed
@@ -215,7 +215,7 @@ class KinovaDriver(ArmDriver):
     def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
         dq = checked_joint_velocities(dq_rad_s, self._info)
         # Over the hardware maxima: scaled down together so the direction of motion is kept (as the sim does).
-        ratio = float(np.max(np.abs(dq) / JACO_LIMITS.speed_max_rad_s))
+        ratio = float(np.max(np.abs(dq) / self._info.limits.speed_max_rad_s))
         if ratio > 1.0:
             dq = dq / ratio
         with self._lock:

@@ -184,9 +184,10 @@ class SimDriver(ArmDriver):
             try:
                 self._last_state = self._measure(ControlMode.DISCONNECTED, ("disconnected",))
                 w = self._world
-                self.resume_snapshot = {"q": self._last_state.q_rad.copy(), "fingers": self._last_state.fingers.copy(),
-                                "objects": {n: w.object_pose(n, "world") for n in w.object_names()},
-                                "mouth": w.mouth_position("world")}
+                self.resume_snapshot = {"q": self._last_state.q_rad.copy(),
+                                        "fingers": self._last_state.fingers.copy(),
+                                        "objects": {n: w.object_pose(n, "world") for n in w.object_names()},
+                                        "mouth": w.mouth_position("world")}
                 with quiet_fds():
                     self._client.disconnect()
             except Exception:  # never raises: the client is gone either way

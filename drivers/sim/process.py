@@ -39,8 +39,8 @@ import numpy as np
 
 from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
 from drivers.sim.driver import SimDriver, disconnected_state
-from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
 from drivers.sim.shared_record import SharedRecord
+from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
 
 log = logging.getLogger("wmra.sim")
 
@@ -404,8 +404,9 @@ def _await_reply(replies, seq: int, timeout_s: float, what: str) -> Any:
 
 def _end(process, conns, *, hung: bool = False) -> None:
     """Close the pipes (the simulator's process ends when its command pipe closes) and reap the process; never
-    raises. A `hung` one is killed at once: it would not read the closed pipe, and waiting for it held `reconnect`
-    (on the control loop's thread) 2.1 s, past the unit's 2 s watchdog."""
+    raises. A `hung` one (silent for SILENT_FAULT_S: stopped, deadlocked, or starved that long) is killed at once:
+    it would not read the closed pipe in time, and waiting for it held `reconnect` (on the control loop's thread)
+    2.1 s, past the unit's 2 s watchdog. Nothing of it is kept: the next one starts where the arm was last seen."""
     for conn in conns:
         if conn is not None:
             try:

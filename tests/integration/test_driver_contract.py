@@ -153,6 +153,8 @@ def test_the_driver_reports_the_command_timeout_it_was_given(name):
     np.array([0.1, 0.0, 0.0, math.nan, 0.0, 0.0]),
     np.array([0.1, 0.0, 0.0, math.inf, 0.0, 0.0]),
     np.array([0.1, 0.0, 0.0]),
+    np.full((2, 3), 0.1),   # six numbers, but not one per joint
+    np.full((6, 1), 0.1),
     "fast",
 ])
 def test_malformed_velocity_commands_are_refused_and_never_move_the_arm(dut, bad):
@@ -170,6 +172,8 @@ def test_position_targets_outside_the_limits_are_refused(dut):
         d.send_joint_position(target)
     with pytest.raises(ValueError):
         d.send_joint_position(np.full(6, math.nan))
+    with pytest.raises(ValueError, match="shape"):
+        d.send_joint_position(d.info.home_rad.reshape(2, 3))
     assert travel_over(dut, 0.2) < STILL_RAD
 
 

@@ -23,6 +23,7 @@ from controller.clients.say import match_instruction
 from controller.teleop import JoystickMode, twist_from_axes
 
 pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
+from processes import process_is_running  # noqa: E402
 from test_service import Client, free_port, planner  # noqa: E402,F401  (planner: a fixture)
 from test_service_replay import NEW_MARKER, build_library  # noqa: E402
 
@@ -117,10 +118,13 @@ def served(tmp_path):
     # The service's log goes to a file: a pipe nobody reads fills up and blocks the service mid-log.
     log = open(tmp_path / "serve.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "serve", "--config", str(config), "--rrd",
-                             str(tmp_path / "telemetry.rrd")], env=env, stderr=log, text=True)
+                             str(tmp_path / "telemetry.rrd")], env=env, stderr=log)
     log.close()
     try:
-        first = notify.recv(4096).decode()
+        try:
+            first = notify.recv(4096).decode()
+        except TimeoutError:
+            raise AssertionError("wmra serve never said READY=1; its log ends:\n" + serve_log_tail(tmp_path)) from None
         assert first.startswith("READY=1"), first
         received = NotifyReader(notify)  # read continuously, as systemd does
         yield proc, endpoint, config, received, tmp_path
@@ -137,9 +141,12 @@ def exit_code(proc: subprocess.Popen, tmp_path, timeout_s: float) -> int:
     try:
         return proc.wait(timeout_s)
     except subprocess.TimeoutExpired:
-        tail = (tmp_path / "serve.log").read_text().splitlines()[-30:]
         raise AssertionError(f"wmra serve still running {timeout_s} s after the signal; its log ends:\n"
-                             + "\n".join(tail)) from None
+                             + serve_log_tail(tmp_path)) from None
+
+
+def serve_log_tail(tmp_path, lines: int = 30) -> str:
+    return "\n".join((tmp_path / "serve.log").read_text().splitlines()[-lines:])
 
 
 def wmra(*args, timeout=90):
@@ -212,11 +219,9 @@ def test_a_killed_service_leaves_no_process_behind(served):
     proc.kill()
     proc.wait(10)
     deadline = time.monotonic() + 20.0
-    while any(os.path.exists(f"/proc/{c}") and open(f"/proc/{c}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
-              for c in children) and time.monotonic() < deadline:
+    while any(process_is_running(c) for c in children) and time.monotonic() < deadline:
         time.sleep(0.1)
-    left = [c for c in children if os.path.exists(f"/proc/{c}")
-            and open(f"/proc/{c}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]
+    left = [c for c in children if process_is_running(c)]
     assert not left, f"processes of the killed service still running: {left}"
     rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
     if os.path.exists(rerun):   # the telemetry process closed its recording on the way out

@@ -18,6 +18,7 @@ from controller.service import ControllerService
 from drivers.jaco.kinematics import ee_pose
 from drivers.jaco.limits import HOME_RAD, arm_info
 from drivers.registry import create_driver
+from processes import busy_cores, process_is_running
 
 pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
 from test_service import KEYS, Client, free_port, service_config  # noqa: E402
@@ -355,16 +356,9 @@ def test_a_starved_idle_planner_goes_on_at_normal_priority_for_that_job_only(pla
     # Normal-priority work on every core (a learn run, say) leaves a SCHED_IDLE thread almost nothing: the guard
     # must lift the job to normal priority (else it would end still idle, after minutes), then drop it back.
     import os
-    import subprocess
-    import sys
 
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
-    try:
+    with busy_cores():
         assert planner.call(spin_for_cpu_time, 0.3).result(timeout=300) == os.SCHED_OTHER
-    finally:
-        for hog in hogs:
-            hog.kill()
-            hog.wait()
     time.sleep(1.0)   # the guard sees the planning thread waiting for work
     assert planner.call(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
 
@@ -374,8 +368,6 @@ def test_a_planner_closed_while_every_core_is_busy_still_ends(planner, library):
     # at SCHED_IDLE beside busy cores it never ended, and a service's exit waits for it (`wmra serve` hung on
     # SIGTERM while a learn run kept both cores busy).
     import os
-    import subprocess
-    import sys
 
     closing = Planner(ReplaySettings(library=str(library)), planner.limits)
     closing.start()
@@ -384,23 +376,9 @@ def test_a_planner_closed_while_every_core_is_busy_still_ends(planner, library):
     while closing.call(os.sched_getscheduler, 0).result(timeout=30) != os.SCHED_IDLE:
         assert time.monotonic() < deadline, "the planning process never went to SCHED_IDLE"
         time.sleep(0.5)
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
-    try:
+    with busy_cores():
         closing.close()
         deadline = time.monotonic() + 30.0
         while process_is_running(pid) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not process_is_running(pid), "the planning process did not end while the cores were busy"
-    finally:
-        for hog in hogs:
-            hog.kill()
-            hog.wait()
-
-
-def process_is_running(pid: int) -> bool:
-    """Alive and not a zombie (an ended child waits as one until its parent reaps it)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False

@@ -16,6 +16,7 @@ import pytest
 from drivers.base import ArmState, ControlMode, StopKind
 from drivers.sim.process import SILENT_FAULT_S, SimProcessDriver, StateBlock, VelocityMailbox, in_order
 from drivers.sim.shared_record import SharedRecord
+from processes import process_is_running
 
 STILL_RAD = 0.003
 
@@ -173,10 +174,10 @@ def test_a_simulator_killed_in_the_middle_of_a_write_is_still_reported(arm):
 def test_reconnect_restarts_a_simulator_that_hangs_and_never_moves_the_arm(arm, monkeypatch):
     # A hung simulator is killed at once, not given the graceful STOP_WAIT_S to read a closed pipe it never reads:
     # `reconnect` runs on the control loop's thread (2.1 s there, past the unit's 2 s watchdog). With the wait
-    # made 30 s, the restart would take at least that long.
+    # made 120 s, a restart that waited would take longer than any start of a new simulator may.
     import drivers.sim.process as sim_process
 
-    monkeypatch.setattr(sim_process, "STOP_WAIT_S", 30.0)
+    monkeypatch.setattr(sim_process, "STOP_WAIT_S", 120.0)
     q = arm.read_state().q_rad
     pid = arm.pid
     os.kill(pid, signal.SIGSTOP)
@@ -185,12 +186,13 @@ def test_reconnect_restarts_a_simulator_that_hangs_and_never_moves_the_arm(arm, 
         assert "no state" in arm.read_state().faults[-1]
         started = time.monotonic()
         arm.reconnect()
-        assert time.monotonic() - started < 15.0, "reconnect waited for a hung simulator to end by itself"
+        assert time.monotonic() - started < sim_process.START_TIMEOUT_S + sim_process.QUERY_TIMEOUT_S, \
+            "reconnect waited for a hung simulator to end by itself"
         assert arm.pid != pid and not arm.read_state().faulted
         time.sleep(0.3)
         np.testing.assert_allclose(arm.read_state().q_rad, q, atol=1e-4)
     finally:
-        if _alive(pid):
+        if process_is_running(pid):
             os.kill(pid, signal.SIGCONT)
 
 
@@ -220,7 +222,7 @@ def test_a_ctrl_c_in_the_terminal_leaves_the_simulated_arm_running(arm):
     while arm.read_state().stamp_s <= stamp:  # it publishes again (a loaded machine may hold it up a while)
         assert time.monotonic() < deadline, "the simulator stopped publishing after SIGINT"
         time.sleep(0.01)
-    assert not arm.read_state().faulted and arm.pid is not None and _alive(arm.pid)
+    assert not arm.read_state().faulted and arm.pid is not None and process_is_running(arm.pid)
 
 
 def test_the_simulator_ends_with_its_callers_process():
@@ -236,17 +238,9 @@ def test_the_simulator_ends_with_its_callers_process():
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
     pid = int(out.stdout.split()[0])
     deadline = time.monotonic() + 5.0
-    while _alive(pid):
+    while process_is_running(pid):
         assert time.monotonic() < deadline, f"the simulator's process {pid} outlived its caller"
         time.sleep(0.05)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(") ")[1][0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 def test_a_velocity_written_between_the_mailbox_read_and_a_stop_is_not_obeyed_after_the_stop():
