@@ -7,7 +7,8 @@ import contextlib
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
+import time
+from collections.abc import Iterable, Iterator
 
 
 def process_is_running(pid: int) -> bool:
@@ -17,6 +18,15 @@ def process_is_running(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def still_running_after(pids: Iterable[int], timeout_s: float) -> list[int]:
+    """Waits up to `timeout_s` for the processes `pids` to end; those still running then."""
+    pids = list(pids)
+    deadline = time.monotonic() + timeout_s
+    while any(process_is_running(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return [p for p in pids if process_is_running(p)]
 
 
 @contextlib.contextmanager

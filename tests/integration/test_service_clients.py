@@ -23,7 +23,7 @@ from controller.clients.say import match_instruction
 from controller.teleop import JoystickMode, twist_from_axes
 
 pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
-from processes import process_is_running  # noqa: E402
+from processes import still_running_after  # noqa: E402
 from test_service import Client, free_port, planner  # noqa: E402,F401  (planner: a fixture)
 from test_service_replay import NEW_MARKER, build_library  # noqa: E402
 
@@ -218,10 +218,7 @@ def test_a_killed_service_leaves_no_process_behind(served):
     assert len(children) >= 2, children
     proc.kill()
     proc.wait(10)
-    deadline = time.monotonic() + 20.0
-    while any(process_is_running(c) for c in children) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    left = [c for c in children if process_is_running(c)]
+    left = still_running_after(children, 20.0)
     assert not left, f"processes of the killed service still running: {left}"
     rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
     if os.path.exists(rerun):   # the telemetry process closed its recording on the way out

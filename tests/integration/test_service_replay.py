@@ -18,7 +18,7 @@ from controller.service import ControllerService
 from drivers.jaco.kinematics import ee_pose
 from drivers.jaco.limits import HOME_RAD, arm_info
 from drivers.registry import create_driver
-from processes import busy_cores, process_is_running
+from processes import busy_cores, still_running_after
 
 pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
 from test_service import KEYS, Client, free_port, service_config  # noqa: E402
@@ -378,7 +378,4 @@ def test_a_planner_closed_while_every_core_is_busy_still_ends(planner, library):
         time.sleep(0.5)
     with busy_cores():
         closing.close()
-        deadline = time.monotonic() + 30.0
-        while process_is_running(pid) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not process_is_running(pid), "the planning process did not end while the cores were busy"
+        assert not still_running_after([pid], 30.0), "the planning process did not end while the cores were busy"

@@ -16,7 +16,7 @@ import pytest
 from drivers.base import ArmState, ControlMode, StopKind
 from drivers.sim.process import SILENT_FAULT_S, SimProcessDriver, StateBlock, VelocityMailbox, in_order
 from drivers.sim.shared_record import SharedRecord
-from processes import process_is_running
+from processes import process_is_running, still_running_after
 
 STILL_RAD = 0.003
 
@@ -75,6 +75,13 @@ def arm():
     d.connect()
     yield d
     d.disconnect()
+
+
+def wait_for(condition, timeout_s: float, failure: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, failure
+        time.sleep(0.01)
 
 
 def joint6(d):
@@ -146,10 +153,7 @@ def test_a_reconnect_finds_the_arm_and_the_objects_where_they_were_left(arm):
 def test_a_dead_simulator_is_a_fault_its_caller_survives_and_reconnect_never_moves(arm):
     q = arm.read_state().q_rad
     os.kill(arm.pid, signal.SIGKILL)
-    deadline = time.monotonic() + 2.0
-    while not arm.read_state().faulted:
-        assert time.monotonic() < deadline, "a killed simulator was not reported"
-        time.sleep(0.01)
+    wait_for(lambda: arm.read_state().faulted, 2.0, "a killed simulator was not reported")
     state = arm.read_state()
     assert state.mode == ControlMode.FAULT and "exited" in state.faults[0]
     arm.send_joint_velocity(np.full(6, 0.2))  # goes nowhere, raises nothing
@@ -164,10 +168,8 @@ def test_a_simulator_killed_in_the_middle_of_a_write_is_still_reported(arm):
     record = arm._block.record
     record._slots[int(record._v[0])][0] += 1.0  # a write under way, never to end
     os.kill(arm.pid, signal.SIGKILL)
-    deadline = time.monotonic() + 2.0
-    while not any("exited" in f for f in arm.read_state().faults):
-        assert time.monotonic() < deadline, "a simulator that died mid-write was not reported"
-        time.sleep(0.01)
+    wait_for(lambda: any("exited" in f for f in arm.read_state().faults), 2.0,
+             "a simulator that died mid-write was not reported")
     assert "exited" in arm.read_state().faults[-1] and not np.any(arm.read_state().dq_rad_s)
 
 
@@ -208,20 +210,15 @@ def test_a_stuck_simulator_never_blocks_its_caller_and_is_reported(arm):
         assert state.mode == ControlMode.FAULT and "no state" in state.faults[-1]
     finally:
         os.kill(arm.pid, signal.SIGCONT)
-    deadline = time.monotonic() + 2.0
-    while arm.read_state().faulted:
-        assert time.monotonic() < deadline, "the simulator did not recover after it was let go on"
-        time.sleep(0.01)
+    wait_for(lambda: not arm.read_state().faulted, 2.0, "the simulator did not recover after it was let go on")
 
 
 def test_a_ctrl_c_in_the_terminal_leaves_the_simulated_arm_running(arm):
     os.kill(arm.pid, signal.SIGINT)
     time.sleep(0.1)
     stamp = arm.read_state().stamp_s
-    deadline = time.monotonic() + 2.0
-    while arm.read_state().stamp_s <= stamp:  # it publishes again (a loaded machine may hold it up a while)
-        assert time.monotonic() < deadline, "the simulator stopped publishing after SIGINT"
-        time.sleep(0.01)
+    # it publishes again (a loaded machine may hold it up a while)
+    wait_for(lambda: arm.read_state().stamp_s > stamp, 2.0, "the simulator stopped publishing after SIGINT")
     assert not arm.read_state().faulted and arm.pid is not None and process_is_running(arm.pid)
 
 
@@ -237,10 +234,7 @@ def test_the_simulator_ends_with_its_callers_process():
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
     pid = int(out.stdout.split()[0])
-    deadline = time.monotonic() + 5.0
-    while process_is_running(pid):
-        assert time.monotonic() < deadline, f"the simulator's process {pid} outlived its caller"
-        time.sleep(0.05)
+    assert not still_running_after([pid], 5.0), f"the simulator's process {pid} outlived its caller"
 
 
 def test_a_velocity_written_between_the_mailbox_read_and_a_stop_is_not_obeyed_after_the_stop():
