@@ -1,10 +1,12 @@
-"""Configuration: TOML files validated against the built-in defaults.
+"""Configuration: TOML files layered over the built-in defaults and checked against the typed settings.
 
 Lookup order (the first that exists wins, the rest are not read): the `--config FILE` flag, `$WMRA_CONFIG`,
 `/etc/wmra/wmra.toml`, then the defaults shipped in the package (`controller/defaults.toml`). A file found by
-lookup is layered over the defaults, so it sets only what it changes. The defaults are also the schema: a key that
-is not in them, or a value of another type, is an error naming the key and the file. Command-line flags override
-the file through `Config.override`.
+lookup is layered over the defaults, so it sets only what it changes. The schema is `controller.settings`: a key
+it does not have, a value of another type or outside the field's allowed values is an error naming the key, the
+value, what is allowed and the file (the defaults themselves are checked the same way). Command-line flags
+override the file through `Config.override` and are checked alike. `Config.origins` says where each value came
+from.
 """
 
 from __future__ import annotations
@@ -18,10 +20,12 @@ from pathlib import Path
 from typing import Any
 
 from controller.errors import ConfigError
+from controller.settings import SettingError, Settings, build_settings
 
 SYSTEM_CONFIG = Path("/etc/wmra/wmra.toml")
 ENV_VAR = "WMRA_CONFIG"
 DEFAULTS_NAME = "defaults.toml"
+DEFAULTS_SOURCE = "built-in defaults"
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
@@ -32,6 +36,8 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: configuration file not found") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start})") from None
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
 
@@ -41,13 +47,10 @@ def load_defaults() -> dict[str, Any]:
     return tomllib.loads(text)
 
 
-def _type_name(value: Any) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
-            dict: "a table"}.get(type(value), type(value).__name__)
-
-
-def _merge(base: dict[str, Any], overlay: dict[str, Any], source: str, prefix: str = "") -> None:
-    """Layer `overlay` onto `base` in place, refusing keys and types the defaults do not have."""
+def _merge(base: dict[str, Any], overlay: dict[str, Any], source: str, origins: dict[str, str],
+           prefix: str = "") -> None:
+    """Layer `overlay` onto `base` in place, refusing keys the defaults do not have; `origins` records the source of
+    each value set. Types and ranges are checked afterwards, on the whole (`_checked`)."""
     for key, value in overlay.items():
         dotted = f"{prefix}{key}"
         if key not in base:
@@ -56,13 +59,19 @@ def _merge(base: dict[str, Any], overlay: dict[str, Any], source: str, prefix: s
         default = base[key]
         if isinstance(default, dict):
             if not isinstance(value, dict):
-                raise ConfigError(f"{source}: key '{dotted}' must be a table, got {_type_name(value)}")
-            _merge(default, value, source, dotted + ".")
+                raise ConfigError(f"{source}: key '{dotted}' must be a table, got {type(value).__name__}")
+            _merge(default, value, source, origins, dotted + ".")
             continue
-        ok = type(value) is type(default) or (type(default) is float and type(value) is int)
-        if not ok:
-            raise ConfigError(f"{source}: key '{dotted}' must be {_type_name(default)}, got {_type_name(value)}")
-        base[key] = float(value) if type(default) is float else value
+        base[key] = float(value) if type(default) is float and type(value) is int else value
+        origins[dotted] = source
+
+
+def _checked(data: dict[str, Any], origins: dict[str, str]) -> Settings:
+    """The typed settings of merged tables, or ConfigError naming the source of the offending value."""
+    try:
+        return build_settings(data)
+    except SettingError as e:
+        raise ConfigError(f"{origins.get(e.key, DEFAULTS_SOURCE)}: {e}") from None
 
 
 def find_config_file(flag: str | os.PathLike | None) -> Path | None:
@@ -79,11 +88,14 @@ def find_config_file(flag: str | os.PathLike | None) -> Path | None:
 
 @dataclass
 class Config:
-    """Validated configuration: nested tables, read as `config["safety"]["ee_speed_max_m_s"]`."""
+    """Checked configuration: nested tables, read as `config["safety"]["ee_speed_max_m_s"]`, and the same values
+    typed in `settings`. `origins` maps a dotted key to where its value came from when it is not the default."""
 
     data: dict[str, Any]
-    source: str = "built-in defaults"
+    settings: Settings
+    source: str = DEFAULTS_SOURCE
     overrides: dict[str, Any] = field(default_factory=dict)
+    origins: dict[str, str] = field(default_factory=dict)
 
     def __getitem__(self, section: str) -> Any:
         return self.data[section]
@@ -100,25 +112,36 @@ class Config:
         nested: dict[str, Any] = value
         for part in reversed(parts):
             nested = {part: nested}
-        _merge(self.data, nested, "command line")
+        data, origins = copy.deepcopy(self.data), dict(self.origins)
+        _merge(data, nested, "command line", origins)
+        self.settings = _checked(data, origins)  # nothing changes unless the whole stays valid
+        self.data, self.origins = data, origins
         self.overrides[dotted] = value
+
+    def origin(self, dotted: str) -> str:
+        """Where a key's value came from: the built-in defaults, a file's path, or the command line."""
+        return self.origins.get(dotted, DEFAULTS_SOURCE)
+
+
+def _config(overlay: dict[str, Any] | None, source: str) -> Config:
+    data, origins = load_defaults(), {}
+    if overlay is not None:
+        _merge(data, overlay, source, origins)
+    return Config(data, _checked(data, origins), source=source if overlay is not None else DEFAULTS_SOURCE,
+                  origins=origins)
 
 
 def load_config(flag: str | os.PathLike | None = None) -> Config:
-    data = load_defaults()
     path = find_config_file(flag)
     if path is None:
-        return Config(data)
-    _merge(data, _read_toml(path), str(path))
-    return Config(data, source=str(path))
+        return _config(None, DEFAULTS_SOURCE)
+    return _config(_read_toml(path), str(path))
 
 
 def parse_config_text(text: str, source: str = "<text>") -> Config:
-    """Validate configuration given as TOML text (used by tests and by the install script's check)."""
-    data = load_defaults()
+    """Check configuration given as TOML text (used by tests and by the install script's check)."""
     try:
         overlay = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{source}: not valid TOML: {e}") from None
-    _merge(data, copy.deepcopy(overlay), source)
-    return Config(data, source=source)
+    return _config(copy.deepcopy(overlay), source)

@@ -20,12 +20,12 @@ N_FINGERS = 3
 _INF = math.inf
 _LOWER_DEG = [-_INF, 47.0, 19.0, -_INF, -_INF, -_INF]
 _UPPER_DEG = [_INF, 313.0, 341.0, _INF, _INF, _INF]
-_SPEED_MAX_DEG_S = [36.0, 36.0, 36.0, 48.0, 48.0, 48.0]
+SPEED_MAX_DEG_S = (36.0, 36.0, 36.0, 48.0, 48.0, 48.0)
 _SPEED_DEFAULT_DEG_S = [10.0, 10.0, 10.0, 20.0, 20.0, 20.0]
-_ACCEL_MAX_DEG_S2 = [200.0] * DOF  # firmware joint acceleration
+ACCEL_MAX_DEG_S2 = (200.0,) * DOF  # firmware joint acceleration
 
 
-def _frozen_rad(values_deg: list[float]) -> np.ndarray:
+def _frozen_rad(values_deg) -> np.ndarray:
     array = np.radians(np.array(values_deg, dtype=float))
     array.setflags(write=False)
     return array
@@ -34,9 +34,9 @@ def _frozen_rad(values_deg: list[float]) -> np.ndarray:
 JACO_LIMITS = JointLimits(
     lower_rad=_frozen_rad(_LOWER_DEG),
     upper_rad=_frozen_rad(_UPPER_DEG),
-    speed_max_rad_s=_frozen_rad(_SPEED_MAX_DEG_S),
+    speed_max_rad_s=_frozen_rad(SPEED_MAX_DEG_S),
     speed_default_rad_s=_frozen_rad(_SPEED_DEFAULT_DEG_S),
-    accel_max_rad_s2=_frozen_rad(_ACCEL_MAX_DEG_S2),
+    accel_max_rad_s2=_frozen_rad(ACCEL_MAX_DEG_S2),
 )
 
 HOME_RAD = np.array([0.0, 2.9, 1.3, 4.2, 1.4, 0.0])
