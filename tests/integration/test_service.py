@@ -237,7 +237,7 @@ def test_watchdog_stops_the_arm_when_the_client_goes_silent(running):
     assert np.linalg.norm(position(client.state) - rest) < 0.002
 
 
-@pytest.mark.parametrize("running", [{"control.joystick_timeout_ms": 10000.0}], indirect=True)
+@pytest.mark.parametrize("running", [{"control.joystick_timeout_ms": 1000.0}], indirect=True)
 def test_a_killed_client_loses_its_token_and_the_arm_stops(running):
     service, client, endpoint = running
     script = textwrap.dedent(f"""
@@ -263,7 +263,8 @@ def test_a_killed_client_loses_its_token_and_the_arm_stops(running):
         assert service.loop.owner == "doomed"
         os.kill(proc.pid, signal.SIGKILL)
         t_kill = time.time()
-        # The joystick timeout is 10 s here: only the lost liveliness token can stop it this soon.
+        # The joystick timeout is at its longest allowed here (1 s): the watchdog event says which of the two
+        # stopped the arm.
         client.wait_for(lambda s: s.mode in ("stopping", "idle"), 3.0)
         assert client.state.t - t_kill < 2.0
         client.wait_for(lambda s: s.mode == "idle", 2.0)
