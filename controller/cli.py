@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
@@ -19,7 +20,7 @@ from controller.config import load_config
 from controller.errors import WmraError
 
 # Subcommands in the order --help lists them; a module that is not (yet) present is simply not offered.
-COMMANDS = ("segment", "learn", "plan", "tasks", "library", "serve", "joystick", "say", "demo")
+COMMANDS = ("segment", "learn", "plan", "tasks", "library", "serve", "joystick", "say", "demo", "config")
 
 log = logging.getLogger("wmra")
 
@@ -45,6 +46,19 @@ def _common_options() -> argparse.ArgumentParser:
     return common
 
 
+# Given here, not with set_defaults: that would also set the shared actions' defaults, and a subcommand's parser
+# would then overwrite an option given before the subcommand (`wmra --config FILE serve`) with its default.
+COMMON_DEFAULTS = {"config": None, "debug": False, "quiet": False, "verbose": 0, "json": False}
+
+
+def parse_args(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    args = parser.parse_args(argv)
+    for key, value in COMMON_DEFAULTS.items():
+        if not hasattr(args, key):
+            setattr(args, key, value)
+    return args
+
+
 def build_parser() -> argparse.ArgumentParser:
     common = _common_options()
     parser = argparse.ArgumentParser(
@@ -52,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Teach a wheelchair-mounted JACO arm daily-living tasks from a few demonstrations, "
                     "and replay them on command.")
     parser.add_argument("--version", action="version", version=f"wmra {_version()}")
-    parser.set_defaults(config=None, debug=False, quiet=False, verbose=0, json=False, func=None)
+    parser.set_defaults(func=None)
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
     for name in COMMANDS:
         try:
@@ -77,7 +91,7 @@ def _setup_logging(quiet: bool, verbose: int) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)
     if args.func is None:
         parser.print_help(sys.stderr)
         return 2
@@ -89,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("wmra: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout went away (`wmra config show | head`): nothing left to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit's flush does not fail again
+        return 0
     except Exception as e:  # noqa: BLE001 - the one place that turns any failure into a one-line message
         if args.debug:
             raise

@@ -37,3 +37,39 @@ def test_bad_config_is_one_line_error(tmp_path):
     assert len(lines) == 1, result.stderr
     assert "unknown key 'nope'" in lines[0] and "bad.toml" in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_config_before_or_after_the_subcommand_is_the_one_used(tmp_path, capsys):
+    path = tmp_path / "site.toml"
+    path.write_text("[control]\njoystick_timeout_ms = 150\n")
+    for argv in (["--config", str(path), "config", "show"], ["config", "show", "--config", str(path)]):
+        assert main(argv) == 0
+        out = capsys.readouterr().out
+        assert f"# configuration: {path}" in out
+        assert "control.joystick_timeout_ms" in out and f"= 150.0    # {path}" in out
+        assert 'control.rate_hz                    = 100.0    # built-in defaults' in out
+
+
+def test_config_show_json_names_every_key_and_its_source(capsys):
+    import json
+
+    from controller.config import load_defaults
+
+    assert main(["config", "show", "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)["settings"]
+    expected = {f"{s}.{k}" for s, table in load_defaults().items() for k in table}
+    assert set(shown) == expected
+    assert shown["safety.joint_margin_deg"] == {"value": 5.0, "from": "built-in defaults"}
+
+
+def test_config_check_refuses_an_unsafe_file_in_one_line(tmp_path):
+    bad = tmp_path / "unsafe.toml"
+    bad.write_text("[safety]\njoint_margin_deg = nan\n")
+    result = run_wmra("config", "check", str(bad))
+    assert result.returncode == 1 and result.stdout == ""
+    assert result.stderr.strip() == (f"wmra: error: {bad}: key 'safety.joint_margin_deg' = nan is not allowed: "
+                                     "0.5 <= value <= 30 deg")
+    good = tmp_path / "good.toml"
+    good.write_text("[safety]\njoint_margin_deg = 8\n")
+    result = run_wmra("config", "check", str(good))
+    assert result.returncode == 0 and result.stdout.startswith(f"{good}: ok (1 key set")
