@@ -14,6 +14,9 @@ Safety of the store:
 - A new library is built in a temporary file next to the target and renamed into place; an update replaces the
   content in one transaction (rollback journal), so a crash or SIGKILL at any point leaves either the previous
   library or the new one, never a mix.
+- One writer at a time: every write holds `.LIB.lock` (fcntl.flock; `writing`), which a killed process releases
+  with its last descriptor; a second writer is refused. The writer that takes the lock removes what a killed one
+  left: `.LIB.tmpPID` and its -journal/-wal/-shm (never `LIB-journal`: SQLite rolls that hot journal back).
 
 Schema (version 2; version 1 stored a task as primitive ids only and is refused with a request to re-learn):
   meta(key, value)                       JSON values: format, schema_version, created_at, updated_at, settings,
@@ -30,11 +33,14 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import fcntl
 import hashlib
 import json
 import math
 import os
+import re
 import sqlite3
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Mapping
@@ -280,44 +286,8 @@ class Library:
         if path.exists():
             raise LibraryError(f"{path}: exists; a new library is never written over an existing file")
         content.check(str(path))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        _remove_stale_temporaries(path)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        tmp.unlink(missing_ok=True)
-        conn = sqlite3.connect(tmp, isolation_level=None)
-        try:
-            conn.execute("PRAGMA journal_mode = DELETE")
-            conn.execute("PRAGMA foreign_keys = ON")
-            conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
-            conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-            conn.execute("BEGIN IMMEDIATE")
-            for statement in _SCHEMA.split(";"):
-                if statement.strip():
-                    conn.execute(statement)
-            _write_meta(conn, "format", FORMAT_NAME)
-            _write_meta(conn, "schema_version", SCHEMA_VERSION)
-            _write_meta(conn, "created_at", _now())
-            _write_content(conn, content)
-            conn.execute("COMMIT")
-        except BaseException:
-            conn.close()
-            tmp.unlink(missing_ok=True)
-            raise
-        conn.close()
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        # A link, not a rename: it fails if someone created the target meanwhile instead of replacing it.
-        try:
-            os.link(tmp, path)
-        except FileExistsError:
-            raise LibraryError(f"{path}: appeared while the library was being written; left untouched") from None
-        except OSError:
-            # A file system without hard links: rename, after checking again that nothing appeared there.
-            if path.exists():
-                raise LibraryError(f"{path}: appeared while the library was being written; left untouched") from None
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        with writing(path):
+            _create(path, content)
         return cls.open(path)
 
     def close(self) -> None:
@@ -345,7 +315,7 @@ class Library:
     def replace(self, content: LibraryContent) -> None:
         """Replace the whole content in one transaction (the previous content survives any crash before commit)."""
         content.check(str(self.path))
-        with self.transaction() as conn:
+        with writing(self.path), self.transaction() as conn:
             for table in ("task_steps", "tasks", "segments", "primitives", "demonstrations"):
                 conn.execute(f"DELETE FROM {table}")
             _write_content(conn, content)
@@ -416,18 +386,115 @@ def _version_advice(version: Any) -> str:
     return f"(unknown); this wmra reads version {SCHEMA_VERSION}"
 
 
-def _remove_stale_temporaries(path: Path) -> None:
-    """Temporary files of a `create` that was killed (its process is gone) are removed."""
-    for tmp in path.parent.glob(f".{path.name}.tmp*"):
+def _create(path: Path, content: LibraryContent) -> None:
+    """Build the library in `_temporary(path)` and link it into place (the caller holds the writer's lock)."""
+    tmp = _temporary(path)
+    tmp.unlink(missing_ok=True)
+    conn = sqlite3.connect(tmp, isolation_level=None)
+    try:
+        conn.execute("PRAGMA journal_mode = DELETE")
+        conn.execute("PRAGMA foreign_keys = ON")
+        conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+        conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        conn.execute("BEGIN IMMEDIATE")
+        for statement in _SCHEMA.split(";"):
+            if statement.strip():
+                conn.execute(statement)
+        _write_meta(conn, "format", FORMAT_NAME)
+        _write_meta(conn, "schema_version", SCHEMA_VERSION)
+        _write_meta(conn, "created_at", _now())
+        _write_content(conn, content)
+        conn.execute("COMMIT")
+    except BaseException:
+        conn.close()
+        tmp.unlink(missing_ok=True)
+        raise
+    conn.close()
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    # A link, not a rename: it fails if someone created the target meanwhile instead of replacing it.
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise LibraryError(f"{path}: appeared while the library was being written; left untouched") from None
+    except OSError:
+        # A file system without hard links: rename, after checking again that nothing appeared there.
+        if path.exists():
+            raise LibraryError(f"{path}: appeared while the library was being written; left untouched") from None
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+# ----------------------------------------------------------------------------------------------- one writer
+
+# The paths whose writer's lock this thread holds (a nested `writing` of the same library passes through), and the
+# descriptors of every lock this process holds (closed in a forked child, which must not keep the lock alive).
+_held = threading.local()
+_lock_fds: set[int] = set()
+
+
+def _forget_locks_in_child() -> None:
+    for fd in _lock_fds:
+        with contextlib.suppress(OSError):
+            os.close(fd)      # a close, never LOCK_UN: that would release the parent's lock too
+    _lock_fds.clear()
+    _held.__dict__.clear()
+
+
+os.register_at_fork(after_in_child=_forget_locks_in_child)
+
+
+def lock_path(path: str | os.PathLike) -> Path:
+    """The writer's lock file of a library: `.LIB.lock` next to it (it stays there; only the flock on it counts)."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.lock")
+
+
+def _temporary(path: Path, pid: int | None = None) -> Path:
+    """Where `create` builds a new library before linking it into place."""
+    return path.with_name(f".{path.name}.tmp{os.getpid() if pid is None else pid}")
+
+
+def _leftovers(path: Path) -> list[Path]:
+    """The temporaries of earlier creates and their SQLite journals; only a lock holder may call them leftovers."""
+    name = re.compile(re.escape(f".{path.name}.tmp") + r"\d+(-journal|-wal|-shm)?")
+    return sorted(p for p in path.parent.glob(f".{path.name}.tmp*") if name.fullmatch(p.name))
+
+
+@contextlib.contextmanager
+def writing(path: str | os.PathLike) -> Iterator[list[Path]]:
+    """Hold the library's writer lock for the block; yields the leftovers of killed writers it removed.
+
+    Refused with a LibraryError while another process (or thread) holds it; nested in the same thread it passes
+    through. Holding it, no other writer is alive, so every temporary next to the library is a killed one's."""
+    path = Path(path)
+    key = os.path.abspath(path)
+    held = _held.__dict__.setdefault("paths", set())
+    if key in held:
+        yield []
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = lock_path(path)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
         try:
-            pid = int(tmp.name.rsplit(".tmp", 1)[1])
-            os.kill(pid, 0)
-        except ValueError:
-            continue
-        except ProcessLookupError:
-            tmp.unlink(missing_ok=True)
-        except PermissionError:
-            continue
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise LibraryError(f"{path}: another wmra process is writing this library (it holds the lock {lock}); "
+                               f"try again when it has finished") from None
+        _lock_fds.add(fd)
+        held.add(key)
+        try:
+            removed = _leftovers(path)
+            for p in removed:
+                p.unlink(missing_ok=True)
+            yield removed
+        finally:
+            held.discard(key)
+            _lock_fds.discard(fd)
+    finally:
+        os.close(fd)          # releases the lock
 
 
 def _write_meta(conn: sqlite3.Connection, key: str, value: Any) -> None:

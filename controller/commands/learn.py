@@ -2,7 +2,8 @@
 
 Every demonstration in the given folders is added to the library (identical files are stored once) and the whole
 library is re-learned jointly from all stored demonstrations, keeping primitive ids stable where a primitive
-persists. Nothing is written until everything is learned; the write is one transaction.
+persists. Nothing is written until everything is learned; the write is one transaction. One learn writes a
+library at a time (a second is refused), and it first removes what a killed learn left next to the library.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def _progress_logger():
 def run(args, config) -> int:
     from learning.demonstrations import read_demonstration_dir
     from learning.frames import FrameSettings
-    from learning.library import read_library, write_library
+    from learning.library import read_library, write_library, writing
     from learning.skills import (LearnSettings, bparhmm_segmenter, learn_library, merge_demonstrations,
                                  parse_stored, stored_from_files)
 
@@ -65,15 +66,20 @@ def run(args, config) -> int:
         seed=int(args.seed if args.seed is not None else learning["seed"]),
         workers=workers or None, dmp_n_basis=args.dmp_basis,
         frames=FrameSettings(cluster_distance_m=args.cluster_distance_m))
-    # A foreign or corrupt library file is reported before any work, and never written.
-    previous = read_library(lib) if lib.exists() else None
-    new = [(d, stored_from_files(d)) for folder in args.demo_dirs for d in read_demonstration_dir(folder)]
-    stored, _, added, skipped = merge_demonstrations(previous.demonstrations if previous else [], new)
-    log.info("%s: %d demonstrations (%d new, %d already stored)", lib, len(stored), len(added), len(skipped))
-    demos = parse_stored(stored)
-    content = learn_library(stored, demos, settings, previous,
-                            segmenter=bparhmm_segmenter(settings, progress=_progress_logger()))
-    write_library(lib, content)
+    # The writer's lock from before the library is read until the new one is written: two learns would each
+    # re-learn the old demonstrations, and the one that wrote last would drop the other's.
+    with writing(lib) as leftovers:
+        if leftovers:
+            log.info("%s: removed %s, left by a learn that was killed", lib, ", ".join(p.name for p in leftovers))
+        # A foreign or corrupt library file is reported before any work, and never written.
+        previous = read_library(lib) if lib.exists() else None
+        new = [(d, stored_from_files(d)) for folder in args.demo_dirs for d in read_demonstration_dir(folder)]
+        stored, _, added, skipped = merge_demonstrations(previous.demonstrations if previous else [], new)
+        log.info("%s: %d demonstrations (%d new, %d already stored)", lib, len(stored), len(added), len(skipped))
+        demos = parse_stored(stored)
+        content = learn_library(stored, demos, settings, previous,
+                                segmenter=bparhmm_segmenter(settings, progress=_progress_logger()))
+        write_library(lib, content)
     summary = {
         "library": str(lib), "n_demonstrations": len(stored), "added": added, "already_stored": skipped,
         "n_primitives": len(content.primitives),

@@ -30,7 +30,8 @@ def register(sub, common) -> None:
 
 
 def run(args, config) -> int:
-    from learning.library import LibraryError, export_library, import_library, read_library, write_library
+    from learning.library import (LibraryError, export_library, import_library, read_library, write_library,
+                                  writing)
     from learning.skills import load_dmp, parse_stored
 
     if args.action == "export":
@@ -46,11 +47,12 @@ def run(args, config) -> int:
         for primitive in content.primitives.values():  # every DMP loads
             load_dmp(primitive)
         target = Path(args.library)
-        if target.exists():
-            if not args.replace:
-                raise LibraryError(f"{target}: exists; choose a new path or pass --replace")
-            read_library(target)                       # foreign or corrupt files are never written
-        write_library(target, content)
+        with writing(target):                          # no other writer between the check and the write
+            if target.exists():
+                if not args.replace:
+                    raise LibraryError(f"{target}: exists; choose a new path or pass --replace")
+                read_library(target)                   # foreign or corrupt files are never written
+            write_library(target, content)
         result = {"action": "import", "library": str(target), "directory": args.directory,
                   "n_tasks": len(content.tasks), "n_primitives": len(content.primitives),
                   "n_demonstrations": len(content.demonstrations)}
