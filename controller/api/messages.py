@@ -5,6 +5,10 @@ lenient about what it does not: unknown extra fields are ignored, but a missing 
 version, a non-finite number or a value out of range raises MessageError naming the field. Units are SI: m/s,
 rad/s, 1/s for the fingers (0 open .. 1 closed), poses `[x, y, z, qx, qy, qz, qw]` in the robot base frame with
 scalar-last quaternions, times in unix seconds.
+
+Numbers: `decode` refuses, anywhere in a payload (read fields or not), NaN, Infinity, a literal that overflows a
+float (1e400) and an integer beyond +-2**53 (MAX_EXACT_INT, what a float holds exactly); each parser then checks
+its fields against their documented ranges. Nothing is clamped: a value out of range refuses the whole message.
 """
 
 from __future__ import annotations
@@ -32,6 +36,10 @@ JOYSTICK_MAX_FUTURE_S = 0.2
 POSE_MAX_RADIUS_M = 10.0
 QUATERNION_NORM_TOLERANCE = 1e-2
 NAME_MAX_CHARS = 200
+# Integers beyond this magnitude have no exact float: refused rather than rounded (or, past 1e308, overflowing).
+MAX_EXACT_INT = 2 ** 53
+# Most numbers a list field of `state` holds (fingers, cmd, sent); the JACO has 6 joints and 3 fingers.
+STATE_LIST_MAX = 16
 
 MODES = ("disconnected", "idle", "teaching", "recording", "replaying", "stopping", "estopped", "fault")
 
@@ -42,21 +50,56 @@ class MessageError(ValueError):
 
 # --- decoding helpers ---------------------------------------------------------------------------------------
 
+class _Unusable:
+    """Stands in, while parsing, for a JSON number no field may hold; `decode` then refuses it by its path."""
+
+    __slots__ = ("why",)
+
+    def __init__(self, why: str) -> None:
+        self.why = why
+
+
 def decode(payload: bytes | bytearray | memoryview | str, what: str) -> dict[str, Any]:
-    """The JSON object of a payload with `"v": 1`, or MessageError."""
+    """The JSON object of a payload with `"v": 1`, or MessageError.
+
+    Refuses NaN, Infinity, float literals that overflow (1e400) and integers beyond +-MAX_EXACT_INT wherever they
+    are, naming where (`field 'linear'[0]`)."""
     if isinstance(payload, str):
         payload = payload.encode()
     data_bytes = bytes(payload)
     if len(data_bytes) > MAX_PAYLOAD_BYTES:
         raise MessageError(f"{what}: payload of {len(data_bytes)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    unusable: list[_Unusable] = []
+
+    def refuse(why: str) -> _Unusable:
+        marker = _Unusable(why)
+        if not unusable:
+            unusable.append(marker)  # the first one is named
+        return marker
+
+    def parse_int(text: str) -> int | _Unusable:
+        digits = text.lstrip("-")
+        # 17 digits or more is past 2**53 (16 digits): refused without converting (a 60 000-digit int is slow).
+        if len(digits) > 16:
+            return refuse(f"an integer of {len(digits)} digits, beyond +-2**53 (what a float holds exactly)")
+        value = int(text)
+        if abs(value) > MAX_EXACT_INT:
+            return refuse(f"{value}, beyond +-2**53 (what a float holds exactly)")
+        return value
+
+    def parse_float(text: str) -> float | _Unusable:
+        value = float(text)
+        return value if math.isfinite(value) else refuse(f"non-finite ({text[:20]} overflows a float)")
+
     try:
-        data = json.loads(data_bytes.decode("utf-8"), parse_constant=_reject_constant)
-    except MessageError:
-        raise
+        data = json.loads(data_bytes.decode("utf-8"), parse_int=parse_int, parse_float=parse_float,
+                          parse_constant=lambda name: refuse(f"non-finite ({name})"))
     except (UnicodeDecodeError, ValueError, RecursionError) as e:
         raise MessageError(f"{what}: not a UTF-8 JSON object ({type(e).__name__}: {e})") from None
     if not isinstance(data, dict):
         raise MessageError(f"{what}: payload must be a JSON object, got {type(data).__name__}")
+    if unusable:
+        raise MessageError(f"{what}: field {_path_of(data, unusable[0])} is {unusable[0].why}")
     if "v" not in data:
         raise MessageError(f"{what}: missing field 'v' (the API version, {API_VERSION})")
     version = data["v"]
@@ -65,12 +108,23 @@ def decode(payload: bytes | bytearray | memoryview | str, what: str) -> dict[str
     return data
 
 
-def _reject_constant(name: str) -> Any:
-    raise MessageError(f"non-finite number {name} in JSON")
+def _path_of(data: dict[str, Any], target: _Unusable) -> str:
+    """Where `target` sits in `data`, as `'key'[0]['name']` (iterative: the nesting may be deep)."""
+    stack: list[tuple[Any, str]] = [(v, f"'{k}'") for k, v in data.items()]
+    while stack:
+        value, path = stack.pop()
+        if value is target:
+            return path
+        if isinstance(value, dict):
+            stack.extend((v, f"{path}['{k}']") for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((v, f"{path}[{i}]") for i, v in enumerate(value))
+    return "?"
 
 
-def _number(data: dict[str, Any], key: str, what: str, *, required: bool = True,
-            default: float | None = None) -> float | None:
+def _number(data: dict[str, Any], key: str, what: str, *, required: bool = True, default: float | None = None,
+            low: float = -math.inf, high: float = math.inf) -> float | None:
+    """A finite number within [low, high] (refused, not clamped, outside)."""
     if key not in data or (data[key] is None and not required):
         if required:
             raise MessageError(f"{what}: missing field '{key}'")
@@ -81,26 +135,51 @@ def _number(data: dict[str, Any], key: str, what: str, *, required: bool = True,
     value = float(value)
     if not math.isfinite(value):
         raise MessageError(f"{what}: field '{key}' is not finite")
+    if not low <= value <= high:
+        raise MessageError(f"{what}: field '{key}' is {value:.6g}, out of range ({low:g} .. {high:g})")
     return value
 
 
-def _vector(data: dict[str, Any], key: str, n: int, what: str, *, required: bool = True) -> np.ndarray | None:
+def _integer(data: dict[str, Any], key: str, what: str, *, low: int = 0, required: bool = True) -> int | None:
+    """An integer (not a bool, not 3.0) of at least `low`; decode has refused those beyond +-MAX_EXACT_INT."""
+    value = data.get(key)
+    if value is None and not required:
+        return None
+    if type(value) is not int:
+        raise MessageError(f"{what}: field '{key}' must be an integer")
+    if value < low:
+        raise MessageError(f"{what}: field '{key}' is {value}, out of range (at least {low})")
+    return value
+
+
+def _vector(data: dict[str, Any], key: str, n: int, what: str, *, required: bool = True, limit: float = math.inf,
+            unit: str = "") -> np.ndarray | None:
     if key not in data:
         if required:
             raise MessageError(f"{what}: missing field '{key}' (a list of {n} numbers)")
         return None
-    return vector(data[key], n, f"{what}: field '{key}'")
+    return vector(data[key], n, f"{what}: field '{key}'", limit=limit, unit=unit)
 
 
-def vector(value: Any, n: int, where: str) -> np.ndarray:
-    if not isinstance(value, list) or len(value) != n:
-        raise MessageError(f"{where} must be a list of {n} numbers")
+def vector(value: Any, n: int, where: str, *, limit: float = math.inf, unit: str = "") -> np.ndarray:
+    """A list of `n` finite numbers, each at most `limit` in magnitude, as a float array."""
+    return _numbers(value, where, n=n, limit=limit, unit=unit)
+
+
+def _numbers(value: Any, where: str, *, n: int | None = None, max_len: int = 0, limit: float = math.inf,
+             unit: str = "") -> np.ndarray:
+    """A list of finite numbers (exactly `n`, or at most `max_len`), each at most `limit` in magnitude."""
+    if not isinstance(value, list) or (len(value) != n if n is not None else len(value) > max_len):
+        raise MessageError(f"{where} must be a list of {n if n is not None else f'at most {max_len}'} numbers")
     for i, x in enumerate(value):
         if type(x) not in (int, float):
             raise MessageError(f"{where}[{i}] must be a number, got {type(x).__name__}")
     out = np.array(value, dtype=float)
     if not np.all(np.isfinite(out)):
         raise MessageError(f"{where} holds a non-finite number")
+    if limit < math.inf and np.any(np.abs(out) > limit):
+        i = int(np.flatnonzero(np.abs(out) > limit)[0])
+        raise MessageError(f"{where}[{i}] is {out[i]:.6g}{unit}, out of range (at most {limit:g}{unit} in magnitude)")
     return out
 
 
@@ -131,8 +210,13 @@ def _floats(array: Any) -> list[float]:
 def pose(value: Any, where: str) -> np.ndarray:
     """A pose `[x, y, z, qx, qy, qz, qw]`: finite, within POSE_MAX_RADIUS_M, unit quaternion (renormalised)."""
     p = vector(value, 7, where)
-    if np.linalg.norm(p[:3]) > POSE_MAX_RADIUS_M:
+    # Component bounds first: the norms of components near 1e308 would overflow to inf.
+    if np.any(np.abs(p[:3]) > POSE_MAX_RADIUS_M) or np.linalg.norm(p[:3]) > POSE_MAX_RADIUS_M:
         raise MessageError(f"{where}: position is more than {POSE_MAX_RADIUS_M} m from the arm's base")
+    largest = float(np.max(np.abs(p[3:])))
+    if largest > 1.0 + QUATERNION_NORM_TOLERANCE:
+        raise MessageError(f"{where}: quaternion [qx, qy, qz, qw] has a component of magnitude {largest:.4g}, "
+                           f"so its norm is not 1")
     norm = float(np.linalg.norm(p[3:]))
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise MessageError(f"{where}: quaternion [qx, qy, qz, qw] has norm {norm:.4f}, not 1")
@@ -163,6 +247,7 @@ class ObjectsMessage:
 
 
 def parse_objects(payload: bytes) -> ObjectsMessage:
+    """Each pose as `pose` checks it: position within POSE_MAX_RADIUS_M of the base, unit quaternion."""
     data = decode(payload, "objects")
     if "objects" not in data:
         raise MessageError("objects: missing field 'objects'")
@@ -201,10 +286,13 @@ class JoystickCommand:
 
 
 def parse_joystick(payload: bytes, now_s: float, max_age_s: float = JOYSTICK_MAX_AGE_S) -> JoystickCommand:
+    """Ranges: |linear| <= JOYSTICK_LINEAR_MAX_M_S, |angular| <= JOYSTICK_ANGULAR_MAX_RAD_S (each component and
+    the norm), |fingers| <= JOYSTICK_FINGERS_MAX_1_S, `t` within [now - max_age_s, now + JOYSTICK_MAX_FUTURE_S]."""
     what = "cmd/joystick"
     data = decode(payload, what)
-    linear = _vector(data, "linear", 3, what, required=False)
-    angular = _vector(data, "angular", 3, what, required=False)
+    # Each component within the norm's bound first, so that the norm below never overflows.
+    linear = _vector(data, "linear", 3, what, required=False, limit=JOYSTICK_LINEAR_MAX_M_S, unit=" m/s")
+    angular = _vector(data, "angular", 3, what, required=False, limit=JOYSTICK_ANGULAR_MAX_RAD_S, unit=" rad/s")
     if linear is None and angular is None and "fingers" not in data:
         raise MessageError(f"{what}: needs at least one of 'linear', 'angular', 'fingers'")
     linear = np.zeros(3) if linear is None else linear
@@ -269,22 +357,24 @@ class StateMessage:
 
 
 def parse_state(payload: bytes) -> StateMessage:
+    """Ranges: `t` >= 0 (unix s), `seq` an integer >= 0, `primitive` an integer >= 0 or null; q, dq (6), pose (7)
+    and fingers, cmd, sent (at most STATE_LIST_MAX each) finite numbers."""
     what = "state"
     data = decode(payload, what)
     mode = _string(data, "mode", what)
     if mode not in MODES:
         raise MessageError(f"{what}: unknown mode {mode!r}")
-    seq = data.get("seq")
-    if type(seq) is not int:
-        raise MessageError(f"{what}: field 'seq' must be an integer")
+
+    def numbers(key: str) -> list[float]:
+        return _floats(_numbers(data.get(key, []), f"{what}: field '{key}'", max_len=STATE_LIST_MAX))
+
     return StateMessage(
-        t=_number(data, "t", what), seq=seq, mode=mode,
+        t=_number(data, "t", what, low=0.0), seq=_integer(data, "seq", what), mode=mode,
         q=_floats(_vector(data, "q", 6, what)), dq=_floats(_vector(data, "dq", 6, what)),
-        pose=_floats(_vector(data, "pose", 7, what)),
-        fingers=[float(x) for x in data.get("fingers", [])],
-        task=data.get("task"), primitive=data.get("primitive"), run=data.get("run"),
+        pose=_floats(_vector(data, "pose", 7, what)), fingers=numbers("fingers"),
+        task=data.get("task"), primitive=_integer(data, "primitive", what, required=False), run=data.get("run"),
         recording=data.get("recording"), faults=list(data.get("faults", [])),
-        cmd=[float(x) for x in data.get("cmd", [])], sent=[float(x) for x in data.get("sent", [])],
+        cmd=numbers("cmd"), sent=numbers("sent"),
         limits=list(data.get("limits", [])), loop=data.get("loop") if isinstance(data.get("loop"), dict) else None)
 
 
@@ -307,6 +397,7 @@ def reply_error(error: str, **fields: Any) -> bytes:
 
 
 def parse_reply(payload: bytes, what: str = "reply") -> dict[str, Any]:
+    """The reply's object with a boolean `ok`; its other numbers only as `decode` checks them (finite, exact)."""
     data = decode(payload, what)
     if type(data.get("ok")) is not bool:
         raise MessageError(f"{what}: missing boolean field 'ok'")
@@ -328,6 +419,7 @@ class TaskRequest:
 
 
 def parse_task_request(payload: bytes) -> TaskRequest:
+    """`instruction` a non-empty string; `objects` (optional) poses as `pose` checks them."""
     what = "srv/task"
     data = decode(payload, what)
     instruction = _string(data, "instruction", what)
@@ -359,6 +451,7 @@ class RecordRequest:
 
 
 def parse_record_request(payload: bytes) -> RecordRequest:
+    """`action` start or stop; for start, `task` a non-empty string, `phrases` strings, `objects` checked poses."""
     what = "srv/record"
     data = decode(payload, what)
     action = _string(data, "action", what)

@@ -2,6 +2,7 @@
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -183,3 +184,97 @@ def test_remote_access_needs_tls_and_authentication(tmp_path):
     client = settings_from_config(z, "client")
     c = config_dict(client)
     assert c["transport"]["auth"]["usrpwd"] == {"user": "alice", "password": "secret"}
+
+
+BIG = "1" + "0" * 400  # an integer no float holds (float() of it raises OverflowError)
+POSE = "[0.4, 0, 0, 0, 0, 0, 1]"
+
+
+def state_payload(**fields):
+    s = msg.StateMessage(t=NOW, seq=3, mode="idle", q=[0.0] * 6, dq=[0.0] * 6, pose=[0, 0, 0, 0, 0, 0, 1.0],
+                         fingers=[0.0] * 3, cmd=[0.0] * 6, sent=[0.0] * 6, primitive=1)
+    data = json.loads(s.encode())
+    data.update(fields)
+    return json.dumps(data).encode()
+
+
+def raw_state(field_name, literal):
+    """A valid state payload whose `field_name` is the JSON text `literal` (json.dumps cannot write 1e400)."""
+    return state_payload(**{field_name: "@@"}).replace(b'"@@"', literal.encode())
+
+
+PARSERS = {"joystick": lambda p: msg.parse_joystick(p, NOW), "objects": msg.parse_objects,
+           "task": msg.parse_task_request, "record": msg.parse_record_request, "state": msg.parse_state,
+           "reply": msg.parse_reply, "empty": lambda p: msg.parse_empty_request(p, "srv/status")}
+
+
+@pytest.mark.parametrize("parser,payload,where,why", [
+    # decode's central check: big integers, overflowing literals and NaN, wherever they are
+    ("joystick", f'{{"v": 1, "linear": [{BIG}, 0, 0]}}', "field 'linear'[0]", "integer of 401 digits"),
+    ("joystick", f'{{"v": 1, "angular": [0, 0, -{BIG}]}}', "field 'angular'[2]", "integer of 401 digits"),
+    ("joystick", '{"v": 1, "fingers": 1e400}', "field 'fingers'", "non-finite (1e400"),
+    ("joystick", '{"v": 1, "fingers": -1E+400}', "field 'fingers'", "non-finite"),
+    ("joystick", f'{{"v": 1, "linear": [0, 0, 0], "t": {BIG}}}', "field 't'", "beyond +-2**53"),
+    ("joystick", '{"v": 1, "linear": [0, 0, 0], "t": 9007199254740993}', "field 't'", "beyond +-2**53"),
+    ("joystick", '{"v": 1, "linear": [0, 0, 0], "t": 1' + "0" * 60000 + "}", "field 't'", "60001 digits"),
+    ("joystick", f'{{"v": {BIG}, "linear": [0, 0, 0]}}', "field 'v'", "beyond"),
+    ("joystick", '{"v": 1, "linear": [0, 0, 0], "extra": {"a": [1, [NaN]]}}', "field 'extra'['a'][1][0]",
+     "non-finite (NaN)"),
+    # per-field ranges: refused, not clamped, and the norm never overflows
+    ("joystick", '{"v": 1, "linear": [1e308, 1e308, 0]}', "field 'linear'[0]", "out of range"),
+    ("joystick", '{"v": 1, "angular": [0, -1e300, 0]}', "field 'angular'[1]", "out of range"),
+    ("joystick", '{"v": 1, "fingers": -1e300}', "'fingers'", "out of range"),
+    ("joystick", '{"v": 1, "linear": [0, 0, 0], "t": 1e300}', "field 't'", "future"),
+    ("joystick", '{"v": 1, "linear": [0, 0, 0], "t": -1e300}', "cmd/joystick", "stale"),
+    ("objects", f'{{"v": 1, "objects": {{"cup": [0, 0, {BIG}, 0, 0, 0, 1]}}}}', "field 'objects'['cup'][2]",
+     "integer of 401 digits"),
+    ("objects", '{"v": 1, "objects": {"cup": [1e400, 0, 0, 0, 0, 0, 1]}}', "field 'objects'['cup'][0]",
+     "non-finite"),
+    ("objects", '{"v": 1, "objects": {"cup": [0, 1e308, 1e308, 0, 0, 0, 1]}}', "field 'objects'['cup']",
+     "from the arm's base"),
+    ("objects", '{"v": 1, "objects": {"cup": [0, 0, 0, 1e308, 1e308, 0, 1]}}', "field 'objects'['cup']",
+     "norm is not 1"),
+    ("task", f'{{"v": 1, "instruction": "pour", "objects": {{"cup": [0, 0, 0, 0, 0, 0, {BIG}]}}}}',
+     "field 'objects'['cup'][6]", "beyond"),
+    ("task", '{"v": 1, "instruction": 1e400}', "field 'instruction'", "non-finite"),
+    ("task", '{"v": 1, "instruction": "pour", "objects": {"cup": [0, 0, -1e400, 0, 0, 0, 1]}}',
+     "field 'objects'['cup'][2]", "non-finite"),
+    ("record", f'{{"v": 1, "action": "start", "task": "wave", "objects": {{"cup": [{BIG}, 0, 0, 0, 0, 0, 1]}}}}',
+     "field 'objects'['cup'][0]", "beyond"),
+    ("record", '{"v": 1, "action": "start", "task": "wave", "objects": {"cup": [0, 0, 50, 0, 0, 0, 1]}}',
+     "field 'objects'['cup']", "from the arm's base"),
+    ("record", f'{{"v": 1, "action": "stop", "t": {BIG}}}', "field 't'", "beyond"),
+    ("record", '{"v": 1, "action": 1e400}', "field 'action'", "non-finite"),
+    ("state", raw_state("t", BIG), "field 't'", "beyond"),
+    ("state", raw_state("t", "-1.0"), "field 't'", "out of range"),
+    ("state", raw_state("seq", BIG), "field 'seq'", "beyond"),
+    ("state", raw_state("seq", "9007199254740993"), "field 'seq'", "beyond"),
+    ("state", raw_state("seq", "-1"), "field 'seq'", "out of range"),
+    ("state", raw_state("seq", "3.0"), "field 'seq'", "must be an integer"),
+    ("state", raw_state("q", "[0, 0, 0, 1e400, 0, 0]"), "field 'q'[3]", "non-finite"),
+    ("state", raw_state("fingers", f"[0, {BIG}, 0]"), "field 'fingers'[1]", "beyond"),
+    ("state", raw_state("fingers", '[0, "x", 0]'), "field 'fingers'[1]", "must be a number"),
+    ("state", raw_state("cmd", "[" + ", ".join(["0"] * 100) + "]"), "field 'cmd'", "at most 16"),
+    ("state", raw_state("primitive", "-2"), "field 'primitive'", "out of range"),
+    ("state", raw_state("primitive", BIG), "field 'primitive'", "beyond"),
+    ("reply", '{"v": 1, "ok": true, "duration_s": 1e400}', "field 'duration_s'", "non-finite"),
+    ("reply", f'{{"v": 1, "ok": true, "rows": {BIG}}}', "field 'rows'", "beyond"),
+    ("empty", f'{{"v": 1, "x": [-{BIG}]}}', "field 'x'[0]", "beyond"),
+])
+def test_numbers_beyond_a_float_or_a_fields_range_are_refused_naming_the_field(parser, payload, where, why):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow warning from a norm either
+        with pytest.raises(msg.MessageError) as e:
+            PARSERS[parser](payload.encode() if isinstance(payload, str) else payload)
+    assert where in str(e.value) and why in str(e.value), str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_numbers_at_the_edges_of_their_ranges_are_accepted():
+    assert msg.parse_state(raw_state("seq", str(2 ** 53))).seq == 2 ** 53
+    assert msg.parse_state(raw_state("primitive", "null")).primitive is None
+    assert msg.parse_state(raw_state("fingers", "[1e-400, 0, 0]")).fingers == [0.0, 0.0, 0.0]  # underflow is 0
+    edge = msg.parse_joystick(b'{"v": 1, "linear": [1.0, 0, 0], "angular": [0, 0, -6.283185307179586], '
+                              b'"fingers": -2}', NOW)
+    assert edge.magnitude() == (1.0, 2 * math.pi, 2.0)
+    assert msg.parse_reply(f'{{"v": 1, "ok": true, "rows": {2 ** 53}}}'.encode())["rows"] == 2 ** 53
