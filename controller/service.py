@@ -22,7 +22,6 @@ import sys
 import threading
 import time
 import uuid
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,29 +35,11 @@ from controller.errors import WmraError
 from controller.loop import ControlLoop, JointTrajectory, LoopSettings
 from controller.notify import Notifier
 from controller.recorder import Recorder
+from controller.rejections import Counters
 from drivers.base import ArmDriver
 
 log = logging.getLogger("wmra.service")
 SWITCH_INTERVAL_S = 0.0005
-
-
-@dataclass
-class Counters:
-    """Messages received per key, and those rejected (malformed, stale, out of range) or ignored."""
-
-    received: dict[str, int] = field(default_factory=dict)
-    rejected: dict[str, int] = field(default_factory=dict)
-    last_error: str = ""
-
-    def got(self, key: str) -> None:
-        self.received[key] = self.received.get(key, 0) + 1
-
-    def reject(self, key: str, error: str) -> None:
-        self.rejected[key] = self.rejected.get(key, 0) + 1
-        self.last_error = error[:300]
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"received": dict(self.received), "rejected": dict(self.rejected), "last_error": self.last_error}
 
 
 def jacobian_for(info) -> Any:
@@ -265,10 +246,11 @@ class ControllerService:
         try:
             command = msg.parse_joystick(self._payload(sample), time.time(),
                                          float(self.config["control"]["joystick_timeout_ms"]) / 1000.0)
+            self.loop.offer_joystick(command)
         except msg.MessageError as e:
-            self.counters.reject(key, str(e))
-            return
-        self.loop.offer_joystick(command)
+            self.counters.reject(key, e)
+        except Exception as e:  # noqa: BLE001 - counted and logged (rate-limited), never raised into zenoh
+            self.counters.failed(key, e)
 
     def _on_stop(self, sample) -> None:
         # Any payload stops: a stop never waits on a well-formed message.
@@ -284,12 +266,13 @@ class ControllerService:
         self.counters.got(key)
         try:
             update = msg.parse_objects(self._payload(sample))
+            with self._objects_lock:
+                self.objects.update(update.objects)
+            self._update_mouth()
         except msg.MessageError as e:
-            self.counters.reject(key, str(e))
-            return
-        with self._objects_lock:
-            self.objects.update(update.objects)
-        self._update_mouth()
+            self.counters.reject(key, e)
+        except Exception as e:  # noqa: BLE001 - counted and logged (rate-limited), never raised into zenoh
+            self.counters.failed(key, e)
 
     def _on_liveliness(self, sample) -> None:
         import zenoh
@@ -310,11 +293,10 @@ class ControllerService:
                     return  # the handler replies later (and drops the query then)
                 reply = msg.reply_ok(**deferred)
             except (msg.MessageError, ValueError, RuntimeError, TimeoutError) as e:
-                self.counters.reject(key, str(e))
+                self.counters.reject(key, e)
                 reply = msg.reply_error(str(e))
             except Exception as e:  # noqa: BLE001 - a bug answers with an error, never kills the service
-                log.exception("%s failed", key)
-                self.counters.reject(key, str(e))
+                self.counters.failed(key, e)
                 reply = msg.reply_error(f"internal error: {type(e).__name__}: {e}")
             _reply(query, reply)
 
