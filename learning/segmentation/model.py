@@ -49,7 +49,8 @@ def log_gamma_density(x: float, shape: float, rate: float) -> float:
 
 @dataclass
 class SeriesData:
-    """The model's view of the data: per series Y_i (T_i - r, d), X_i (T_i - r, dr), W_i = [X_i, Y_i]."""
+    """The model's view of the data: per series Y_i (T_i - r, d), X_i (T_i - r, dr), W_i = [X_i, Y_i]; dr = d r, plus
+    one for the constant regressor of an affine model."""
 
     Y: list[np.ndarray]
     X: list[np.ndarray]
@@ -58,10 +59,10 @@ class SeriesData:
     offsets: np.ndarray
 
     @classmethod
-    def from_scaled(cls, series: list[np.ndarray], ar_order: int) -> "SeriesData":
+    def from_scaled(cls, series: list[np.ndarray], ar_order: int, intercept: bool = False) -> "SeriesData":
         Ys, Xs, Ws = [], [], []
         for y in series:
-            Y, X = lagged(np.asarray(y, dtype=np.float64), ar_order)
+            Y, X = lagged(np.asarray(y, dtype=np.float64), ar_order, intercept)
             Ys.append(Y)
             Xs.append(X)
             Ws.append(np.ascontiguousarray(np.hstack([X, Y])))

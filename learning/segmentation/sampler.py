@@ -23,8 +23,9 @@ RECOMPUTE_EVERY = 25   # iterations between from-scratch statistics (running sum
 
 
 def make_prior(scaled: list[np.ndarray], settings: SegmentationSettings) -> mniw.MNIWPrior:
-    """nu0 = d + nu0_extra; S0 = s0_scale x pooled covariance of first differences (scaled data; a constant
-    channel gets unit variance there so S0 stays positive definite); K0 = k0_scale I; M = 0."""
+    """nu0 = d + nu0_extra; S0 = s0_scale x pooled covariance of first differences (scaled data; a flat channel
+    gets unit variance there so S0 stays positive definite); K0 = k0_scale I over the lags, and k0_intercept for the
+    intercept of an affine model; M = 0."""
     d = scaled[0].shape[1]
     diffs = np.vstack([np.diff(y, axis=0) for y in scaled])
     cov = np.atleast_2d(np.cov(diffs, rowvar=False, bias=True)) if diffs.shape[0] > 1 else np.eye(d)
@@ -33,9 +34,9 @@ def make_prior(scaled: list[np.ndarray], settings: SegmentationSettings) -> mniw
     cov[:, flat] = 0.0
     cov[flat, flat] = 1.0
     S0 = settings.s0_scale * cov + 1e-6 * np.eye(d)
-    dr = d * settings.ar_order
-    return mniw.MNIWPrior(nu0=d + settings.nu0_extra, S0=S0, K0=settings.k0_scale * np.eye(dr),
-                          M=np.zeros((d, dr)))
+    precisions = [settings.k0_scale] * (d * settings.ar_order) + ([settings.k0_intercept] if settings.intercept
+                                                                    else [])
+    return mniw.MNIWPrior(nu0=d + settings.nu0_extra, S0=S0, K0=np.diag(precisions), M=np.zeros((d, len(precisions))))
 
 
 def initial_state(data: SeriesData, prior: mniw.MNIWPrior, settings: SegmentationSettings,
@@ -174,7 +175,7 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
     resume: a chain's saved {"final_state": {"F", "z", "hyperparameters"}, "rng_state", "iterations_done"} to go
     on from (the generator continues where it stopped; iteration numbers, hence annealing, continue too)."""
     rng = np.random.default_rng(seed_seq)
-    data = SeriesData.from_scaled(scaled, settings.ar_order)
+    data = SeriesData.from_scaled(scaled, settings.ar_order, settings.intercept)
     prior = make_prior(scaled, settings)
     first = 0
     if resume is None:

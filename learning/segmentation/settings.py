@@ -34,7 +34,11 @@ class SegmentationSettings:
     sticky_kappa: float = 25.0
     nu0_extra: float = 2.0              # nu0 = d + nu0_extra (must be > 1)
     s0_scale: float = 0.5               # S0 = s0_scale x covariance of first differences (after scaling)
-    k0_scale: float = 0.5               # K0 = k0_scale x I
+    k0_scale: float = 0.5               # K0 = k0_scale x I over the lagged values
+    # affine emissions y_t = A x_t + b + e_t: a move at a velocity, or towards a point, is one behaviour wherever it
+    # happens; b ~ N(0, Sigma / k0_intercept) given Sigma
+    intercept: bool = False
+    k0_intercept: float = 0.5
     # hyperparameter moves (BPARHMM.md section 3 step 4) and their Gamma(shape, rate) hyperpriors
     sample_ibp_mass: bool = True
     sample_ibp_conc: bool = False
@@ -77,7 +81,7 @@ class SegmentationSettings:
         need(isinstance(self.smooth_radius, int) and self.smooth_radius >= 0,
              f"smooth radius must be an integer >= 0 (got {self.smooth_radius})")
         need(isinstance(self.ar_order, int) and self.ar_order >= 1, f"ar_order must be >= 1 (got {self.ar_order})")
-        for name in ("ibp_mass", "ibp_conc", "trans_alpha", "s0_scale", "k0_scale", "hyper_step"):
+        for name in ("ibp_mass", "ibp_conc", "trans_alpha", "s0_scale", "k0_scale", "k0_intercept", "hyper_step"):
             need(getattr(self, name) > 0, f"{name} must be > 0 (got {getattr(self, name)})")
         need(self.sticky_kappa >= 0, f"sticky_kappa must be >= 0 (got {self.sticky_kappa})")
         need(self.nu0_extra > 1, f"nu0_extra must be > 1 so that E[Sigma] exists (got {self.nu0_extra})")

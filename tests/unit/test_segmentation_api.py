@@ -53,21 +53,48 @@ def test_labels_and_segments_are_compact_and_cover_every_row():
     assert segments_of(labels[0]) == [Segment(0, 3, 0), Segment(3, 5, 1), Segment(5, 6, 0)]
 
 
-def test_preprocessing_is_pooled_reversible_and_survives_constant_channels():
+def test_preprocessing_is_pooled_reversible_and_drops_constant_channels():
     rng = np.random.default_rng(1)
     a = np.column_stack([np.cumsum(rng.normal(size=50)) * 10 + 3, np.full(50, 4.2), rng.normal(size=50)])
     b = np.column_stack([np.cumsum(rng.normal(size=40)) * 10, np.full(40, 4.2), rng.normal(size=40) + 1])
     pre = fit_preprocessing([a, b])
     scaled = pre.apply([a, b])
+    assert pre.dropped_channels == (1,) and list(pre.kept_channels) == [0, 2]
+    assert [s.shape for s in scaled] == [(50, 2), (40, 2)]
     diffs = np.vstack([np.diff(s, axis=0) for s in scaled])
-    assert np.vstack(scaled).mean(axis=0) == pytest.approx(np.zeros(3), abs=1e-12)
-    assert diffs[:, [0, 2]].std(axis=0) == pytest.approx([1.0, 1.0])
-    assert pre.constant_channels == (1,) and pre.scale[1] == 1.0
-    np.testing.assert_allclose(pre.invert(scaled[0]), a, atol=1e-12)
+    assert np.vstack(scaled).mean(axis=0) == pytest.approx(np.zeros(2), abs=1e-12)
+    assert diffs.std(axis=0) == pytest.approx([1.0, 1.0])
+    np.testing.assert_allclose(pre.invert(scaled[0]), a[:, [0, 2]], atol=1e-12)
     d = pre.to_dict()
-    assert d["smooth_radius"] == 0 and len(d["scale"]) == 3
+    assert d["smooth_radius"] == 0 and len(d["scale"]) == 2 and d["dropped_channels"] == [1]
     result = segment([a, b], SegmentationSettings(chains=1, iterations=5, workers=1))
     assert np.isfinite(result.log_joint) and [len(lab) for lab in result.labels] == [50, 40]
+    assert result.preprocessing["dropped_channels"] == [1]
+
+
+def test_a_channel_that_barely_moves_is_dropped_and_one_that_moves_is_kept():
+    t = np.linspace(0.0, 1.0, 30)[:, None]
+    still = np.hstack([t ** 2, 0.3 + 2e-7 * np.sin(40 * t)])       # differences spread 5e-7
+    moving = np.hstack([t ** 2, 0.3 + 2e-6 * np.sin(40 * t)])      # ... and 5e-6
+    assert fit_preprocessing([still]).dropped_channels == (1,)
+    assert fit_preprocessing([moving]).dropped_channels == ()
+    with pytest.raises(ValueError, match="none of the 2 channels moves"):
+        fit_preprocessing([np.full((30, 2), 0.5)])
+
+
+@pytest.mark.parametrize("settings", [dict(), dict(intercept=True, ar_order=2, smooth_radius=2)])
+def test_adding_constant_columns_leaves_the_labels_identical_at_the_same_seed(settings):
+    rng = np.random.default_rng(4)
+    series, _ = switching_var([70, 60], stable_dynamics(3, 2, rng), 0.2, 20, [[0, 1, 2]] * 2, rng)
+    run = SegmentationSettings(chains=2, iterations=25, seed=3, workers=1, **settings)
+    plain = segment(series, run)
+    quaternion = np.array([0.0, 0.0, 0.7071067811865476, 0.7071067811865476])
+    padded = [np.hstack([np.full((len(y), 1), 2.5), y[:, :1], np.tile(quaternion, (len(y), 1)), y[:, 1:]])
+              for y in series]
+    wider = segment(padded, run)
+    assert [lab.tolist() for lab in wider.labels] == [lab.tolist() for lab in plain.labels]
+    assert wider.log_joint == plain.log_joint
+    assert wider.preprocessing["dropped_channels"] == [0, 2, 3, 4, 5]
 
 
 def test_moving_average_shrinks_at_the_ends():

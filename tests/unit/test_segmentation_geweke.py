@@ -69,15 +69,22 @@ def prior_draw(rng: np.random.Generator, mass: float, n_series: int = N_SERIES
     return F, z
 
 
-def regenerate_data(F: np.ndarray, z: list[np.ndarray], rng: np.random.Generator) -> list[np.ndarray]:
-    A, L = mniw.draw_prior(F.shape[1], PRIOR, rng)
+# The affine model: y_t = a y_{t-1} + b + e_t, the intercept's prior precision other than the slope's.
+AFFINE_PRIOR = mniw.MNIWPrior(nu0=3.0, S0=np.array([[0.5]]), K0=np.diag([1.0, 0.4]), M=np.zeros((1, 2)))
+
+
+def regenerate_data(F: np.ndarray, z: list[np.ndarray], rng: np.random.Generator, prior: mniw.MNIWPrior = PRIOR
+                    ) -> list[np.ndarray]:
+    A, L = mniw.draw_prior(F.shape[1], prior, rng)
+    affine = prior.dr == 2
     series = []
     for zi in z:
         y = np.empty((T, 1))
         y[0] = 0.7
         for t in range(1, T):
             k = zi[t - 1]
-            y[t] = A[k] @ y[t - 1] + L[k] @ rng.standard_normal(1)
+            x = np.array([y[t - 1, 0], 1.0]) if affine else y[t - 1]
+            y[t] = A[k] @ x + L[k] @ rng.standard_normal(1)
         series.append(y)
     return series
 
@@ -88,16 +95,16 @@ def batch_means(x: np.ndarray, batches: int = 50) -> tuple[np.ndarray, np.ndarra
     return x[:n].mean(axis=0), b.std(axis=0, ddof=1) / math.sqrt(batches)
 
 
-def run_joint_chain(settings: SegmentationSettings, iterations: int, seed: int, n_series: int = N_SERIES
-                    ) -> np.ndarray:
+def run_joint_chain(settings: SegmentationSettings, iterations: int, seed: int, n_series: int = N_SERIES,
+                    prior: mniw.MNIWPrior = PRIOR) -> np.ndarray:
     rng = np.random.default_rng(seed)
     F, z = prior_draw(rng, MASS, n_series)
     hyper = Hyperparameters(MASS, CONC, ALPHA, KAPPA)
     out = []
     for it in range(iterations):
-        series = regenerate_data(F, z, rng)
-        data = SeriesData.from_scaled(series, 1)
-        state = ChainState(data, PRIOR, F, np.concatenate(z), hyper)
+        series = regenerate_data(F, z, rng, prior)
+        data = SeriesData.from_scaled(series, 1, intercept=prior.dr == 2)
+        state = ChainState(data, prior, F, np.concatenate(z), hyper)
         sweep(state, settings, rng, it)
         state.check()
         F = state.F.copy()
@@ -161,6 +168,11 @@ def test_shared_flips_with_birth_death_leave_the_prior_invariant(reference_three
 def test_split_merge_with_flips_and_births_leaves_the_prior_invariant(reference_three):
     settings = SegmentationSettings(flips=True, births="data", **{**BASE, "split_merge": 1})
     _assert_matches(run_joint_chain(settings, ITERATIONS, seed=4, n_series=3), reference_three)
+
+
+def test_every_move_with_the_affine_model_leaves_the_prior_invariant(reference_three):
+    settings = SegmentationSettings(flips=True, births="data", intercept=True, **{**BASE, "split_merge": 1})
+    _assert_matches(run_joint_chain(settings, ITERATIONS, seed=5, n_series=3, prior=AFFINE_PRIOR), reference_three)
 
 
 def test_the_joint_test_detects_the_class_form_double_count(reference_one, monkeypatch):

@@ -229,3 +229,46 @@ def test_scaled_forward_matches_log_space_even_when_evidence_underflows():
     ref = hmm.forward_loglik(ll, act, eta)
     assert np.isfinite(ref)
     assert hmm.forward_loglik_scaled(ll, E, rowmax, act, eta) == pytest.approx(ref, abs=1e-10)
+
+
+def test_affine_model_marginal_and_conditional_against_brute_force():
+    """The affine model y_t = a y_{t-1} + b + e_t as the sampler builds it (SeriesData with the constant regressor,
+    make_prior's K0 with k0_intercept): its log m(Y) against a one-dimensional quadrature of the Gaussian marginal
+    given sigma^2 (a and b integrated in closed form, written out independently), and its posterior mean of (a, b)
+    against the ridge solution."""
+    from learning.segmentation.model import SeriesData
+    from learning.segmentation.sampler import make_prior
+    from learning.segmentation.settings import SegmentationSettings
+
+    rng = np.random.default_rng(8)
+    y = np.empty(12)
+    y[0] = 1.5
+    for t in range(1, y.size):
+        y[t] = 0.6 * y[t - 1] + 0.8 + 0.3 * rng.normal()     # an attractor at 2.0
+    series = [y[:, None]]
+    settings = SegmentationSettings(intercept=True, k0_intercept=0.2, k0_scale=0.5)
+    prior = make_prior(series, settings)
+    data = SeriesData.from_scaled(series, 1, intercept=True)
+    np.testing.assert_allclose(data.X[0][:, 1], 1.0)
+    np.testing.assert_allclose(prior.K0, np.diag([0.5, 0.2]))
+    raw, cnt = _stats(data.Y[0], data.X[0])
+    lm = mniw.log_marginal(raw, cnt, prior.block(), prior.constants())
+
+    X, Y = data.X[0], data.Y[0][:, 0]
+    n, nu0, s0 = Y.size, prior.nu0, float(prior.S0[0, 0])
+    G = np.eye(n) + X @ np.linalg.inv(prior.K0) @ X.T          # Cov(y | sigma^2) / sigma^2, with M = 0
+    sign, logdet_G = np.linalg.slogdet(G)
+    quad = Y @ np.linalg.solve(G, Y)
+    u = np.linspace(-12.0, 6.0, 20001)                          # u = log sigma^2
+    sig2 = np.exp(u)
+    log_f = ((nu0 / 2) * math.log(s0 / 2) - math.lgamma(nu0 / 2) - (nu0 / 2 + 1) * u - s0 / (2 * sig2)
+             - 0.5 * (n * np.log(2 * math.pi * sig2) + logdet_G) - quad / (2 * sig2) + u)
+    assert sign > 0
+    assert math.log(integrate.trapezoid(np.exp(log_f - lm), u)) == pytest.approx(0.0, abs=1e-6)
+
+    A = np.empty((1, 2))
+    L = np.empty((1, 1))
+    assert mniw.posterior_mean(raw, cnt, prior.block(), prior.constants(), A, L)
+    ridge = np.linalg.solve(X.T @ X + prior.K0, X.T @ Y)
+    np.testing.assert_allclose(A[0], ridge, atol=1e-12)
+    assert A[0, 1] / (1 - A[0, 0]) == pytest.approx(2.0, abs=0.5)   # the attractor is found
