@@ -1,7 +1,7 @@
 """The JACO2 6-DOF (j2n6s300) classic Denavit-Hartenberg table, as data.
 
 Source: Kinova's "JACO2 6 DOF advanced specification" DH section and kinova-ros `kinova_arm_kinematics.cpp`
-(../shared/REFERENCE.md section 1). Convention (classic DH): the transform from frame i-1 to frame i is
+(docs/reference.md, section 1). Convention (classic DH): the transform from frame i-1 to frame i is
 
     A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i),    theta_i = sign_i * q_i + offset_i,
 

@@ -1,4 +1,4 @@
-"""JACO2 6-DOF joint limits and home pose, as data (../shared/REFERENCE.md section 1, "Limits").
+"""JACO2 6-DOF joint limits and home pose, as data (docs/reference.md, section 2).
 
 Positions are raw Kinova joint angles in radians (the URDF joint values). Joints 2 and 3 are bounded by the arm's
 own structure; joints 1, 4, 5 and 6 turn without end (lower = -inf, upper = +inf). Speeds: the hardware maxima and

@@ -35,7 +35,7 @@ EE_JOINT_NAME = f"{MODEL}_joint_end_effector"
 FINGER_LINK_NAMES = tuple(f"{MODEL}_link_finger_{i}" for i in range(1, 4))
 FINGER_JOINT_NAMES = tuple(f"{MODEL}_joint_finger_{i}" for i in range(1, 4))
 
-# Masses (kg), Kinova's specification (../shared/REFERENCE.md section 1).
+# Masses (kg), Kinova's specification (docs/reference.md, section 1).
 BASE_MASS_KG = 0.468
 ARM_LINK_MASSES_KG = (0.748, 0.99, 0.676, 0.426, 0.426, 0.99)  # shoulder, arm, forearm, wrist 1, wrist 2, hand
 FINGER_MASS_KG = 0.02          # two phalanges of 0.01 kg, modelled as one rigid finger

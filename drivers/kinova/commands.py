@@ -1,9 +1,9 @@
 """Command ids and payload layouts of the Kinova host command layer, in the arm's own units (degrees, finger
 counts). Conversion to SI is `units.py`'s job; framing is `packets.py`'s.
 
-Source: ../shared/REFERENCE.md section 2 (libkindrv, reverse-engineered on JACO v1 firmware, matching the structs
-of Kinova's SDK headers), never verified on JACO2 hardware. Everything REFERENCE.md does not settle is a named
-constant marked ASSUMPTION (A2, A3, ...) and listed in the README's "Protocol assumptions".
+Source: docs/reference.md, section 4 (libkindrv, reverse-engineered on JACO v1 firmware, matching the structs
+of Kinova's SDK headers), never verified on JACO2 hardware. Everything the sources do not settle is a named
+constant marked ASSUMPTION (A2, A3, ...) and listed in docs/reference.md, section 4.
 """
 
 from __future__ import annotations

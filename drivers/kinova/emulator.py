@@ -19,7 +19,7 @@ What it models (in the arm's own units: degrees, deg/s, finger counts):
 - Client info (1, 55 packets) and arm info (200, 19 packets) as multi-packet replies read packet by packet.
 Unknown command ids and frames that are not 64-byte packets get no reply (the driver sees a timeout).
 
-Simplifications (documented in the README): Cartesian commands are not modelled; a non-zero joystick moves the
+Simplifications (documented in docs/drivers.md): Cartesian commands are not modelled; a non-zero joystick moves the
 joints directly (joint i at axis i x its default speed) instead of Kinova's Cartesian joystick modes; the
 joystick state holds until the next joystick packet, as libkindrv describes.
 

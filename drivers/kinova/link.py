@@ -1,5 +1,5 @@
 """Request/reply over a transport: write one packet, read one, and check that the reply echoes the command id
-(../shared/REFERENCE.md section 2; libkindrv's `_cmd_out_in`). Typed errors, no retries, no threads: the driver
+(docs/reference.md, section 4; libkindrv's `_cmd_out_in`). Typed errors, no retries, no threads: the driver
 decides what a failure means.
 """
 

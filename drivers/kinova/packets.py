@@ -1,6 +1,6 @@
 """The 64-byte packet of the Kinova host command layer, and messages that span several packets.
 
-Wire format (../shared/REFERENCE.md section 2; libkindrv's `usb_packet_t`): a header of four little-endian uint16
+Wire format (docs/reference.md, section 4; libkindrv's `usb_packet_t`): a header of four little-endian uint16
 
     packet id | packet count | command id | data size
 

@@ -2,10 +2,10 @@
 
 - Joint angles: the Kinova API reports degrees (0..360 for the limited joints; continuous joints may report any
   angle, several turns included). The project's URDF is built so that its joint value is the raw Kinova angle in
-  radians (../shared/REFERENCE.md section 1), so the conversion is a plain scaling with no offset and no wrapping:
+  radians (docs/reference.md, section 1), so the conversion is a plain scaling with no offset and no wrapping:
   wrapping a continuous joint would make the arm unwind a turn to reach a target it is already at.
-- Joint velocity: commands are deg/s; the firmware's velocity report is half the true value (REFERENCE.md
-  section 1, kinova-ros doubles it), so a reading is doubled here.
+- Joint velocity: commands are deg/s; the firmware's velocity report is half the true value (docs/reference.md,
+  section 3; kinova-ros doubles it), so a reading is doubled here.
 - Fingers: 0 (open) .. about 6800 (closed) firmware counts on JACO2, varying per unit; exposed as 0..1 with the
   closed count configurable (`[kinova] finger_closed_units`).
 """

@@ -1,5 +1,5 @@
 """Kinova packets over USB with pyusb: the arm's own host link (vendor 0x22CD, product 0x0000, interface 0,
-interrupt endpoints 0x02 out and 0x82 in, 64-byte packets; ../shared/REFERENCE.md section 2).
+interrupt endpoints 0x02 out and 0x82 in, 64-byte packets; docs/reference.md, section 4).
 
 Deliberately thin, because it cannot be tested without an arm: everything it does is one pyusb call. pyusb is
 imported only when a USB link is opened (`pip install 'wmra[kinova]'`), so the rest of the driver needs nothing
