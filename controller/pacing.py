@@ -4,7 +4,7 @@ A sleep-paced loop starts each period when the kernel wakes it, and that is late
 the timer's own slack, the idle CPU's way back from its sleep state and, in a virtual machine, the host
 scheduling the halted virtual CPU again. On the 2-core development VM a SCHED_FIFO Python thread with nothing
 else running wakes 0.19 ms late at the median, 0.5 ms at p99 and several milliseconds now and then; its period
-jitter p99 ranged from 0.45 to 2.2 ms over repeated 10 s runs (README, controller section). A bare-metal PC wakes
+jitter p99 ranged from 0.45 to 2.2 ms over repeated 10 s runs (docs/benchmarks.md). A bare-metal PC wakes
 within tens of microseconds.
 
 So the loop sleeps until `margin` before the deadline and spins (awake) for the rest. The margin is a high
@@ -20,7 +20,7 @@ threads run beside the spin and the loop takes the GIL once, at its deadline.
 Off by default (`[control] spin_max_ms = 0`). It halves a bare loop's jitter p99 on the development VM, but in the
 service there the spinning CPU is missing to the other threads of a 2-core machine: while planning back to back the
 jitter p99 was higher with it in every pair measured. With the service idle, whose CPUs halt on that VM, a few later
-runs were better with it (README, "Waking early" and "What the benchmark plans").
+runs were better with it (docs/benchmarks.md, "Controller service").
 """
 
 from __future__ import annotations

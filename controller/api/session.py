@@ -1,6 +1,6 @@
 """zenoh session configuration: loopback only unless remote access is explicitly enabled.
 
-zenoh's own defaults listen on every interface and scout by UDP multicast (../shared/REFERENCE.md section 5), so
+zenoh's own defaults listen on every interface and scout by UDP multicast (docs/reference.md, section 6), so
 every config built here turns scouting off (multicast and gossip) and names its endpoints explicitly. Without
 `remote_access`, every endpoint must be `tcp/127.0.0.1:PORT`. With it, endpoints must be `tls/...` and both
 TLS certificates and user/password authentication must be configured, so that only authorised clients can
@@ -21,7 +21,7 @@ from typing import Any, Callable
 # reads, routes and (with `subscribe`) runs the callback. Each thread wake-up avoided is 0.1-0.2 ms at 100 Hz
 # on a small virtual machine, whose idle cores sleep between messages; measured with a 100 Hz publisher in
 # another process: delivery p99 1.6 ms with zenoh's defaults, 1.2-1.3 with direct callbacks, 0.95-1.05 with both
-# (README, the controller's benchmark). A value the user sets in the environment wins.
+# (docs/benchmarks.md, "Controller service"). A value the user sets in the environment wins.
 RUNTIME_PARAMETERS = "(rx: (handover: app))"
 
 _LOOPBACK = re.compile(r"^tcp/127\.0\.0\.1:(\d{1,5})$")

@@ -1,6 +1,6 @@
 """The voice client's text path (`wmra say "TEXT"`): a transcript from any speech recogniser becomes a task request.
 
-Short, confirmable commands (../shared/REFERENCE.md section 6): the text is matched against the tasks the
+Short, confirmable commands (docs/reference.md, section 7): the text is matched against the tasks the
 service knows (`srv/tasks`: names and phrases; case, spacing and punctuation ignored; an exact phrase first, else
 the one task whose name or phrase appears in the text as whole words). A clear match is confirmed (or taken as
 confirmed with `--yes`) and submitted to `srv/task`; an unclear one asks again. "stop" (and "halt", "freeze")
