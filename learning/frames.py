@@ -4,7 +4,7 @@ and the primitive belongs to the frame holding its largest cluster; after Niekum
 each task step, over the segments that fill that step (a primitive recurring in a task may occur in different
 frames: learning.skills), and to each primitive over all its segments as a summary.
 
-Method, as documented in the README:
+Method (docs/learning.md, "wmra learn"):
 - End points are the segment's final end-effector pose, expressed in frame F as T_F^-1 T_ee, where T_F is the
   object's pose at the start of that demonstration (objects are assumed not to move while demonstrated) and the
   identity for `robot`. Only frames present in every demonstration of the end points are candidates.

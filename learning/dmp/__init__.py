@@ -4,8 +4,8 @@ speed, open loop (`rollout`) or closed loop at the control rate (`reset` / `step
     from learning.dmp import DMP, CartesianDMP
 
 DMP: Pastor et al. (2009), any number of dimensions on one phase. CartesianDMP: position + unit quaternion
-(Ude et al. 2014, scalar-last x y z w) + extra channels on the same phase. See README.md, section "Dynamic
-movement primitives (`learning.dmp`)", for the contract.
+(Ude et al. 2014, scalar-last x y z w) + extra channels on the same phase. See docs/dmp.md for the
+contract.
 """
 
 from learning.dmp.cartesian import CartesianDMP
