@@ -2,9 +2,9 @@
 
 It runs in its own thread and does nothing CPU-heavy: planning, IK of whole plans and file writing happen
 elsewhere (another process, or an I/O thread fed through a queue), because a CPU-bound Python thread delays a
-sleep-paced loop by about 5 ms (../shared/REFERENCE.md section 5). It is paced by absolute deadlines: it sleeps
+sleep-paced loop by about 5 ms (docs/reference.md, section 6). It is paced by absolute deadlines: it sleeps
 until each one or, where `[control] spin_max_ms` allows it, until a learned margin before it, spinning the rest
-without the GIL (`controller.pacing`; off by default: measured in the README, "Waking early").
+without the GIL (`controller.pacing`; off by default: measured in docs/benchmarks.md).
 
 Inputs arrive from other threads through three doors, all cheap and non-blocking for the caller:
 - `offer_joystick`: a size-one mailbox; a newer command replaces an unread one (stale commands are dropped,
