@@ -1,7 +1,7 @@
 """The JACO firmware's command semantics, as the simulated arm's reference generator (pure: no pybullet).
 
 Every control period (10 ms on the JACO) the firmware turns the latest command into a joint reference (q, dq)
-that the motors track, as ../shared/REFERENCE.md section 1 describes:
+that the motors track, as docs/reference.md, section 3 describes:
 - A velocity command holds until the next one; with no new command within `command_timeout_s` the reference
   decelerates to rest (the watchdog the real host API lacks and the controller relies on).
 - Velocities are capped at the hardware maxima (scaled together, so the direction of motion is kept) and changed
