@@ -429,7 +429,7 @@ def _set_planner_policy(policy: str) -> None:
     normal thread that wakes (zenoh's receive threads in clients, the service's own threads, the telemetry
     process) preempts the planner as soon as the planner is in user space, instead of waiting for its time slice
     or the scheduler's next tick: on two cores a CPU-bound planner at normal priority delays the state's delivery
-    to a subscriber by up to 4 ms (README, "Measured"). The planner still gets every cycle nobody else wants,
+    to a subscriber by up to 4 ms (docs/benchmarks.md). The planner still gets every cycle nobody else wants,
     which is most of them; where normal work leaves it none, the guard thread lifts it back to normal priority
     for the rest of that job, so a replay is never starved of its plan."""
     if policy != "idle" or not hasattr(os, "SCHED_IDLE"):
