@@ -119,8 +119,8 @@ class ControllerService:
         # What the request handlers import on first use, imported now so that it is frozen below.
         import learning.library  # noqa: F401  (srv/tasks)
 
-        # A full collection of the start-up heap (80 000 objects) holds the GIL for 34-117 ms (README, "The peer
-        # alongside, garbage collection"): one falling in a replay would cost the loop several periods, and a stop
+        # A full collection of the start-up heap (80 000 objects) holds the GIL for 34-117 ms (docs/benchmarks.md,
+        # "Controller service"): one falling in a replay would cost the loop several periods, and a stop
         # as long. So collect once now, before the loop runs, and freeze what is left: later collections walk only
         # the objects made after start-up. `close` unfreezes it.
         gc.collect()
@@ -196,8 +196,8 @@ class ControllerService:
         Every state reaches its subscribers through two threads that must wake: zenoh's transmit thread here
         and the subscriber's receive thread. At normal priority, on two cores kept busy by the planner and other
         CPU-bound work, each waits up to a scheduler tick (4 ms) now and then (measured: a real-time
-        subscriber still saw p99 6.5-7 ms until this thread was real-time too, then 1.1-2.8 ms; README, the
-        controller's benchmark). zenoh starts its transmit runtime ("tx-N" threads) with the first client link,
+        subscriber still saw p99 6.5-7 ms until this thread was real-time too, then 1.1-2.8 ms; docs/benchmarks.md,
+        "Controller service"). zenoh starts its transmit runtime ("tx-N" threads) with the first client link,
         hence the polling. The thread only writes batches to sockets; the loop keeps the higher priority."""
         raised: set[int] = set()
         while not self._stopped.wait(1.0):
