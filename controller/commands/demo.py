@@ -21,7 +21,7 @@ QUICK_CHAINS = 2
 QUICK_ITERATIONS = 150
 # The demo's own default budget. The paper's (15 chains x 1500 iterations, [learning]) makes the demo take 600 s
 # instead of 142 s on 2 cores and segments no closer to the teacher: both budgets replay both tasks successfully
-# (README, "The demo", has both sets of figures); `--chains 15 --iterations 1500` runs it.
+# (docs/benchmarks.md, "Demo", has both sets of figures); `--chains 15 --iterations 1500` runs it.
 DEMO_CHAINS = 4
 DEMO_ITERATIONS = 500
 
