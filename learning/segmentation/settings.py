@@ -2,7 +2,7 @@
 
 The defaults are the same for every data set and are not tuned on any data set's labels. Priors start from
 NPBayesHMM's published values (ibp_mass 5, ibp_conc 1, trans_alpha 1, sticky_kappa 25, nu0 = d + 2,
-S0 = 0.5 x covariance of first differences, K0 = 0.5 I); the README's segmentation section gives the evidence for
+S0 = 0.5 x covariance of first differences, K0 = 0.5 I); docs/segmentation.md, "Why these defaults", shows why
 the move defaults.
 """
 
@@ -60,7 +60,7 @@ class SegmentationSettings:
     # likelihood tempering: the chain targets p(F, z, eta, theta) p(y | z, theta)^beta with beta rising geometrically
     # from temper_start to exactly 1 over the first temper_fraction of the iterations (0: off; a resumed run is
     # never tempered again). Weak data first let few, long behaviours shared across series form; the detail comes
-    # as beta rises (the README gives the evidence).
+    # as beta rises (docs/segmentation.md gives the evidence).
     temper_fraction: float = 1.0 / 3.0
     temper_start: float = 0.1
     init: str = "shared"                # "blocks": init_blocks contiguous unique features per series; "shared"
