@@ -2,7 +2,7 @@
 
 The defaults are the same for every data set and are not tuned on any data set's labels. Priors start from
 NPBayesHMM's published values (ibp_mass 5, ibp_conc 1, trans_alpha 1, sticky_kappa 25, nu0 = d + 2,
-S0 = 0.5 x covariance of first differences, K0 = 0.5 I); docs/segmentation.md, "Why these defaults", shows why
+S0 = 0.5 x covariance of first differences, K0 = 0.5 I); docs/segmentation.md, "Why these defaults", justifies
 the move defaults.
 """
 
