@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from learning.tabular import read_numeric_csv
+from learning.textfiles import read_json, read_text
 
 POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 REQUIRED_COLUMNS = ("t",) + POSE_COLUMNS + ("fingers",)
@@ -173,11 +174,10 @@ def metadata_path(csv_path: str | os.PathLike) -> Path:
 
 def _read_header(path: Path) -> list[str]:
     try:
-        with open(path, newline="") as f:
-            header = next(csv.reader(f), None)
+        header = next(csv.reader(io.StringIO(read_text(path, newline=""), newline="")), None)
     except OSError as e:
         raise ValueError(f"{path}: cannot read: {e.strerror}") from None
-    except (UnicodeDecodeError, csv.Error) as e:
+    except csv.Error as e:
         raise ValueError(f"{path}: line 1: not a CSV header: {e}") from None
     if not header:
         raise ValueError(f"{path}: empty file (needs a header row: {' '.join(REQUIRED_COLUMNS)})")
@@ -189,15 +189,11 @@ def read_demonstration(csv_path: str | os.PathLike) -> Demonstration:
     path = Path(csv_path)
     meta_file = metadata_path(path)
     try:
-        meta_text = meta_file.read_text()
+        meta = read_json(meta_file)
     except FileNotFoundError:
         raise ValueError(f"{path}: its metadata file {meta_file.name} is missing (task, phrases, objects)") from None
     except OSError as e:
         raise ValueError(f"{meta_file}: cannot read: {e.strerror}") from None
-    try:
-        meta = json.loads(meta_text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{meta_file}: line {e.lineno}: not valid JSON: {e.msg}") from None
     task, phrases, objects, other = validate_metadata(meta, str(meta_file))
 
     header = _read_header(path)

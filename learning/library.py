@@ -48,6 +48,7 @@ from typing import Any, Iterator, Mapping
 import numpy as np
 
 from learning.frames import ROBOT_FRAME, FrameChoice
+from learning.textfiles import read_json, read_text
 
 SCHEMA_VERSION = 2
 APPLICATION_ID = 0x574D5241  # "WMRA"
@@ -592,8 +593,8 @@ def export_library(content: LibraryContent, directory: str | os.PathLike) -> Pat
     demos = []
     for d in content.demonstrations:
         stem = _safe_file_name(d.name)
-        (root / "demonstrations" / f"{stem}.csv").write_text(d.csv_text)
-        (root / "demonstrations" / f"{stem}.json").write_text(d.metadata_text)
+        (root / "demonstrations" / f"{stem}.csv").write_text(d.csv_text, encoding="utf-8")   # as import reads
+        (root / "demonstrations" / f"{stem}.json").write_text(d.metadata_text, encoding="utf-8")
         demos.append({"name": d.name, "task": d.task, "csv": f"demonstrations/{stem}.csv",
                       "json": f"demonstrations/{stem}.json", "sha256": d.sha256})
     prims = []
@@ -614,7 +615,7 @@ def export_library(content: LibraryContent, directory: str | os.PathLike) -> Pat
         "tasks": [{"name": t.name, "phrases": list(t.phrases), "steps": [s.to_json_dict() for s in t.steps],
                    "start": [float(v) for v in t.start], "info": _plain(t.info)} for t in content.tasks.values()],
     }
-    (root / EXPORT_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    (root / EXPORT_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     return root
 
 
@@ -623,11 +624,9 @@ def import_library(directory: str | os.PathLike) -> LibraryContent:
     root = Path(directory)
     mpath = root / EXPORT_MANIFEST
     try:
-        manifest = json.loads(mpath.read_text())
+        manifest = read_json(mpath, error=LibraryError)
     except FileNotFoundError:
         raise LibraryError(f"{root}: not an exported wmra library (no {EXPORT_MANIFEST})") from None
-    except json.JSONDecodeError as e:
-        raise LibraryError(f"{mpath}: line {e.lineno}: not valid JSON: {e.msg}") from None
     except OSError as e:
         raise LibraryError(f"{mpath}: cannot read: {e.strerror}") from None
     if not isinstance(manifest, dict) or manifest.get("format") != EXPORT_FORMAT:
@@ -641,7 +640,7 @@ def import_library(directory: str | os.PathLike) -> LibraryContent:
         if root.resolve() not in p.parents:
             raise LibraryError(f"{mpath}: {key} path {rel!r} leaves the export directory")
         try:
-            return p.read_bytes() if binary else p.read_text()
+            return p.read_bytes() if binary else read_text(p, error=LibraryError)
         except OSError as e:
             raise LibraryError(f"{p}: cannot read ({key}): {e.strerror}") from None
 

@@ -45,6 +45,7 @@ from learning.demonstrations import (Demonstration, demonstration_csv_text, orie
                                      SEGMENTATION_CHANNELS)
 from learning.frames import ROBOT_FRAME, FrameSettings, SegmentEnd, infer_frame
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
+from learning.textfiles import read_text
 
 log = logging.getLogger("wmra.learn")
 
@@ -118,7 +119,7 @@ def stored_from_files(demo: Demonstration) -> StoredDemonstration:
     """The demonstration's files verbatim (or the canonical text of an in-memory demonstration)."""
     if demo.source:
         src = Path(demo.source)
-        return StoredDemonstration(demo.name, demo.task, src.read_text(), src.with_suffix(".json").read_text())
+        return StoredDemonstration(demo.name, demo.task, read_text(src), read_text(src.with_suffix(".json")))
     return StoredDemonstration(demo.name, demo.task, demonstration_csv_text(demo),
                                json.dumps(demo.metadata_json(), indent=2) + "\n")
 
@@ -130,8 +131,8 @@ def parse_stored(stored: Sequence[StoredDemonstration]) -> list[Demonstration]:
         for i, s in enumerate(stored):
             stem = f"{i:05d}"
             csv_path = Path(tmp) / f"{stem}.csv"
-            csv_path.write_text(s.csv_text)
-            csv_path.with_suffix(".json").write_text(s.metadata_text)
+            csv_path.write_text(s.csv_text, encoding="utf-8")    # what read_demonstration reads
+            csv_path.with_suffix(".json").write_text(s.metadata_text, encoding="utf-8")
             try:
                 demo = read_demonstration(csv_path)
             except ValueError as e:

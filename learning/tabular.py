@@ -8,11 +8,14 @@ missing, empty, not a number, NaN or infinite in a selected column is an error: 
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from pathlib import Path
 
 import numpy as np
+
+from learning.textfiles import read_text
 
 DEFAULT_EXCLUDE = ("t", "time", "label", "phase")
 
@@ -43,12 +46,14 @@ def read_numeric_csv(path: str | os.PathLike, columns: list[str] | tuple[str, ..
     keep: further columns to return as well (e.g. ("label",) or ("t",)); when given, the function returns a third
         item, a dict name -> array: raw strings (dtype str), or float64 checked like channels when keep_numeric.
     Returns (names, data) with data of shape (rows, channels), float64; or (names, data, kept) when keep is given.
-    Raises ValueError naming the file (and line and column where one is at fault) for: a missing or empty file, an
-    empty or duplicated header name, a requested column that is absent, a row with too few or too many cells, and
-    an empty, non-numeric, NaN or infinite cell in a selected column. OSError passes through (missing file).
+    Raises ValueError naming the file (and line and column where one is at fault) for: an empty file, text that is
+    not UTF-8, an empty or duplicated header name, a requested column that is absent, a row with too few or too
+    many cells, and an empty, non-numeric, NaN or infinite cell in a selected column. OSError passes through
+    (missing file).
     """
     path = Path(path)
-    with open(path, newline="") as f:
+    # The whole text first (newlines kept, as csv wants them): a byte that is not UTF-8 is reported with its line.
+    with io.StringIO(read_text(path, newline=""), newline="") as f:
         reader = csv.reader(f)
         try:
             header = next(reader)

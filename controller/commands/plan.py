@@ -52,14 +52,13 @@ class JacoReach:
 
 def read_objects(path: str) -> dict:
     from learning.demonstrations import parse_objects
+    from learning.textfiles import read_json
 
     p = Path(path)
     try:
-        data = json.loads(p.read_text())
+        data = read_json(p)
     except FileNotFoundError:
         raise ValueError(f"{p}: objects file not found") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: line {e.lineno}: not valid JSON: {e.msg}") from None
     return parse_objects(data, str(p), key="objects")
 
 

@@ -96,10 +96,12 @@ def run(args, config) -> int:
     names, series = read_demonstrations(args.files, columns)
     resume = None
     if args.resume:
+        from learning.textfiles import read_json
+
         try:
-            resume = json.loads(Path(args.resume).read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"--resume {args.resume}: not JSON: {e}") from None
+            resume = read_json(args.resume)
+        except ValueError as e:     # names the file, and the line where the text is not UTF-8 or not JSON
+            raise ValueError(f"--resume {e}") from None
         if not isinstance(resume, dict) or "chains" not in resume:
             raise ValueError(f"--resume {args.resume}: not a wmra segment result (no 'chains')")
         if resume.get("files") != list(args.files):
