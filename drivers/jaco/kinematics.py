@@ -168,7 +168,7 @@ def jacobian(q_rad: np.ndarray) -> np.ndarray:
 # Inverse kinematics: damped least squares (Levenberg-Marquardt) with joint limits, compiled with numba.
 #
 # Why numba: a solve is tens of iterations on 6x6 matrices; numpy spends ~50 us of call overhead per iteration
-# where compiled explicit loops spend ~1.5 us (REFERENCE.md section 5: explicit loops beat array expressions).
+# where compiled explicit loops spend ~1.5 us (docs/reference.md, section 6: explicit loops beat array expressions).
 # ---------------------------------------------------------------------------------------------------------------
 
 _STATUS_CONVERGED = 0

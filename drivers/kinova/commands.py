@@ -75,7 +75,7 @@ CONTROL_DATA_SIZE = 0
 # Angular position (15) and angular velocity (114): float32 body[0:6] joints, body[6:9] fingers.
 # ASSUMPTION (A4): the angular velocity reply has the same layout as the angular position reply (Kinova's SDK
 # returns both as the same `AngularPosition` struct); its joint values are deg/s at half their true value
-# (REFERENCE.md section 1; `units.py` doubles them).
+# (docs/reference.md, section 3; `units.py` doubles them).
 _ANGULAR = struct.Struct("<9f")
 # Basic trajectory point (308, data size 48): 9 float32 targets (6 joints or pose, 3 fingers), float32 time delay
 # (s), int32 hand mode, int32 position type (C enums are 4-byte ints on the SDK's platforms).

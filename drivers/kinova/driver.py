@@ -5,7 +5,7 @@ the latest joint-velocity command as one angular-velocity trajectory point, send
 reads the angular position and velocity. The public methods only post to a mailbox and return, so a slow or dead
 link (a USB transfer can block for a second) never stalls the caller's control loop, and the arm never receives
 more than one velocity point per control period however fast the caller sends: a faster stream would fill the
-firmware's 2000-point FIFO, and the arm would keep moving after the sender stopped (REFERENCE.md section 1).
+firmware's 2000-point FIFO, and the arm would keep moving after the sender stopped (docs/reference.md, section 3).
 
 Semantics (`drivers.base`): a velocity command holds until `command_timeout_s` has passed without a new one,
 then the driver's watchdog erases the trajectory FIFO and the arm decelerates to rest. `stop` clears the mailbox

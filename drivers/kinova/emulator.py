@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import can
 
-# The emulator's own protocol table (REFERENCE.md section 2), independent of drivers.kinova.commands.
+# The emulator's own protocol table (docs/reference.md, section 4), independent of drivers.kinova.commands.
 _GET_CLIENT_INFO = 1
 _GET_ANGULAR_POSITION = 15
 _SET_ANGULAR_CONTROL = 47
@@ -59,7 +59,7 @@ _TYPE_ANGULAR_VELOCITY = 8
 _HAND_POSITION = 1
 _HAND_VELOCITY = 2
 
-# The arm (REFERENCE.md section 1), Kinova degrees.
+# The arm (docs/reference.md, sections 2 and 3), Kinova degrees.
 LOWER_DEG = (-math.inf, 47.0, 19.0, -math.inf, -math.inf, -math.inf)
 UPPER_DEG = (math.inf, 313.0, 341.0, math.inf, math.inf, math.inf)
 SPEED_MAX_DEG_S = (36.0, 36.0, 36.0, 48.0, 48.0, 48.0)
