@@ -5,7 +5,9 @@ Clocks (`clock=`):
 - "realtime" (the service): simulated time follows the wall clock. There is no simulation thread: whenever the
   state is read, a command is sent or the world is queried, physics first catches up with the wall clock, one
   control period at a time. If the process stalled for more than MAX_CATCH_UP_S the rest is skipped (the arm
-  has long been stopped by the command timeout) and `lagged_s` counts it. `stamp_s` is unix time.
+  has long been stopped by the command timeout) and `lagged_s` counts it. `catch_up_wall_s`, where set, also
+  bounds the wall time one catch-up may take (the simulator's process sets it: see there). `stamp_s` is unix
+  time.
 - "batch" (tests, the demo pipeline): time stands still until `advance(dt_s)` steps it, as fast as the machine
   allows; `stamp_s` is simulated seconds since connect.
 Every pybullet call runs under one lock, so the driver and `driver.world` may be used from several threads.
@@ -102,6 +104,9 @@ class SimDriver(ArmDriver):
         self._epoch_at_anchor = 0.0
         self._batch_target_s = 0.0
         self.lagged_s = 0.0
+        # The real-time clock: at most this long (wall time, s) stepping in one catch-up, at least one control
+        # period; what is still due then is skipped as a stall's is. None: only MAX_CATCH_UP_S bounds it.
+        self.catch_up_wall_s: float | None = None
         self._last_state = self.initial_state()
         # Where a reconnect finds the arm and the room: set by disconnect (joint angles, fingers, object poses,
         # mouth); None: the scene's start. SimProcessDriver carries it from one simulator process to the next.
@@ -334,12 +339,18 @@ class SimDriver(ArmDriver):
             return
         period = self.timing.control_period_s
         budget_ticks = int(MAX_CATCH_UP_S / period)
-        # Stepping takes time too, so look at the clock again until within one period of it (or out of budget).
+        wall_s = self.catch_up_wall_s
+        started = time.monotonic()
+        # Stepping takes time too, so look at the clock again until within one period of it (or out of budget);
+        # with a wall-time bound, after every period stepped.
         while True:
-            behind_s = (time.monotonic() - self._anchor_monotonic) - self.sim_time_s
+            now = time.monotonic()
+            behind_s = (now - self._anchor_monotonic) - self.sim_time_s
             n = int(behind_s / period)
             if n <= 0:
                 return
+            if wall_s is not None and now - started >= wall_s:
+                budget_ticks = 0
             if n > budget_ticks:
                 skipped = (n - budget_ticks) * period
                 self._anchor_monotonic += skipped
@@ -347,6 +358,8 @@ class SimDriver(ArmDriver):
                 n = budget_ticks
             if n == 0:
                 return
+            if wall_s is not None:
+                n = 1
             for _ in range(n):
                 self._tick()
             budget_ticks -= n

@@ -51,6 +51,11 @@ MESSAGE_BYTES_MAX = 4096 - 4
 START_TIMEOUT_S = 30.0        # the first start imports pybullet in the fork server; a loaded CI machine is slow
 QUERY_TIMEOUT_S = 5.0
 SILENT_FAULT_S = 1.0          # no new state for this long: the simulator's process is reported not responding
+# The simulator's process steps at most this long (wall time) to catch up before it publishes; the rest is skipped
+# (`SimDriver.catch_up_wall_s`). Unbounded, a simulator starved to a tenth of a CPU beside busy work stepped the
+# whole 0.5 s catch-up budget (50 periods, 60 ms of its CPU) in 0.5-1 s of wall time without publishing: "no
+# state for 1.0 s".
+CATCH_UP_WALL_S = 0.02
 STOP_WAIT_S = 2.0
 NON_FINITE_FAULT = "the simulated physics produced non-finite values; stopped"
 _FRAME = struct.Struct("!i")  # the length prefix of multiprocessing.Connection's messages
@@ -463,6 +468,7 @@ def serve(options: dict, resume: dict | None, commands, replies, block: StateBlo
     try:
         engine = SimDriver(clock="realtime", **options)
         engine.resume_snapshot = resume  # a reconnect finds the arm as the last connection left it
+        engine.catch_up_wall_s = CATCH_UP_WALL_S  # never long without publishing, however little CPU it gets
         engine.connect()
     except Exception as e:  # noqa: BLE001 - the caller's connect raises it
         answers.put(0, False, e)

@@ -256,3 +256,82 @@ def test_a_velocity_written_between_the_mailbox_read_and_a_stop_is_not_obeyed_af
     fifth, motion_seq = in_order((12, 0.0, np.full(6, 0.2)), [("query", 14, "driver", "reconnect", (), {})], 10)
     assert [m[0] for m in fifth] == ["velocity", "query"] and motion_seq == 14
     assert in_order((13, 0.0, np.full(6, 0.2)), [], motion_seq)[0] == []
+
+
+# -- a starved simulator is not a silent one (issue 19: "no state for 1.0 s" beside three busy processes) -------
+def test_a_catch_up_bounded_in_wall_time_skips_what_it_could_not_step(monkeypatch):
+    """The simulator's process bounds each catch-up's wall time (CATCH_UP_WALL_S): a simulator that gets too little
+    CPU to step in real time publishes after that long and skips the rest, instead of stepping the whole 0.5 s
+    budget first (which, at a tenth of a CPU, took 0.5-1 s of wall time without a state)."""
+    import drivers.sim.driver as sim_driver
+    from drivers.sim.driver import SimDriver
+
+    d = SimDriver(clock="realtime")
+    d.connect()
+    try:
+        d.read_state()
+        real_tick, real_monotonic, ahead = d._tick, time.monotonic, [0.0]
+
+        def slow_tick():  # a period's physics that takes longer than the period: the starved simulator
+            time.sleep(0.015)
+            real_tick()
+
+        d._tick = slow_tick
+        monkeypatch.setattr(sim_driver.time, "monotonic", lambda: real_monotonic() + ahead[0])
+        ahead[0] = 0.4  # the clock jumps: 0.4 s behind, as after a stall
+        d.catch_up_wall_s = 0.03
+        started = real_monotonic()
+        state = d.read_state()
+        took = real_monotonic() - started
+        assert took < 0.03 + 2 * 0.015 + 0.1, f"a bounded catch-up took {took:.3f} s"
+        assert 0.4 - 0.1 < d.lagged_s <= 0.4 + took  # stepped a few periods, skipped the rest
+        assert abs(state.stamp_s - (time.time() + 0.4)) < 0.05  # the state is of now, not of 0.4 s ago
+        # Unbounded (the in-process default), a simulator slower than real time never catches up: it steps the
+        # whole MAX_CATCH_UP_S budget (50 periods, 0.75 s here) before it returns, the old silence.
+        d.catch_up_wall_s = None
+        ahead[0] = 0.6
+        started = real_monotonic()
+        d.read_state()
+        budget = round(sim_driver.MAX_CATCH_UP_S / d.timing.control_period_s)
+        assert real_monotonic() - started > budget * 0.015
+    finally:
+        monkeypatch.undo()
+        d.disconnect()
+
+
+def test_a_simulator_starved_of_cpu_keeps_publishing_and_is_not_reported_silent(arm):
+    """Starvation, made exact: the simulator runs 2 ms out of every 40 (5% of the wall time, below the 7% its
+    physics needs in real time). It falls behind at every turn; it must still publish states, never go silent.
+    Before CATCH_UP_WALL_S it stepped 50 periods (0.5 s of physics) before each state, 0.8 s of wall time at
+    this share, and the driver reported 'no state for 1.0 s'."""
+    import threading
+
+    pid = arm.pid
+    running = threading.Event()
+    running.set()
+
+    def starve():
+        while running.is_set():
+            os.kill(pid, signal.SIGCONT)
+            time.sleep(0.002)
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(0.038)
+        os.kill(pid, signal.SIGCONT)
+
+    starver = threading.Thread(target=starve, daemon=True)
+    faults, published, ends = [], [], time.monotonic() + 4.0
+    starver.start()
+    try:
+        while time.monotonic() < ends:
+            state = arm.read_state()
+            if state.faulted:
+                faults.append(state.faults)
+            published.append(arm._last_published_s)
+            time.sleep(0.01)
+    finally:
+        running.clear()
+        starver.join(2.0)
+        os.kill(pid, signal.SIGCONT)
+    gaps = np.diff(np.unique(published))
+    assert not faults, f"a starved simulator was reported: {faults[0]}"
+    assert gaps.size > 20 and gaps.max() < SILENT_FAULT_S / 2, f"largest gap between states {gaps.max():.3f} s"
