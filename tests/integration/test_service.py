@@ -369,11 +369,29 @@ def _fuzz_payloads(rng: random.Random, n: int) -> list[bytes]:
         lambda: json.dumps({"v": 1, "objects": {"mouth": [0, 0, 0, 0, 0, 0, rng.uniform(2, 9)]}}).encode(),
         lambda: b"[" * rng.randint(1000, 20000),
         lambda: json.dumps({"v": 1, "linear": [0.05, 0, 0], "client": rng.choice([1, [], ""])}).encode(),
+        *(lambda t=t: rng.choice(t) for t in BEYOND_A_FLOAT.values()),
     ]
     return [rng.choice(templates)() for _ in range(n)]
 
 
-def test_fuzzed_payloads_never_move_the_arm_and_never_stop_the_service(running):
+BIG = b"1" + b"0" * 400  # an integer no float holds: float() of it raises OverflowError
+# Per key: payloads whose numbers no float holds (a big integer, a literal overflowing to inf) or are out of range.
+BEYOND_A_FLOAT = {
+    "cmd/joystick": [b'{"v": 1, "linear": [%s, 0, 0]}' % BIG, b'{"v": 1, "angular": [0, 0, -%s]}' % BIG,
+                     b'{"v": 1, "fingers": 1e400}', b'{"v": 1, "linear": [0.05, 0, 0], "t": %s}' % BIG,
+                     b'{"v": 1, "linear": [1e308, 1e308, 0]}'],
+    "objects": [b'{"v": 1, "objects": {"mouth": [0, 0, %s, 0, 0, 0, 1]}}' % BIG,
+                b'{"v": 1, "objects": {"mouth": [1e400, 0, 0, 0, 0, 0, 1]}}',
+                b'{"v": 1, "objects": {"mouth": [0, 0, 0, 1e308, 1e308, 0, 1]}}'],
+    "srv/task": [b'{"v": 1, "instruction": "drink water", "objects": {"cup": [%s, 0, 0, 0, 0, 0, 1]}}' % BIG,
+                 b'{"v": 1, "instruction": "drink water", "objects": {"cup": [0, 0, -1e400, 0, 0, 0, 1]}}'],
+    "srv/record": [b'{"v": 1, "action": "start", "task": "wave", "objects": {"cup": [0, 0, 0, 0, 0, 0, %s]}}' % BIG,
+                   b'{"v": 1, "action": "start", "task": "wave", "objects": {"cup": [1e400, 0, 0, 0, 0, 0, 1]}}'],
+}
+
+
+def test_fuzzed_payloads_never_move_the_arm_and_never_stop_the_service(running, caplog):
+    caplog.set_level(logging.WARNING)
     service, client, _ = running
     rng = random.Random(1234)
     before = np.array(client.state.q)
@@ -387,7 +405,7 @@ def test_fuzzed_payloads_never_move_the_arm_and_never_stop_the_service(running):
                 if name in ("status", "tasks", "resume"):
                     continue  # these accept an empty request; fuzz the ones that need fields
                 reply = client.query(name, payloads[(i + 1) % len(payloads)])
-                assert reply["ok"] is False
+                assert reply["ok"] is False and "internal error" not in reply["error"], reply
         if i % 50 == 0:
             time.sleep(0.005)
     time.sleep(0.5)
@@ -409,6 +427,70 @@ def test_fuzzed_payloads_never_move_the_arm_and_never_stop_the_service(running):
         time.sleep(0.02)
     assert client.state.mode == "teaching"
     assert position(client.state)[1] - start[1] > 0.01
+    assert not [r for r in caplog.records if r.exc_info or r.name.startswith("zenoh")], caplog.text
+
+
+def wait_received(client: Client, key: str, count: int, timeout_s: float = 5.0) -> dict:
+    """The status's message counters once `count` messages on `key` have arrived."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        messages = client.query("status")["messages"]
+        if messages["received"].get(key, 0) >= count or time.monotonic() > deadline:
+            return messages
+        time.sleep(0.05)
+
+
+def test_numbers_beyond_a_float_are_rejected_counted_and_logged_once_without_a_traceback(running, caplog):
+    caplog.set_level(logging.WARNING)
+    service, client, _ = running
+    before = np.array(client.state.q)
+    objects_before = {k: v.copy() for k, v in service.objects.items()}
+    repeats = 40
+    for key in ("cmd/joystick", "objects"):
+        payloads = BEYOND_A_FLOAT[key] * repeats
+        for payload in payloads:
+            client.session.put(KEYS.joystick if key == "cmd/joystick" else KEYS.objects, payload)
+        messages = wait_received(client, key, len(payloads))
+        assert messages["received"].get(key) == len(payloads)
+        assert messages["rejected"].get(key) == len(payloads), messages  # every one counted
+        assert "field '" in messages["last_error"], messages
+    for key in ("srv/task", "srv/record"):
+        for payload in BEYOND_A_FLOAT[key]:
+            reply = client.query(key.split("/")[1], payload)
+            assert reply["ok"] is False and re.search(r"field 'objects'\['cup'\]\[\d\]", reply["error"]), reply
+            assert "internal error" not in reply["error"]
+    messages = client.query("status")["messages"]
+    assert messages["rejected"]["srv/task"] == messages["received"]["srv/task"] == len(BEYOND_A_FLOAT["srv/task"])
+    assert messages["rejected"]["srv/record"] == len(BEYOND_A_FLOAT["srv/record"])
+    assert np.max(np.abs(np.array(client.state.q) - before)) < 1e-3 and client.state.mode == "idle"
+    for name, pose in objects_before.items():
+        assert np.allclose(service.objects[name], pose)
+    # No traceback, and one line per key for its kind of error (MessageError) within the 10 s.
+    assert not [r for r in caplog.records if r.exc_info or r.name.startswith("zenoh")], caplog.text
+    assert "Traceback" not in caplog.text
+    for key in BEYOND_A_FLOAT:
+        assert sum(r.getMessage().startswith(f"rejected {key}:") for r in caplog.records) == 1, caplog.text
+
+
+def test_an_exception_in_a_subscriber_is_counted_and_logged_once_never_raised_into_zenoh(running, caplog,
+                                                                                        monkeypatch):
+    caplog.set_level(logging.WARNING)
+    service, client, _ = running
+
+    def broken(*args):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(service.loop, "offer_joystick", broken)
+    monkeypatch.setattr(service, "_update_mouth", broken)
+    for _ in range(30):
+        client.session.put(KEYS.joystick, b'{"v": 1, "linear": [0, 0.01, 0]}')  # no `t`: never stale
+        client.session.put(KEYS.objects, msg.ObjectsMessage({"cup": np.array([0.5, 0, 0, 0, 0, 0, 1.0])}).encode())
+    messages = wait_received(client, "objects", 30)
+    assert messages["rejected"] == {"cmd/joystick": 30, "objects": 30}, messages
+    errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
+    assert sorted(r.getMessage().split(" (at ")[0] for r in errors) == [
+        "cmd/joystick failed: ZeroDivisionError: a bug", "objects failed: ZeroDivisionError: a bug"], caplog.text
+    assert not [r for r in caplog.records if r.exc_info or r.name.startswith("zenoh")], caplog.text
 
 
 def test_a_driver_fault_stops_everything_and_resume_never_moves(running):
