@@ -289,13 +289,16 @@ class SimProcessDriver(ArmDriver):
         process, block = self._process, self._block
         if process is None:
             return disconnected_state(self._last_state, self._read_seq)
+        # The clock first: a reader held up after its read (its own CPU taken, or the GIL) must not count its
+        # lateness as the simulator's silence.
+        now = time.monotonic()
         got = block.read()
         if got is not None:
             state, self._last_published_s = got
             state = replace(state, seq=self._read_seq)
         else:  # the writer lapped this reader on every attempt: the last state, judged below
             state = replace(self._last_state, seq=self._read_seq)
-        silent_s = time.monotonic() - self._last_published_s
+        silent_s = now - self._last_published_s
         # A late period is the machine's; a process that ended, or a second of silence, is a fault.
         code = _exit_code(process) if silent_s > 3 * self._period_s else None
         if code is not None or silent_s > SILENT_FAULT_S:

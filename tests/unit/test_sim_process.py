@@ -335,3 +335,43 @@ def test_a_simulator_starved_of_cpu_keeps_publishing_and_is_not_reported_silent(
     gaps = np.diff(np.unique(published))
     assert not faults, f"a starved simulator was reported: {faults[0]}"
     assert gaps.size > 20 and gaps.max() < SILENT_FAULT_S / 2, f"largest gap between states {gaps.max():.3f} s"
+
+
+def test_a_reader_held_up_after_its_read_does_not_count_its_own_lateness_as_silence(arm):
+    """The control loop may lose its CPU (or the GIL) between copying the state and looking at the clock: the
+    state it copied was fresh, so that lateness is the reader's, not the simulator's."""
+    block = arm._block
+    real_read = block.read
+
+    def read_then_lose_the_cpu():
+        got = real_read()
+        time.sleep(SILENT_FAULT_S + 0.2)
+        return got
+
+    block.read = read_then_lose_the_cpu
+    try:
+        state = arm.read_state()
+    finally:
+        del block.read
+    assert not state.faulted, state.faults
+
+
+def test_a_stopped_simulator_is_reported_within_its_timeout_and_a_tenth_of_a_second():
+    d = SimProcessDriver()
+    d.connect()
+    pid = d.pid
+    try:
+        wait_for(lambda: not d.read_state().faulted, 2.0, "the simulator did not start publishing")
+        os.kill(pid, signal.SIGSTOP)
+        stopped = time.monotonic()
+        while not d.read_state().faulted:
+            assert time.monotonic() - stopped < SILENT_FAULT_S + 1.0, "a stopped simulator was never reported"
+            time.sleep(0.005)
+        after = time.monotonic() - stopped
+        assert "no state" in d.read_state().faults[-1]
+        # Not before its timeout (less the age of the last state when it stopped), not 0.1 s after it.
+        assert SILENT_FAULT_S - 0.2 < after < SILENT_FAULT_S + 0.1, f"reported {after:.3f} s after the stop"
+    finally:
+        if process_is_running(pid):
+            os.kill(pid, signal.SIGCONT)
+        d.disconnect()
