@@ -24,6 +24,10 @@ section).
 
     .venv/bin/python tests/benchmarks/bench_service.py [--seconds 20] [--stops 20] [--result-every S]
         [--plan-interval S] [--no-planning] [--set control.spin_max_ms=0]
+    .venv/bin/python tests/benchmarks/bench_service.py --tiny
+
+--tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its figures say little):
+1 s of measurement, 1 stop and 1 e-stop, answers every 0.5 s, a 0.5 s baseline; options given with it still apply.
 
 tests/benchmarks/bench_machine.py measures what the computer itself allows a real-time loop.
 """
@@ -33,6 +37,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import os
 import subprocess
 import sys
@@ -48,7 +53,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "benchmarks"))
 from bench_machine import LOOP as BARE_LOOP  # noqa: E402
+# The service tests' helpers (tests/integration) and what they import from tests/ (processes.py), as pytest finds them.
+sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "tests" / "integration"))
+
+# Budgets: the full one (the defaults) and --tiny's; an option given on the command line wins over either.
+FULL = {"seconds": 20.0, "stops": 20, "result_every": 2.0, "baseline_seconds": 5.0}
+TINY = {"seconds": 1.0, "stops": 1, "result_every": 0.5, "baseline_seconds": 0.5}
 
 SUBSCRIBER = textwrap.dedent("""
     import json, sys, time
@@ -95,16 +106,19 @@ def plan_repeatedly(job, seconds: float):
 def percentiles(values, unit=1e3) -> dict:
     a = np.asarray(values, dtype=float) * unit
     found = a[np.isfinite(a)]
+    if found.size == 0:   # every trial missed (a stop that never reached the driver): said, not a crash
+        return {"n": int(a.size), "missed": int(a.size), "p50": math.nan, "p99": math.nan, "max": math.nan}
     return {"n": int(a.size), "missed": int(a.size - found.size), "p50": float(np.percentile(found, 50)),
             "p99": float(np.percentile(found, 99)), "max": float(np.max(found))}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=20.0, help="measurement time for jitter and latency")
-    parser.add_argument("--stops", type=int, default=20, help="number of stop and e-stop trials each")
+    parser.add_argument("--tiny", action="store_true", help="the smallest budget: a check that it runs")
+    parser.add_argument("--seconds", type=float, help="measurement time for jitter and latency (default 20)")
+    parser.add_argument("--stops", type=int, help="number of stop and e-stop trials each (default 20)")
     parser.add_argument("--no-planning", action="store_true", help="leave the planner idle (for comparison)")
-    parser.add_argument("--result-every", type=float, default=2.0, metavar="S",
+    parser.add_argument("--result-every", type=float, metavar="S",
                         help="the planning process plans over and over and answers the service's process every S "
                              "seconds (default 2, as a service gets one plan per replay); 0: every plan's result "
                              "goes to the service's process (about 20 a second: a stress)")
@@ -121,6 +135,12 @@ def main() -> int:
                         help="the simulated arm in the service's process ([sim] process = false), its physics "
                              "stepped in the loop's state reads, for comparison")
     args = parser.parse_args()
+    for key, value in (TINY if args.tiny else FULL).items():
+        if getattr(args, key, None) is None:
+            setattr(args, key, value)
+    if args.tiny:
+        print("bench_service --tiny: the smallest budget, a check that the benchmark runs; not figures to quote",
+              flush=True)
     if args.result_every < 0 or args.plan_interval < 0:
         parser.error("--result-every and --plan-interval take seconds >= 0")
 
@@ -165,8 +185,8 @@ def main() -> int:
 
     load_at_start = os.getloadavg()
     # A bare 100 Hz loop in its own process, sleep-paced (bench_machine's): what this machine allows.
-    baseline = subprocess.run([sys.executable, "-c", BARE_LOOP, "5", "0"], capture_output=True, text=True,
-                              check=True)
+    baseline = subprocess.run([sys.executable, "-c", BARE_LOOP, str(args.baseline_seconds), "0"],
+                              capture_output=True, text=True, check=True)
     baseline_jitter = json.loads(baseline.stdout)
     tmp = Path(tempfile.mkdtemp(prefix="wmra-bench-"))
     build_library(tmp / "demos", tmp / "library.sqlite")
@@ -355,6 +375,7 @@ def main() -> int:
     collection_start = time.perf_counter()
     gc.collect()
     full_collection_s = time.perf_counter() - collection_start
+    baseline_key = f"bare_loop_jitter_ms (machine baseline, {args.baseline_seconds:g} s)"
     result = {
         "machine": "shared 2-core machine (other work running); simulated arm in real time",
         "simulated_arm": "in the service's process" if args.sim_inline else "in a process of its own",
@@ -368,7 +389,7 @@ def main() -> int:
         "settings": args.set,
         "load_average_1_5_15min_at_start": load_at_start,
         "load_average_1_5_15min_at_end": os.getloadavg(),
-        "bare_loop_jitter_ms (machine baseline, 5 s)": percentiles(baseline_jitter),
+        baseline_key: percentiles(baseline_jitter),
         "bare_loop_alongside_jitter_ms (the peer, same seconds)": percentiles(bare_alongside_jitter),
         "loop_jitter_ms": percentiles(jitter_s),
         "loop_periods_late_by_over_1ms": late_periods,
@@ -405,7 +426,7 @@ def main() -> int:
     failed = f"; SUBMIT FAILED: {submit_errors[0]}" if submit_errors else ""
     print(f"loop jitter p50 {jitter['p50']:.3f} p99 {jitter['p99']:.3f} ms{during_text} (target 1 ms; a bare loop "
           f"alongside: p99 {result['bare_loop_alongside_jitter_ms (the peer, same seconds)']['p99']:.3f} ms, "
-          f"before the run: {result['bare_loop_jitter_ms (machine baseline, 5 s)']['p99']:.3f} ms; "
+          f"before the run: {result[baseline_key]['p99']:.3f} ms; "
           f"{late_periods['late_by_over_1ms']} periods late by over 1 ms, {late_periods['shared_with_the_peer']} "
           f"shared with the peer (by chance "
           f"{late_periods[f'shared_by_chance (the peer shifted {CHANCE_SHIFT_S:g} s)']}), {late_periods[after_text]} "
@@ -420,8 +441,8 @@ def main() -> int:
           f"stop p50 {stop['p50']:.1f} p99 {stop['p99']:.1f} ms, "
           f"e-stop p99 {result['estop_to_driver_ms']['p99']:.1f} ms "
           f"(target 20 ms); a full garbage collection {full_collection_s * 1e3:.1f} ms ({tracked_objects} objects, "
-          f"{gc.get_freeze_count()} frozen); {len(plans)} plans made meanwhile, {len(requests)} answers to the "
-          f"service's process{failed}; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
+          f"{result['objects_frozen_at_start_up']} frozen); {len(plans)} plans made meanwhile, {len(requests)} "
+          f"answers to the service's process{failed}; load {load_at_start[0]:.2f} -> {os.getloadavg()[0]:.2f}")
     return 0
 
 
