@@ -2,12 +2,18 @@
 
     .venv/bin/pip install -e '.[benchmark]'    # movement_primitives (and pytransform3d, which it imports)
     .venv/bin/python tests/benchmarks/bench_dmp.py [--repeat 20]
+    .venv/bin/python tests/benchmarks/bench_dmp.py --tiny
 
 Prints, for both libraries on the same demonstrations (1000 samples, 50 basis functions, K = 100, D = 20, i.e.
 movement_primitives' alpha_y = 20, beta_y = 5): 3-D learn, rollout and one closed-loop step; 7-D pose learn and
 rollout; reproduction RMSE on a smooth 3-D demonstration; the drift after tau on a demonstration that ends while
 moving. Times are the best of --repeat runs (the median in brackets): the cores may be shared, say so when
 quoting them. movement_primitives orders quaternions w x y z; the conversion happens outside the timed calls.
+Without movement_primitives (the `benchmark` extra, which `make test` does not install) its column says skipped
+and learning.dmp's figures still come.
+
+--tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its figures say little):
+--repeat 1 (the peer's rollouts and the steps still at least 3 runs, as at any budget).
 """
 
 from __future__ import annotations
@@ -95,16 +101,29 @@ def us(pair):
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=20)
+    parser.add_argument("--repeat", type=int, help="timed runs of each call, the best kept (default 20; --tiny: 1)")
+    parser.add_argument("--tiny", action="store_true", help="the smallest budget: a check that it runs")
     args = parser.parse_args()
-    repeat = args.repeat
+    repeat = args.repeat if args.repeat is not None else 1 if args.tiny else 20
+    if args.tiny:
+        print("bench_dmp --tiny: the smallest budget, a check that the benchmark runs; not figures to quote")
 
-    from movement_primitives.dmp import DMP as PeerDMP
-    from movement_primitives.dmp import CartesianDMP as PeerCartesianDMP
-    import movement_primitives
+    try:
+        from movement_primitives.dmp import DMP as PeerDMP
+        from movement_primitives.dmp import CartesianDMP as PeerCartesianDMP
+        import movement_primitives
+    except ImportError as e:
+        # The peer is in the optional `benchmark` extra, which `make test` does not install: learning.dmp's own
+        # figures still come, the peer's columns say skipped.
+        peer_name = None
+        print(f"movement_primitives is not installed ({e}): its column is skipped, learning.dmp's figures only "
+              f"(.venv/bin/pip install -e '.[benchmark]' for the comparison)")
+    else:
+        peer_name = f"movement_primitives {movement_primitives.__version__}"
+    have_peer = peer_name is not None
 
-    print(f"learning.dmp vs movement_primitives {movement_primitives.__version__}; {N} samples, {N_BASIS} basis"
-          f" functions, K={K:g} D={D:g}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print(f"learning.dmp vs {peer_name or 'movement_primitives (skipped: not installed)'}; {N} samples, {N_BASIS} "
+          f"basis functions, K={K:g} D={D:g}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     print(f"times: best of {repeat} (median)\n")
     rows = []
 
@@ -113,12 +132,15 @@ def main() -> int:
     ours = DMP(3, n_basis=N_BASIS, K=K, D=D)
     ours.fit(t, Y)  # compiles the kernels (cached) before timing
     ours.rollout()
-    peer = PeerDMP(3, execution_time=t[-1], dt=t[1] - t[0], n_weights_per_dim=N_BASIS, alpha_y=D, beta_y=K / D)
-    peer.imitate(t, Y)
-    peer.open_loop()
+    if have_peer:
+        peer = PeerDMP(3, execution_time=t[-1], dt=t[1] - t[0], n_weights_per_dim=N_BASIS, alpha_y=D, beta_y=K / D)
+        peer.imitate(t, Y)
+        peer.open_loop()
 
-    learn = timed(lambda: ours.fit(t, Y), repeat), timed(lambda: peer.imitate(t, Y), repeat)
-    roll = timed(lambda: ours.rollout(), repeat), timed(lambda: peer.open_loop(), max(3, repeat // 4))
+    learn = (timed(lambda: ours.fit(t, Y), repeat),
+             timed(lambda: peer.imitate(t, Y), repeat) if have_peer else None)
+    roll = (timed(lambda: ours.rollout(), repeat),
+            timed(lambda: peer.open_loop(), max(3, repeat // 4)) if have_peer else None)
     rows += [("3-D learn", *learn), ("3-D rollout", *roll)]
 
     ours.reset()
@@ -126,22 +148,29 @@ def main() -> int:
     step_ours = timed_steps(lambda: ours.step(0.01, measured), 300, max(3, repeat // 2))
     ours.reset()
     step_ours_open = timed_steps(lambda: ours.step(0.01), 300, max(3, repeat // 2))
-    peer.configure(start_y=Y[0], goal_y=Y[-1])
-    peer.reset()
-    y_peer, yd_peer = Y[0].copy(), np.zeros(3)
-    step_peer = timed_steps(lambda: peer.step(y_peer, yd_peer), 300, max(3, repeat // 2))
+    step_peer = None
+    if have_peer:
+        peer.configure(start_y=Y[0], goal_y=Y[-1])
+        peer.reset()
+        y_peer, yd_peer = Y[0].copy(), np.zeros(3)
+        step_peer = timed_steps(lambda: peer.step(y_peer, yd_peer), 300, max(3, repeat // 2))
     rows += [("closed-loop step (with y_measured)", step_ours, step_peer)]
 
     t_ours, Y_ours = ours.rollout()
-    t_peer, Y_peer = peer.open_loop()
-    rmse_ours, rmse_peer = rmse(Y_ours, Y), rmse(Y_peer, Y)
+    rmse_ours = rmse(Y_ours, Y)
     # The same 1000 samples over exactly 1 s (dt = 1/999 s, not a round number): sample counts of both.
     t1 = np.linspace(0.0, 1.0, N)
     ours_1s = DMP(3, n_basis=N_BASIS, K=K, D=D)
     ours_1s.fit(t1, Y)
-    peer_1s = PeerDMP(3, execution_time=1.0, dt=t1[1] - t1[0], n_weights_per_dim=N_BASIS, alpha_y=D, beta_y=K / D)
-    peer_1s.imitate(t1, Y)
-    counts_1s = len(ours_1s.rollout()[0]), len(peer_1s.open_loop()[0])
+    counts_1s = len(ours_1s.rollout()[0]), None
+    t_peer = rmse_peer = None
+    if have_peer:
+        t_peer, Y_peer = peer.open_loop()
+        rmse_peer = rmse(Y_peer, Y)
+        peer_1s = PeerDMP(3, execution_time=1.0, dt=t1[1] - t1[0], n_weights_per_dim=N_BASIS, alpha_y=D,
+                          beta_y=K / D)
+        peer_1s.imitate(t1, Y)
+        counts_1s = counts_1s[0], len(peer_1s.open_loop()[0])
 
     # ------------------------------------------------------------------ 7-D pose: learn, rollout
     tp, P = pose_demo()
@@ -149,22 +178,29 @@ def main() -> int:
     cart = CartesianDMP(n_basis=N_BASIS, K=K, D=D)
     cart.fit(tp, P)
     cart.rollout()
-    peer_cart = PeerCartesianDMP(execution_time=tp[-1], dt=tp[1] - tp[0], n_weights_per_dim=N_BASIS,
-                                 alpha_y=D, beta_y=K / D)
-    peer_cart.imitate(tp, P_wxyz)
-    peer_cart.open_loop()
-    learn7 = timed(lambda: cart.fit(tp, P), repeat), timed(lambda: peer_cart.imitate(tp, P_wxyz), max(3, repeat // 4))
-    roll7 = timed(lambda: cart.rollout(), repeat), timed(lambda: peer_cart.open_loop(), max(3, repeat // 4))
+    if have_peer:
+        peer_cart = PeerCartesianDMP(execution_time=tp[-1], dt=tp[1] - tp[0], n_weights_per_dim=N_BASIS,
+                                     alpha_y=D, beta_y=K / D)
+        peer_cart.imitate(tp, P_wxyz)
+        peer_cart.open_loop()
+    learn7 = (timed(lambda: cart.fit(tp, P), repeat),
+              timed(lambda: peer_cart.imitate(tp, P_wxyz), max(3, repeat // 4)) if have_peer else None)
+    roll7 = (timed(lambda: cart.rollout(), repeat),
+             timed(lambda: peer_cart.open_loop(), max(3, repeat // 4)) if have_peer else None)
     rows += [("7-D pose learn", *learn7), ("7-D pose rollout", *roll7)]
     _, Pr = cart.rollout()
-    _, Pp = peer_cart.open_loop()
-    pos_rmse_ours, pos_rmse_peer = rmse(Pr[:, :3], P[:, :3]), rmse(Pp[:, :3], P[:, :3])
+    pos_rmse_ours = rmse(Pr[:, :3], P[:, :3])
     from learning.dmp.quaternion import rotation_vectors_between
 
-    n = min(len(Pp), len(P))
     ang_ours = float(np.sqrt(np.mean(np.linalg.norm(rotation_vectors_between(P[:, 3:7], Pr[:, 3:7]), axis=1) ** 2)))
-    Pp_xyzw = np.concatenate([Pp[:n, 4:7], Pp[:n, 3:4]], axis=1)
-    ang_peer = float(np.sqrt(np.mean(np.linalg.norm(rotation_vectors_between(P[:n, 3:7], Pp_xyzw), axis=1) ** 2)))
+    pos_rmse_peer = ang_peer = None
+    if have_peer:
+        _, Pp = peer_cart.open_loop()
+        pos_rmse_peer = rmse(Pp[:, :3], P[:, :3])
+        n = min(len(Pp), len(P))
+        Pp_xyzw = np.concatenate([Pp[:n, 4:7], Pp[:n, 3:4]], axis=1)
+        ang_peer = float(np.sqrt(np.mean(np.linalg.norm(rotation_vectors_between(P[:n, 3:7], Pp_xyzw), axis=1)
+                                         ** 2)))
 
     # ------------------------------------------------------------------ post-tau drift
     tm, M = moving_end_demo()
@@ -177,33 +213,45 @@ def main() -> int:
     M_ours = np.array([moving.step(dt)[0] for _ in range(steps)])
     M_ours = np.concatenate([M[:1], M_ours])
     t_ours_m = np.arange(steps + 1) * dt
-    peer_m = PeerDMP(3, execution_time=tau, dt=dt, n_weights_per_dim=N_BASIS, alpha_y=D, beta_y=K / D)
-    peer_m.imitate(tm, M)
-    t_peer_m, M_peer = peer_m.open_loop(run_t=3 * tau)
     drift_ours, over_ours = spring_damper_excess(t_ours_m, M_ours, M[-1], tau)
-    drift_peer, over_peer = spring_damper_excess(t_peer_m, M_peer, M[-1], tau)
+    drift_peer = over_peer = None
+    if have_peer:
+        peer_m = PeerDMP(3, execution_time=tau, dt=dt, n_weights_per_dim=N_BASIS, alpha_y=D, beta_y=K / D)
+        peer_m.imitate(tm, M)
+        t_peer_m, M_peer = peer_m.open_loop(run_t=3 * tau)
+        drift_peer, over_peer = spring_damper_excess(t_peer_m, M_peer, M[-1], tau)
 
     # ------------------------------------------------------------------ report
+    def peer_cell(value, text, width):
+        return f"{text(value) if value is not None else 'skipped':>{width}s}"
+
     print(f"{'':38s} {'learning.dmp':>24s} {'movement_primitives':>26s}   ratio  target")
     for name, a, b in rows:
         fmt = us if "step" in name else ms
-        ratio = a[0] / b[0]
-        target = "<= 10 us" if "step" in name else "<= 0.5"
-        met = (a[0] <= 10e-6) if "step" in name else ratio <= 0.5
-        print(f"{name:38s} {fmt(a):>24s} {fmt(b):>26s}   {ratio:5.3f}  {target} {'met' if met else 'MISSED'}")
+        if "step" in name:
+            target, met = "<= 10 us", "met" if a[0] <= 10e-6 else "MISSED"
+        else:
+            target, met = "<= 0.5", ("met" if a[0] / b[0] <= 0.5 else "MISSED") if b else "(no peer)"
+        ratio = f"{a[0] / b[0]:5.3f}" if b else f"{'-':>5s}"
+        print(f"{name:38s} {fmt(a):>24s} {peer_cell(b, fmt, 26)}   {ratio}  {target} {met}")
     print(f"{'step without y_measured':38s} {us(step_ours_open):>24s}")
     print()
-    print(f"{'3-D reproduction RMSE':38s} {rmse_ours * 1e3:21.3f} mm {rmse_peer * 1e3:23.3f} mm"
-          f"   {'met' if rmse_ours <= rmse_peer else 'MISSED'} (no worse)")
-    print(f"{'rollout samples, 1000 over 0.999 s':38s} {len(t_ours):24d} {len(t_peer):26d}")
-    print(f"{'rollout samples, 1000 over 1 s':38s} {counts_1s[0]:24d} {counts_1s[1]:26d}")
-    print(f"{'7-D pose reproduction, position':38s} {pos_rmse_ours * 1e3:21.3f} mm {pos_rmse_peer * 1e3:23.3f} mm")
+    rmse_met = ("met" if rmse_ours <= rmse_peer else "MISSED") if have_peer else "(no peer)"
+    print(f"{'3-D reproduction RMSE':38s} {rmse_ours * 1e3:21.3f} mm "
+          f"{peer_cell(rmse_peer, lambda v: f'{v * 1e3:.3f} mm', 26)}   {rmse_met} (no worse)")
+    print(f"{'rollout samples, 1000 over 0.999 s':38s} {len(t_ours):24d} "
+          f"{peer_cell(t_peer, lambda v: str(len(v)), 26)}")
+    print(f"{'rollout samples, 1000 over 1 s':38s} {counts_1s[0]:24d} {peer_cell(counts_1s[1], str, 26)}")
+    print(f"{'7-D pose reproduction, position':38s} {pos_rmse_ours * 1e3:21.3f} mm "
+          f"{peer_cell(pos_rmse_peer, lambda v: f'{v * 1e3:.3f} mm', 26)}")
     print(f"{'7-D pose reproduction, orientation':38s} {math.degrees(ang_ours):20.3f} deg"
-          f" {math.degrees(ang_peer):22.3f} deg")
+          f" {peer_cell(ang_peer, lambda v: f'{math.degrees(v):.3f} deg', 26)}")
     print(f"{'after tau, demo ending while moving:':38s}")
-    print(f"{'  drift from the spring-damper':38s} {drift_ours * 1e3:21.2e} mm {drift_peer * 1e3:23.3f} mm"
+    print(f"{'  drift from the spring-damper':38s} {drift_ours * 1e3:21.2e} mm "
+          f"{peer_cell(drift_peer, lambda v: f'{v * 1e3:.3f} mm', 26)}"
           f"   {'met' if drift_ours < 1e-6 else 'MISSED'} (none)")
-    print(f"{'  max distance from goal, tau..3 tau':38s} {over_ours * 1e3:21.3f} mm {over_peer * 1e3:23.3f} mm")
+    print(f"{'  max distance from goal, tau..3 tau':38s} {over_ours * 1e3:21.3f} mm "
+          f"{peer_cell(over_peer, lambda v: f'{v * 1e3:.3f} mm', 26)}")
     return 0
 
 
