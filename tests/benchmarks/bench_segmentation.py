@@ -1,14 +1,20 @@
 """Segmentation benchmark (run by hand; prints figures, asserts nothing).
 
-    python tests/benchmarks/bench_segmentation.py [--mocap6 DIR] [--seeds 3] [--chains 15] [--iterations 1500]
-        [--workers 2] [--skip-mocap6] [--skip-jaco] [--truth-joint] [--truth-start ITERATIONS]
+    .venv/bin/python tests/benchmarks/bench_segmentation.py [--mocap6 DIR] [--seeds 3] [--chains 15]
+        [--iterations 1500] [--workers 2] [--skip-mocap6] [--skip-jaco] [--truth-joint] [--truth-start ITERATIONS]
         [--set key=value ...]
+    .venv/bin/python tests/benchmarks/bench_segmentation.py --tiny
 
-1. mocap6 (Fox et al.): normalized Hamming distance after Hungarian matching, scored as the data set's README says
-   (all sequences concatenated, the first step of each excluded under AR(1), unmatched estimated states count as
-   errors), median and worst over several run seeds; seconds per iteration per chain beside the quoted
-   references (Fox toolbox 0.78 s, Hughes' NPBayesHMM 0.52 s per iteration under Octave on 2 cores; quoted, not
-   rerun here). --truth-joint also prints the collapsed joint log p(y, F, z) (BPARHMM.md section 4) of the
+--tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its figures say little):
+one seed, one chain of 3 iterations in this process (--workers 1), for mocap6 and the JACO-like demonstrations
+alike; options given with it still apply.
+
+1. mocap6 (Fox et al.; by default ../shared/data/mocap6 beside the repository, skipped, saying so, when it is not
+   there; a --mocap6 DIR given must exist): normalized Hamming distance after Hungarian matching, scored as the data
+   set's README says (all sequences concatenated, the first step of each excluded under AR(1), unmatched estimated
+   states count as errors), median and worst over several run seeds; seconds per iteration per chain beside the
+   quoted references (Fox toolbox 0.78 s, Hughes' NPBayesHMM 0.52 s per iteration under Octave on 2 cores; quoted,
+   not rerun here). --truth-joint also prints the collapsed joint log p(y, F, z) (BPARHMM.md section 4) of the
    ground-truth segmentation (z = the human labels, F = each sequence's set of labels) beside the selected sample's,
    term by term, under the same priors and preprocessing: a diagnostic of whether the sampler misses a better state
    (truth higher) or the model prefers more features (truth lower). It reads the labels only to score them.
@@ -39,6 +45,10 @@ from learning.segmentation import SegmentationSettings, segment  # noqa: E402
 from learning.segmentation.synthetic import switching_var  # noqa: E402
 from learning.tabular import read_numeric_csv  # noqa: E402
 
+DEFAULT_MOCAP6 = Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap6"
+# Budgets: the full one and --tiny's; an option given on the command line wins over either (None: the settings').
+FULL = {"seeds": 3, "chains": None, "iterations": None, "workers": 2, "jaco_chains": 15, "jaco_iterations": 1500}
+TINY = {"seeds": 1, "chains": 1, "iterations": 3, "workers": 1, "jaco_chains": 1, "jaco_iterations": 3}
 MOCAP6_FILES = ("13_29.csv", "13_30.csv", "13_31.csv", "14_06.csv", "14_14.csv", "14_20.csv")
 FOX_TOOLBOX_S_PER_IT = 0.78
 HUGHES_S_PER_IT = 0.52
@@ -185,11 +195,12 @@ def parse_overrides(items: list[str]) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--mocap6", default=str(Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap6"))
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--chains", type=int, default=None, help="mocap6 chains per seed (default: the settings')")
-    ap.add_argument("--iterations", type=int, default=None, help="mocap6 iterations (default: the settings')")
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--mocap6", help=f"the mocap6 folder (default {DEFAULT_MOCAP6}, skipped when absent)")
+    ap.add_argument("--tiny", action="store_true", help="the smallest budget: a check that it runs")
+    ap.add_argument("--seeds", type=int, help="mocap6 run seeds (default 3)")
+    ap.add_argument("--chains", type=int, help="mocap6 chains per seed (default: the settings')")
+    ap.add_argument("--iterations", type=int, help="mocap6 iterations (default: the settings')")
+    ap.add_argument("--workers", type=int, help="chain worker processes (default 2)")
     ap.add_argument("--skip-mocap6", action="store_true")
     ap.add_argument("--skip-jaco", action="store_true")
     ap.add_argument("--truth-joint", action="store_true",
@@ -198,11 +209,22 @@ def main() -> int:
                     help="also run one chain from the ground truth for this many iterations (mocap6 diagnostic)")
     ap.add_argument("--set", nargs="*", default=[], help="settings overrides key=value (JSON values)")
     args = ap.parse_args()
+    budget = dict(TINY if args.tiny else FULL)
+    for key in ("seeds", "chains", "iterations", "workers"):
+        if getattr(args, key) is None:
+            setattr(args, key, budget[key])
+    if args.tiny:
+        print("bench_segmentation --tiny: the smallest budget, a check that the benchmark runs; not figures to quote")
+    if args.mocap6 is not None and not Path(args.mocap6).is_dir():
+        ap.error(f"--mocap6 {args.mocap6}: no such folder")
+    mocap6 = Path(args.mocap6) if args.mocap6 is not None else DEFAULT_MOCAP6
     base = replace(SegmentationSettings(workers=args.workers), **parse_overrides(args.set))
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start (shared machine)")
     print(f"settings: {json.dumps({k: v for k, v in base.to_dict().items()})}")
-    if not args.skip_mocap6:
-        series, truth = load_mocap6(Path(args.mocap6))
+    if not args.skip_mocap6 and not mocap6.is_dir():
+        print(f"mocap6: skipped, the data set is not at {mocap6} (give --mocap6 DIR)", flush=True)
+    elif not args.skip_mocap6:
+        series, truth = load_mocap6(mocap6)
         truth = [t[base.ar_order:] for t in truth]
         s = replace(base, chains=args.chains or base.chains, iterations=args.iterations or base.iterations)
         if args.truth_start > 0:
@@ -233,14 +255,16 @@ def main() -> int:
               f"{FOX_TOOLBOX_S_PER_IT} s, Hughes NPBayesHMM {HUGHES_S_PER_IT} s (Octave, 2 cores); aim 0.025 s")
     if not args.skip_jaco:
         demos = jaco_like_demos(np.random.default_rng(12345))
-        s = replace(base, chains=15, iterations=1500)
+        s = replace(base, chains=budget["jaco_chains"], iterations=budget["jaco_iterations"])
         t0, c0 = time.perf_counter(), cpu_seconds()
         r = segment(demos, s)
         wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
-        print(f"JACO-like: 6 demos x ~300 steps x 7 channels, 15 chains x 1500 iterations on {s.workers} workers: "
-              f"wall {wall:.1f} s (target < 300 s on 2 cores), CPU {cpu:.1f} s (= {cpu / 2:.1f} s wall on 2 idle "
-              f"cores), {cpu / (15 * 1500) * 1e3:.1f} ms CPU per iteration per chain; {r.n_primitives} primitives, "
-              f"load average {os.getloadavg()[0]:.2f} at the end")
+        full = (s.chains, s.iterations) == (FULL["jaco_chains"], FULL["jaco_iterations"])
+        target = "target < 300 s on 2 cores" if full else "the target is for 15 x 1500"
+        print(f"JACO-like: 6 demos x ~300 steps x 7 channels, {s.chains} chains x {s.iterations} iterations on "
+              f"{s.workers} workers: wall {wall:.1f} s ({target}), CPU {cpu:.1f} s (= {cpu / 2:.1f} s wall on 2 idle "
+              f"cores), {cpu / (s.chains * s.iterations) * 1e3:.1f} ms CPU per iteration per chain; "
+              f"{r.n_primitives} primitives, load average {os.getloadavg()[0]:.2f} at the end")
     return 0
 
 
