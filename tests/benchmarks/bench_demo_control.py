@@ -8,27 +8,76 @@ between tasks), then replays both tasks at their new spots exactly as `wmra demo
 simulator's measurements. It reads the demonstrations a `wmra demo` run wrote.
 
     .venv/bin/python tests/benchmarks/bench_demo_control.py [out/demo]
+    .venv/bin/python tests/benchmarks/bench_demo_control.py --tiny
+
+--tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its verdict says nothing
+about the task): without a folder given, it first records one demonstration of the drinking task with the simulated
+teacher, as `wmra demo` records them, in a temporary folder; it learns from that task's demonstrations only, and
+replays that task with the replay cut after 3 simulated seconds.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+TINY_TASK = "drink water"
+TINY_REPLAY_S = 3.0         # simulated seconds a --tiny replay runs before it is cut (pipeline.REPLAY_TIMEOUT_S)
+
+
+def record_one_demonstration(root: Path, task: str) -> None:
+    """One demonstration of `task` by the simulated teacher into root/demonstrations/<scene>, as `wmra demo`
+    records each of its own."""
+    from controller.experiments import pipeline, scenes
+
+    scene = scenes.EXPERIMENTS[task]
+    directory = root / "demonstrations" / scene.name
+    directory.mkdir(parents=True)
+    t = time.perf_counter()
+    result = pipeline.generate_one(pipeline.DemoJob(task, 0, 0, str(directory)))
+    print(f"--tiny: recorded one {task!r} demonstration by the simulated teacher ({result['duration_s']:.1f} s, "
+          f"{'succeeded' if result['outcome']['success'] else 'FAILED'} in the simulator) in "
+          f"{time.perf_counter() - t:.0f} s wall", flush=True)
+
 
 def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("root", nargs="?", help="a `wmra demo` output folder (default out/demo; --tiny: a "
+                                                "demonstration recorded for the run)")
+    parser.add_argument("--tiny", action="store_true", help="the smallest budget: a check that it runs")
+    args = parser.parse_args(argv[1:])
+
     from controller.config import load_config
     from controller.experiments import pipeline, scenes
     from learning.demonstrations import read_demonstration_dir, resample
     from learning.library import write_library
     from learning.skills import LearnSettings, SegmentationOutcome, learn_library, parse_stored, stored_from_files
 
-    root = Path(argv[1] if len(argv) > 1 else "out/demo")
-    files = [d for s in scenes.EXPERIMENTS.values() for d in read_demonstration_dir(root / "demonstrations" / s.name)]
+    experiments = dict(scenes.EXPERIMENTS)
+    temporary = None
+    if args.tiny:
+        print(f"bench_demo_control --tiny: the smallest budget, a check that the benchmark runs; {TINY_TASK!r} "
+              f"only, its replay cut after {TINY_REPLAY_S:g} simulated s: not figures to quote", flush=True)
+        experiments = {TINY_TASK: experiments[TINY_TASK]}
+        pipeline.REPLAY_TIMEOUT_S = TINY_REPLAY_S
+        if args.root is None:
+            temporary = tempfile.TemporaryDirectory(prefix="wmra-bench-demo-control-")
+            args.root = temporary.name
+            record_one_demonstration(Path(args.root), TINY_TASK)
+    root = Path(args.root if args.root is not None else "out/demo")
+    missing = [str(root / "demonstrations" / s.name) for s in experiments.values()
+               if not (root / "demonstrations" / s.name).is_dir()]
+    if missing:
+        print(f"bench_demo_control: no demonstrations in {', '.join(missing)}: run `wmra demo` (make demo) first, "
+              f"or give the folder of one", file=sys.stderr)
+        return 2
+    files = [d for s in experiments.values() for d in read_demonstration_dir(root / "demonstrations" / s.name)]
     stored = [stored_from_files(d) for d in files]
     demos = parse_stored(stored)
     settings = LearnSettings()
@@ -47,7 +96,7 @@ def main(argv: list[str]) -> int:
     config = load_config(None)
     print(f"control: library from the teacher's phases, {len(content.primitives)} primitives, frames "
           f"{ {p.id: p.frame.frame for p in content.primitives.values()} }")
-    for task, scene in scenes.EXPERIMENTS.items():
+    for task, scene in experiments.items():
         t = time.perf_counter()
         try:
             verdict = pipeline.replay(scene, library, config)["verdict"]
@@ -57,6 +106,8 @@ def main(argv: list[str]) -> int:
         verdict.pop("events", None)
         print(f"{task}: {'SUCCESS' if verdict['success'] else 'failure'} in {time.perf_counter() - t:.0f} s wall: "
               f"{json.dumps(verdict)}")
+    if temporary is not None:
+        temporary.cleanup()
     return 0
 
 
