@@ -10,6 +10,10 @@ pybullet is run two ways: one call (maxNumIterations=100, residualThreshold=1e-5
 call seeded with the previous answer, until the pose is within tolerance or --max-calls calls were made.
 
     .venv/bin/python tests/benchmarks/bench_ik.py [--poses 1000] [--max-calls 50]
+    .venv/bin/python tests/benchmarks/bench_ik.py --tiny
+
+--tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its figures say little):
+5 poses, each solved once.
 
 Timings are wall-clock per solve in this process (time.perf_counter), after a warm-up that compiles the numba
 kernels; each pose is solved --repeats times and the fastest kept, which removes most of the noise of a shared
@@ -150,12 +154,19 @@ def summary(name: str, q: np.ndarray, times: np.ndarray, targets: np.ndarray, ex
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--poses", type=int, default=1000)
+    parser.add_argument("--tiny", action="store_true", help="the smallest budget: a check that it runs")
+    parser.add_argument("--poses", type=int, help="random reachable poses (default 1000; --tiny: 5)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the target configurations")
     parser.add_argument("--max-calls", type=int, default=50, help="pybullet repeated: calls at most")
-    parser.add_argument("--repeats", type=int, default=3,
-                        help="solve every pose this many times and keep the fastest (robust to a shared CPU)")
+    parser.add_argument("--repeats", type=int,
+                        help="solve every pose this many times and keep the fastest (robust to a shared CPU; "
+                             "default 3; --tiny: 1)")
     args = parser.parse_args(argv)
+    for key, full, tiny in (("poses", 1000, 5), ("repeats", 3, 1)):
+        if getattr(args, key) is None:
+            setattr(args, key, tiny if args.tiny else full)
+    if args.tiny:
+        print("bench_ik --tiny: the smallest budget, a check that the benchmark runs; not figures to quote")
 
     _, targets = random_reachable_targets(args.poses, args.seed)
     print(f"{args.poses} random reachable poses, seeded from home {HOME_RAD.tolist()}; "

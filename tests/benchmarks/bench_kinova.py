@@ -8,6 +8,11 @@
 
 Run by hand: `.venv/bin/python tests/benchmarks/bench_kinova.py [--seconds 5]`. Figures are wall-clock and
 depend on what else runs on the machine.
+
+    .venv/bin/python tests/benchmarks/bench_kinova.py --tiny
+
+--tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its figures say little):
+0.2 s of each measurement.
 """
 
 from __future__ import annotations
@@ -73,8 +78,13 @@ def bench_driver_cycle(seconds: float) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--seconds", type=float, help="length of each measurement (default 5; --tiny: 0.2)")
+    parser.add_argument("--tiny", action="store_true", help="the smallest budget: a check that it runs")
     args = parser.parse_args()
+    if args.seconds is None:
+        args.seconds = 0.2 if args.tiny else 5.0
+    if args.tiny:
+        print("bench_kinova --tiny: the smallest budget, a check that the benchmark runs; not figures to quote")
     rt = bench_round_trips(args.seconds)
     print(f"link round trips (get angular position): {rt['round_trips_per_s']:.0f}/s over {rt['count']} "
           f"(p50 {rt['p50_ms']:.3f} ms, p99 {rt['p99_ms']:.3f} ms, max {rt['max_ms']:.2f} ms)")

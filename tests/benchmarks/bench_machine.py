@@ -14,6 +14,10 @@ Prints, as JSON and as a table:
   |period - 10 ms| percentiles.
 
     .venv/bin/python tests/benchmarks/bench_machine.py [--seconds 10] [--spin-ms 2]
+    .venv/bin/python tests/benchmarks/bench_machine.py --tiny
+
+--tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its figures say little):
+0.2 s of each measurement.
 """
 
 from __future__ import annotations
@@ -117,9 +121,14 @@ def loop_jitter(seconds: float, spin_s: float) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=10.0, help="length of each measurement")
+    parser.add_argument("--seconds", type=float, help="length of each measurement (default 10; --tiny: 0.2)")
     parser.add_argument("--spin-ms", type=float, default=2.0, help="spin margin of the paced loop")
+    parser.add_argument("--tiny", action="store_true", help="the smallest budget: a check that it runs")
     args = parser.parse_args()
+    if args.seconds is None:
+        args.seconds = 0.2 if args.tiny else 10.0
+    if args.tiny:
+        print("bench_machine --tiny: the smallest budget, a check that the benchmark runs; not figures to quote")
     cpus = sorted(os.sched_getaffinity(0))
     if 0 not in cpus or len(cpus) < 2:
         print("needs CPU 0 and at least one other CPU", file=sys.stderr)

@@ -9,6 +9,11 @@ And for the real-time clock: how long a read_state takes when it must catch up o
 
 Run: .venv/bin/python tests/benchmarks/bench_sim.py [--seconds 5]   (the best of 3 repeats is reported; other
 work on the machine slows every figure down, so say what else was running)
+
+    .venv/bin/python tests/benchmarks/bench_sim.py --tiny
+
+--tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its figures say little):
+0.2 simulated s once instead of the best of 3, 100 calls per cost, one camera image, 20 real-time periods.
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ from drivers.sim.driver import SimDriver
 
 VELOCITY = np.array([0.2, 0.0, 0.0, 0.3, 0.0, -0.3])
 HAND_DOWN = Rotation.from_euler("x", math.pi) * Rotation.from_euler("z", math.radians(30))
+# Budgets: the full one (the defaults) and --tiny's; --seconds given on the command line wins over either.
+FULL = {"seconds": 5.0, "repeats": 3, "calls": 2000, "images": 5, "realtime_periods": 200}
+TINY = {"seconds": 0.2, "repeats": 1, "calls": 100, "images": 1, "realtime_periods": 20}
 
 
 def stream(d: SimDriver, seconds: float) -> float:
@@ -63,28 +71,35 @@ def per_call(fn, n: int) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per repeat (default 5)")
+    parser.add_argument("--seconds", type=float, help="simulated seconds per repeat (default 5)")
+    parser.add_argument("--tiny", action="store_true", help="the smallest budget: a check that it runs")
     args = parser.parse_args()
+    budget = dict(TINY if args.tiny else FULL)
+    if args.seconds is not None:
+        budget["seconds"] = args.seconds
+    args.seconds, repeats = budget["seconds"], budget["repeats"]
+    if args.tiny:
+        print("bench_sim --tiny: the smallest budget, a check that the benchmark runs; not figures to quote")
     print(f"bench_sim: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start, "
-          f"{args.seconds:.1f} simulated s per repeat, best of 3")
+          f"{args.seconds:.1f} simulated s per repeat, best of {repeats}")
 
     d = SimDriver(clock="batch")
     d.connect()
     substeps = d.timing.control_period_s / d.physics_step_s
-    wall = min(stream(d, args.seconds) for _ in range(3))
+    wall = min(stream(d, args.seconds) for _ in range(repeats))
     periods = args.seconds / d.timing.control_period_s
     print(f"  free arm, velocity stream : {periods * substeps / wall:9.0f} physics steps/s "
           f"({d.physics_step_s * 1e3:.2f} ms steps), {periods / wall:7.0f} control periods/s, "
           f"{args.seconds / wall:5.1f}x real time")
-    read = per_call(d.read_state, 2000)
-    send = per_call(lambda: d.send_joint_velocity(VELOCITY), 2000)
+    read = per_call(d.read_state, budget["calls"])
+    send = per_call(lambda: d.send_joint_velocity(VELOCITY), budget["calls"])
     print(f"  read_state {read * 1e6:.0f} us, send_joint_velocity {send * 1e6:.0f} us (batch, no stepping)")
-    camera = min(per_call(lambda: d.world.camera_image(320, 240), 5) for _ in range(3))
+    camera = min(per_call(lambda: d.world.camera_image(320, 240), budget["images"]) for _ in range(repeats))
     print(f"  camera_image 320x240 (software renderer): {camera * 1e3:.1f} ms")
     d.disconnect()
 
     h = holding_bottle()
-    wall = min(stream(h, args.seconds) for _ in range(3))
+    wall = min(stream(h, args.seconds) for _ in range(repeats))
     still_held = h.held_object == "bottle"
     print(f"  holding the bottle        : {periods * substeps / wall:9.0f} physics steps/s, "
           f"{periods / wall:7.0f} control periods/s, {args.seconds / wall:5.1f}x real time "
@@ -94,7 +109,7 @@ def main() -> int:
     r = SimDriver(clock="realtime")
     r.connect()
     costs = []
-    for _ in range(200):
+    for _ in range(budget["realtime_periods"]):
         time.sleep(r.timing.control_period_s)
         start = time.perf_counter()
         r.read_state()
