@@ -74,7 +74,7 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
                 "warmup_ended_at_iteration": int(out.warmup_end),   # an index into this run's traces, as `iteration`
                 "initialisation": (f"{settings.init_blocks} contiguous unique blocks per series"
                                    if settings.init == "blocks" else "one shared feature"),
-                "min_segment_length": 1}
+                "min_segment_length": settings.min_duration}   # the last run of a series may be cut shorter
     return SegmentationResult(labels=labels, segments=segs, n_primitives=n_primitives, log_likelihood=float(log_lik),
                               log_joint=float(log_joint), best_chain=best, seed=settings.seed,
                               preprocessing=pre.to_dict(), settings=settings.to_dict(),

@@ -5,7 +5,12 @@ Conventions shared by every kernel:
 - `act` (K_i,): the active features of the series, global ids; the kernels work on the restriction to them;
 - `eta` (K, K): unnormalised transition weights; row j restricted to `act` and normalised gives pi_j;
 - the initial state is uniform over the K_i active features (BPARHMM.md section 1);
-- forward recursions subtract each step's maximum log-likelihood and renormalise (scaled recursion).
+- forward recursions subtract each step's maximum log-likelihood and renormalise (scaled recursion);
+- `dmin` >= 1: the minimum duration of a run of one feature, in steps. A feature's run first passes dmin - 1
+  forced steps (sub-states 0 .. dmin - 2), then reaches its free sub-state dmin - 1, where pi applies: stay with
+  pi_jj, leave for k with pi_jk. dmin = 1 is the ordinary HMM. The sub-states follow from z (the position in its
+  run, capped at dmin - 1), so z alone still says everything, and a z with a run shorter than dmin followed by
+  another run has probability 0 (the last run of a series may be cut short by its end).
 """
 
 from __future__ import annotations
@@ -133,13 +138,15 @@ def _forward_scaled(E, rowmax, act, P):
 
 
 @njit(cache=True)
-def forward_loglik_scaled(ll, E, rowmax, act, eta):
+def forward_loglik_scaled(ll, E, rowmax, act, eta, dmin):
     """forward_loglik using the per-sweep exp-evidence E; falls back to the log-space pass when the active
     features' evidence underflows relative to the best feature overall."""
+    if dmin > 1:
+        return forward_loglik(ll, act, eta, dmin)
     P = _transition_matrix(eta, act)
     v = _forward_scaled(E, rowmax, act, P)
     if math.isnan(v):
-        return forward_loglik(ll, act, eta)
+        return forward_loglik(ll, act, eta, dmin)
     return v
 
 
@@ -157,8 +164,103 @@ def _transition_matrix(eta, act):
 
 
 @njit(cache=True)
-def forward_loglik(ll, act, eta):
+def _duration_step(prev, P, Ka, m, out):
+    """One step of the expanded chain without evidence: out[b m + s] = sum over (a, r) of prev[a m + r] times the
+    probability of (a, r) -> (b, s) (see the module doc; m = dmin >= 2)."""
+    last = m - 1
+    for b in range(Ka):
+        entry = 0.0
+        for a in range(Ka):
+            if a != b:
+                entry += prev[a * m + last] * P[a, b]
+        out[b * m] = entry
+        for r in range(1, last):
+            out[b * m + r] = prev[b * m + r - 1]
+        out[b * m + last] = prev[b * m + last - 1] + prev[b * m + last] * P[b, b]
+
+
+@njit(cache=True)
+def _duration_weight(a, r, b, s, P, m):
+    """Probability of the expanded transition (a, r) -> (b, s), m = dmin >= 2."""
+    last = m - 1
+    if s == 0:
+        return P[a, b] if (r == last and a != b) else 0.0
+    if a != b:
+        return 0.0
+    if s < last:
+        return 1.0 if r == s - 1 else 0.0
+    if r == last - 1:
+        return 1.0
+    return P[b, b] if r == last else 0.0
+
+
+@njit(cache=True)
+def sub_states(z, m):
+    """The sub-state of every step of z (its position in its run, capped at m - 1), or -1 from the first step
+    whose run began before the previous run reached m - 1 (a z of probability 0)."""
+    T = z.shape[0]
+    sub = np.empty(T, dtype=np.int64)
+    for t in range(T):
+        if t == 0:
+            sub[t] = 0
+        elif z[t] != z[t - 1]:
+            if sub[t - 1] != m - 1:
+                for u in range(t, T):
+                    sub[u] = -1
+                return sub
+            sub[t] = 0
+        else:
+            sub[t] = min(sub[t - 1] + 1, m - 1)
+    return sub
+
+
+@njit(cache=True)
+def _forward_duration(ll, act, eta, m, keep, alpha_all):
+    """The forward recursion on the expanded chain (m = dmin >= 2), each step normalised; alpha_all (T, Ka m) is
+    filled when `keep`. Returns log p(y | f, eta, theta)."""
+    T = ll.shape[0]
+    Ka = act.shape[0]
+    n = Ka * m
+    P = _transition_matrix(eta, act)
+    alpha = np.zeros(n)
+    new = np.empty(n)
+    total = 0.0
+    for t in range(T):
+        mx = -np.inf
+        for a in range(Ka):
+            v = ll[t, act[a]]
+            if v > mx:
+                mx = v
+        if mx == -np.inf:
+            return -np.inf
+        if t == 0:
+            for i in range(n):
+                new[i] = 0.0
+            for a in range(Ka):
+                new[a * m] = 1.0 / Ka
+        else:
+            _duration_step(alpha, P, Ka, m, new)
+        s = 0.0
+        for b in range(Ka):
+            e = math.exp(ll[t, act[b]] - mx)
+            for r in range(m):
+                new[b * m + r] *= e
+                s += new[b * m + r]
+        if not (s > 0.0):
+            return -np.inf
+        for i in range(n):
+            alpha[i] = new[i] / s
+            if keep:
+                alpha_all[t, i] = alpha[i]
+        total += math.log(s) + mx
+    return total
+
+
+@njit(cache=True)
+def forward_loglik(ll, act, eta, dmin):
     """log p(y_{1:T} | f, eta, theta) with z summed out by the scaled forward recursion."""
+    if dmin > 1:
+        return _forward_duration(ll, act, eta, dmin, False, np.empty((1, 1)))
     T = ll.shape[0]
     Ka = act.shape[0]
     P = _transition_matrix(eta, act)
@@ -194,12 +296,72 @@ def forward_loglik(ll, act, eta):
 
 
 @njit(cache=True)
-def ffbs(ll, act, eta, u, z, sample):
+def _ffbs_duration(ll, act, eta, u, z, sample, m):
+    """ffbs on the expanded chain (m = dmin >= 2): backward sampling of (feature, sub-state) pairs; z gets the
+    features. Target mode scores the pairs that z determines (sub_states)."""
+    T = ll.shape[0]
+    Ka = act.shape[0]
+    n = Ka * m
+    P = _transition_matrix(eta, act)
+    alpha = np.empty((T, n))
+    total = _forward_duration(ll, act, eta, m, True, alpha)
+    if total == -np.inf:
+        return -np.inf, total
+    local = np.full(ll.shape[1], -1, dtype=np.int64)
+    for a in range(Ka):
+        local[act[a]] = a
+    sub = np.empty(T, dtype=np.int64)
+    if not sample:
+        for t in range(T):
+            if z[t] < 0 or z[t] >= local.shape[0] or local[z[t]] < 0:
+                return -np.inf, total
+        sub = sub_states(z, m)
+        if sub[T - 1] < 0:
+            return -np.inf, total
+    logq = 0.0
+    w = np.empty(n)
+    nb = -1
+    ns = -1
+    for t in range(T - 1, -1, -1):
+        s = 0.0
+        for a in range(Ka):
+            for r in range(m):
+                i = a * m + r
+                w[i] = alpha[t, i] if nb < 0 else alpha[t, i] * _duration_weight(a, r, nb, ns, P, m)
+                s += w[i]
+        if not (s > 0.0):
+            return -np.inf, total
+        if sample:
+            x = u[t] * s
+            c = 0.0
+            pick = n - 1
+            for i in range(n):
+                c += w[i]
+                if x < c:
+                    pick = i
+                    break
+            while w[pick] <= 0.0 and pick > 0:
+                pick -= 1
+            z[t] = act[pick // m]
+        else:
+            pick = local[z[t]] * m + sub[t]
+        if w[pick] <= 0.0:
+            return -np.inf, total
+        logq += math.log(w[pick] / s)
+        nb = pick // m
+        ns = pick % m
+    return logq, total
+
+
+@njit(cache=True)
+def ffbs(ll, act, eta, u, z, sample, dmin):
     """Forward filtering, backward sampling of z_{1:T} (AOAS eq. 16: the same distribution as backward messages
     with forward sampling), returning log q(z), the probability of the sequence under this proposal.
     sample=True: draw z (global ids written into z) using the uniforms u (T,); sample=False ("target" mode):
-    score the given z instead (log q = -inf if it uses a feature outside act).
+    score the given z instead (log q = -inf if it uses a feature outside act, or breaks the minimum duration).
     Returns (log q(z), log p(y | f, eta, theta))."""
+    if dmin > 1:
+        return _ffbs_duration(ll, act, eta, u, z, sample, dmin)
     T = ll.shape[0]
     Ka = act.shape[0]
     P = _transition_matrix(eta, act)
@@ -263,9 +425,11 @@ def ffbs(ll, act, eta, u, z, sample):
 
 
 @njit(cache=True)
-def dirichlet_multinomial(z, act, trans_alpha, sticky_kappa):
+def dirichlet_multinomial(z, act, trans_alpha, sticky_kappa, dmin):
     """log p(z | f) with eta integrated out (BPARHMM.md section 4): per active j a Dirichlet-multinomial over the
-    active k with weights b_jk = trans_alpha + sticky_kappa [j = k], times the uniform initial state 1/K_i."""
+    active k with weights b_jk = trans_alpha + sticky_kappa [j = k], times the uniform initial state 1/K_i. Only
+    steps from a free sub-state count as transitions (the forced ones have probability 1); -inf for a z that
+    breaks the minimum duration."""
     Ka = act.shape[0]
     Kall = 0
     for a in range(Ka):
@@ -282,8 +446,12 @@ def dirichlet_multinomial(z, act, trans_alpha, sticky_kappa):
     for t in range(T):
         if local[z[t]] < 0:
             return -np.inf
+    sub = sub_states(z, dmin)
+    if sub[T - 1] < 0:
+        return -np.inf
     for t in range(1, T):
-        counts[local[z[t - 1]], local[z[t]]] += 1.0
+        if sub[t - 1] == dmin - 1:
+            counts[local[z[t - 1]], local[z[t]]] += 1.0
     total = -math.log(Ka)
     bsum = Ka * trans_alpha + sticky_kappa
     lg_bsum = math.lgamma(bsum)
@@ -304,7 +472,7 @@ def dirichlet_multinomial(z, act, trans_alpha, sticky_kappa):
 
 
 @njit(cache=True)
-def shared_flips(ll, E, rowmax, eta, f_row, m_minus, u, n_series, ibp_conc):
+def shared_flips(ll, E, rowmax, eta, f_row, m_minus, u, n_series, ibp_conc, dmin):
     """Metropolis-Hastings flips of f_ik for every feature k owned by another series (BPARHMM.md section 3 step 2):
     target p(f_ik | F_-ik) p(y_i | f_i, eta, theta), p(f_ik = 1 | F_-ik) = m_-ik / (N - 1 + c), z summed out by a
     forward pass; accepted flips are kept for the next proposals; the series keeps at least one feature.
@@ -321,7 +489,7 @@ def shared_flips(ll, E, rowmax, eta, f_row, m_minus, u, n_series, ibp_conc):
         if f_row[k]:
             act[j] = k
             j += 1
-    current = forward_loglik_scaled(ll, E, rowmax, act, eta)
+    current = forward_loglik_scaled(ll, E, rowmax, act, eta, dmin)
     accepted = 0
     proposed = 0
     for k in range(K):
@@ -343,7 +511,7 @@ def shared_flips(ll, E, rowmax, eta, f_row, m_minus, u, n_series, ibp_conc):
         log_prior = math.log(m) - math.log(n_series - 1.0 + ibp_conc - m)
         if not turn_on:
             log_prior = -log_prior
-        new = forward_loglik_scaled(ll, E, rowmax, cand, eta)
+        new = forward_loglik_scaled(ll, E, rowmax, cand, eta, dmin)
         log_r = log_prior + new - current
         if math.log(u[k]) < log_r:
             f_row[k] = turn_on
@@ -355,9 +523,11 @@ def shared_flips(ll, E, rowmax, eta, f_row, m_minus, u, n_series, ibp_conc):
 
 
 @njit(cache=True)
-def transition_counts(z, K):
-    """n_jk: number of transitions j -> k within one series."""
+def transition_counts(z, K, dmin):
+    """n_jk: number of transitions j -> k within one series, from free sub-states only (module doc)."""
     counts = np.zeros((K, K))
+    sub = sub_states(z, dmin)
     for t in range(1, z.shape[0]):
-        counts[z[t - 1], z[t]] += 1.0
+        if sub[t - 1] == dmin - 1:
+            counts[z[t - 1], z[t]] += 1.0
     return counts

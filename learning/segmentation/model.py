@@ -89,8 +89,9 @@ class ChainState:
     beta n_k observations; every marginal, posterior and emission density below goes through that one rule."""
 
     def __init__(self, data: SeriesData, prior: mniw.MNIWPrior, F: np.ndarray, z_all: np.ndarray,
-                 hyper: Hyperparameters, power: float = 1.0):
+                 hyper: Hyperparameters, power: float = 1.0, min_duration: int = 1):
         self.data = data
+        self.dmin = int(min_duration)   # steps a run of one feature lasts at least (hmm module doc)
         self.prior = prior
         self.P0 = prior.block()
         self.const = prior.constants()
@@ -166,7 +167,7 @@ class ChainState:
         return float(hmm.dirichlet_multinomial(self.z(i) if z_i is None else z_i,
                                                self.active(i) if act is None else act,
                                                h.trans_alpha if trans_alpha is None else trans_alpha,
-                                               h.sticky_kappa if sticky_kappa is None else sticky_kappa))
+                                               h.sticky_kappa if sticky_kappa is None else sticky_kappa, self.dmin))
 
     def log_pF(self, F: np.ndarray | None = None) -> float:
         return log_ibp_labelled(self.F if F is None else F, self.hyper.ibp_mass, self.hyper.ibp_conc)

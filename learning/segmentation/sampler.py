@@ -45,9 +45,12 @@ def initial_state(data: SeriesData, prior: mniw.MNIWPrior, settings: Segmentatio
     equal length, each with its own unique feature (Fox uses 5, Niekum 2)."""
     N = data.n_series
     hyp = Hyperparameters(settings.ibp_mass, settings.ibp_conc, settings.trans_alpha, settings.sticky_kappa)
+    dmin = settings.min_duration
     if settings.init == "shared":
-        return ChainState(data, prior, np.ones((N, 1), dtype=bool), np.zeros(data.W_all.shape[0], np.int64), hyp)
-    blocks = [min(settings.init_blocks, data.length(i)) for i in range(N)]
+        return ChainState(data, prior, np.ones((N, 1), dtype=bool), np.zeros(data.W_all.shape[0], np.int64), hyp,
+                          min_duration=dmin)
+    # blocks no shorter than the minimum duration (a series too short for two gets one)
+    blocks = [max(1, min(settings.init_blocks, data.length(i) // dmin)) for i in range(N)]
     F = np.zeros((N, sum(blocks)), dtype=bool)
     z_parts = []
     k = 0
@@ -60,7 +63,7 @@ def initial_state(data: SeriesData, prior: mniw.MNIWPrior, settings: Segmentatio
             F[i, k] = True
             k += 1
         z_parts.append(z)
-    return ChainState(data, prior, F, np.concatenate(z_parts), hyp)
+    return ChainState(data, prior, F, np.concatenate(z_parts), hyp, min_duration=dmin)
 
 
 def annealing_power(iteration: int, settings: SegmentationSettings) -> float:
@@ -186,7 +189,8 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
         z = np.concatenate([np.asarray(zz, dtype=np.int64) for zz in saved["z"]])
         if z.size != data.W_all.shape[0] or (F.shape[1] and z.max() >= F.shape[1]):
             raise ValueError(f"resume: chain {chain}'s saved state does not fit these series")
-        state = ChainState(data, prior, F, z, Hyperparameters(**saved["hyperparameters"]))
+        state = ChainState(data, prior, F, z, Hyperparameters(**saved["hyperparameters"]),
+                           min_duration=settings.min_duration)
         rng.bit_generator.state = resume["rng_state"]
         first = int(resume.get("iterations_done", 0))
     traces = Traces()

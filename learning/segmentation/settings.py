@@ -39,6 +39,9 @@ class SegmentationSettings:
     # happens; b ~ N(0, Sigma / k0_intercept) given Sigma
     intercept: bool = False
     k0_intercept: float = 0.5
+    # durations: a run of one behaviour lasts at least this many steps (1: the ordinary HMM), part of the model (the
+    # hmm module's expanded chain), so short pauses and the ends of moves cannot become segments of their own
+    min_duration: int = 1
     # hyperparameter moves (BPARHMM.md section 3 step 4) and their Gamma(shape, rate) hyperpriors
     sample_ibp_mass: bool = True
     sample_ibp_conc: bool = False
@@ -81,6 +84,8 @@ class SegmentationSettings:
         need(isinstance(self.smooth_radius, int) and self.smooth_radius >= 0,
              f"smooth radius must be an integer >= 0 (got {self.smooth_radius})")
         need(isinstance(self.ar_order, int) and self.ar_order >= 1, f"ar_order must be >= 1 (got {self.ar_order})")
+        need(isinstance(self.min_duration, int) and self.min_duration >= 1,
+             f"min_duration must be an integer >= 1 (got {self.min_duration})")
         for name in ("ibp_mass", "ibp_conc", "trans_alpha", "s0_scale", "k0_scale", "k0_intercept", "hyper_step"):
             need(getattr(self, name) > 0, f"{name} must be > 0 (got {getattr(self, name)})")
         need(self.sticky_kappa >= 0, f"sticky_kappa must be >= 0 (got {self.sticky_kappa})")

@@ -37,10 +37,11 @@ NAMES = ("K+", "unique features of series 0", "K_0", "duplicate columns", "used 
          "label changes in series 0")
 
 
-def prior_draw(rng: np.random.Generator, mass: float, n_series: int = N_SERIES
+def prior_draw(rng: np.random.Generator, mass: float, n_series: int = N_SERIES, dmin: int = 1
                ) -> tuple[np.ndarray, list[np.ndarray]]:
     """Two-parameter IBP by the sequential (buffet) construction, rejected until every series owns a feature;
-    then z^(i) with a uniform first state and Dirichlet(alpha + kappa [j = k]) rows over the owned features."""
+    then z^(i) with a uniform first state and Dirichlet(alpha + kappa [j = k]) rows over the owned features, a
+    run staying put for its first dmin - 1 steps."""
     while True:
         cols: list[list[int]] = []
         for n in range(n_series):
@@ -62,8 +63,11 @@ def prior_draw(rng: np.random.Generator, mass: float, n_series: int = N_SERIES
         u = rng.random(T - 1)
         s = min(int(u[0] * Ka), Ka - 1)
         zi = [s]
+        run = 1
         for t in range(1, T - 1):
-            s = min(int(np.searchsorted(C[s], u[t], side="right")), Ka - 1)
+            if run >= dmin:
+                s = min(int(np.searchsorted(C[s], u[t], side="right")), Ka - 1)
+            run = run + 1 if s == zi[-1] else 1
             zi.append(s)
         z.append(act[np.array(zi)])
     return F, z
@@ -98,13 +102,13 @@ def batch_means(x: np.ndarray, batches: int = 50) -> tuple[np.ndarray, np.ndarra
 def run_joint_chain(settings: SegmentationSettings, iterations: int, seed: int, n_series: int = N_SERIES,
                     prior: mniw.MNIWPrior = PRIOR) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    F, z = prior_draw(rng, MASS, n_series)
+    F, z = prior_draw(rng, MASS, n_series, settings.min_duration)
     hyper = Hyperparameters(MASS, CONC, ALPHA, KAPPA)
     out = []
     for it in range(iterations):
         series = regenerate_data(F, z, rng, prior)
         data = SeriesData.from_scaled(series, 1, intercept=prior.dr == 2)
-        state = ChainState(data, prior, F, np.concatenate(z), hyper)
+        state = ChainState(data, prior, F, np.concatenate(z), hyper, min_duration=settings.min_duration)
         sweep(state, settings, rng, it)
         state.check()
         F = state.F.copy()
@@ -113,9 +117,9 @@ def run_joint_chain(settings: SegmentationSettings, iterations: int, seed: int, 
     return np.array(out)
 
 
-def prior_stats(draws: int, seed: int, mass: float = MASS, n_series: int = N_SERIES) -> np.ndarray:
+def prior_stats(draws: int, seed: int, mass: float = MASS, n_series: int = N_SERIES, dmin: int = 1) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return np.array([stats_of(*prior_draw(rng, mass, n_series)) for _ in range(draws)])
+    return np.array([stats_of(*prior_draw(rng, mass, n_series, dmin)) for _ in range(draws)])
 
 
 def z_scores(chain: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -168,6 +172,14 @@ def test_shared_flips_with_birth_death_leave_the_prior_invariant(reference_three
 def test_split_merge_with_flips_and_births_leaves_the_prior_invariant(reference_three):
     settings = SegmentationSettings(flips=True, births="data", **{**BASE, "split_merge": 1})
     _assert_matches(run_joint_chain(settings, ITERATIONS, seed=4, n_series=3), reference_three)
+
+
+def test_every_move_with_a_minimum_duration_leaves_the_prior_invariant():
+    """Runs last at least 2 of the 4 modelled steps: flips, births, block sampling and split-merge on the expanded
+    chain; the label changes per series (at most one here) expose a wrong duration rule."""
+    reference = prior_stats(20000, seed=97, n_series=3, dmin=2)
+    settings = SegmentationSettings(flips=True, births="data", min_duration=2, **{**BASE, "split_merge": 1})
+    _assert_matches(run_joint_chain(settings, ITERATIONS, seed=6, n_series=3), reference)
 
 
 def test_every_move_with_the_affine_model_leaves_the_prior_invariant(reference_three):

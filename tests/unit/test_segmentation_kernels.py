@@ -18,53 +18,80 @@ def _tiny_hmm(rng, T=5, K=3):
     return ll, eta, act
 
 
-def _brute_force(ll, eta, act):
-    """log p(y) and log p(z | y) for every z by enumeration (uniform initial state)."""
+def _path_allowed(path, dmin):
+    """A run followed by another must last dmin steps (written out here, independently of hmm.sub_states)."""
+    run = 1
+    for t in range(1, len(path)):
+        if path[t] == path[t - 1]:
+            run += 1
+        else:
+            if run < dmin:
+                return False
+            run = 1
+    return True
+
+
+def _brute_force(ll, eta, act, dmin=1):
+    """log p(y) and log p(z | y) for every allowed z by enumeration (uniform initial state). With a minimum
+    duration, a step inside a run's first dmin - 1 steps stays with probability 1; after that, pi applies."""
     P = eta[np.ix_(act, act)]
     P = P / P.sum(axis=1, keepdims=True)
     T, Ka = ll.shape[0], act.size
     joint = {}
     for path in itertools.product(range(Ka), repeat=T):
+        if not _path_allowed(path, dmin):
+            continue
         lp = -math.log(Ka) + ll[0, act[path[0]]]
+        run = 1
         for t in range(1, T):
-            lp += math.log(P[path[t - 1], path[t]]) + ll[t, act[path[t]]]
+            if run >= dmin:
+                lp += math.log(P[path[t - 1], path[t]])
+            run = run + 1 if path[t] == path[t - 1] else 1
+            lp += ll[t, act[path[t]]]
         joint[path] = lp
     logZ = logsumexp(list(joint.values()))
     return logZ, {p: v - logZ for p, v in joint.items()}
 
 
-def test_forward_matches_enumeration():
+DURATIONS = [1, 2, 3]
+
+
+@pytest.mark.parametrize("dmin", DURATIONS)
+def test_forward_matches_enumeration(dmin):
     rng = np.random.default_rng(0)
-    ll, eta, act = _tiny_hmm(rng)
-    logZ, _ = _brute_force(ll, eta, act)
-    assert hmm.forward_loglik(ll, act, eta) == pytest.approx(logZ, abs=1e-10)
+    ll, eta, act = _tiny_hmm(rng, T=6)
+    logZ, _ = _brute_force(ll, eta, act, dmin)
+    assert hmm.forward_loglik(ll, act, eta, dmin) == pytest.approx(logZ, abs=1e-10)
 
 
-def test_ffbs_target_mode_is_the_exact_posterior():
+@pytest.mark.parametrize("dmin", DURATIONS)
+def test_ffbs_target_mode_is_the_exact_posterior(dmin):
     rng = np.random.default_rng(1)
-    ll, eta, act = _tiny_hmm(rng)
-    logZ, post = _brute_force(ll, eta, act)
-    for path, lp in post.items():
+    ll, eta, act = _tiny_hmm(rng, T=6)
+    logZ, post = _brute_force(ll, eta, act, dmin)
+    for path in itertools.product(range(act.size), repeat=ll.shape[0]):
         z = act[np.array(path)]
-        logq, total = hmm.ffbs(ll, act, eta, np.zeros(ll.shape[0]), z.copy(), False)
-        assert logq == pytest.approx(lp, abs=1e-9)
+        logq, total = hmm.ffbs(ll, act, eta, np.zeros(ll.shape[0]), z.copy(), False, dmin)
+        assert logq == pytest.approx(post.get(path, -np.inf), abs=1e-9)   # -inf where a run is cut short
         assert total == pytest.approx(logZ, abs=1e-10)
     # a sequence using an inactive feature has probability zero under the proposal
     z = np.full(ll.shape[0], 1, dtype=np.int64)
-    assert hmm.ffbs(ll, act, eta, np.zeros(ll.shape[0]), z, False)[0] == -np.inf
+    assert hmm.ffbs(ll, act, eta, np.zeros(ll.shape[0]), z, False, dmin)[0] == -np.inf
 
 
-def test_ffbs_samples_follow_the_posterior_and_report_their_probability():
+@pytest.mark.parametrize("dmin", DURATIONS)
+def test_ffbs_samples_follow_the_posterior_and_report_their_probability(dmin):
     rng = np.random.default_rng(2)
-    ll, eta, act = _tiny_hmm(rng, T=3)
-    _, post = _brute_force(ll, eta, act)
+    T = 4
+    ll, eta, act = _tiny_hmm(rng, T=T)
+    _, post = _brute_force(ll, eta, act, dmin)
     n = 20000
     counts = {}
     for _ in range(n):
-        z = np.empty(3, dtype=np.int64)
-        logq, _ = hmm.ffbs(ll, act, eta, rng.random(3), z, True)
+        z = np.empty(T, dtype=np.int64)
+        logq, _ = hmm.ffbs(ll, act, eta, rng.random(T), z, True, dmin)
         key = tuple(int(np.flatnonzero(act == v)[0]) for v in z)
-        assert logq == pytest.approx(post[key], abs=1e-9)
+        assert key in post and logq == pytest.approx(post[key], abs=1e-9)
         counts[key] = counts.get(key, 0) + 1
     for key, lp in post.items():
         p = math.exp(lp)
@@ -182,24 +209,42 @@ def test_posterior_mean_and_draws_match_the_closed_form():
     assert cov_a00 == pytest.approx(ref, rel=0.05)
 
 
-def test_dirichlet_multinomial_chib_identity():
-    """log p(z | f) = log p(z | pi) + log p(pi) - log p(pi | z) for any pi, with the 1/K_i initial state."""
+@pytest.mark.parametrize("dmin", DURATIONS)
+def test_dirichlet_multinomial_chib_identity(dmin):
+    """log p(z | f) = log p(z | pi) + log p(pi) - log p(pi | z) for any pi, with the 1/K_i initial state; with a
+    minimum duration only the steps after a run's first dmin - 1 count as transitions."""
     rng = np.random.default_rng(7)
     act = np.array([1, 3, 4], dtype=np.int64)
-    z = act[rng.integers(0, 3, size=30)]
+    runs = rng.integers(dmin, dmin + 4, size=12)
+    labels = [int(rng.integers(3))]
+    for _ in runs[1:]:
+        labels.append(int((labels[-1] + rng.integers(1, 3)) % 3))
+    local = np.repeat(labels, runs)
+    z = act[local]
     alpha, kappa = 0.7, 4.0
     ref = -math.log(3)
+    position = np.ones(z.size, dtype=int)            # 1-based position of each step in its run
+    for t in range(1, z.size):
+        position[t] = position[t - 1] + 1 if local[t] == local[t - 1] else 1
+    free = [t for t in range(z.size - 1) if position[t] >= dmin]
     for j in range(3):
         b = alpha + kappa * (np.arange(3) == j)
-        nxt = [np.flatnonzero(act == z[t + 1])[0] for t in range(29) if z[t] == act[j]]
+        nxt = [local[t + 1] for t in free if local[t] == j]
         counts = np.bincount(nxt, minlength=3)
         pi = (counts + b) / (counts + b).sum()
         ref += (np.sum(counts * np.log(pi)) + stats.dirichlet(b).logpdf(pi)
                 - stats.dirichlet(b + counts).logpdf(pi))
-    assert hmm.dirichlet_multinomial(z, act, alpha, kappa) == pytest.approx(ref, abs=1e-9)
+    assert hmm.dirichlet_multinomial(z, act, alpha, kappa, dmin) == pytest.approx(ref, abs=1e-9)
     bad = z.copy()
     bad[5] = 2
-    assert hmm.dirichlet_multinomial(bad, act, alpha, kappa) == -np.inf
+    assert hmm.dirichlet_multinomial(bad, act, alpha, kappa, dmin) == -np.inf
+    assert hmm.transition_counts(z, 5, dmin).sum() == len(free)
+    if dmin > 1:   # the second run cut to dmin - 1 steps, the third taking the rest: probability 0
+        start2, start3 = runs[0], runs[0] + runs[1]
+        cut = local.copy()
+        cut[start2 + dmin - 1:start3] = local[start3]
+        assert not _path_allowed(tuple(cut), dmin)
+        assert hmm.dirichlet_multinomial(act[cut], act, alpha, kappa, dmin) == -np.inf
 
 
 def test_running_statistics_match_from_scratch():
@@ -222,13 +267,13 @@ def test_scaled_forward_matches_log_space_even_when_evidence_underflows():
     ll, eta, act = _tiny_hmm(rng, T=6)
     E, rowmax = np.empty_like(ll), np.empty(ll.shape[0])
     hmm.scaled_evidence(ll, E, rowmax)
-    assert hmm.forward_loglik_scaled(ll, E, rowmax, act, eta) == pytest.approx(hmm.forward_loglik(ll, act, eta),
-                                                                               abs=1e-10)
+    assert hmm.forward_loglik_scaled(ll, E, rowmax, act, eta, 1) == pytest.approx(
+        hmm.forward_loglik(ll, act, eta, 1), abs=1e-10)
     ll[:, 1] = 900.0          # an inactive feature dominates every step by far: exp-evidence of act underflows
     hmm.scaled_evidence(ll, E, rowmax)
-    ref = hmm.forward_loglik(ll, act, eta)
+    ref = hmm.forward_loglik(ll, act, eta, 1)
     assert np.isfinite(ref)
-    assert hmm.forward_loglik_scaled(ll, E, rowmax, act, eta) == pytest.approx(ref, abs=1e-10)
+    assert hmm.forward_loglik_scaled(ll, E, rowmax, act, eta, 1) == pytest.approx(ref, abs=1e-10)
 
 
 def test_affine_model_marginal_and_conditional_against_brute_force():

@@ -78,7 +78,7 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         ll_fwd = _aux_loglik(state, i, raw_fwd, cnt_fwd)
         zl_new = np.empty(T, dtype=np.int64)
         local_all = np.arange(Ka + 1, dtype=np.int64)
-        logq_fwd, _ = hmm.ffbs(ll_fwd, local_all, _aux_eta(state, Ka + 1), u, zl_new, True)
+        logq_fwd, _ = hmm.ffbs(ll_fwd, local_all, _aux_eta(state, Ka + 1), u, zl_new, True, state.dmin)
         z_new = feats_new[zl_new]
         # proposed statistics over the touched features (act and the newborn)
         old_raw_i, old_cnt_i = state.series_stats(i, z_old, feats_new)
@@ -90,7 +90,7 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         # reverse: death of the newborn from the proposed state, auxiliaries from the proposed statistics
         ll_rev = _aux_loglik(state, i, raw_star[:Ka], cnt_star[:Ka])
         local_old = np.searchsorted(act, z_old).astype(np.int64)
-        logq_rev, _ = hmm.ffbs(ll_rev, np.arange(Ka, dtype=np.int64), _aux_eta(state, Ka), u, local_old, False)
+        logq_rev, _ = hmm.ffbs(ll_rev, np.arange(Ka, dtype=np.int64), _aux_eta(state, Ka), u, local_old, False, state.dmin)
         log_choice_fwd = math.log(0.5) if can_death else 0.0
         log_choice_rev = math.log(0.5) - math.log(unique.size + 1)
         F_star = np.hstack([state.F, np.zeros((N, 1), dtype=bool)])
@@ -104,7 +104,7 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         feats_new = act[act != kill]
         ll_fwd = _aux_loglik(state, i, state.raw[feats_new], state.counts[feats_new])
         zl_new = np.empty(T, dtype=np.int64)
-        logq_fwd, _ = hmm.ffbs(ll_fwd, np.arange(Ka - 1, dtype=np.int64), _aux_eta(state, Ka - 1), u, zl_new, True)
+        logq_fwd, _ = hmm.ffbs(ll_fwd, np.arange(Ka - 1, dtype=np.int64), _aux_eta(state, Ka - 1), u, zl_new, True, state.dmin)
         z_new = feats_new[zl_new]
         old_raw_i, old_cnt_i = state.series_stats(i, z_old, act)
         new_raw_i, new_cnt_i = state.series_stats(i, z_new, act)
@@ -118,7 +118,7 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         cnt_rev[~keep] = w1 - w0
         ll_rev = _aux_loglik(state, i, raw_rev, cnt_rev)
         local_old = np.searchsorted(act, z_old).astype(np.int64)
-        logq_rev, _ = hmm.ffbs(ll_rev, np.arange(Ka, dtype=np.int64), _aux_eta(state, Ka), u, local_old, False)
+        logq_rev, _ = hmm.ffbs(ll_rev, np.arange(Ka, dtype=np.int64), _aux_eta(state, Ka), u, local_old, False, state.dmin)
         can_death_after = unique.size - 1 > 0 and Ka - 1 > 1
         log_choice_fwd = math.log(0.5) - math.log(unique.size)
         log_choice_rev = math.log(0.5) if can_death_after else 0.0
@@ -172,14 +172,14 @@ def prior_birth_death(state: ChainState, inst: Instantiated, i: int, rng: np.ran
     birth = (not can_death) or rng.random() < 0.5
     ll = inst.ll[i]
     eta = inst.eta[i]
-    current = hmm.forward_loglik(ll, act, eta)
+    current = hmm.forward_loglik(ll, act, eta, state.dmin)
     if birth:
         A, Lsig = mniw.draw_prior(1, state.prior, rng)
         col = np.empty((state.data.length(i), 1))
         state.emission_loglik(i, A, Lsig, col)
         ll[:, slot] = col[:, 0]
         cand = np.append(act, slot).astype(np.int64)
-        new = hmm.forward_loglik(ll, cand, eta)
+        new = hmm.forward_loglik(ll, cand, eta, state.dmin)
         F_star = state.F.copy()
         F_star[i, slot] = True
         log_r = (new - current + _log_prior_ratio(state, F_star) - math.log(unique.size + 1) + math.log(0.5)
@@ -187,7 +187,7 @@ def prior_birth_death(state: ChainState, inst: Instantiated, i: int, rng: np.ran
     else:
         kill = int(unique[int(rng.integers(unique.size))])
         cand = act[act != kill]
-        new = hmm.forward_loglik(ll, cand, eta)
+        new = hmm.forward_loglik(ll, cand, eta, state.dmin)
         can_death_after = unique.size - 1 > 0 and Ka - 1 > 1
         F_star = state.F.copy()
         F_star[i, kill] = False

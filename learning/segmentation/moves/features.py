@@ -30,7 +30,7 @@ def draw_eta(state: ChainState, i: int, rng: np.random.Generator, size: int) -> 
     eta = rng.gamma(base)
     act = state.active(i)
     Ka = act.size
-    counts = hmm.transition_counts(state.z(i), state.K)[np.ix_(act, act)]
+    counts = hmm.transition_counts(state.z(i), state.K, state.dmin)[np.ix_(act, act)]
     g = rng.gamma(base[:Ka, :Ka] + counts)
     C = rng.gamma(np.full(Ka, Ka * h.trans_alpha + h.sticky_kappa))
     eta[np.ix_(act, act)] = g / g.sum(axis=1, keepdims=True) * C[:, None]
@@ -64,7 +64,8 @@ def flip_shared(state: ChainState, inst: Instantiated, rng: np.random.Generator)
         E = np.empty_like(ll)
         rowmax = np.empty(ll.shape[0])
         hmm.scaled_evidence(ll, E, rowmax)
-        a, p, _ = hmm.shared_flips(ll, E, rowmax, inst.eta[i], row, m_minus, u, N, state.hyper.ibp_conc)
+        a, p, _ = hmm.shared_flips(ll, E, rowmax, inst.eta[i], row, m_minus, u, N, state.hyper.ibp_conc,
+                                    state.dmin)
         state.F[i] = row
         accepted += a
         proposed += p
@@ -79,6 +80,6 @@ def sample_states(state: ChainState, inst: Instantiated, rng: np.random.Generato
         act = state.active(i)
         u = rng.random(state.data.length(i))
         z_i = state.z(i)
-        _, loglik = hmm.ffbs(inst.ll[i], act, inst.eta[i], u, z_i, True)
+        _, loglik = hmm.ffbs(inst.ll[i], act, inst.eta[i], u, z_i, True, state.dmin)
         total += loglik
     return total
