@@ -30,6 +30,7 @@ else was running.
 
     .venv/bin/python tests/benchmarks/bench_sim_load.py [--minutes 10] [--busy 3] [--stops 3] [--same-session]
         [--idle] [--tiny]
+    .venv/bin/python tests/benchmarks/bench_sim_load.py --tiny
 """
 
 from __future__ import annotations
@@ -134,6 +135,20 @@ def resume(service: ControllerService) -> None:
     """Clear a fault as a user would (srv/resume): the driver's reconnect restarts a silent simulator."""
     service.loop.call(service.loop.resume)
     wait_mode(service, "idle", 30.0)
+
+
+def settle(service: ControllerService, timeout_s: float = 30.0) -> None:
+    """Idle again after the soak: a fault that came at its end cleared, the joystick's teleoperation ended."""
+    deadline = time.monotonic() + timeout_s
+    while service.loop.mode.value != "idle":
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the service did not settle to idle (is {service.loop.mode.value})")
+        if service.loop.mode.value == "fault":
+            try:
+                resume(service)
+            except Exception:  # noqa: BLE001 - tried again until the deadline
+                pass
+        time.sleep(0.05)
 
 
 def soak(service: ControllerService, driver: ProbeDriver, seconds: float) -> dict:
@@ -244,7 +259,7 @@ def main() -> int:
         soaked = soak(service, driver, args.minutes * 60.0)
         if joystick is not None:
             joystick.wait(60.0)
-            wait_mode(service, "idle", 10.0)
+        settle(service)
         trials = [stop_trial(service, driver) for _ in range(args.stops)]
     finally:
         for p in busy:
