@@ -131,10 +131,16 @@ def wait_mode(service: ControllerService, mode: str, timeout_s: float) -> None:
         time.sleep(0.01)
 
 
+RESUMES_S: list[float] = []  # how long each resume took (srv/resume answers within 2 s)
+
+
 def resume(service: ControllerService) -> None:
-    """Clear a fault as a user would (srv/resume): the driver's reconnect restarts a silent simulator."""
-    service.loop.call(service.loop.resume)
+    """Clear a fault as a user would (srv/resume): the driver's reconnect restarts a silent simulator (a fork and a
+    world build, on the loop's thread: seconds on a loaded machine, so waited for longer than srv/resume does)."""
+    started = time.monotonic()
+    service.loop.submit(service.loop.resume).wait(60.0)
     wait_mode(service, "idle", 30.0)
+    RESUMES_S.append(time.monotonic() - started)
 
 
 def settle(service: ControllerService, timeout_s: float = 30.0) -> None:
@@ -281,6 +287,7 @@ def main() -> int:
         "sigstop_silence_when_reported_s": [round(silence, 3) for _, silence in found],
         "sigstop_past_timeout_s_max": round(max(s for _, s in found) - SILENT_FAULT_S, 3) if found else None,
         "sigstop_never_reported": len(trials) - len(found),
+        "resume_s (each fault cleared; a silent simulator is restarted)": [round(x, 2) for x in RESUMES_S],
     }
     print(json.dumps(result, indent=2))
     print(f"faults in {soaked['seconds'] / 60:.1f} min beside {args.busy} CPU-bound processes: {soaked['faults']} "
