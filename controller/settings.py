@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from drivers.jaco.limits import ACCEL_MAX_DEG_S2, SPEED_MAX_DEG_S
+from learning.segmentation.models import MODELS
 
 
 class SettingError(ValueError):
@@ -96,6 +97,7 @@ class LearningSettings:
     iterations: int = setting(ge=1, le=1_000_000)
     seed: int = setting(ge=0, le=2**32 - 1)
     workers: int = setting(ge=0, le=1024)
+    model: str = setting(choices=tuple(MODELS))
 
 
 @dataclass(frozen=True)

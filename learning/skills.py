@@ -34,7 +34,7 @@ import tempfile
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -59,6 +59,8 @@ class LearnSettings:
     iterations: int = 1500
     seed: int = 0
     workers: int | None = None       # None: one per CPU core
+    model: str = "var1"              # the segmentation model (learning.segmentation.models)
+    segmentation_overrides: Mapping[str, Any] = field(default_factory=dict)   # settings that override the model's
     dmp_n_basis: int = 50
     dmp_rate_hz: float = 100.0       # segments are sampled at this rate from the raw demonstration to fit DMPs
     frames: FrameSettings = field(default_factory=FrameSettings)
@@ -75,7 +77,8 @@ class LearnSettings:
 
     def to_json_dict(self) -> dict:
         return {"rate_hz": self.rate_hz, "channels": list(SEGMENTATION_CHANNELS),
-                "segmentation": {"chains": self.chains, "iterations": self.iterations, "seed": self.seed},
+                "segmentation": {"chains": self.chains, "iterations": self.iterations, "seed": self.seed,
+                                 "model": self.model, "overrides": dict(self.segmentation_overrides)},
                 "dmp": {"n_basis": self.dmp_n_basis, "rate_hz": self.dmp_rate_hz, "K": 100.0, "D": 20.0},
                 "frames": {"method": "single-linkage on end positions",
                            "cluster_distance_m": self.frames.cluster_distance_m,
@@ -93,14 +96,19 @@ Segmenter = Callable[[list[np.ndarray]], SegmentationOutcome]
 
 
 def bparhmm_segmenter(settings: LearnSettings, progress: Callable | None = None) -> Segmenter:
-    """The project's BP-AR-HMM (learning.segmentation) with the settings' budget."""
+    """The project's BP-AR-HMM (learning.segmentation): the settings' model and budget."""
 
     def run(series: list[np.ndarray]) -> SegmentationOutcome:
-        from learning.segmentation import SegmentationSettings, segment
-        seg = SegmentationSettings(chains=settings.chains, iterations=settings.iterations, seed=settings.seed,
-                                   workers=settings.workers)
+        from learning.segmentation import segment
+        from learning.segmentation.models import model_named
+
+        seg = model_named(settings.model).settings(settings.rate_hz, chains=settings.chains,
+                                                   iterations=settings.iterations, seed=settings.seed,
+                                                   workers=settings.workers, **settings.segmentation_overrides)
         result = segment(series, seg, progress=progress)
-        summary = {"n_primitives": int(result.n_primitives), "log_joint": float(result.log_joint)}
+        # what the library was learned with: the model, every setting it resolved to, the preprocessing
+        summary = {"n_primitives": int(result.n_primitives), "log_joint": float(result.log_joint),
+                   "model": settings.model, "settings": result.settings, "preprocessing": result.preprocessing}
         for key in ("log_likelihood", "best_chain"):
             if hasattr(result, key):
                 summary[key] = _json_scalar(getattr(result, key))

@@ -12,6 +12,8 @@ import json
 import logging
 from pathlib import Path
 
+from controller.commands.segmentation_options import add_segmentation_options, segmentation_choice
+
 log = logging.getLogger("wmra.learn")
 
 
@@ -20,10 +22,7 @@ def register(sub, common) -> None:
                        description=__doc__.splitlines()[0])
     p.add_argument("demo_dirs", nargs="+", metavar="DEMO_DIR", help="folder of demonstrations (*.csv + *.json)")
     p.add_argument("--library", metavar="LIB", help="library file (created if missing; default [replay] library)")
-    p.add_argument("--chains", type=int, help="segmentation chains (default [learning] chains)")
-    p.add_argument("--iterations", type=int, help="iterations per chain (default [learning] iterations)")
-    p.add_argument("--seed", type=int, help="random seed (default [learning] seed)")
-    p.add_argument("--workers", type=int, help="parallel processes (default [learning] workers; 0: one per core)")
+    add_segmentation_options(p)
     p.add_argument("--rate-hz", type=float, help="segmentation rate (default [learning] rate_hz, 10 Hz)")
     p.add_argument("--cluster-distance-m", type=float, default=0.03,
                    help="frame inference: single-linkage distance threshold (default 0.03 m)")
@@ -56,15 +55,12 @@ def run(args, config) -> int:
 
     lib = library_path(args, config)
     learning = config["learning"]
-    workers = args.workers if args.workers is not None else int(learning["workers"])
-    if workers < 0:
-        raise ValueError(f"--workers must be >= 0 (got {workers})")
+    model, overrides = segmentation_choice(args, config)
     settings = LearnSettings(
         rate_hz=float(args.rate_hz if args.rate_hz is not None else learning["rate_hz"]),
-        chains=int(args.chains if args.chains is not None else learning["chains"]),
-        iterations=int(args.iterations if args.iterations is not None else learning["iterations"]),
-        seed=int(args.seed if args.seed is not None else learning["seed"]),
-        workers=workers or None, dmp_n_basis=args.dmp_basis,
+        chains=overrides.pop("chains"), iterations=overrides.pop("iterations"), seed=overrides.pop("seed"),
+        workers=overrides.pop("workers"), model=model,
+        segmentation_overrides={k: v for k, v in overrides.items() if v is not None}, dmp_n_basis=args.dmp_basis,
         frames=FrameSettings(cluster_distance_m=args.cluster_distance_m))
     # The writer's lock from before the library is read until the new one is written: two learns would each
     # re-learn the old demonstrations, and the one that wrote last would drop the other's.

@@ -1,12 +1,13 @@
 """`wmra segment`: BP-AR-HMM segmentation of CSV demonstrations into shared motion primitives.
 
-    wmra segment FILE.csv [FILE.csv ...] [--columns a,b,c] [--chains N] [--iterations N] [--seed S]
-                 [--workers W] [--select joint|loglik] [--smooth RADIUS] --out RESULT.json [--plot PNG]
+    wmra segment FILE.csv [FILE.csv ...] [--columns a,b,c] [--model NAME] [--chains N] [--iterations N]
+                 [--seed S] [--workers W] [--select joint|loglik] [--smooth RADIUS] --out RESULT.json [--plot PNG]
 
-Channels: the columns named by --columns, else every column except t, time, label and phase. Any bad input (a
-missing, empty, non-numeric, NaN or infinite cell; fewer than 10 data rows; channel names that differ between
-files) is an error naming the file, line and column; nothing is written then. Defaults for chains, iterations,
-seed and workers come from the [learning] configuration section (15 x 1500, seed 0, one worker per core).
+Channels: the columns named by --columns, else every column except t, time, label and phase; rows are taken to be
+at [learning] rate_hz (a model's minimum duration is in seconds). Any bad input (a missing, empty, non-numeric,
+NaN or infinite cell; fewer than 10 data rows; channel names that differ between files) is an error naming the
+file, line and column; nothing is written then. The model, chains, iterations, seed and workers default to the
+[learning] configuration section (15 x 1500, seed 0, one worker per core); flags override the model's values.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import logging
 import os
 import tempfile
 from pathlib import Path
+
+from controller.commands.segmentation_options import add_segmentation_options, segmentation_choice
 
 log = logging.getLogger("wmra.segment")
 
@@ -27,14 +30,7 @@ def register(sub, common) -> None:
                        description=__doc__.splitlines()[0])
     p.add_argument("files", nargs="+", metavar="FILE.csv", help="demonstrations: CSV files with a header row")
     p.add_argument("--columns", help="comma-separated channel columns (default: all but t, time, label, phase)")
-    p.add_argument("--chains", type=int, help="number of chains (default [learning] chains, 15)")
-    p.add_argument("--iterations", type=int, help="iterations per chain (default [learning] iterations, 1500)")
-    p.add_argument("--seed", type=int, help="run seed (default [learning] seed, 0)")
-    p.add_argument("--workers", type=int, help="worker processes (default: the number of CPU cores)")
-    p.add_argument("--select", choices=("joint", "loglik"), default="joint",
-                   help="chain selection: collapsed joint probability (default) or the paper's final log likelihood")
-    p.add_argument("--smooth", type=int, default=0, metavar="RADIUS",
-                   help="moving-average smoothing radius in rows before scaling (default 0: none)")
+    add_segmentation_options(p)
     p.add_argument("--out", required=True, metavar="RESULT.json", help="where to write the result")
     p.add_argument("--plot", metavar="PNG", help="also write the segmentation figure")
     p.add_argument("--resume", metavar="RESULT.json",
@@ -60,12 +56,6 @@ def read_demonstrations(files: list[str], columns: list[str] | None):
     return names0, series
 
 
-def _positive(value, flag: str):
-    if value is not None and value < 1:
-        raise ValueError(f"{flag} must be at least 1 (got {value})")
-    return value
-
-
 def _atomic_target(path: Path) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
     os.close(fd)
@@ -76,18 +66,13 @@ def _atomic_target(path: Path) -> Path:
 
 
 def run(args, config) -> int:
-    from learning.segmentation import SegmentationSettings, segment
+    from learning.segmentation import segment
+    from learning.segmentation.models import model_named
 
-    learning = config["learning"] if "learning" in config.data else {}
     columns = [c.strip() for c in args.columns.split(",")] if args.columns else None
     if columns is not None and (not all(columns) or len(set(columns)) != len(columns)):
         raise ValueError(f"--columns: empty or repeated column name in {args.columns!r}")
-    chains = _positive(args.chains, "--chains") or int(learning.get("chains", 15))
-    iterations = _positive(args.iterations, "--iterations") or int(learning.get("iterations", 1500))
-    seed = args.seed if args.seed is not None else int(learning.get("seed", 0))
-    workers = _positive(args.workers, "--workers") or (int(learning.get("workers", 0)) or None)
-    if args.smooth < 0:
-        raise ValueError(f"--smooth must be >= 0 (got {args.smooth})")
+    model, overrides = segmentation_choice(args, config)
     out = Path(args.out)
     plot = Path(args.plot) if args.plot else None
     for target, flag in ((out, "--out"), (plot, "--plot")):
@@ -107,17 +92,20 @@ def run(args, config) -> int:
         if resume.get("files") != list(args.files):
             raise ValueError(f"--resume {args.resume}: it segmented other files ({resume.get('files')})")
         if args.chains is None:
-            chains = len(resume["chains"])
+            overrides["chains"] = len(resume["chains"])
         if args.seed is None:
-            seed = int(resume.get("seed", seed))
-    settings = SegmentationSettings(chains=chains, iterations=iterations, seed=seed, workers=workers,
-                                    select=args.select, smooth_radius=args.smooth)
-    log.info("segment: %d files, %d channels (%s), %d chains x %d iterations, seed %d, %s workers",
-             len(series), len(names), ", ".join(names), chains, iterations, seed, workers or os.cpu_count())
+            overrides["seed"] = int(resume.get("seed", overrides["seed"]))
+        if args.model is None and isinstance(resume.get("model"), str):
+            model = resume["model"]
+    settings = model_named(model).settings(float(config["learning"]["rate_hz"]), **overrides)
+    log.info("segment: %d files, %d channels (%s), model %s, %d chains x %d iterations, seed %d, %s workers",
+             len(series), len(names), ", ".join(names), model, settings.chains, settings.iterations, settings.seed,
+             settings.workers or os.cpu_count())
     result = segment(series, settings, progress=log.info, resume=resume)
     result.files = list(args.files)
     content = result.to_json_dict()
     content["channels"] = names
+    content["model"] = model
     # write everything to temporary files first, so that an error leaves nothing behind
     tmp_plot = None
     tmp_out = _atomic_target(out)

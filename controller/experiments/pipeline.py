@@ -105,6 +105,7 @@ def learn(out: Path, config, chains: int, iterations: int, seed: int, workers: i
     dirs = [str(out / "demonstrations" / s.name) for s in EXPERIMENTS.values()]
     args = argparse.Namespace(demo_dirs=dirs, library=str(library), chains=chains, iterations=iterations,
                               seed=seed, workers=workers, rate_hz=None, cluster_distance_m=0.03, dmp_basis=50,
+                              model=None, select=None, smooth=None,
                               json=False)
     learn_command.run(args, config)
     return library

@@ -68,6 +68,13 @@ def test_learn_stores_demonstrations_primitives_and_tasks(learned):
     assert [p["frame"] for p in task["primitives"]] == [s["frame"] for s in summary["steps"]["place bottle"]]
     text = wmra("tasks", "--library", lib)
     assert text.returncode == 0 and "place bottle" in text.stdout and "primitive" in text.stdout
+    # the library keeps what it was learned with: the model, every setting it resolved to, the preprocessing
+    from learning.library import read_library
+
+    run = read_library(lib).last_run["segmentation"]
+    assert run["model"] == "var1" and summary["segmentation"]["model"] == "var1"
+    assert run["settings"]["chains"] == 1 and run["settings"]["seed"] == 3
+    assert run["preprocessing"]["kept_channels"] and "dropped_channels" in run["preprocessing"]
 
 
 def test_plan_reaches_every_goal_and_draws_the_figure(learned):

@@ -1,0 +1,74 @@
+"""Named segmentation models: each one a set of SegmentationSettings values, picked by name (`--model NAME` on
+`wmra segment` and `wmra learn`, `[learning] model`). Settings given explicitly (a flag, a keyword) override the
+model's; the budget (chains, iterations, seed, workers) is never part of a model.
+
+A model's minimum duration is given in seconds and turned into steps at the data's rate, so the same model means
+the same thing at 10 Hz and at 30 Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Mapping
+
+from learning.segmentation.settings import SegmentationSettings
+
+BUDGET = ("chains", "iterations", "seed", "workers")
+
+
+@dataclass(frozen=True)
+class SegmentationModel:
+    name: str
+    summary: str
+    values: Mapping[str, Any] = field(default_factory=dict)   # SegmentationSettings fields
+    min_duration_s: float = 0.0                               # 0: no minimum (the ordinary HMM)
+
+    def settings(self, rate_hz: float, **overrides: Any) -> SegmentationSettings:
+        """The model's settings at this data rate, with `overrides` (None values ignored) applied last."""
+        if not (rate_hz > 0 and math.isfinite(rate_hz)):
+            raise ValueError(f"segmentation model {self.name!r}: the data rate must be a positive number of Hz "
+                             f"(got {rate_hz!r})")
+        values = dict(self.values)
+        values["min_duration"] = max(1, int(round(self.min_duration_s * rate_hz)))
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        known = {f.name for f in fields(SegmentationSettings)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"segmentation model {self.name!r}: unknown setting {unknown[0]!r}")
+        return replace(SegmentationSettings(), **values)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "summary": self.summary, "values": dict(self.values),
+                "min_duration_s": self.min_duration_s}
+
+
+# The seed paper's method as it states it: Fox's preprocessing and parameters, AR order 1, the reversible-jump
+# births of her toolbox (theta drawn from the prior), no split-merge, no tempering, and of the chains the one with
+# the highest final log likelihood. Fox's priors: nu0 = d + 2, S0 = 0.75 x the first-difference covariance,
+# K0 = 0.1 I, kappa ~ Gamma(100, 1) started at 100, alpha ~ Gamma(1, 1), 5 initial blocks per series.
+PAPER = SegmentationModel(
+    "paper", "the seed paper's method: Fox's settings, AR(1), births from the prior, highest final log likelihood",
+    dict(ar_order=1, intercept=False, smooth_radius=0, select="loglik", births="prior", split_merge=0,
+         temper_fraction=0.0, anneal_iterations=0, nu0_extra=2.0, s0_scale=0.75, k0_scale=0.1,
+         sticky_kappa=100.0, sticky_kappa_prior=(100.0, 1.0), trans_alpha=1.0, trans_alpha_prior=(1.0, 1.0),
+         init="blocks", init_blocks=5))
+
+# The model of the first releases: NPBayesHMM's VAR(1) priors, collapsed data-driven births, split-merge, tempering.
+VAR1 = SegmentationModel("var1", "VAR(1) without intercept on the scaled channels (NPBayesHMM's priors)", {})
+
+# Affine VAR(2): "the velocity decays at this rate under this push" is one behaviour wherever the hand is; runs of
+# at least 1 s, so the end of a move or a short pause is not a behaviour of its own.
+AFFINE2 = SegmentationModel(
+    "affine2", "affine VAR(2): an intercept and two lags, runs of at least 1 s",
+    dict(ar_order=2, intercept=True), min_duration_s=1.0)
+
+MODELS: dict[str, SegmentationModel] = {m.name: m for m in (PAPER, VAR1, AFFINE2)}
+DEFAULT_MODEL = "var1"
+
+
+def model_named(name: str) -> SegmentationModel:
+    try:
+        return MODELS[name]
+    except KeyError:
+        raise ValueError(f"unknown segmentation model {name!r} (known: {', '.join(MODELS)})") from None

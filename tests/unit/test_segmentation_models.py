@@ -1,0 +1,71 @@
+"""Named segmentation models: their settings, the flags that override them, and what a result records."""
+
+import json
+
+import numpy as np
+import pytest
+
+from controller.cli import main
+from learning.segmentation.models import MODELS, model_named
+from learning.segmentation.settings import SegmentationSettings
+from learning.segmentation.synthetic import stable_dynamics, switching_var
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("demos")
+    rng = np.random.default_rng(0)
+    series, _ = switching_var([60, 50], stable_dynamics(2, 2, rng), 0.2, 20, [[0, 1]] * 2, rng)
+    files = []
+    for n, y in enumerate(series):
+        path = folder / f"demo{n}.csv"
+        path.write_text("t,a,b\n" + "".join(f"{0.1 * t:.2f},{y[t, 0]:.6f},{y[t, 1]:.6f}\n" for t in range(len(y))))
+        files.append(path)
+    return files
+
+
+def test_a_model_is_settings_with_its_minimum_duration_in_seconds():
+    affine = model_named("affine2")
+    at10, at30 = affine.settings(10.0), affine.settings(30.0)
+    assert (at10.ar_order, at10.intercept, at10.min_duration) == (2, True, 10)
+    assert at30.min_duration == 30
+    assert model_named("var1").settings(10.0) == SegmentationSettings()
+    paper = model_named("paper").settings(10.0, chains=3, select=None)
+    assert (paper.select, paper.births, paper.ar_order, paper.chains, paper.min_duration) == ("loglik", "prior", 1, 3,
+                                                                                           1)
+
+
+def test_explicit_settings_override_the_model_and_bad_names_are_refused():
+    assert model_named("paper").settings(10.0, select="joint", smooth_radius=4).select == "joint"
+    with pytest.raises(ValueError, match="unknown segmentation model 'fancy' \\(known: "):
+        model_named("fancy")
+    with pytest.raises(ValueError, match="unknown setting 'bogus'"):
+        model_named("var1").settings(10.0, bogus=1)
+    with pytest.raises(ValueError, match="data rate"):
+        model_named("affine2").settings(float("nan"))
+
+
+def test_every_model_builds_valid_settings():
+    for model in MODELS.values():
+        model.settings(10.0)   # SegmentationSettings checks every value
+
+
+@pytest.mark.parametrize("flags,model,select", [([], "var1", "joint"), (["--model", "paper"], "paper", "loglik"),
+                                                (["--model", "paper", "--select", "joint"], "paper", "joint")])
+def test_wmra_segment_takes_the_model_and_flags_override_it(demos, tmp_path, flags, model, select):
+    out = tmp_path / "r.json"
+    code = main(["segment", *map(str, demos), "--chains", "1", "--iterations", "4", "--workers", "1",
+                 *flags, "--out", str(out)])
+    assert code == 0
+    r = json.loads(out.read_text())
+    assert r["model"] == model and r["settings"]["select"] == select and r["settings"]["chains"] == 1
+
+
+def test_the_configured_model_is_the_default(demos, tmp_path):
+    config = tmp_path / "wmra.toml"
+    config.write_text('[learning]\nmodel = "affine2"\n')
+    out = tmp_path / "r.json"
+    assert main(["segment", *map(str, demos), "--chains", "1", "--iterations", "3", "--workers", "1",
+                 "--config", str(config), "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["model"] == "affine2" and r["settings"]["min_duration"] == 10 and r["settings"]["intercept"]
