@@ -226,13 +226,6 @@ def _forward_duration(ll, act, eta, m, keep, alpha_all):
     new = np.empty(n)
     total = 0.0
     for t in range(T):
-        mx = -np.inf
-        for a in range(Ka):
-            v = ll[t, act[a]]
-            if v > mx:
-                mx = v
-        if mx == -np.inf:
-            return -np.inf
         if t == 0:
             for i in range(n):
                 new[i] = 0.0
@@ -240,6 +233,18 @@ def _forward_duration(ll, act, eta, m, keep, alpha_all):
                 new[a * m] = 1.0 / Ka
         else:
             _duration_step(alpha, P, Ka, m, new)
+        # the largest evidence among the features this step can be in (a forced run can make the best one
+        # unreachable, and scaling by it would underflow the rest)
+        mx = -np.inf
+        for b in range(Ka):
+            reachable = False
+            for r in range(m):
+                if new[b * m + r] > 0.0:
+                    reachable = True
+            if reachable and ll[t, act[b]] > mx:
+                mx = ll[t, act[b]]
+        if mx == -np.inf:
+            return -np.inf
         s = 0.0
         for b in range(Ka):
             e = math.exp(ll[t, act[b]] - mx)
@@ -298,7 +303,8 @@ def forward_loglik(ll, act, eta, dmin):
 @njit(cache=True)
 def _ffbs_duration(ll, act, eta, u, z, sample, m):
     """ffbs on the expanded chain (m = dmin >= 2): backward sampling of (feature, sub-state) pairs; z gets the
-    features. Target mode scores the pairs that z determines (sub_states)."""
+    features. Target mode scores the pairs that z determines (sub_states). Where the data have no probability
+    left under the constraint (numerically), log q = -inf and z is left as it was."""
     T = ll.shape[0]
     Ka = act.shape[0]
     n = Ka * m
@@ -320,6 +326,7 @@ def _ffbs_duration(ll, act, eta, u, z, sample, m):
             return -np.inf, total
     logq = 0.0
     w = np.empty(n)
+    drawn = np.empty(T, dtype=np.int64)    # written into z only once the whole sequence is drawn
     nb = -1
     ns = -1
     for t in range(T - 1, -1, -1):
@@ -342,7 +349,7 @@ def _ffbs_duration(ll, act, eta, u, z, sample, m):
                     break
             while w[pick] <= 0.0 and pick > 0:
                 pick -= 1
-            z[t] = act[pick // m]
+            drawn[t] = act[pick // m]
         else:
             pick = local[z[t]] * m + sub[t]
         if w[pick] <= 0.0:
@@ -350,6 +357,9 @@ def _ffbs_duration(ll, act, eta, u, z, sample, m):
         logq += math.log(w[pick] / s)
         nb = pick // m
         ns = pick % m
+    if sample:
+        for t in range(T):
+            z[t] = drawn[t]
     return logq, total
 
 

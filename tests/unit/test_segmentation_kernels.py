@@ -317,3 +317,17 @@ def test_affine_model_marginal_and_conditional_against_brute_force():
     ridge = np.linalg.solve(X.T @ X + prior.K0, X.T @ Y)
     np.testing.assert_allclose(A[0], ridge, atol=1e-12)
     assert A[0, 1] / (1 - A[0, 0]) == pytest.approx(2.0, abs=0.5)   # the attractor is found
+
+
+def test_data_no_run_of_the_minimum_duration_can_explain_leave_z_untouched():
+    """Feature 0 can explain only the first two steps, feature 1 only the rest: no z with runs of 3 or more."""
+    ll = np.full((6, 2), -np.inf)
+    ll[:2, 0] = 0.0
+    ll[2:, 1] = 0.0
+    act = np.array([0, 1], dtype=np.int64)
+    eta = np.ones((2, 2))
+    assert hmm.forward_loglik(ll, act, eta, 2) > -np.inf      # a run of 2 is allowed at dmin 2
+    assert hmm.forward_loglik(ll, act, eta, 3) == -np.inf
+    z = np.full(6, 7, dtype=np.int64)
+    logq, total = hmm.ffbs(ll, act, eta, np.full(6, 0.5), z, True, 3)
+    assert logq == -np.inf and total == -np.inf and (z == 7).all()

@@ -79,6 +79,8 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         zl_new = np.empty(T, dtype=np.int64)
         local_all = np.arange(Ka + 1, dtype=np.int64)
         logq_fwd, _ = hmm.ffbs(ll_fwd, local_all, _aux_eta(state, Ka + 1), u, zl_new, True, state.dmin)
+        if logq_fwd == -math.inf:   # no sequence drawn (the data have no probability left under the proposal)
+            return 0, 1, birth
         z_new = feats_new[zl_new]
         # proposed statistics over the touched features (act and the newborn)
         old_raw_i, old_cnt_i = state.series_stats(i, z_old, feats_new)
@@ -104,7 +106,10 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         feats_new = act[act != kill]
         ll_fwd = _aux_loglik(state, i, state.raw[feats_new], state.counts[feats_new])
         zl_new = np.empty(T, dtype=np.int64)
-        logq_fwd, _ = hmm.ffbs(ll_fwd, np.arange(Ka - 1, dtype=np.int64), _aux_eta(state, Ka - 1), u, zl_new, True, state.dmin)
+        logq_fwd, _ = hmm.ffbs(ll_fwd, np.arange(Ka - 1, dtype=np.int64), _aux_eta(state, Ka - 1), u, zl_new, True,
+                               state.dmin)
+        if logq_fwd == -math.inf:
+            return 0, 1, birth
         z_new = feats_new[zl_new]
         old_raw_i, old_cnt_i = state.series_stats(i, z_old, act)
         new_raw_i, new_cnt_i = state.series_stats(i, z_new, act)

@@ -171,6 +171,8 @@ def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i:
         if target is None:
             zloc = np.empty(zl.size, dtype=np.int64)
             lq, _ = hmm.ffbs(llp, act, eta, rng.random(zl.size), zloc, True, state.dmin)
+            if lq == -math.inf:   # no sequence drawn: the proposal fails
+                return -np.inf, None, None, None, None, None, None
             zn = feats[zloc]
         else:
             zn = target[l][1]
