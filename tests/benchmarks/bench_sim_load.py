@@ -14,23 +14,28 @@ this benchmark's session instead (a milder contention: the simulator then compet
 Prints, as JSON and as two lines:
 - faults the service raised during --minutes (default 10) beside the busy processes, with their reasons (each is
   cleared at once, as a user would, so that every later one counts too); and the margin: the longest silence the
-  driver judged (from its clock, read before each copy, to when the state copied was published), the longest gap
-  between two states the simulator published, and how many of the loop's reads saw a silence over 0.1, 0.25 and
-  0.5 s;
+  driver judged (from its clock, read before each copy, to when the state copied was published) and how many of
+  the loop's reads saw a silence over 0.1, 0.25 and 0.5 s; the longest gap between the publication times of two
+  states the loop read one after the other (a loop held up skips states: its own longest gap between reads is
+  given beside it);
 - SIGSTOP detection, --stops (3) times, beside the busy processes: the simulator's process is stopped; the silence
   when the loop reads its first faulted state (from the last state published) is the timeout + how late the check
   came (target: within 0.1 s), given with the time from the signal (the timeout less the last state's age then,
   plus that lateness); then SIGCONT and the service's resume, which starts a new simulator.
-Exit status 0 when no fault came in the soak and every stop was reported within the timeout + 0.1 s.
+Exit status (beyond --tiny) 0 when no fault came in the soak and every stop was reported within the timeout
++ 0.1 s.
 
 Other work on the machine changes every figure: the result gives the load averages and the CPU count; say what
 else was running.
 
---tiny: the same code path in a few seconds (a 5 s soak and one SIGSTOP), to check that the benchmark runs.
+Run: .venv/bin/python tests/benchmarks/bench_sim_load.py [--minutes 10] [--busy 3] [--stops 3] [--same-session]
+    [--idle]
 
-    .venv/bin/python tests/benchmarks/bench_sim_load.py [--minutes 10] [--busy 3] [--stops 3] [--same-session]
-        [--idle] [--tiny]
     .venv/bin/python tests/benchmarks/bench_sim_load.py --tiny
+
+--tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its figures say little):
+the same code path, the service and the busy processes included, with a 5 s soak and one SIGSTOP (some 20 s with
+the service's start). Its exit status is 0 whatever the figures.
 """
 
 from __future__ import annotations
@@ -90,6 +95,7 @@ class ProbeDriver(SimProcessDriver):
         self.lock = threading.Lock()
         self.silence_s: list[float] = []   # per read: the clock before the copy minus the publication time read
         self.published_s: list[float] = []  # each new publication time seen
+        self.read_at: list[float] = []  # when each read began
         # Each read that began a fault: (monotonic time, faults, when the last state it had was published).
         self.faults: list[tuple[float, tuple[str, ...], float]] = []
         self._faulted = False
@@ -101,6 +107,7 @@ class ProbeDriver(SimProcessDriver):
         with self.lock:
             published = self._last_published_s
             self.silence_s.append(before - published)
+            self.read_at.append(before)
             if not self.published_s or published != self.published_s[-1]:
                 self.published_s.append(published)
             if state.faulted and not self._faulted:
@@ -109,13 +116,14 @@ class ProbeDriver(SimProcessDriver):
             self.moving_reads += bool(np.max(np.abs(state.dq_rad_s)) > 1e-3)
         return state
 
-    def take(self) -> tuple[np.ndarray, np.ndarray]:
-        """The silences and publication times recorded since the last call."""
+    def take(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The silences, publication times and read times recorded since the last call."""
         with self.lock:
-            silence, published = np.array(self.silence_s), np.array(self.published_s)
+            silence, published, read_at = (np.array(x) for x in (self.silence_s, self.published_s, self.read_at))
             self.silence_s.clear()
             self.published_s[:-1] = []
-        return silence, published
+            self.read_at.clear()
+        return silence, published, read_at
 
 
 def busy_processes(n: int, own_sessions: bool) -> list[subprocess.Popen]:
@@ -174,15 +182,18 @@ def soak(service: ControllerService, driver: ProbeDriver, seconds: float) -> dic
                 resume(service)
             except Exception as e:  # noqa: BLE001 - counted; the soak goes on
                 faults.append({"after_s": round(time.monotonic() - start, 2), "resume_failed": str(e)})
-    silence, published = driver.take()
-    gaps = np.diff(published)
+    silence, published, read_at = driver.take()
+    gaps, read_gaps = np.diff(published), np.diff(read_at)
     return {"seconds": round(time.monotonic() - start, 1), "faults": len(faults), "fault_list": faults[:20],
             "loop_reads": int(silence.size), "reads_of_a_moving_arm": driver.moving_reads - moving_before,
             "longest_silence_judged_s": round(float(silence.max()), 3) if silence.size else None,
             "silence_p99_s": round(float(np.percentile(silence, 99)), 3) if silence.size else None,
             "reads_with_silence_over_s": {f"{s:g}": int(np.sum(silence > s)) for s in SILENCES_S},
-            "states_published": int(published.size),
-            "longest_gap_between_states_s": round(float(gaps.max()), 3) if gaps.size else None}
+            # Between the publication times of the states the loop read: a loop that reads late skips states, so
+            # its own gaps (next) are in this too; the silence judged above is what the timeout is held against.
+            "states_read": int(published.size),
+            "longest_gap_between_states_read_s": round(float(gaps.max()), 3) if gaps.size else None,
+            "longest_gap_between_loop_reads_s": round(float(read_gaps.max()), 3) if read_gaps.size else None}
 
 
 def stop_trial(service: ControllerService, driver: ProbeDriver) -> tuple[float, float] | None:
@@ -292,7 +303,8 @@ def main() -> int:
     print(json.dumps(result, indent=2))
     print(f"faults in {soaked['seconds'] / 60:.1f} min beside {args.busy} CPU-bound processes: {soaked['faults']} "
           f"(longest silence judged {soaked['longest_silence_judged_s']} s, longest gap between states "
-          f"{soaked['longest_gap_between_states_s']} s; timeout {SILENT_FAULT_S:g} s)")
+          f"{soaked['longest_gap_between_states_read_s']} s as the loop read them, its own longest gap "
+          f"{soaked['longest_gap_between_loop_reads_s']} s; timeout {SILENT_FAULT_S:g} s)")
     if found:
         print(f"SIGSTOP reported at a silence of the timeout ({SILENT_FAULT_S:g} s) + "
               f"{', '.join(f'{s - SILENT_FAULT_S:.3f}' for _, s in found)} s "
@@ -300,6 +312,9 @@ def main() -> int:
               + (f"; {len(trials) - len(found)} never reported" if len(found) < len(trials) else ""))
     elif args.stops:
         print(f"SIGSTOP: never reported within {STOP_WAIT_S:g} s")
+    if args.tiny:
+        print("bench_sim_load --tiny: the smallest budget, a check that the benchmark runs; not figures to quote")
+        return 0
     ok = (soaked["faults"] == 0 and len(found) == len(trials)
           and all(s <= SILENT_FAULT_S + 0.1 and a <= SILENT_FAULT_S + 0.1 for a, s in found))
     return 0 if ok else 1
