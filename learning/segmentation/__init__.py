@@ -1,5 +1,6 @@
 """Motion segmentation with the beta-process autoregressive HMM (BP-AR-HMM; Fox et al. 2009, AOAS 2014, with the
-corrections of BPARHMM.md): demonstrations become sequences of motion primitives shared across demonstrations.
+corrections of docs/segmentation.md, mathematics sections 1-3): demonstrations become sequences of motion
+primitives shared across demonstrations.
 
     result = segment(series, SegmentationSettings(chains=15, iterations=1500, seed=0))
 """

@@ -1,10 +1,11 @@
-"""HMM kernels for one series, in numba (cache=True), explicit loops in log space (BPARHMM.md sections 3 and 5).
+"""HMM kernels for one series, in numba (cache=True), explicit loops in log space (docs/segmentation.md,
+mathematics sections 3 and 5).
 
 Conventions shared by every kernel:
 - `ll` (T, K): emission log-likelihoods of each step under every feature (columns are global feature ids);
 - `act` (K_i,): the active features of the series, global ids; the kernels work on the restriction to them;
 - `eta` (K, K): unnormalised transition weights; row j restricted to `act` and normalised gives pi_j;
-- the initial state is uniform over the K_i active features (BPARHMM.md section 1);
+- the initial state is uniform over the K_i active features (docs/segmentation.md, mathematics section 1);
 - forward recursions subtract each step's maximum log-likelihood and renormalise (scaled recursion);
 - `dmin` >= 1: the minimum duration of a run of one feature, in steps. A feature's run first passes dmin - 1
   forced steps (sub-states 0 .. dmin - 2), then reaches its free sub-state dmin - 1, where pi applies: stay with
@@ -436,10 +437,10 @@ def ffbs(ll, act, eta, u, z, sample, dmin):
 
 @njit(cache=True)
 def dirichlet_multinomial(z, act, trans_alpha, sticky_kappa, dmin):
-    """log p(z | f) with eta integrated out (BPARHMM.md section 4): per active j a Dirichlet-multinomial over the
-    active k with weights b_jk = trans_alpha + sticky_kappa [j = k], times the uniform initial state 1/K_i. Only
-    steps from a free sub-state count as transitions (the forced ones have probability 1); -inf for a z that
-    breaks the minimum duration."""
+    """log p(z | f) with eta integrated out (docs/segmentation.md, mathematics section 4): per active j a
+    Dirichlet-multinomial over the active k with weights b_jk = trans_alpha + sticky_kappa [j = k], times the
+    uniform initial state 1/K_i. Only steps from a free sub-state count as transitions (the forced ones have
+    probability 1); -inf for a z that breaks the minimum duration."""
     Ka = act.shape[0]
     Kall = 0
     for a in range(Ka):
@@ -483,9 +484,10 @@ def dirichlet_multinomial(z, act, trans_alpha, sticky_kappa, dmin):
 
 @njit(cache=True)
 def shared_flips(ll, E, rowmax, eta, f_row, m_minus, u, n_series, ibp_conc, dmin):
-    """Metropolis-Hastings flips of f_ik for every feature k owned by another series (BPARHMM.md section 3 step 2):
-    target p(f_ik | F_-ik) p(y_i | f_i, eta, theta), p(f_ik = 1 | F_-ik) = m_-ik / (N - 1 + c), z summed out by a
-    forward pass; accepted flips are kept for the next proposals; the series keeps at least one feature.
+    """Metropolis-Hastings flips of f_ik for every feature k owned by another series (docs/segmentation.md,
+    mathematics section 3 step 2): target p(f_ik | F_-ik) p(y_i | f_i, eta, theta), p(f_ik = 1 | F_-ik) =
+    m_-ik / (N - 1 + c), z summed out by a forward pass; accepted flips are kept for the next proposals; the series
+    keeps at least one feature.
     E, rowmax: scaled_evidence(ll). f_row (K,) bool is updated in place; u (K,) uniforms. Returns (accepted,
     proposed, final log-likelihood)."""
     K = f_row.shape[0]

@@ -1,5 +1,5 @@
 """Matrix-normal inverse-Wishart prior of one VAR(r) behaviour: sufficient statistics, marginal likelihood,
-posterior means and posterior draws (BPARHMM.md section 2).
+posterior means and posterior draws (docs/segmentation.md, mathematics section 2).
 
 Statistics are kept as raw sums of w w^T with w = [x; y] (x: the lagged vector, length d r; y: the observation,
 length d), so adding or removing steps is an addition. The prior enters as the block
@@ -21,7 +21,8 @@ LOG_PI = math.log(math.pi)
 
 @dataclass(frozen=True)
 class MNIWPrior:
-    """Sigma ~ IW(nu0, S0); A | Sigma ~ MN(M, Sigma, K0^{-1}) with A in R^{d x dr} (BPARHMM.md section 1)."""
+    """Sigma ~ IW(nu0, S0); A | Sigma ~ MN(M, Sigma, K0^{-1}) with A in R^{d x dr} (docs/segmentation.md,
+    mathematics section 1)."""
 
     nu0: float
     S0: np.ndarray       # (d, d), positive definite
@@ -134,7 +135,8 @@ def _block_cholesky(raw, P0, L, B):
 
 @njit(cache=True)
 def log_marginal(raw, n, P0, const):
-    """log m(Y_k) of BPARHMM.md section 2 (AOAS eq. 26 corrected: log(pi), d/2 on the determinants, S0 + S_y|x):
+    """log m(Y_k) of docs/segmentation.md, mathematics section 2 (AOAS eq. 26 corrected: log(pi), d/2 on the
+    determinants, S0 + S_y|x):
     -(n d/2) log pi + log G_d((n + nu0)/2) - log G_d(nu0/2) + (nu0/2) log|S0| - ((n + nu0)/2) log|S0 + S_y|x|
     + (d/2) log|K0| - (d/2) log|S_xx|. Zero for n = 0. -inf if the block matrix is not positive definite."""
     if n == 0:
@@ -178,8 +180,9 @@ def _lower_solve_right(L21, L11, out):
 
 @njit(cache=True)
 def posterior_mean(raw, n, P0, const, A_out, Lsig_out):
-    """Auxiliary means of BPARHMM.md section 2: A-hat = S_yx S_xx^{-1}; Sigma-hat = (S0 + S_y|x)/(nu0 + n - d - 1),
-    returned as its lower Cholesky factor. Returns False if the statistics are not positive definite."""
+    """Auxiliary means of docs/segmentation.md, mathematics section 2: A-hat = S_yx S_xx^{-1};
+    Sigma-hat = (S0 + S_y|x)/(nu0 + n - d - 1), returned as its lower Cholesky factor. Returns False if the
+    statistics are not positive definite."""
     nu0 = const[0]
     d = int(const[1])
     dr = int(const[2])
@@ -206,7 +209,7 @@ def posterior_means_all(raw, counts, P0, const, A_out, Lsig_out):
 
 @njit(cache=True)
 def posterior_sample(raw, n, P0, const, chi2, normB, normZ, A_out, Lsig_out):
-    """One draw of theta from the MNIW posterior (BPARHMM.md section 2):
+    """One draw of theta from the MNIW posterior (docs/segmentation.md, mathematics section 2):
     Sigma ~ IW(nu0 + n, Psi), Psi = S0 + S_y|x = C C^T; by Bartlett, Sigma^{-1} = C^{-T} B B^T C^{-1} with B lower,
     B_jj = sqrt(chi2(nu0 + n - j)), B_ij ~ N(0, 1) (i > j); so R = C B^{-T} is a square root of Sigma.
     A = A-hat + R Z L11^{-1}, Z ~ N(0, I), L11 L11^T = S_xx (matrix normal with row cov Sigma, column cov S_xx^{-1}).

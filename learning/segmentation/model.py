@@ -1,4 +1,4 @@
-"""The BP-AR-HMM state of one chain and its collapsed scores (BPARHMM.md sections 1 and 4).
+"""The BP-AR-HMM state of one chain and its collapsed scores (docs/segmentation.md, mathematics sections 1 and 4).
 
 The state is (F, z, hyperparameters); theta and eta are instantiated only inside the moves that need them and
 redrawn from their full conditionals before use, so the chain itself lives on the collapsed space. Features carry
@@ -35,7 +35,8 @@ def harmonic(n_series: int, ibp_conc: float) -> float:
 
 
 def log_ibp_labelled(F: np.ndarray, ibp_mass: float, ibp_conc: float) -> float:
-    """log p*(F) = K+ log(mass c) - mass sum_n c/(c + n - 1) + sum_k log B(m_k, N - m_k + c) (BPARHMM.md sec. 1)."""
+    """log p*(F) = K+ log(mass c) - mass sum_n c/(c + n - 1) + sum_k log B(m_k, N - m_k + c)
+    (docs/segmentation.md, mathematics section 1)."""
     N = F.shape[0]
     m = F.sum(axis=0)
     m = m[m > 0]
@@ -173,7 +174,7 @@ class ChainState:
         return log_ibp_labelled(self.F if F is None else F, self.hyper.ibp_mass, self.hyper.ibp_conc)
 
     def log_joint(self) -> float:
-        """Collapsed log p(y, F, z | hyperparameters) of BPARHMM.md section 4."""
+        """Collapsed log p(y, F, z | hyperparameters) of docs/segmentation.md, mathematics section 4."""
         return (self.log_pF() + sum(self.log_pz(i) for i in range(self.data.n_series))
                 + float(self.logm.sum()))
 

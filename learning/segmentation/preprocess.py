@@ -88,8 +88,8 @@ def fit_preprocessing(series: list[np.ndarray], smooth_radius: int = 0) -> Prepr
 
 
 def lagged(y: np.ndarray, ar_order: int, intercept: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """(Y, X) of one series: Y = y_{r..T-1}, X_t = [y_{t-1}; ...; y_{t-r}] (BPARHMM.md section 1), with a constant
-    1 appended to X_t when `intercept` (the affine model y_t = A x_t + b + e_t)."""
+    """(Y, X) of one series: Y = y_{r..T-1}, X_t = [y_{t-1}; ...; y_{t-r}] (docs/segmentation.md, mathematics
+    section 1), with a constant 1 appended to X_t when `intercept` (the affine model y_t = A x_t + b + e_t)."""
     T = y.shape[0]
     Y = y[ar_order:]
     lags = [y[ar_order - lag:T - lag] for lag in range(1, ar_order + 1)]

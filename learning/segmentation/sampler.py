@@ -1,4 +1,4 @@
-"""One chain of the BP-AR-HMM sampler: initialisation, the sweep of BPARHMM.md section 3, traces.
+"""One chain of the BP-AR-HMM sampler: initialisation, the sweep of docs/segmentation.md, mathematics section 3, traces.
 
 A sweep (one iteration) = instantiate theta, eta -> shared-feature flips -> [prior births] -> block-sample z ->
 drop eta, theta -> hyperparameters -> data-driven birth/death per series -> split-merge. Everything after the

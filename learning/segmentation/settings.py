@@ -22,8 +22,9 @@ class SegmentationSettings:
     iterations: int = 1500
     seed: int = 0
     workers: int | None = None          # None: os.cpu_count()
-    # "joint": highest collapsed joint log p(y, F, z) (BPARHMM.md section 4), the best post-annealing sample of
-    # the best chain; "loglik": the seed paper's rule, the chain with the highest final log p(y | F, eta, theta).
+    # "joint": highest collapsed joint log p(y, F, z) (docs/segmentation.md, mathematics section 4), the best
+    # post-annealing sample of the best chain; "loglik": the seed paper's rule, the chain with the highest final
+    # log p(y | F, eta, theta).
     select: str = "joint"
     # preprocessing and model
     smooth_radius: int = 0
@@ -42,7 +43,7 @@ class SegmentationSettings:
     # durations: a run of one behaviour lasts at least this many steps (1: the ordinary HMM), part of the model (the
     # hmm module's expanded chain), so short pauses and the ends of moves cannot become segments of their own
     min_duration: int = 1
-    # hyperparameter moves (BPARHMM.md section 3 step 4) and their Gamma(shape, rate) hyperpriors
+    # hyperparameter moves (docs/segmentation.md, mathematics section 3 step 4) and their Gamma(shape, rate) hyperpriors
     sample_ibp_mass: bool = True
     sample_ibp_conc: bool = False
     sample_trans_alpha: bool = True

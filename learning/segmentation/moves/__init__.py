@@ -1,1 +1,2 @@
-"""The sampler's moves (BPARHMM.md section 3). Each returns (accepted, proposed) counts for the traces."""
+"""The sampler's moves (docs/segmentation.md, mathematics section 3). Each returns (accepted, proposed) counts for
+the traces."""

@@ -1,8 +1,9 @@
 """Birth/death of unique features (owned by one series alone).
 
-- `data_birth_death`: the collapsed data-driven move of AOAS section 6.6 as BPARHMM.md section 3 step 5 states it:
-  the newborn's auxiliary emission is the posterior mean given a random window of the series; z*(i) is proposed by
-  forward filtering, backward sampling under auxiliary means; accepted on the collapsed joint of section 4.
+- `data_birth_death`: the collapsed data-driven move of AOAS section 6.6 as docs/segmentation.md, mathematics
+  section 3 step 5 states it: the newborn's auxiliary emission is the posterior mean given a random window of the
+  series; z*(i) is proposed by forward filtering, backward sampling under auxiliary means; accepted on the
+  collapsed joint of section 4.
 - `prior_birth_death`: the seed paper's (Fox 2009) reversible jump with the newborn's theta and eta drawn from
   their priors and z summed out, run inside the instantiated block (labelled IBP prior, so the death choice
   1 / n_i is counted once).

@@ -1,5 +1,5 @@
-"""Steps 1-3 of a sweep (BPARHMM.md section 3): instantiate theta and eta from their full conditionals, flip
-shared features by Metropolis-Hastings with z summed out, then block-sample every z^(i)."""
+"""Steps 1-3 of a sweep (docs/segmentation.md, mathematics section 3): instantiate theta and eta from their full
+conditionals, flip shared features by Metropolis-Hastings with z summed out, then block-sample every z^(i)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Hyperparameter moves (BPARHMM.md section 3 step 4), on the collapsed state (F, z).
+"""Hyperparameter moves (docs/segmentation.md, mathematics section 3 step 4), on the collapsed state (F, z).
 
 ibp_mass by Gibbs: Gamma(a + K+, b + sum_n c / (c + n - 1)) under a Gamma(a, b) prior (p*(F) is Gamma-shaped in
 it); ibp_conc by a log-scale random walk on p*(F); trans_alpha and sticky_kappa by log-scale random walks on the

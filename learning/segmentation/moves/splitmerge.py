@@ -1,5 +1,5 @@
-"""Split-merge by sequential allocation (AOAS section 7.2, Algorithm 1; BPARHMM.md section 3 step 6), on the
-collapsed state (F, z).
+"""Split-merge by sequential allocation (AOAS section 7.2, Algorithm 1; docs/segmentation.md, mathematics
+section 3 step 6), on the collapsed state (F, z).
 
 Anchors: two distinct series i, j; ki uniform among i's features; kj among j's features with probability
 proportional to m(Y_ki + Y_k) / (m(Y_ki) m(Y_k)), ki itself (when j owns it) taking 2/3 so that splits are
