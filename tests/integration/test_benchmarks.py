@@ -50,7 +50,9 @@ FIGURES = {
                          rf"a full garbage collection {NUMBER} ms"],
     "bench_sim_load.py": [rf"faults in {NUMBER} min beside {NUMBER} CPU-bound processes: {NUMBER} \(longest silence "
                           rf"judged {NUMBER} s, longest gap between states {NUMBER} s",
-                          rf"SIGSTOP reported at a silence of the timeout \({NUMBER} s\) \+ {NUMBER} s"],
+                          # its --tiny exits 0 whatever the figures: a stop never reported is one of them
+                          rf"SIGSTOP(?: reported at a silence of the timeout \({NUMBER} s\) \+ {NUMBER} s"
+                          rf"|: never reported within {NUMBER} s)"],
     "bench_sim.py": [rf"free arm, velocity stream : +{NUMBER} physics steps/s",
                      rf"read_state {NUMBER} us, send_joint_velocity {NUMBER} us",
                      rf"camera_image 320x240 .*: {NUMBER} ms", rf"holding the bottle +: +{NUMBER} physics steps/s",
