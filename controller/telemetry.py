@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import multiprocessing.connection
 import os
 import re
 import signal
+import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -94,7 +96,6 @@ class TelemetryLogger:
 def disable_rerun_analytics() -> bool:
     """Run `rerun analytics disable` (the rerun command installed next to this Python); True if it succeeded."""
     import subprocess
-    import sys
 
     cli = Path(sys.executable).with_name("rerun")
     if not cli.exists():
@@ -140,23 +141,46 @@ def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event
         with lock:
             logger.event(data)
 
-    session = open_session(SessionSettings(mode="client", connect=(connect,)))
-    # zenoh-python's own callback thread, not `subscribe`: writing to rerun may take long, and zenoh's receive
-    # thread must not wait on it.
-    subscribers = [session.declare_subscriber(keys.state, on_state), session.declare_subscriber(keys.events, on_event)]
-    try:
-        while not done.is_set():
-            if stop_event is not None and stop_event.wait(0.2):
-                break
-            done.wait(0.2 if stop_event is None else 0.0)
-            if parent_pid is not None and os.getppid() != parent_pid:
-                break
+    try:  # the recording is closed however this ends, a failed or skipped connection included
+        if done.is_set() or (stop_event is not None and stop_event.is_set()):
+            return  # stopped while starting up
+        session = open_session(SessionSettings(mode="client", connect=(connect,)))
+        # zenoh-python's own callback thread, not `subscribe`: writing to rerun may take long, and zenoh's receive
+        # thread must not wait on it.
+        subscribers = [session.declare_subscriber(keys.state, on_state),
+                       session.declare_subscriber(keys.events, on_event)]
+        try:
+            while not done.is_set():
+                if stop_event is not None and stop_event.wait(0.2):
+                    break
+                done.wait(0.2 if stop_event is None else 0.0)
+                if parent_pid is not None and os.getppid() != parent_pid:
+                    break
+        finally:
+            for s in subscribers:
+                s.undeclare()
+            session.close()
     finally:
-        for s in subscribers:
-            s.undeclare()
-        session.close()
         with lock:
             logger.close()
+
+
+def _telemetry_main(report, *args) -> None:
+    """The telemetry process's entry: a failure goes back to the service as one line on `report` (the service
+    logs it), not as a traceback on the service's stderr."""
+    # A Ctrl-C reaches the whole process group: the service's close ends this process after its last state.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    code = 0
+    try:
+        run_telemetry(*args)
+    except Exception as e:  # noqa: BLE001 - whatever it was, one line for the service's log
+        report.send(f"{type(e).__name__}: {str(e).split(' at /')[0]}"[:500])  # zenoh appends its source path
+        code = 1
+    # The recording is flushed and closed by now; the interpreter's own exit after rerun and zenoh took 1.5 s
+    # and more (measured beside busy cores), time the service's stop waits for: end at once.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 class TelemetryProcess:
@@ -164,16 +188,44 @@ class TelemetryProcess:
         check_viewer(viewer)
         context = multiprocessing.get_context("spawn")
         self._stop = context.Event()
-        self._process = context.Process(target=run_telemetry,
-                                        args=(connect, arm, rrd_path, viewer, self._stop, os.getpid()),
+        self._closing = threading.Event()
+        self._report, report = context.Pipe(duplex=False)
+        self._process = context.Process(target=_telemetry_main,
+                                        args=(report, connect, arm, rrd_path, viewer, self._stop, os.getpid()),
                                         name="wmra-telemetry", daemon=True)
 
     def start(self) -> None:
         self._process.start()
+        threading.Thread(target=self._watch, name="wmra-telemetry-watch", daemon=True).start()
 
-    def close(self, timeout_s: float = 5.0) -> None:
+    def _watch(self) -> None:
+        """A telemetry process that ends before `close` asked it to is reported, once, in one line."""
+        multiprocessing.connection.wait([self._process.sentinel])
+        if self._closing.is_set():
+            return
+        self._process.join(1.0)
+        reason = ""
+        try:
+            if self._report.poll():
+                reason = f": {self._report.recv()}"
+        except (EOFError, OSError):
+            pass
+        log.error("telemetry process ended%s (exit code %s); wmra serve goes on without telemetry", reason,
+                  self._process.exitcode)
+
+    def stop(self) -> None:
+        """Ask the process to close its recording and end, without waiting (`close` waits). SIGTERM as well: once
+        it logs it closes its recording on SIGTERM too, and before that (seconds of imports beside busy cores,
+        where it never looks at the stop event) it has nothing to save."""
+        self._closing.set()
         self._stop.set()
-        self._process.join(timeout_s)
         if self._process.is_alive():
             self._process.terminate()
-            self._process.join(1.0)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop, wait up to `timeout_s`, then kill it."""
+        self.stop()
+        self._process.join(timeout_s)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join(0.5)
