@@ -172,6 +172,8 @@ class ControlLoop:
         self._requests: queue.SimpleQueue[Request] = queue.SimpleQueue()
         self._stop_reason: str | None = None
         self._estop_reason: str | None = None
+        self._shutdown_reason: str | None = None    # set once by `shut_down`; the loop then never leaves stopping
+        self._shutting_down = False                 # loop thread: the shutdown's soft stop was made
         self._wake = threading.Event()
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
@@ -272,6 +274,29 @@ class ControlLoop:
         except Exception:  # noqa: BLE001 - stop never raises by contract; be sure anyway
             log.exception("driver stop failed")
 
+    def shut_down(self, reason: str, rest_timeout_s: float = 1.0) -> None:
+        """End the loop for good (the service is closing): a soft stop brings the arm to rest through the filter in
+        mode `stopping` (for at most `rest_timeout_s`), the driver stops it, and `disconnected` is the last state
+        published, with its `mode` event. Nothing is accepted meanwhile: `stopping` takes no joystick nor task."""
+        if self._thread is not None and self._running.is_set():
+            self._shutdown_reason = reason
+            self._wake_up()
+            self._thread.join(rest_timeout_s)
+        self.stop()
+        # The loop thread has ended (or is stuck in a driver call, where nothing better can be done): from here on
+        # this thread owns the mode machine.
+        try:
+            state = self.driver.read_state()
+        except Exception:  # noqa: BLE001 - the last measured state will do
+            state = self.state
+        self._reset_filter()
+        self._dq_cmd = np.zeros_like(self._dq_sent)
+        self._limited = ()
+        self._transition(Event.DISCONNECTED, reason)
+        if state is not None:
+            self.state = state
+            self._publish(state)
+
     def _raise_priority(self) -> None:
         """SCHED_FIFO for this thread only: other processes' load must not delay the loop (it sleeps most of
         each period, so it cannot starve the machine). Needs CAP_SYS_NICE (the systemd unit grants it)."""
@@ -334,7 +359,7 @@ class ControlLoop:
         if self._estop_reason is not None:
             self.stats.wakeups_for_estop += 1
             self._handle_estop()
-        elif self._stop_reason is not None:
+        elif self._stop_reason is not None or (self._shutdown_reason is not None and not self._shutting_down):
             # The first decelerating command goes out now, not at the next period; the period schedule itself is
             # kept (drivers hold the latest command, so nothing queues up).
             self.stats.wakeups_for_stop += 1
@@ -363,6 +388,8 @@ class ControlLoop:
         if self._stop_reason is not None:
             reason, self._stop_reason = self._stop_reason, None
             self._soft_stop(reason)
+        if self._shutdown_reason is not None:
+            self._shut_down_tick()
         self._take_joystick(start)
         self._watchdog(start)
 
@@ -456,6 +483,15 @@ class ControlLoop:
         t = self._transition(Event.STOP, reason)
         if t is not None:
             self.publish_event("stop", reason=reason)
+
+    def _shut_down_tick(self) -> None:
+        """The service is ending: one soft stop, then the loop ends once the arm is at rest (`_maybe_stopped`), or
+        now where it is not in `stopping` (estopped, fault, disconnected: no motion to bring to rest)."""
+        if not self._shutting_down:
+            self._shutting_down = True
+            self._soft_stop(self._shutdown_reason)
+        if self.mode is not Mode.STOPPING:
+            self._running.clear()
 
     def _soft_stop_teleop(self, reason: str) -> None:
         """The watchdog or a lost client: decelerate to rest. Teaching goes to stopping; a recording keeps
@@ -609,7 +645,10 @@ class ControlLoop:
         if np.all(np.abs(self._dq_sent) < threshold) and np.all(np.abs(np.asarray(state.dq_rad_s)) < threshold):
             self._dq_sent = np.zeros_like(self._dq_sent)
             self._ddq_sent = np.zeros_like(self._dq_sent)
-            self._transition(Event.STOPPED, "arm at rest")
+            if self._shutting_down:
+                self._running.clear()  # at rest for good: this period's state, in `stopping`, is the loop's last
+            else:
+                self._transition(Event.STOPPED, "arm at rest")
 
     def _publish(self, state: ArmState) -> None:
         if self.publish_state is None:

@@ -3,8 +3,9 @@
 Start-up order: driver (connect, never moves), safety limits, control loop (mode `disconnected`, then `idle`
 once the driver reports a healthy state), zenoh (router mode, loopback unless remote access is enabled), the
 planner process, telemetry, one garbage collection and a freeze of the start-up heap, the loop's thread, then
-READY=1 to systemd. Shutdown: the loop sends zero and stops the arm, zenoh closes, the planner process ends,
-STOPPING=1.
+READY=1 to systemd. Shutdown (SIGTERM): STOPPING=1, the loop brings the arm to rest and the driver stops it (a
+last `stopping` state, then `disconnected` with its `mode` event), every pending query gets an error reply, zenoh
+closes, the planner and telemetry processes end.
 
 Threads: the control loop has its own; zenoh calls the handlers below on its own threads; they parse, validate
 and hand over to the loop (never blocking it). Planning (learning.planner, IK of the whole plan, ruckig) runs in a
@@ -76,6 +77,8 @@ class ControllerService:
         self.recorder = Recorder(Path(config["teleop"]["recordings_dir"]))
         self.loop: ControlLoop | None = None
         self._stopped = threading.Event()
+        self._pending: dict[str, Any] = {}   # deferred queries (srv/task waiting on its plan) by run id
+        self._pending_lock = threading.Lock()
 
     # ----- life cycle ---------------------------------------------------------------------------------------
 
@@ -134,14 +137,21 @@ class ControllerService:
         log.info("wmra serve: arm %s (%s, driver %s) on %s", self.keys.arm, info.model, self.driver.name,
                  ", ".join(self.listen))
 
-    def close(self) -> None:
+    def close(self, reason: str = "closed") -> None:
+        """Stop the arm first (to rest, mode `stopping`, then `disconnected` as the last state, with its event),
+        answer every pending query with an error, then release zenoh, the planner, telemetry and the driver."""
         if self._stopped.is_set():
             return
+        started = time.monotonic()
         self._stopped.set()
         self.notifier.stopping()
+        why = f"service shutting down ({reason})"
         if self.loop is not None:
-            self.loop.stop()
-        self.recorder.stop()
+            self.loop.shut_down(why)
+        self._answer_pending(why)
+        info = self.recorder.stop()
+        if info is not None:  # the loop's stop ended it; whichever closed it, subscribers hear of it
+            self._publish_event("recording_stopped", path=str(info.path), rows=info.rows, reason=why)
         for entity in reversed(self._declared):
             try:
                 entity.undeclare()
@@ -151,15 +161,44 @@ class ControllerService:
         if self.session is not None:
             self.session.close()
             self.session = None
-        if self._planner is not None and self._owns_planner:
-            self._planner.close()
         if self._telemetry is not None:
-            self._telemetry.close()
+            self._telemetry.stop()  # it can receive nothing more: it closes its recording meanwhile
+        planning = []
+        if self._planner is not None and self._owns_planner:
+            planning = _planner_processes(self._planner)
+            self._planner.close()
         self.driver.disconnect()
+        if self._telemetry is not None:
+            self._telemetry.close(TELEMETRY_CLOSE_S)
+        # A planning process still alive now is ended: a plan in progress would run to its end (seconds) and the
+        # interpreter's exit wait for it. It holds nothing that needs saving.
+        for process in planning:
+            if process.is_alive():
+                process.kill()  # (SIGTERM waits while a process is stopped; SIGKILL never waits)
+                process.join(1.0)
         self.notifier.close()
         # What start-up froze can be collected again once the service is gone (a process that starts services one
         # after another, as the tests do, would otherwise keep every closed one).
         gc.unfreeze()
+        if self.loop is not None:  # (a start refused before the arm was connected says only why)
+            log.info("wmra serve: closed in %.2f s", time.monotonic() - started)
+
+    def _hold_query(self, run_id: str, query) -> None:
+        """Keep a deferred query until its answer (or the service's close) takes it."""
+        with self._pending_lock:
+            if self._stopped.is_set():
+                raise RuntimeError("the service is shutting down")
+            self._pending[run_id] = query
+
+    def _take_query(self, run_id: str):
+        with self._pending_lock:
+            return self._pending.pop(run_id, None)
+
+    def _answer_pending(self, error: str) -> None:
+        with self._pending_lock:
+            pending, self._pending = self._pending, {}
+        for run_id, query in pending.items():
+            _reply(query, msg.reply_error(error, run=run_id))
 
     def wait(self, timeout_s: float | None = None) -> bool:
         return self._stopped.wait(timeout_s)
@@ -370,6 +409,8 @@ class ControllerService:
         log.info("task %r (run %s): planning", request.instruction, run_id)
 
         def planned(trajectory: JointTrajectory | None, error: str | None) -> None:
+            if self._take_query(run_id) is None:
+                return  # answered already: the service is shutting down
             try:
                 if error is not None:
                     self.loop.call(lambda: self.loop.fail_task(run_id, error))
@@ -381,11 +422,13 @@ class ControllerService:
             except Exception as e:  # noqa: BLE001 - the reply carries it
                 _reply(query, msg.reply_error(str(e), run=run_id))
 
+        self._hold_query(run_id, query)
         try:
             self._planner.submit(run_id, request.instruction, objects, np.asarray(state.q_rad, float),
                                  np.asarray(state.ee_pose, float),
                                  float(np.mean(state.fingers)) if len(state.fingers) else 0.0, planned)
         except Exception as e:  # noqa: BLE001 - the run must not stay in `replaying` without a planner
+            self._take_query(run_id)  # the handler answers it
             self.loop.call(lambda: self.loop.fail_task(run_id, f"planner unavailable: {e}"))
             raise RuntimeError(f"planner unavailable: {e}") from None
         return _DEFERRED
@@ -425,6 +468,14 @@ class ControllerService:
 
 
 _DEFERRED = object()
+TELEMETRY_CLOSE_S = 1.0   # the telemetry process's time to close its .rrd (tens of ms) before it is ended
+
+
+def _planner_processes(planner) -> list:
+    """The processes of a `controller.replay.Planner`'s executor (a ProcessPoolExecutor keeps them in
+    `_processes`); none for another kind of planner."""
+    executor = getattr(planner, "_executor", None)
+    return list((getattr(executor, "_processes", None) or {}).values())
 
 
 def _world_mouth(driver) -> np.ndarray | None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 import signal
 import threading
@@ -42,8 +43,14 @@ def run(args, config) -> int:
     driver = create_driver(name, **driver_options(config, name))
     service = ControllerService(config, driver, listen=args.listen, arm=args.arm, rrd=args.rrd, viewer=args.viewer)
     done = threading.Event()
+    received: list[str] = []  # the signal's name, for the last state's reason and the pending queries' errors
+
+    def on_signal(signum, _frame) -> None:
+        received.append(signal.Signals(signum).name)
+        done.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+        signal.signal(sig, on_signal)
     try:
         service.start()
     except BaseException:
@@ -53,6 +60,10 @@ def run(args, config) -> int:
         while not done.wait(0.5):
             pass
     finally:
-        log.info("wmra serve: shutting down (the arm is stopped first)")
-        service.close()
+        reason = received[0] if received else "exiting"
+        log.info("wmra serve: %s, shutting down (the arm is stopped first)", reason)
+        service.close(reason)
+        # The interpreter's exit collects every object left, the service's whole heap (its close unfroze it): 1.5-2 s
+        # beside busy cores (measured), past the 3 s a stop may take. All is released by now: freeze it instead.
+        gc.freeze()
     return 0

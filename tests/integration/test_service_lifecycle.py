@@ -1,21 +1,34 @@
-"""The service's processes ending on their own: a telemetry process that dies (killed, or failing) is reported in
-one line, not a traceback, and the service runs on."""
+"""The service's end: SIGTERM of a real `wmra serve` (the arm stopped first, a last `stopping` then `disconnected`
+state with its event, a pending srv/task answered with an error, the process gone within 3 s), and a telemetry
+process that dies reported in one line."""
 
 from __future__ import annotations
 
+import json
 import logging
 import multiprocessing
 import os
 import signal
+import socket
+import subprocess
+import sys
+import threading
 import time
 
+import numpy as np
 import pytest
 
+from controller.api import messages as msg
 from controller.service import ControllerService
 from drivers.registry import create_driver
 
 pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
-from test_service import Client, free_port, planner, service_config  # noqa: E402,F401  (planner: a fixture)
+from processes import process_is_running, still_running_after  # noqa: E402
+from test_service import KEYS, Client, free_port, planner, running, service_config  # noqa: E402,F401  (fixtures)
+from test_service_clients import children_of, exit_code, serve_log_tail  # noqa: E402
+
+SIGTERM_EXIT_S = 3.0
+
 
 def _wait_for(predicate, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
@@ -24,6 +37,141 @@ def _wait_for(predicate, timeout_s: float) -> bool:
             return True
         time.sleep(0.1)
     return False
+
+
+def spawned_children(pid: int) -> list[int]:
+    """`pid`'s children started by multiprocessing's spawn (the planner, telemetry), oldest first."""
+    found = []
+    for child in children_of(pid):
+        try:
+            with open(f"/proc/{child}/cmdline", "rb") as f:
+                if b"spawn_main" not in f.read():
+                    continue
+            with open(f"/proc/{child}/stat") as f:
+                found.append((int(f.read().rsplit(")", 1)[1].split()[19]), child))  # field 22: start time
+        except OSError:
+            continue
+    return [child for _, child in sorted(found)]
+
+
+@pytest.fixture
+def served(tmp_path):
+    """`wmra serve` in its own process with telemetry to an .rrd file and no library; READY=1 awaited."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = tmp_path / "wmra.toml"
+    config.write_text(f'[zenoh]\nlisten = ["{endpoint}"]\nconnect = ["{endpoint}"]\n'
+                      f'[replay]\nlibrary = "{tmp_path / "library.sqlite"}"\n'
+                      f'[teleop]\nrecordings_dir = "{tmp_path / "recordings"}"\n')
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify.sock"))
+    notify.settimeout(90.0)
+    log = open(tmp_path / "serve.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "serve", "--config", str(config), "--rrd",
+                             str(tmp_path / "telemetry.rrd")],
+                            env=dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify.sock")), stderr=log)
+    log.close()
+    try:
+        try:
+            first = notify.recv(4096).decode()
+        except TimeoutError:
+            raise AssertionError("wmra serve never said READY=1; its log ends:\n" + serve_log_tail(tmp_path)) from None
+        assert first.startswith("READY=1"), first
+        yield proc, endpoint, notify
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(10)
+        notify.close()
+
+
+def test_sigterm_stops_the_arm_publishes_the_last_state_answers_a_pending_task_and_ends_within_3_s(served, tmp_path):
+    proc, endpoint, notify = served
+    client = Client(endpoint)
+    planning = None
+    try:
+        client.wait_for(lambda s: s.mode == "idle", 10.0)
+        rrd = tmp_path / "telemetry.rrd"  # telemetry logging (its start takes seconds beside busy cores)
+        assert _wait_for(lambda: rrd.exists() and rrd.stat().st_size > 1000, 90.0), "telemetry never logged"
+        # The planning process is the first one the service spawns (telemetry follows): stopped, the plan of the
+        # task below never comes, as with a long plan in progress.
+        spawned = spawned_children(proc.pid)
+        assert len(spawned) == 2, f"expected the planner and telemetry processes, found {spawned}"
+        planning = spawned[0]
+        os.kill(planning, signal.SIGSTOP)
+        replies: list = []
+        asking = threading.Thread(target=lambda: replies.extend(client.session.get(
+            KEYS.srv("task"), payload=json.dumps({"v": 1, "instruction": "touch the marker"}), timeout=30.0)))
+        asking.start()
+        planning_state = client.wait_for(lambda s: s.mode == "replaying", 5.0)
+        time.sleep(0.3)
+        assert not replies  # still waiting on its plan
+        children = children_of(proc.pid)
+        t_signal = time.time()
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert exit_code(proc, tmp_path, 20.0) == 0
+        took_s = time.monotonic() - sent
+        asking.join(10.0)
+    finally:
+        if planning is not None and process_is_running(planning):
+            os.kill(planning, signal.SIGKILL)
+        client.close()
+    print(f"wmra serve ended {took_s:.2f} s after SIGTERM")
+    assert took_s < SIGTERM_EXIT_S, f"wmra serve took {took_s:.2f} s to end; its log ends:\n{serve_log_tail(tmp_path)}"
+    assert not still_running_after(children, 5.0), "the service's processes (the stopped planner too) must end"
+
+    assert len(replies) == 1 and replies[0].ok is not None
+    reply = msg.parse_reply(replies[0].ok.payload.to_bytes())
+    assert reply["ok"] is False and reply["run"] == planning_state.run
+    assert "shutting down" in reply["error"] and "SIGTERM" in reply["error"]
+
+    after = [s.mode for s in client.states_since(t_signal)]
+    assert after[-1] == "disconnected" and after.count("disconnected") == 1, after
+    assert after[-2] == "stopping" and set(after) <= {"replaying", "stopping", "disconnected"}, after
+    last = client.states[-1]
+    assert not np.any(last.sent) and np.all(np.abs(last.dq) < np.radians(0.5))  # at rest, nothing sent
+    modes = [(e["mode"], e["reason"]) for e in client.events if e["event"] == "mode" and e["t"] >= t_signal]
+    assert [m for m, _ in modes] == ["stopping", "disconnected"] and all("SIGTERM" in r for _, r in modes), modes
+    failed = [e for e in client.events if e["event"] == "task_failed"]
+    assert [e["run"] for e in failed] == [planning_state.run]
+    notify.settimeout(2.0)
+    assert notify.recv(4096).decode().startswith("STOPPING=1")
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    if os.path.exists(rerun):  # telemetry closed its recording on the way out
+        verified = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
+        assert verified.returncode == 0, verified.stderr
+
+
+def test_closing_brings_a_moving_arm_to_rest_before_the_last_state(running):
+    service, client, _ = running
+    client.stream(0.8, linear=(0.0, 0.04, 0.0))
+    assert client.state.mode == "teaching" and np.any(client.state.sent)
+    held = threading.Event()
+
+    def keep_pushing() -> None:  # a joystick still held while the service ends never moves the arm again
+        while not held.is_set():
+            client.joystick(linear=(0.0, 0.04, 0.0))
+            time.sleep(0.02)
+
+    pusher = threading.Thread(target=keep_pushing)
+    pusher.start()
+    t_close = time.time()
+    try:
+        service.close("test")
+    finally:
+        held.set()
+        pusher.join(2.0)
+    time.sleep(0.3)
+    after = client.states_since(t_close)
+    modes = [s.mode for s in after]
+    first_stopping = modes.index("stopping")
+    assert set(modes[:first_stopping]) <= {"teaching"} and modes[-1] == "disconnected", modes
+    assert set(modes[first_stopping:-1]) == {"stopping"}, modes  # never back to idle or teaching
+    speeds = [float(np.max(np.abs(s.sent))) for s in after[first_stopping:-1]]
+    assert speeds[0] > 0.0 and speeds[-1] < np.radians(0.5), speeds  # decelerated through the filter to rest
+    assert np.all(np.abs(after[-1].dq) < np.radians(0.5)) and not np.any(after[-1].sent)
+    kinds = client.event_kinds()
+    assert "stop" in kinds and kinds[-1] == "mode" and client.events[-1]["mode"] == "disconnected"
 
 
 # ----- telemetry dying later --------------------------------------------------------------------------------
