@@ -9,6 +9,7 @@ at the start) exists from the first moment, and no half line is ever left.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import re
 import threading
@@ -19,6 +20,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from controller.errors import WmraError
 from drivers.base import ArmState
 
 log = logging.getLogger("wmra.recorder")
@@ -46,6 +48,22 @@ def row_from_state(state: ArmState, t0_s: float) -> list[float] | None:
     return values if np.all(np.isfinite(values)) else None
 
 
+def writable_directory_problem(directory: str | os.PathLike) -> str | None:
+    """Why files cannot be written in `directory` (it, or its nearest existing parent that would hold it, is not
+    a writable directory), or None. Looks only: nothing is created."""
+    existing = Path(directory)
+    try:
+        while not existing.exists() and existing.parent != existing:
+            existing = existing.parent
+        if not existing.is_dir():
+            return f"{existing} is not a directory"
+    except OSError as e:
+        return f"{existing}: {e.strerror}"
+    if not os.access(existing, os.W_OK | os.X_OK):
+        return f"{existing} is not writable"
+    return None
+
+
 @dataclass(frozen=True)
 class RecordingInfo:
     path: Path
@@ -70,6 +88,12 @@ class Recorder:
     @property
     def active(self) -> bool:
         return self._thread is not None
+
+    def check(self) -> None:
+        """Refuse, at start-up, a recordings directory that no recording could be written to."""
+        problem = writable_directory_problem(self.directory)
+        if problem is not None:
+            raise WmraError(f"[teleop] recordings_dir {self.directory}: recordings cannot be written ({problem})")
 
     def start(self, task: str, phrases: tuple[str, ...], objects: Mapping[str, np.ndarray],
               extra_meta: Mapping[str, Any] | None = None) -> Path:

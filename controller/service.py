@@ -5,7 +5,7 @@ once the driver reports a healthy state), zenoh (router mode, loopback unless re
 planner process, telemetry, one garbage collection and a freeze of the start-up heap, the loop's thread, then
 READY=1 to systemd. Shutdown (SIGTERM): STOPPING=1, the loop brings the arm to rest and the driver stops it (a
 last `stopping` state, then `disconnected` with its `mode` event), every pending query gets an error reply, zenoh
-closes, the planner and telemetry processes end.
+closes, the planner and telemetry processes end. Paths that cannot work are refused before the arm is connected.
 
 Threads: the control loop has its own; zenoh calls the handlers below on its own threads; they parse, validate
 and hand over to the loop (never blocking it). Planning (learning.planner, IK of the whole plan, ruckig) runs in a
@@ -89,6 +89,7 @@ class ControllerService:
         # Refuse a bad endpoint or remote-access setting before touching the arm.
         settings = settings_from_config(self.config["zenoh"], "service", listen=self.listen)
         config_dict(settings)
+        self._check_paths()
         self.driver.connect()
         info = self.driver.info
         limits = safety.limits_from_config(self.config["safety"], info, float(self.config["control"]["rate_hz"]))
@@ -112,10 +113,9 @@ class ControllerService:
         if self.telemetry_enabled and (self.rrd or self.viewer):
             from controller.telemetry import TelemetryProcess
 
-            # The telemetry process is a local client: it needs a loopback endpoint among those listened on.
-            local = [e for e in self.listen if e.startswith("tcp/127.0.0.1:")]
+            local = self._telemetry_endpoint()
             if local:
-                self._telemetry = TelemetryProcess(local[0], self.keys.arm, self.rrd, self.viewer)
+                self._telemetry = TelemetryProcess(local, self.keys.arm, self.rrd, self.viewer)
                 self._telemetry.start()
             else:
                 log.warning("telemetry off: the service listens on no tcp/127.0.0.1 endpoint")
@@ -182,6 +182,28 @@ class ControllerService:
         gc.unfreeze()
         if self.loop is not None:  # (a start refused before the arm was connected says only why)
             log.info("wmra serve: closed in %.2f s", time.monotonic() - started)
+
+    def _check_paths(self) -> None:
+        """Refuse, before the arm is connected, the files the service could not use: an unwritable recordings
+        directory or telemetry .rrd file, an existing [replay] library that is not a wmra library (a missing one is
+        fine: tasks are then refused, each with the reason)."""
+        self.recorder.check()
+        if self.telemetry_enabled and self.rrd and self._telemetry_endpoint():
+            from controller.telemetry import check_rrd
+
+            check_rrd(self.rrd)
+        library = Path(self.config["replay"]["library"])
+        if library.exists():
+            from learning.library import Library, LibraryError
+
+            try:
+                Library.open(library).close()  # reads the header and schema; never writes
+            except LibraryError as e:
+                raise WmraError(f"[replay] library: {e}") from None
+
+    def _telemetry_endpoint(self) -> str | None:
+        """The telemetry process is a local client: it needs a loopback endpoint among those listened on."""
+        return next((e for e in self.listen if e.startswith("tcp/127.0.0.1:")), None)
 
     def _hold_query(self, run_id: str, query) -> None:
         """Keep a deferred query until its answer (or the service's close) takes it."""

@@ -22,6 +22,9 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from controller.errors import WmraError
+from controller.recorder import writable_directory_problem
+
 log = logging.getLogger("wmra.telemetry")
 
 _VIEWER = re.compile(r"^127\.0\.0\.1:(\d{1,5})$")
@@ -33,6 +36,23 @@ def check_viewer(address: str) -> str:
     if address and not _VIEWER.match(address):
         raise ValueError(f"[telemetry] viewer {address!r} must be 127.0.0.1:PORT (loopback only)")
     return address
+
+
+def check_rrd(path: str) -> None:
+    """Refuse, at start-up, an .rrd path the telemetry process could not write (it would die with it)."""
+    if not path:
+        return
+    rrd = Path(path)
+    what = f"--rrd / [telemetry] rrd {rrd}"
+    if rrd.is_dir():
+        raise WmraError(f"{what}: is a directory, not an .rrd file")
+    if rrd.exists():
+        if not os.access(rrd, os.W_OK):
+            raise WmraError(f"{what}: cannot be written ({rrd} is not writable)")
+        return
+    problem = writable_directory_problem(rrd.parent)
+    if problem is not None:
+        raise WmraError(f"{what}: cannot be written ({problem})")
 
 
 class TelemetryLogger:

@@ -1,6 +1,6 @@
-"""The service's end: SIGTERM of a real `wmra serve` (the arm stopped first, a last `stopping` then `disconnected`
-state with its event, a pending srv/task answered with an error, the process gone within 3 s), and a telemetry
-process that dies reported in one line."""
+"""The service's start and end: SIGTERM of a real `wmra serve` (the arm stopped first, a last `stopping` then
+`disconnected` state with its event, a pending srv/task answered with an error, the process gone within 3 s), the
+paths refused at start-up before the arm is connected, and a telemetry process that dies reported in one line."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import multiprocessing
 import os
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -19,6 +20,7 @@ import numpy as np
 import pytest
 
 from controller.api import messages as msg
+from controller.errors import WmraError
 from controller.service import ControllerService
 from drivers.registry import create_driver
 
@@ -172,6 +174,116 @@ def test_closing_brings_a_moving_arm_to_rest_before_the_last_state(running):
     assert np.all(np.abs(after[-1].dq) < np.radians(0.5)) and not np.any(after[-1].sent)
     kinds = client.event_kinds()
     assert "stop" in kinds and kinds[-1] == "mode" and client.events[-1]["mode"] == "disconnected"
+
+
+# ----- start-up refusals ------------------------------------------------------------------------------------
+
+def _sqlite_of_another_application(path) -> None:
+    with sqlite3.connect(path) as conn:
+        conn.execute("CREATE TABLE notes(text TEXT)")
+    conn.close()
+
+
+def _refusal_cases():
+    def rrd_directory(tmp_path):
+        (tmp_path / "rrd").mkdir()
+        return {"rrd": str(tmp_path / "rrd")}, ["rrd", str(tmp_path / "rrd"), "is a directory"]
+
+    def rrd_under_a_file(tmp_path):
+        (tmp_path / "file").write_text("x")
+        path = tmp_path / "file" / "t.rrd"
+        return {"rrd": str(path)}, [str(path), f"{tmp_path / 'file'} is not a directory"]
+
+    def recordings_under_a_file(tmp_path):
+        (tmp_path / "file").write_text("x")
+        path = tmp_path / "file" / "recordings"
+        return {"teleop.recordings_dir": str(path)}, ["[teleop] recordings_dir", str(path), "is not a directory"]
+
+    def library_of_text(tmp_path):
+        (tmp_path / "lib.sqlite").write_text("tasks: none\n")
+        return {"replay.library": str(tmp_path / "lib.sqlite")}, ["[replay] library", "not a wmra library"]
+
+    def library_of_another_application(tmp_path):
+        _sqlite_of_another_application(tmp_path / "lib.sqlite")
+        return {"replay.library": str(tmp_path / "lib.sqlite")}, ["[replay] library", "another application"]
+
+    return [rrd_directory, rrd_under_a_file, recordings_under_a_file, library_of_text, library_of_another_application]
+
+
+@pytest.mark.parametrize("case", _refusal_cases(), ids=lambda c: c.__name__)
+def test_start_up_refuses_an_unusable_path_in_one_line_before_connecting_the_arm(tmp_path, case):
+    overrides, needles = case(tmp_path)
+    rrd = overrides.pop("rrd", str(tmp_path / "telemetry.rrd"))
+    paths = sorted(tmp_path.rglob("*"))
+    files = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in paths if p.is_file()}
+    driver = create_driver("sim")
+    connects = []
+    driver.connect = lambda: connects.append(1)  # noqa: E731 - the arm must not be touched
+    service = ControllerService(service_config(tmp_path, **overrides), driver, listen=[f"tcp/127.0.0.1:{free_port()}"],
+                                telemetry=True, rrd=rrd)  # (refused before any planner is made)
+    with pytest.raises(WmraError) as refused:
+        service.start()
+    service.close()
+    message = str(refused.value)
+    assert "\n" not in message and all(n in message for n in needles), message
+    assert not connects
+    assert sorted(tmp_path.rglob("*")) == paths  # nothing created (no recordings directory, no .rrd)
+    assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in files} == files  # nothing written
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes to a read-only directory anyway")
+def test_start_up_refuses_a_read_only_recordings_directory(tmp_path):
+    (tmp_path / "ro").mkdir(mode=0o555)
+    service = ControllerService(service_config(tmp_path, **{"teleop.recordings_dir": str(tmp_path / "ro" / "r")}),
+                                create_driver("sim"), listen=[f"tcp/127.0.0.1:{free_port()}"])
+    with pytest.raises(WmraError, match="is not writable"):
+        service.start()
+    service.close()
+
+
+def test_a_wmra_library_is_accepted_and_left_untouched(tmp_path, planner):
+    from learning.library import LibraryContent, write_library
+
+    write_library(tmp_path / "lib.sqlite", LibraryContent())
+    before = ((tmp_path / "lib.sqlite").read_bytes(), (tmp_path / "lib.sqlite").stat().st_mtime_ns)
+    listing = sorted(tmp_path.iterdir())
+    service = ControllerService(service_config(tmp_path, **{"replay.library": str(tmp_path / "lib.sqlite")}),
+                                create_driver("sim"), listen=[f"tcp/127.0.0.1:{free_port()}"], planner=planner)
+    service.start()
+    service.close()
+    assert ((tmp_path / "lib.sqlite").read_bytes(), (tmp_path / "lib.sqlite").stat().st_mtime_ns) == before
+    assert sorted(tmp_path.iterdir()) == listing  # no journal or other file left
+
+
+def test_a_missing_library_still_starts_and_each_task_is_refused_with_the_reason(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    missing = tmp_path / "missing.sqlite"
+    service = ControllerService(service_config(tmp_path, **{"replay.library": str(missing)}), create_driver("sim"),
+                                listen=[endpoint])  # its own planner, reading [replay] library
+    service.start()
+    client = Client(endpoint)
+    try:
+        client.wait_for(lambda s: s.mode == "idle", 10.0)
+        reply = client.query("task", json.dumps({"v": 1, "instruction": "drink"}).encode(), timeout_s=120.0)
+        assert reply["ok"] is False and str(missing) in reply["error"] and "does not exist" in reply["error"]
+        assert client.query("tasks")["tasks"] == []
+    finally:
+        client.close()
+        service.close()
+    assert not missing.exists()
+
+
+def test_serve_with_an_rrd_directory_exits_with_one_line_naming_it(tmp_path):
+    (tmp_path / "rrd").mkdir()
+    config = tmp_path / "wmra.toml"
+    config.write_text(f'[replay]\nlibrary = "{tmp_path / "library.sqlite"}"\n'
+                      f'[teleop]\nrecordings_dir = "{tmp_path / "recordings"}"\n')
+    done = subprocess.run([sys.executable, "-m", "controller.cli", "serve", "--config", str(config), "--listen",
+                           f"tcp/127.0.0.1:{free_port()}", "--rrd", str(tmp_path / "rrd")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert done.stderr.splitlines() == [f"wmra: error: --rrd / [telemetry] rrd {tmp_path / 'rrd'}: is a directory, "
+                                        f"not an .rrd file"], done.stderr
 
 
 # ----- telemetry dying later --------------------------------------------------------------------------------
