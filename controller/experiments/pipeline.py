@@ -29,6 +29,7 @@ from controller.experiments.scenes import EXPERIMENTS, ExperimentScene
 log = logging.getLogger("wmra.demo")
 
 REPLAY_TIMEOUT_S = 240.0            # simulated seconds a replay may take before it counts as failed
+SCORING_RATE_HZ = 10.0              # the replay and the teacher's nominal path are compared at this rate
 SETTLE_S = 1.0
 TEACHER_ATTEMPTS = 5
 
@@ -117,7 +118,8 @@ def segmentation_report(library: Path) -> dict[str, dict[str, Any]]:
     from learning.demonstrations import read_demonstration, resample
     from learning.library import read_library
 
-    from controller.experiments.scoring import boundary_agreement, matched_hamming
+    from controller.experiments.scoring import (boundary_agreement, matched_hamming, moving_orders, order_agreement,
+                                                purity)
 
     content = read_library(library)
     rate = float(content.settings.get("rate_hz", 10.0))
@@ -127,7 +129,7 @@ def segmentation_report(library: Path) -> dict[str, dict[str, Any]]:
     report: dict[str, dict[str, Any]] = {}
     for task, scene in EXPERIMENTS.items():
         directory = library.parent / "demonstrations" / scene.name
-        names, predicted, truth, orders = [], [], [], []
+        names, predicted, truth, orders, positions, fingers = [], [], [], [], [], []
         for csv in sorted(directory.glob("*.csv")):
             demo = resample(read_demonstration(csv), rate)
             segs = sorted(by_demo.get(demo.name, []), key=lambda s: s.start_row)
@@ -140,6 +142,8 @@ def segmentation_report(library: Path) -> dict[str, dict[str, Any]]:
             predicted.append(labels.tolist())
             truth.append(list(demo.phase))
             orders.append([s.primitive_id for s in segs])
+            positions.append(demo.pose[:, :3])
+            fingers.append(demo.fingers)
         if not names:
             report[task] = {"error": "no segments stored for this task's demonstrations"}
             continue
@@ -149,14 +153,50 @@ def segmentation_report(library: Path) -> dict[str, dict[str, Any]]:
         task_order = list(t.primitives) if t is not None else []
         frames = {str(p): content.primitives[p].frame.frame for p in distinct if p in content.primitives}
         scores = matched_hamming(predicted, truth)
+        moving = moving_orders(predicted, positions, fingers)
+        agreement, common = order_agreement(moving)
         report[task] = {"segmented_demonstrations": names, "n_segments": [len(o) for o in orders],
                         "orders": orders, "task_primitives": task_order, "n_primitives": len(distinct),
                         "repeated_primitives": repeated, "frames": frames, "hamming": scores["hamming"],
                         "hamming_matching": {str(k): v for k, v in scores["matching"].items()},
-                        **boundary_agreement(predicted, truth, rate), "labels": predicted, "phases": truth,
+                        **boundary_agreement(predicted, truth, rate), "purity": purity(predicted, truth),
+                        "orders_moving": [list(o) for o in moving], "order_agreement_moving": agreement,
+                        "order_moving_most_frequent": common, "labels": predicted, "phases": truth,
                         "rate_hz": rate}
     report["_segmentation"] = dict(content.last_run.get("segmentation", {}))
     return report
+
+
+def nominal_path(scene: ExperimentScene, spot_xy_m: tuple[float, float], directory: Path) -> np.ndarray:
+    """The teacher's nominal demonstration at a spot (no scatter, nominal speeds, no random pauses), recorded on the
+    simulated arm into `directory` for scoring only (never learned from); its hand positions at SCORING_RATE_HZ."""
+    from drivers.jaco.kinematics import ee_pose
+    from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
+    from learning.demonstrations import read_demonstration, resample
+
+    from controller.experiments import teacher
+
+    nominal = teacher.NominalDraws()
+    phases = teacher.teacher_phases(scene, spot_xy_m, ee_pose(HOME_RAD), nominal)
+    reference = teacher.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s)
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"{scene.name}_nominal_at_new_spot.csv"
+    teacher.record_demonstration(scene, spot_xy_m, reference, path, "nominal")
+    return resample(read_demonstration(path), SCORING_RATE_HZ).pose[:, :3]
+
+
+def replay_fidelity(executed: np.ndarray, nominal_m: np.ndarray, demo_durations_s: list[float]) -> dict[str, float]:
+    """The executed replay (rows t, x, y, z, ...) against the teacher's nominal path at the same spot: DTW distances
+    at SCORING_RATE_HZ, and the replay's duration over the demonstrations' mean."""
+    from controller.experiments.scoring import path_distance
+
+    times = executed[:, 0]
+    rows = np.searchsorted(times, np.arange(times[0], times[-1] + 1e-9, 1.0 / SCORING_RATE_HZ))
+    fidelity = path_distance(executed[np.minimum(rows, len(times) - 1), 1:4], nominal_m)
+    duration = float(times[-1])
+    fidelity["duration_s"] = round(duration, 2)
+    fidelity["duration_ratio"] = round(duration / float(np.mean(demo_durations_s)), 3) if demo_durations_s else None
+    return fidelity
 
 
 def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[str, Any]:
@@ -297,6 +337,11 @@ def run_pipeline(out: Path, config, chains: int, iterations: int, seed: int, wor
                 continue
             replays[task] = r
             entry["replay_success"] = bool(r["verdict"]["success"])
+            fidelity = stage(f"replay fidelity {task}", lambda scene=scene, r=r, entry=entry: replay_fidelity(
+                r["executed"], nominal_path(scene, scene.new_spot_xy_m, out / "scoring"),
+                entry.get("demo_durations_s", [])))
+            if fidelity is not None:
+                entry["replay_vs_teacher"] = fidelity
             entry["distances"] = r["verdict"]
             entry["plan"] = r["plan"].to_json_dict() if hasattr(r["plan"], "to_json_dict") else {}
             log.info("replay %r at the new spot: %s", task, "SUCCESS" if r["verdict"]["success"] else "failed")

@@ -159,6 +159,12 @@ def results_table(summary: dict[str, Any]) -> str:
         rows.append(f"| Hamming vs teacher phases (matched) | not reported | {entry.get('hamming')} "
                     f"(boundaries: recall {entry.get('boundary_recall')}, precision "
                     f"{entry.get('boundary_precision')}) |")
+        rows.append(f"| purity; moving-order agreement | not reported | {entry.get('purity')}; "
+                    f"{entry.get('order_agreement_moving')} |")
+        fidelity = entry.get("replay_vs_teacher") or {}
+        rows.append(f"| replay vs the teacher's nominal path (DTW) | not reported | mean {fidelity.get('mean_m')} m, "
+                    f"max {fidelity.get('max_m')} m, {fidelity.get('duration_s')} s "
+                    f"({fidelity.get('duration_ratio')} x the demonstrations' mean) |")
         d = entry.get("distances", {})
         if task == "drink water":
             measured = (f"straw-mouth min {d.get('min_straw_to_mouth_m')} m, held "

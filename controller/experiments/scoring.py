@@ -10,7 +10,9 @@ Both read the world only (`driver.world`): object poses, the straw tip, the mout
 
 Segmentation: the normalised Hamming distance between the segmenter's labels and the teacher's phases after the
 best one-to-one matching of labels (Hungarian algorithm on the overlap counts, as Fox et al. score mocap
-segmentations), plus boundary agreement.
+segmentations), boundary agreement, purity (segments inside one phase) and the agreement of the demonstrations'
+orders of moving segments. Replay: the executed hand path against the teacher's nominal path at the same spot,
+aligned by dynamic time warping.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
+from numba import njit
 from scipy.optimize import linear_sum_assignment
 
 STRAW_TOLERANCE_M = 0.03
@@ -29,6 +32,9 @@ UPRIGHT_MAX_DEG = 10.0
 POUR_MIN_TILT_DEG = 60.0
 OPENING_TOLERANCE_M = 0.03
 BOUNDARY_TOLERANCE_S = 1.0
+PURE_SHARE = 0.9               # a segment is pure with at least this share of its samples in one teacher phase
+MOVING_SPAN_M = 0.01           # a segment moves when the hand's path spans this much ...
+MOVING_FINGERS = 0.05          # ... or the fingers change this much
 
 
 def _tilt_rad(pose: np.ndarray) -> float:
@@ -157,3 +163,90 @@ def boundary_agreement(predicted: Sequence[Sequence[int]], truth: Sequence[Seque
     return {"boundary_precision": round(hit_p / n_p, 3) if n_p else 0.0,
             "boundary_recall": round(hit_t / n_t, 3) if n_t else 0.0,
             "tolerance_s": tolerance_s}
+
+
+def _runs(labels: Sequence[Any]) -> list[tuple[int, int]]:
+    edges = [0] + boundaries(list(labels)) + [len(labels)]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def purity(predicted: Sequence[Sequence[int]], truth: Sequence[Sequence[str]], share: float = PURE_SHARE) -> float:
+    """The share of predicted segments with at least `share` of their samples in one teacher phase."""
+    pure = total = 0
+    for p, t in zip(predicted, truth):
+        t = np.asarray([str(x) for x in t])
+        for a, b in _runs(p):
+            _, counts = np.unique(t[a:b], return_counts=True)
+            total += 1
+            pure += counts.max() >= share * (b - a)
+    return round(pure / total, 3) if total else 0.0
+
+
+def moving_orders(predicted: Sequence[Sequence[int]], positions: Sequence[np.ndarray],
+                  fingers: Sequence[np.ndarray]) -> list[tuple[int, ...]]:
+    """Per demonstration, its sequence of moving segments' primitives (consecutive repeats merged): a segment moves
+    when the hand's positions span MOVING_SPAN_M (the diagonal of their bounding box) or the fingers change by
+    MOVING_FINGERS."""
+    orders = []
+    for p, pos, fing in zip(predicted, positions, fingers):
+        order: list[int] = []
+        for a, b in _runs(p):
+            span = float(np.linalg.norm(np.ptp(pos[a:b], axis=0)))
+            if span >= MOVING_SPAN_M or float(np.ptp(fing[a:b])) >= MOVING_FINGERS:
+                if not order or order[-1] != int(p[a]):
+                    order.append(int(p[a]))
+        orders.append(tuple(order))
+    return orders
+
+
+def order_agreement(orders: Sequence[tuple[int, ...]]) -> tuple[float, list[int]]:
+    """The share of demonstrations whose order equals the most frequent one, and that order (the first seen among
+    equally frequent ones)."""
+    if not orders:
+        return 0.0, []
+    counts: dict[tuple[int, ...], int] = {}
+    for o in orders:
+        counts[o] = counts.get(o, 0) + 1
+    top = max(counts, key=lambda o: (counts[o], -orders.index(o)))
+    return round(counts[top] / len(orders), 3), list(top)
+
+
+@njit(cache=True)
+def _dtw(a: np.ndarray, b: np.ndarray) -> tuple[float, float, int]:
+    """Dynamic time warping of two paths (n, 3) and (m, 3) by Euclidean distance: (sum, max, count) over the
+    aligned pairs of the cheapest alignment."""
+    n, m = a.shape[0], b.shape[0]
+    d = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for k in range(a.shape[1]):
+                s += (a[i, k] - b[j, k]) ** 2
+            d[i, j] = math.sqrt(s)
+    cost = np.full((n + 1, m + 1), np.inf)
+    cost[0, 0] = 0.0
+    for i in range(1, n + 1):
+        for j in range(1, m + 1):
+            cost[i, j] = d[i - 1, j - 1] + min(cost[i - 1, j], cost[i, j - 1], cost[i - 1, j - 1])
+    i, j = n, m
+    total, worst, pairs = 0.0, 0.0, 0
+    while i > 0 and j > 0:
+        total += d[i - 1, j - 1]
+        worst = max(worst, d[i - 1, j - 1])
+        pairs += 1
+        up, left, diag = cost[i - 1, j], cost[i, j - 1], cost[i - 1, j - 1]
+        if diag <= up and diag <= left:
+            i, j = i - 1, j - 1
+        elif up <= left:
+            i -= 1
+        else:
+            j -= 1
+    return total, worst, pairs
+
+
+def path_distance(executed_m: np.ndarray, reference_m: np.ndarray) -> dict[str, float]:
+    """Mean and largest distance between two hand paths (positions at the same rate) over the pairs of their
+    dynamic-time-warping alignment."""
+    total, worst, pairs = _dtw(np.ascontiguousarray(executed_m, dtype=float),
+                               np.ascontiguousarray(reference_m, dtype=float))
+    return {"mean_m": round(total / pairs, 4), "max_m": round(worst, 4)}

@@ -149,6 +149,18 @@ def pouring_bottle_pose(cup_top: np.ndarray, upright: Rotation, towards_cup: np.
 
 # ----------------------------------------------------------------------------------------------- key points
 
+class NominalDraws:
+    """Stands in for the teacher's generator to give the nominal demonstration (for scoring a replay, never learned
+    from): every uniform draw at the middle of its range (no scatter, nominal speeds and holds), no random pause."""
+
+    def uniform(self, low=0.0, high=1.0, size=None):
+        middle = (np.asarray(low, dtype=float) + np.asarray(high, dtype=float)) / 2
+        return middle if size is None else np.full(size, middle)
+
+    def random(self) -> float:
+        return 1.0   # never below a probability: the chance events (a pause) do not happen
+
+
 def _scatter(rng: np.random.Generator, magnitude_m: float) -> np.ndarray:
     return rng.uniform(-magnitude_m, magnitude_m, 3)
 

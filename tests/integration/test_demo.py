@@ -91,6 +91,50 @@ def test_boundary_agreement():
     assert math.isfinite(r["tolerance_s"])
 
 
+def test_purity_counts_segments_inside_one_phase():
+    truth = [["a"] * 10 + ["b"] * 10]
+    assert scoring.purity([[0] * 10 + [1] * 10], truth) == 1.0
+    # a segment across the phase change (10 of 12 samples in "a": under 90%) and a pure one
+    assert scoring.purity([[0] * 12 + [1] * 8], truth) == 0.5
+    assert scoring.purity([[0] * 11 + [1] * 9], truth) == 1.0   # 10 of 11: pure
+    assert scoring.purity([[0] * 20], truth) == 0.0
+
+
+def test_moving_orders_leave_out_still_segments_and_merge_repeats():
+    positions = np.zeros((12, 3))
+    positions[0:4, 0] = np.linspace(0.0, 0.05, 4)          # segment 0 moves 5 cm
+    positions[4:, 0] = 0.05                                   # segment 1 is still (a pause)
+    positions[8:, 1] = np.linspace(0.0, 0.004, 4)             # segment 2 moves 4 mm only ...
+    fingers = np.r_[np.zeros(10), 0.2, 0.5]                  # ... but closes the hand
+    labels = [0] * 4 + [1] * 4 + [0] * 2 + [2] * 2
+    orders = scoring.moving_orders([labels], [positions], [fingers])
+    assert orders == [(0, 2)]                                # the still 1 left out; 0 0 merged
+    assert scoring.order_agreement([(0, 2), (0, 2), (1,)]) == (pytest.approx(0.667, abs=1e-3), [0, 2])
+
+
+def test_path_distance_aligns_paths_that_differ_in_timing_only():
+    s = np.linspace(0.0, 1.0, 200)
+    reference = np.c_[np.cos(s), np.sin(s), s]
+    slower = np.c_[np.cos(s ** 2), np.sin(s ** 2), s ** 2]    # the same path, another speed profile
+    assert scoring.path_distance(slower, reference)["mean_m"] < 0.003
+    line = np.c_[s, np.zeros_like(s), np.zeros_like(s)]
+    offset = scoring.path_distance(line + [0.0, 0.05, 0.0], line)   # 5 cm beside it: no alignment does better
+    assert offset["mean_m"] == pytest.approx(0.05, abs=1e-6) and offset["max_m"] == pytest.approx(0.05, abs=1e-6)
+
+
+@pytest.mark.parametrize("scene", list(scenes.EXPERIMENTS.values()), ids=lambda s: s.name)
+def test_the_nominal_teacher_has_no_scatter_no_pause_and_nominal_speeds(scene):
+    home = ee_pose(HOME_RAD)
+    spot = scene.demo_spots_xy_m[0]
+    a = teacher.teacher_phases(scene, spot, home, teacher.NominalDraws())
+    b = teacher.teacher_phases(scene, spot, home, teacher.NominalDraws())
+    assert [k.pose.tolist() for p in a for k in p.keypoints] == [k.pose.tolist() for p in b for k in p.keypoints]
+    nominal_speed = sum(teacher.SPEED_RANGE) / 2
+    assert all(p.speed_factor in (pytest.approx(nominal_speed), pytest.approx(1.2 * nominal_speed)) for p in a)
+    random = teacher.teacher_phases(scene, spot, home, np.random.default_rng(3))
+    assert sum(p.hold_s for p in a) <= sum(p.hold_s for p in random) + 1.0   # no chance pauses, nominal holds
+
+
 def test_results_table_puts_this_run_beside_the_paper():
     from controller.experiments.report import results_table
 
