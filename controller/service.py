@@ -338,10 +338,13 @@ class ControllerService:
     def _on_liveliness(self, sample) -> None:
         import zenoh
 
-        client = self.keys.client_id_of(str(sample.key_expr))
-        if client is not None and sample.kind == zenoh.SampleKind.DELETE:
-            log.info("joystick client %s lost its liveliness token", client)
-            self.loop.client_lost(client)
+        try:
+            client = self.keys.client_id_of(str(sample.key_expr))
+            if client is not None and sample.kind == zenoh.SampleKind.DELETE:
+                log.info("joystick client %s lost its liveliness token", client)
+                self.loop.client_lost(client)
+        except Exception as e:  # noqa: BLE001 - counted and logged (rate-limited), never raised into zenoh
+            self.counters.failed("liveliness", e)
 
     def _query_handler(self, name: str, handler):
         key = f"srv/{name}"

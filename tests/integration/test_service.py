@@ -493,6 +493,27 @@ def test_an_exception_in_a_subscriber_is_counted_and_logged_once_never_raised_in
     assert not [r for r in caplog.records if r.exc_info or r.name.startswith("zenoh")], caplog.text
 
 
+def test_an_exception_on_a_lost_liveliness_token_is_counted_and_logged_never_raised_into_zenoh(running, caplog,
+                                                                                               monkeypatch):
+    caplog.set_level(logging.WARNING)
+    service, client, _ = running
+
+    def broken(*args):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(service.loop, "client_lost", broken)
+    token = client.session.liveliness().declare_token(KEYS.client_token("doomed"))
+    time.sleep(0.2)
+    token.undeclare()
+    deadline = time.monotonic() + 5.0
+    while client.query("status")["messages"]["rejected"].get("liveliness", 0) < 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert client.query("status")["messages"]["rejected"].get("liveliness") == 1
+    errors = [r.getMessage().split(" (at ")[0] for r in caplog.records if r.levelno >= logging.ERROR]
+    assert errors == ["liveliness failed: ZeroDivisionError: a bug"], caplog.text
+    assert not [r for r in caplog.records if r.exc_info or r.name.startswith("zenoh")], caplog.text
+
+
 def test_a_driver_fault_stops_everything_and_resume_never_moves(running):
     service, client, _ = running
     client.stream(0.5, linear=(0.0, 0.04, 0.0))
