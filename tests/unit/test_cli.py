@@ -73,3 +73,18 @@ def test_config_check_refuses_an_unsafe_file_in_one_line(tmp_path):
     good.write_text("[safety]\njoint_margin_deg = 8\n")
     result = run_wmra("config", "check", str(good))
     assert result.returncode == 0 and result.stdout.startswith(f"{good}: ok (1 key set")
+
+
+def test_the_log_follows_stderr_when_it_is_replaced(monkeypatch, capsys):
+    import io
+    import logging
+
+    assert main(["config", "show"]) == 0           # sets up the `wmra` log handler on today's stderr
+    capsys.readouterr()
+    old = io.StringIO()
+    monkeypatch.setattr("sys.stderr", old)
+    old.close()                                    # what a finished capture or a closed redirection leaves
+    new = io.StringIO()
+    monkeypatch.setattr("sys.stderr", new)
+    logging.getLogger("wmra.test").warning("to the current stderr")
+    assert new.getvalue() == "to the current stderr\n"
