@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from drivers.jaco.limits import ACCEL_MAX_DEG_S2, SPEED_MAX_DEG_S
+from learning.demonstrations import check_channels
 from learning.segmentation.models import MODELS
 
 
@@ -98,6 +99,14 @@ class LearningSettings:
     seed: int = setting(ge=0, le=2**32 - 1)
     workers: int = setting(ge=0, le=1024)
     model: str = setting(choices=tuple(MODELS))
+    channels: tuple[str, ...] = setting(non_empty=True)
+
+    def check(self) -> None:
+        try:
+            check_channels(self.channels)
+        except ValueError as e:
+            raise SettingError("learning.channels", f"key 'learning.channels' = {list(self.channels)} is not "
+                               f"allowed: {str(e).removeprefix('channels: ')}") from None
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,11 @@ CSV (header row, one row per sample, any sampling rate):
 JSON: `{"task": "drink water", "phrases": ["drink", ...], "objects": {"bottle": [x, y, z, qx, qy, qz, qw], ...}}`,
 object poses at the start of the demonstration in the robot base frame; other keys are kept in `meta`.
 
-Learning reads a demonstration through `segmentation_channels`: position, orientation as a continuous rotation
+Learning reads a demonstration through `segmentation_channels`, after `resample` to one rate, as the groups of
+channels `[learning] channels` names (CHANNEL_GROUPS): by default position, orientation as a continuous rotation
 vector relative to one reference orientation shared by all demonstrations (seed paper, "Motion segmentation": the
-segmenter sees only the Cartesian trajectory), and fingers, after `resample` to one rate.
+segmenter sees only the Cartesian trajectory), and fingers; also the hand's velocity, and its position relative to
+an object of the demonstration ("relative:bottle", the object where it stood at the start).
 """
 
 from __future__ import annotations
@@ -37,7 +39,10 @@ OPTIONAL_NUMERIC_COLUMNS = (("finger1", "finger2", "finger3") + tuple(f"q{i}" fo
                             + tuple(f"tau{i}" for i in range(1, 7)))
 LABEL_COLUMN = "phase"
 KNOWN_COLUMNS = REQUIRED_COLUMNS + OPTIONAL_NUMERIC_COLUMNS + (LABEL_COLUMN,)
-SEGMENTATION_CHANNELS = ("x", "y", "z", "rx", "ry", "rz", "fingers")
+CHANNEL_GROUPS = {"position": ("x", "y", "z"), "velocity": ("vx", "vy", "vz"), "orientation": ("rx", "ry", "rz"),
+                  "fingers": ("fingers",)}
+RELATIVE_PREFIX = "relative:"       # "relative:OBJECT": x y z of the hand minus the object's position (m)
+DEFAULT_CHANNELS = ("position", "orientation", "fingers")
 
 # A recorded quaternion is normalised when its norm is within this of 1; anything further is a wrong column.
 QUATERNION_NORM_TOLERANCE = 0.01
@@ -444,6 +449,52 @@ def orientation_vector(quat: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return out
 
 
-def segmentation_channels(demo: Demonstration, reference: np.ndarray) -> np.ndarray:
-    """The (N, 7) array the segmenter sees: x y z (m), rx ry rz (rad, `orientation_vector`), fingers."""
-    return np.column_stack([demo.pose[:, :3], orientation_vector(demo.pose[:, 3:7], reference), demo.fingers])
+def check_channels(channels: Sequence[str]) -> tuple[str, ...]:
+    """The channel groups, or ValueError naming the first one that is unknown, repeated or empty."""
+    groups = tuple(channels)
+    if not groups:
+        raise ValueError("channels: at least one group is needed (" + ", ".join(CHANNEL_GROUPS) + ")")
+    for g in groups:
+        known = g in CHANNEL_GROUPS or (g.startswith(RELATIVE_PREFIX) and len(g) > len(RELATIVE_PREFIX))
+        if not known:
+            raise ValueError(f"channels: unknown group {g!r} (known: {', '.join(CHANNEL_GROUPS)}, "
+                             f"{RELATIVE_PREFIX}OBJECT)")
+        if groups.count(g) > 1:
+            raise ValueError(f"channels: group {g!r} given twice")
+    return groups
+
+
+def channel_names(channels: Sequence[str] = DEFAULT_CHANNELS) -> tuple[str, ...]:
+    """The names of the columns `segmentation_channels` gives, in order."""
+    names: list[str] = []
+    for g in check_channels(channels):
+        if g in CHANNEL_GROUPS:
+            names += CHANNEL_GROUPS[g]
+        else:
+            obj = g[len(RELATIVE_PREFIX):]
+            names += [f"{axis}_{obj}" for axis in ("dx", "dy", "dz")]
+    return tuple(names)
+
+
+def segmentation_channels(demo: Demonstration, reference: np.ndarray,
+                          channels: Sequence[str] = DEFAULT_CHANNELS) -> np.ndarray:
+    """The (N, d) array the segmenter sees, the groups in the order given: x y z (m), vx vy vz (m/s, central
+    differences in time), rx ry rz (rad, `orientation_vector`), fingers, dx dy dz of the hand from an object (m)."""
+    columns = []
+    for g in check_channels(channels):
+        if g == "position":
+            columns.append(demo.pose[:, :3])
+        elif g == "velocity":
+            columns.append(np.gradient(demo.pose[:, :3], demo.t, axis=0) if demo.n_samples > 1
+                           else np.zeros((demo.n_samples, 3)))
+        elif g == "orientation":
+            columns.append(orientation_vector(demo.pose[:, 3:7], reference))
+        elif g == "fingers":
+            columns.append(demo.fingers[:, None])
+        else:
+            obj = g[len(RELATIVE_PREFIX):]
+            if obj not in demo.objects:
+                raise ValueError(f"{demo.name}: channel group {g!r} needs the object {obj!r}, which the "
+                                 f"demonstration does not have (it has: {', '.join(demo.objects) or 'none'})")
+            columns.append(demo.pose[:, :3] - np.asarray(demo.objects[obj], dtype=float)[:3])
+    return np.column_stack(columns)

@@ -40,9 +40,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
-from learning.demonstrations import (Demonstration, demonstration_csv_text, orientation_reference,
-                                     read_demonstration, resample, sample_at, segmentation_channels,
-                                     SEGMENTATION_CHANNELS)
+from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, channel_names, check_channels,
+                                     demonstration_csv_text, orientation_reference, read_demonstration, resample,
+                                     sample_at, segmentation_channels)
 from learning.frames import ROBOT_FRAME, FrameSettings, SegmentEnd, infer_frame
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
 from learning.textfiles import read_text
@@ -60,6 +60,7 @@ class LearnSettings:
     seed: int = 0
     workers: int | None = None       # None: one per CPU core
     model: str = "var1"              # the segmentation model (learning.segmentation.models)
+    channels: tuple[str, ...] = DEFAULT_CHANNELS   # the channel groups the segmenter sees (learning.demonstrations)
     segmentation_overrides: Mapping[str, Any] = field(default_factory=dict)   # settings that override the model's
     dmp_n_basis: int = 50
     dmp_rate_hz: float = 100.0       # segments are sampled at this rate from the raw demonstration to fit DMPs
@@ -72,11 +73,13 @@ class LearnSettings:
             raise ValueError(f"dmp_rate_hz must be a positive number (got {self.dmp_rate_hz!r})")
         if not (isinstance(self.dmp_n_basis, int) and self.dmp_n_basis >= 2):
             raise ValueError(f"dmp_n_basis must be an integer >= 2 (got {self.dmp_n_basis!r})")
+        check_channels(self.channels)
         if not self.frames.cluster_distance_m > 0:
             raise ValueError(f"frame cluster distance must be > 0 m (got {self.frames.cluster_distance_m!r})")
 
     def to_json_dict(self) -> dict:
-        return {"rate_hz": self.rate_hz, "channels": list(SEGMENTATION_CHANNELS),
+        return {"rate_hz": self.rate_hz, "channels": list(channel_names(self.channels)),
+                "channel_groups": list(self.channels),
                 "segmentation": {"chains": self.chains, "iterations": self.iterations, "seed": self.seed,
                                  "model": self.model, "overrides": dict(self.segmentation_overrides)},
                 "dmp": {"n_basis": self.dmp_n_basis, "rate_hz": self.dmp_rate_hz, "K": 100.0, "D": 20.0},
@@ -360,7 +363,7 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
     if short:
         raise ValueError(f"learn: demonstration(s) {', '.join(short)} have fewer than 10 samples at "
                          f"{settings.rate_hz:g} Hz (need at least 1 s of motion)")
-    series = [segmentation_channels(d, reference) for d in resampled]
+    series = [segmentation_channels(d, reference, settings.channels) for d in resampled]
     log.info("segmenting %d demonstrations (%d rows at %g Hz, %d channels)", len(series),
              sum(s.shape[0] for s in series), settings.rate_hz, series[0].shape[1])
     outcome = segmenter(series)

@@ -59,7 +59,7 @@ def run(args, config) -> int:
     settings = LearnSettings(
         rate_hz=float(args.rate_hz if args.rate_hz is not None else learning["rate_hz"]),
         chains=overrides.pop("chains"), iterations=overrides.pop("iterations"), seed=overrides.pop("seed"),
-        workers=overrides.pop("workers"), model=model,
+        workers=overrides.pop("workers"), model=model, channels=tuple(learning["channels"]),
         segmentation_overrides={k: v for k, v in overrides.items() if v is not None}, dmp_n_basis=args.dmp_basis,
         frames=FrameSettings(cluster_distance_m=args.cluster_distance_m))
     # The writer's lock from before the library is read until the new one is written: two learns would each

@@ -71,7 +71,10 @@ def test_learn_stores_demonstrations_primitives_and_tasks(learned):
     # the library keeps what it was learned with: the model, every setting it resolved to, the preprocessing
     from learning.library import read_library
 
-    run = read_library(lib).last_run["segmentation"]
+    stored = read_library(lib)
+    assert stored.settings["channel_groups"] == ["position", "orientation", "fingers"]
+    assert stored.settings["channels"] == ["x", "y", "z", "rx", "ry", "rz", "fingers"]
+    run = stored.last_run["segmentation"]
     assert run["model"] == "var1" and summary["segmentation"]["model"] == "var1"
     assert run["settings"]["chains"] == 1 and run["settings"]["seed"] == 3
     assert run["preprocessing"]["kept_channels"] and "dropped_channels" in run["preprocessing"]

@@ -175,3 +175,37 @@ def test_writer_crash_loses_at_most_the_last_second(tmp_path):
     # 2.5 s of data (251 rows) were appended before the kill; unflushed data never exceeds 1 s (100 rows)
     assert demo.n_samples >= 151
     assert path.read_text().endswith("\n")
+
+
+def test_segmentation_channel_groups_in_the_order_given():
+    from learning.demonstrations import channel_names
+
+    t = np.linspace(0.0, 2.0, 21)
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (21, 1))
+    demo = Demonstration("d", t, np.column_stack([0.3 * t, np.zeros(21), 0.1 + 0.0 * t, q]), np.linspace(0, 1, 21),
+                         "task", objects={"bottle": np.array([0.5, 0.2, 0.0, 0, 0, 0, 1.0])})
+    groups = ("velocity", "fingers", "relative:bottle")
+    ch = segmentation_channels(demo, np.array([0, 0, 0, 1.0]), groups)
+    assert channel_names(groups) == ("vx", "vy", "vz", "fingers", "dx_bottle", "dy_bottle", "dz_bottle")
+    assert ch.shape == (21, 7)
+    np.testing.assert_allclose(ch[:, 0], 0.3)                      # the hand's speed along x, m/s
+    np.testing.assert_allclose(ch[:, 3], demo.fingers)
+    np.testing.assert_allclose(ch[:, 4:], demo.pose[:, :3] - [0.5, 0.2, 0.0])
+    default = segmentation_channels(demo, np.array([0, 0, 0, 1.0]))
+    assert channel_names() == ("x", "y", "z", "rx", "ry", "rz", "fingers") and default.shape == (21, 7)
+
+
+@pytest.mark.parametrize("groups,message", [((), "at least one group"), (("speed",), "unknown group 'speed'"),
+                                            (("fingers", "fingers"), "given twice"),
+                                            (("relative:",), "unknown group 'relative:'")])
+def test_unknown_channel_groups_are_refused(groups, message):
+    from learning.demonstrations import check_channels
+
+    with pytest.raises(ValueError, match=message):
+        check_channels(groups)
+
+
+def test_a_relative_channel_needs_its_object():
+    demo = _demo(np.linspace(0, 1, 5), np.tile([0.0, 0.0, 0.0, 1.0], (5, 1)))
+    with pytest.raises(ValueError, match="d: channel group 'relative:cup' needs the object 'cup'"):
+        segmentation_channels(demo, np.array([0, 0, 0, 1.0]), ("position", "relative:cup"))

@@ -151,3 +151,11 @@ def test_the_installed_example_holds_every_key_with_the_defaults_but_its_deploym
         for key, value in table.items():
             if f"{section}.{key}" not in deployment:
                 assert example[section][key] == value, f"deploy/wmra.toml {section}.{key}"
+
+
+def test_the_learning_channels_are_checked_by_name():
+    assert parse_config_text('[learning]\nchannels = ["velocity", "relative:bottle"]\n').settings.learning.channels \
+        == ("velocity", "relative:bottle")
+    message = refused('[learning]\nchannels = ["position", "speed"]\n', "learning.channels")
+    assert "unknown group 'speed'" in message
+    refused("[learning]\nchannels = []\n", "learning.channels")
