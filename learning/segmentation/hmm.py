@@ -302,6 +302,23 @@ def forward_loglik(ll, act, eta, dmin):
 
 
 @njit(cache=True)
+def _draw(w, n, total, u):
+    """The index drawn from weights w[:n] (summing to `total`) by the uniform u."""
+    x = u * total
+    c = 0.0
+    pick = n - 1
+    for i in range(n):
+        c += w[i]
+        if x < c:
+            pick = i
+            break
+    # guard against picking a zero-probability state through rounding at the end of the cumulative sum
+    while w[pick] <= 0.0 and pick > 0:
+        pick -= 1
+    return pick
+
+
+@njit(cache=True)
 def _ffbs_duration(ll, act, eta, u, z, sample, m):
     """ffbs on the expanded chain (m = dmin >= 2): backward sampling of (feature, sub-state) pairs; z gets the
     features. Target mode scores the pairs that z determines (sub_states). Where the data have no probability
@@ -340,16 +357,7 @@ def _ffbs_duration(ll, act, eta, u, z, sample, m):
         if not (s > 0.0):
             return -np.inf, total
         if sample:
-            x = u[t] * s
-            c = 0.0
-            pick = n - 1
-            for i in range(n):
-                c += w[i]
-                if x < c:
-                    pick = i
-                    break
-            while w[pick] <= 0.0 and pick > 0:
-                pick -= 1
+            pick = _draw(w, n, s, u[t])
             drawn[t] = act[pick // m]
         else:
             pick = local[z[t]] * m + sub[t]
@@ -412,17 +420,7 @@ def ffbs(ll, act, eta, u, z, sample, dmin):
                 w[a] = alpha[t, a] * P[a, nxt]
             s += w[a]
         if sample:
-            r = u[t] * s
-            c = 0.0
-            pick = Ka - 1
-            for a in range(Ka):
-                c += w[a]
-                if r < c:
-                    pick = a
-                    break
-            # guard against picking a zero-probability state through rounding at the end of the cumulative sum
-            while w[pick] <= 0.0 and pick > 0:
-                pick -= 1
+            pick = _draw(w, Ka, s, u[t])
             z[t] = act[pick]
         else:
             if z[t] < 0 or z[t] >= local.shape[0] or local[z[t]] < 0:
