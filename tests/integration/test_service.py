@@ -482,35 +482,23 @@ def test_an_exception_in_a_subscriber_is_counted_and_logged_once_never_raised_in
 
     monkeypatch.setattr(service.loop, "offer_joystick", broken)
     monkeypatch.setattr(service, "_update_mouth", broken)
+    monkeypatch.setattr(service.loop, "client_lost", broken)
     for _ in range(30):
         client.session.put(KEYS.joystick, b'{"v": 1, "linear": [0, 0.01, 0]}')  # no `t`: never stale
         client.session.put(KEYS.objects, msg.ObjectsMessage({"cup": np.array([0.5, 0, 0, 0, 0, 0, 1.0])}).encode())
-    messages = wait_received(client, "objects", 30)
-    assert messages["rejected"] == {"cmd/joystick": 30, "objects": 30}, messages
-    errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
-    assert sorted(r.getMessage().split(" (at ")[0] for r in errors) == [
-        "cmd/joystick failed: ZeroDivisionError: a bug", "objects failed: ZeroDivisionError: a bug"], caplog.text
-    assert not [r for r in caplog.records if r.exc_info or r.name.startswith("zenoh")], caplog.text
-
-
-def test_an_exception_on_a_lost_liveliness_token_is_counted_and_logged_never_raised_into_zenoh(running, caplog,
-                                                                                               monkeypatch):
-    caplog.set_level(logging.WARNING)
-    service, client, _ = running
-
-    def broken(*args):
-        raise ZeroDivisionError("a bug")
-
-    monkeypatch.setattr(service.loop, "client_lost", broken)
     token = client.session.liveliness().declare_token(KEYS.client_token("doomed"))
     time.sleep(0.2)
-    token.undeclare()
+    token.undeclare()                                  # the service hears the token go: client_lost raises
+    messages = wait_received(client, "objects", 30)
     deadline = time.monotonic() + 5.0
-    while client.query("status")["messages"]["rejected"].get("liveliness", 0) < 1 and time.monotonic() < deadline:
+    while "liveliness" not in messages["rejected"] and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert client.query("status")["messages"]["rejected"].get("liveliness") == 1
-    errors = [r.getMessage().split(" (at ")[0] for r in caplog.records if r.levelno >= logging.ERROR]
-    assert errors == ["liveliness failed: ZeroDivisionError: a bug"], caplog.text
+        messages = client.query("status")["messages"]
+    assert messages["rejected"] == {"cmd/joystick": 30, "objects": 30, "liveliness": 1}, messages
+    errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
+    assert sorted(r.getMessage().split(" (at ")[0] for r in errors) == [
+        "cmd/joystick failed: ZeroDivisionError: a bug", "liveliness failed: ZeroDivisionError: a bug",
+        "objects failed: ZeroDivisionError: a bug"], caplog.text
     assert not [r for r in caplog.records if r.exc_info or r.name.startswith("zenoh")], caplog.text
 
 
