@@ -4,8 +4,10 @@ and the joystick client's session (its token going away stops the arm). Plus the
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -102,10 +104,12 @@ class NotifyReader:
         self._thread.join(2.0)
 
 
-@pytest.fixture
-def served(tmp_path):
-    """`wmra serve` in its own process, with a systemd-style notify socket and a library."""
-    build_library(tmp_path / "demos", tmp_path / "library.sqlite")
+@contextlib.contextmanager
+def served_process(tmp_path, ready_timeout_s: float, env: dict | None = None):
+    """`wmra serve` in its own process on a free loopback port, its library and recordings under tmp_path,
+    telemetry to tmp_path/telemetry.rrd and its log to tmp_path/serve.log (a pipe nobody reads fills up and blocks
+    the service mid-log); READY=1 awaited on a systemd-style notify socket. Yields (process, endpoint, config,
+    notify socket); the process is killed at the end if it still runs."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = tmp_path / "wmra.toml"
     config.write_text(f'[zenoh]\nlisten = ["{endpoint}"]\nconnect = ["{endpoint}"]\n'
@@ -113,12 +117,12 @@ def served(tmp_path):
                       f'[teleop]\nrecordings_dir = "{tmp_path / "recordings"}"\n')
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(tmp_path / "notify.sock"))
-    notify.settimeout(60.0)
-    env = dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify.sock"), WATCHDOG_USEC="1000000")
-    # The service's log goes to a file: a pipe nobody reads fills up and blocks the service mid-log.
+    notify.settimeout(ready_timeout_s)
     log = open(tmp_path / "serve.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "serve", "--config", str(config), "--rrd",
-                             str(tmp_path / "telemetry.rrd")], env=env, stderr=log)
+                             str(tmp_path / "telemetry.rrd")],
+                            env=dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify.sock"), **(env or {})),
+                            stderr=log)
     log.close()
     try:
         try:
@@ -126,14 +130,22 @@ def served(tmp_path):
         except TimeoutError:
             raise AssertionError("wmra serve never said READY=1; its log ends:\n" + serve_log_tail(tmp_path)) from None
         assert first.startswith("READY=1"), first
-        received = NotifyReader(notify)  # read continuously, as systemd does
-        yield proc, endpoint, config, received, tmp_path
-        received.stop()
+        yield proc, endpoint, config, notify
     finally:
         if proc.poll() is None:
             proc.kill()
         proc.wait(10)
         notify.close()
+
+
+@pytest.fixture
+def served(tmp_path):
+    """`wmra serve` in its own process, with a systemd-style notify socket and a library."""
+    build_library(tmp_path / "demos", tmp_path / "library.sqlite")
+    with served_process(tmp_path, 60.0, {"WATCHDOG_USEC": "1000000"}) as (proc, endpoint, config, notify):
+        received = NotifyReader(notify)  # read continuously, as systemd does
+        yield proc, endpoint, config, received, tmp_path
+        received.stop()
 
 
 def exit_code(proc: subprocess.Popen, tmp_path, timeout_s: float) -> int:
@@ -270,7 +282,14 @@ def test_terminal_joystick_client_in_a_pseudo_terminal(tmp_path, planner):
     try:
         watcher.wait_for(lambda s: s.mode == "idle", 10.0)
         start = np.array(watcher.state.pose[:3])
-        time.sleep(2.0)  # the client starts (imports, session)
+        # Keys typed before the client takes the terminal are discarded (cbreak mode flushes them), as a user's
+        # would be: type once its status line shows (it starts with imports and a session, seconds beside busy cores).
+        screen = b""
+        deadline = time.monotonic() + 60.0
+        while b"arm:" not in screen and time.monotonic() < deadline:
+            if select.select([master], [], [], 0.5)[0]:
+                screen += os.read(master, 4096)
+        assert b"arm:" in screen, screen
         os.write(master, b"r")  # +z, latched
         watcher.wait_for(lambda s: s.mode == "teaching", 10.0)
         time.sleep(0.8)

@@ -9,7 +9,6 @@ import logging
 import multiprocessing
 import os
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -27,7 +26,7 @@ from drivers.registry import create_driver
 pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
 from processes import process_is_running, still_running_after  # noqa: E402
 from test_service import KEYS, Client, free_port, planner, running, service_config  # noqa: E402,F401  (fixtures)
-from test_service_clients import children_of, exit_code, serve_log_tail  # noqa: E402
+from test_service_clients import children_of, exit_code, serve_log_tail, served_process  # noqa: E402
 
 SIGTERM_EXIT_S = 3.0
 
@@ -59,31 +58,8 @@ def spawned_children(pid: int) -> list[int]:
 @pytest.fixture
 def served(tmp_path):
     """`wmra serve` in its own process with telemetry to an .rrd file and no library; READY=1 awaited."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    config = tmp_path / "wmra.toml"
-    config.write_text(f'[zenoh]\nlisten = ["{endpoint}"]\nconnect = ["{endpoint}"]\n'
-                      f'[replay]\nlibrary = "{tmp_path / "library.sqlite"}"\n'
-                      f'[teleop]\nrecordings_dir = "{tmp_path / "recordings"}"\n')
-    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    notify.bind(str(tmp_path / "notify.sock"))
-    notify.settimeout(90.0)
-    log = open(tmp_path / "serve.log", "w")
-    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "serve", "--config", str(config), "--rrd",
-                             str(tmp_path / "telemetry.rrd")],
-                            env=dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify.sock")), stderr=log)
-    log.close()
-    try:
-        try:
-            first = notify.recv(4096).decode()
-        except TimeoutError:
-            raise AssertionError("wmra serve never said READY=1; its log ends:\n" + serve_log_tail(tmp_path)) from None
-        assert first.startswith("READY=1"), first
+    with served_process(tmp_path, 90.0) as (proc, endpoint, _, notify):
         yield proc, endpoint, notify
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(10)
-        notify.close()
 
 
 def test_sigterm_stops_the_arm_publishes_the_last_state_answers_a_pending_task_and_ends_within_3_s(served, tmp_path):
