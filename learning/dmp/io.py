@@ -1,12 +1,14 @@
 """The DMP file: one JSON object per primitive.
 
-    {"format": "wmra.dmp", "format_version": 1, "kind": "DMP" | "CartesianDMP", ...fields of the primitive}
+    {"format": "wmra.dmp", "format_version": 2, "kind": "DMP" | "CartesianDMP", ...fields of the primitive}
 
 JSON writes every float as its shortest round-trip decimal (Python's repr), so a loaded primitive has
 bit-identical weights, start, goal, duration and time grid, and its rollouts equal the saved one's exactly.
-The basis functions are not stored: they follow from n_basis and the phase constants, and any change to those
-constants must bump FORMAT_VERSION. A file of another format, version or kind is refused with a ValueError
-naming the file and what was found.
+The basis functions are not stored: they follow from n_basis, the phase constants and the format version, and any
+change to those constants must bump FORMAT_VERSION. Version 1 (weights fitted by LWR on narrower basis functions,
+forcing.py) is still read, with its own basis, and a primitive loaded from it is saved as version 1 until it is
+fitted again. A file of another format, version or kind is refused with a ValueError naming the file and what was
+found.
 """
 
 from __future__ import annotations
@@ -17,18 +19,21 @@ import tempfile
 from pathlib import Path
 
 FORMAT = "wmra.dmp"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: The versions `decode` accepts.
+READABLE_VERSIONS = (1, 2)
 
 
-def encode(kind: str, fields: dict) -> bytes:
-    """The file's bytes (UTF-8 JSON) for a primitive of `kind` with `fields`."""
-    document = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": kind, **fields}
+def encode(kind: str, fields: dict, version: int = FORMAT_VERSION) -> bytes:
+    """The file's bytes (UTF-8 JSON) for a primitive of `kind` with `fields`, stated as format `version`."""
+    document = {"format": FORMAT, "format_version": version, "kind": kind, **fields}
     return json.dumps(document, allow_nan=False).encode("utf-8")
 
 
 def decode(data: bytes, kind: str, where: str) -> dict:
-    """The fields of a primitive of `kind` from a file's bytes, after checking format, version and kind; errors
-    name `where` (the file, or the library record the bytes came from)."""
+    """The fields of a primitive of `kind` from a file's bytes (with its "format_version", one of
+    READABLE_VERSIONS), after checking format, version and kind; errors name `where` (the file, or the library
+    record the bytes came from)."""
     try:
         document = json.loads(data.decode("utf-8"))
     except UnicodeDecodeError as e:
@@ -38,19 +43,19 @@ def decode(data: bytes, kind: str, where: str) -> dict:
     if not isinstance(document, dict) or document.get("format") != FORMAT:
         found = document.get("format") if isinstance(document, dict) else None
         raise ValueError(f"{where}: not a {FORMAT} file (format {found!r})")
-    if document.get("format_version") != FORMAT_VERSION:
-        raise ValueError(
-            f"{where}: format_version {document.get('format_version')!r}, this wmra reads {FORMAT_VERSION}"
-        )
+    version = document.get("format_version")
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        readable = " and ".join(str(v) for v in READABLE_VERSIONS)
+        raise ValueError(f"{where}: format_version {version!r}, this wmra reads {readable}")
     if document.get("kind") != kind:
         raise ValueError(f"{where}: holds a {document.get('kind')!r}, expected a {kind!r}")
     return document
 
 
-def write(path, kind: str, fields: dict) -> None:
+def write(path, kind: str, fields: dict, version: int = FORMAT_VERSION) -> None:
     """Write atomically (temporary file in the same folder, then rename): a crash leaves the old file."""
     path = Path(path)
-    data = encode(kind, fields)
+    data = encode(kind, fields, version)
     fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:

@@ -62,7 +62,7 @@ class MovementPrimitive:
             self._lin_columns = np.concatenate([columns[:3], columns[7:]])
         else:
             self._lin_columns = columns
-        self._centres, self._widths = forcing.basis(self._n_basis)
+        self._use_format(io.FORMAT_VERSION)
         self._weights: np.ndarray | None = None
         self._demo_start: np.ndarray | None = None
         self._demo_goal: np.ndarray | None = None
@@ -72,6 +72,12 @@ class MovementPrimitive:
         self._state: np.ndarray | None = None
         self._params: np.ndarray | None = None
         self._no_measurement = np.zeros(self._n_columns)
+
+    def _use_format(self, version: int) -> None:
+        """The basis functions of file format `version` (io.py); save() then writes that version."""
+        self._format_version = version
+        width_factor = forcing.WIDTH_FACTOR_V1 if version == 1 else forcing.WIDTH_FACTOR
+        self._centres, self._widths = forcing.basis(self._n_basis, width_factor)
 
     # ----------------------------------------------------------------------------------------- description
     @property
@@ -149,7 +155,8 @@ class MovementPrimitive:
             targets.append(F)
         s = np.concatenate(phases)
         F = np.concatenate(targets)
-        weights, fitted = forcing.fit_weights(s, F, self._centres, self._widths)
+        weights, fitted = forcing.fit_weights(s, F, *forcing.basis(self._n_basis))
+        self._use_format(io.FORMAT_VERSION)  # a primitive loaded from a version-1 file moves to today's basis
         self._weights = weights
         durations = np.array([t[-1] for t, _ in checked])
         self._demo_duration = float(durations.mean())
@@ -337,7 +344,7 @@ class MovementPrimitive:
     def save(self, path) -> None:
         """Write the learned primitive to a JSON file (io.py: format version, exact floats)."""
         self._require_fitted()
-        io.write(path, self._kind, self._record())
+        io.write(path, self._kind, self._record(), self._format_version)
 
     @classmethod
     def load(cls, path):
@@ -348,7 +355,7 @@ class MovementPrimitive:
     def to_bytes(self) -> bytes:
         """The bytes save() writes (for a primitive stored inside another file, such as the library)."""
         self._require_fitted()
-        return io.encode(self._kind, self._record())
+        return io.encode(self._kind, self._record(), self._format_version)
 
     @classmethod
     def from_bytes(cls, data: bytes, where: str = "DMP bytes"):
@@ -433,6 +440,7 @@ class MovementPrimitive:
             dmp = cls(**fields, phase_stop_gain=io.field(record, "phase_stop_gain", where))
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
+        dmp._use_format(record["format_version"])
         dmp._restore(record, where)
         return dmp
 

@@ -48,7 +48,10 @@ OK, MEASURED_NOT_FINITE, MEASURED_NOT_UNIT = 0, 1, 2
 
 @njit(cache=True)
 def _advance(state, params, weights, centres, widths, h, slow_down, n_lin, has_quat, work):
-    """One RK4 step of length h (see the module docstring); slow_down >= 1 stretches tau (phase stopping)."""
+    """One RK4 step of length h (see the module docstring); slow_down >= 1 stretches tau (phase stopping).
+
+    work (4, n_forcing): the forcing term at s0, s_half and s1, and in work[3, 0] the phase of the last row (NaN:
+    none): a step that starts where the previous one ended reuses its f(s1), a third of the evaluations."""
     K = params[P_K]
     D = params[P_D]
     tau = params[P_TAU] * slow_down
@@ -58,9 +61,13 @@ def _advance(state, params, weights, centres, widths, h, slow_down, n_lin, has_q
     f0 = work[0]
     fh = work[1]
     f1 = work[2]
-    evaluate_into(s0, weights, centres, widths, f0)
+    if work[3, 0] == s0:
+        f0[:] = f1
+    else:
+        evaluate_into(s0, weights, centres, widths, f0)
     evaluate_into(s_half, weights, centres, widths, fh)
     evaluate_into(s1, weights, centres, widths, f1)
+    work[3, 0] = s1
     xi0 = canonical.gate(s0)
     xih = canonical.gate(s_half)
     xi1 = canonical.gate(s1)
@@ -149,6 +156,14 @@ def _advance(state, params, weights, centres, widths, h, slow_down, n_lin, has_q
 
 
 @njit(cache=True)
+def _work(n_forcing):
+    """_advance's scratch rows, with no forcing term evaluated yet."""
+    work = np.empty((4, n_forcing))
+    work[3, 0] = np.nan
+    return work
+
+
+@njit(cache=True)
 def _integrate(state, params, weights, centres, widths, dt, slow_down, n_lin, has_quat, work):
     """Advance the state by dt (substeps of at most MAX_SUBSTEP * tau)."""
     n_sub = int(math.ceil(dt / (MAX_SUBSTEP * params[P_TAU])))
@@ -224,7 +239,7 @@ def step(state, params, weights, centres, widths, dt, measured, has_measured, qu
             r = quaternion.rotation_vector_between((m[0] / norm, m[1] / norm, m[2] / norm, m[3] / norm), q)
             err2 += r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
         slow_down = 1.0 + params[P_GAIN] * err2
-    work = np.empty((3, weights.shape[0]))
+    work = _work(weights.shape[0])
     _integrate(state, params, weights, centres, widths, dt, slow_down, n_lin, has_quat, work)
     _write_position(state, n_lin, quat_col, y_out)
     _write_velocity(state, params[P_TAU] * slow_down, n_lin, quat_col, yd_out)
@@ -236,7 +251,7 @@ def rollout(t, state, params, weights, centres, widths, quat_col, Y_out):
     """Open-loop rollout on the time grid t (Y_out[k] at t[k], Y_out[0] the start); advances `state`."""
     has_quat = quat_col >= 0
     n_lin = weights.shape[0] - 3 if has_quat else weights.shape[0]
-    work = np.empty((3, weights.shape[0]))
+    work = _work(weights.shape[0])
     _write_position(state, n_lin, quat_col, Y_out[0])
     for k in range(1, t.shape[0]):
         _integrate(state, params, weights, centres, widths, t[k] - t[k - 1], 1.0, n_lin, has_quat, work)

@@ -9,11 +9,22 @@ movement_primitives' alpha_y = 20, beta_y = 5): 3-D learn, rollout and one close
 rollout; reproduction RMSE on a smooth 3-D demonstration; the drift after tau on a demonstration that ends while
 moving. Times are the best of --repeat runs (the median in brackets): the cores may be shared, say so when
 quoting them. movement_primitives orders quaternions w x y z; the conversion happens outside the timed calls.
+
+Then curves with sharp turns, handwriting-like 2-D shapes of this benchmark's own (W, Z, N and a zigzag, 40 mm
+across, corners rounded to about 1.5 mm, slowing at each corner, 3.5-5 s, 1000 samples; 7 demonstrations of each,
+their corners moved by 1 mm at random, seeded): every demonstration fitted alone by both (50 basis functions,
+K = 100, D = 20; movement_primitives with smooth_scaling=True, the same start term as learning.dmp's, and its
+rk4-cython step) and rolled out from its own start to its own goal over its own duration, integrated (neither
+snaps the last sample to the goal). Per shape and over all: the mean reproduction RMSE and the largest
+final-point error (the sample at tau against the demonstration's last), both side by side, the demonstrations on
+which learning.dmp is worse, and the time of one fit + rollout (the mean over the demonstrations of the best of 3
+runs of each, 1 with --tiny).
 Without movement_primitives (the `benchmark` extra, which `make test` does not install) its column says skipped
 and learning.dmp's figures still come.
 
 --tiny is the smallest budget, a check that the benchmark runs (the test suite runs it; its figures say little):
---repeat 1 (the peer's rollouts and the steps still at least 3 runs, as at any budget).
+--repeat 1 (the peer's rollouts and the steps still at least 3 runs, as at any budget), 2 demonstrations of each
+sharp-turn shape, timed once.
 """
 
 from __future__ import annotations
@@ -29,6 +40,14 @@ import numpy as np
 from learning.dmp import DMP, CartesianDMP
 
 N, N_BASIS, K, D = 1000, 50, 100.0, 20.0
+
+#: The sharp-turn shapes' corners (mm), written from the first to the last.
+SHAPES = {
+    "W": [(-40, 30), (-30, -10), (-20, 20), (-10, -10), (0, 30)],
+    "Z": [(-40, 30), (0, 30), (-40, -10), (0, -10)],
+    "N": [(-40, -10), (-40, 30), (0, -10), (0, 30)],
+    "zigzag": [(-40, 0), (-32, 25), (-24, 0), (-16, 25), (-8, 0), (0, 25)],
+}
 
 
 def smooth_demo():
@@ -54,6 +73,84 @@ def pose_demo():
     u = p**3 * (10 - 15 * p + 6 * p**2)
     Q = Rotation.from_rotvec(np.stack([0.8 * u, 0.3 * np.sin(np.pi * u), -0.5 * u], axis=1)).as_quat()
     return t, np.concatenate([P, Q], axis=1)  # x y z qx qy qz qw
+
+
+def sharp_turn_demo(corners, rng, n=N, radius=1.5):
+    """One handwriting-like demonstration through `corners` (mm, each moved by N(0, 1 mm)): the polyline's
+    corners rounded by a Gaussian of `radius` mm along the path, the speed along the path following the
+    two-thirds power law (speed ~ curvature^(-1/3), so it slows at each corner) and the whole stroke
+    minimum-jerk in that law's time, at rest at both ends; 3.5-5 s. Returns t (n,) s and Y (n, 2) in metres."""
+    from scipy.ndimage import gaussian_filter1d
+
+    corners = np.asarray(corners, dtype=float) + rng.normal(0.0, 1.0, (len(corners), 2))
+    lengths = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(corners, axis=0), axis=1))])
+    arc = np.linspace(0.0, lengths[-1], 20000)
+    step = arc[1] - arc[0]
+    path = np.stack([np.interp(arc, lengths, corners[:, j]) for j in range(2)], axis=1)
+    path = gaussian_filter1d(path, radius / step, axis=0, mode="nearest")
+    d1 = np.gradient(path, step, axis=0)
+    d2 = np.gradient(d1, step, axis=0)
+    curvature = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.linalg.norm(d1, axis=1) ** 3
+    speed = (curvature + 0.02) ** (-1.0 / 3.0)  # 0.02 / mm: the straight parts are not infinitely fast
+    law_time = np.concatenate([[0.0], np.cumsum(step / speed[1:])])
+    duration = rng.uniform(3.5, 5.0)
+    t = np.linspace(0.0, duration, n)
+    p = t / duration
+    progress = (p**3 * (10 - 15 * p + 6 * p**2)) * law_time[-1]
+    return t, np.stack([np.interp(progress, law_time, path[:, j]) for j in range(2)], axis=1) / 1000.0
+
+
+def sharp_turns(n_demos, runs, have_peer):
+    """Per shape: (name, ours, peer, n_worse_rmse, n_worse_final), ours/peer = (rmse list, final-point error list,
+    seconds list: the best of `runs` fits + rollouts) over its demonstrations (peer None without
+    movement_primitives)."""
+    if have_peer:
+        from movement_primitives.dmp import DMP as PeerDMP
+    rng = np.random.default_rng(17)
+    warm = DMP(2, n_basis=N_BASIS, K=K, D=D)
+    warm.fit(*sharp_turn_demo(SHAPES["W"], rng))
+    warm.rollout()
+    results = []
+    for name, corners in SHAPES.items():
+        ours, peer = ([], [], []), ([], [], [])
+        for _ in range(n_demos):
+            t, Y = sharp_turn_demo(corners, rng)
+
+            def fit_ours(t=t, Y=Y):
+                dmp = DMP(2, n_basis=N_BASIS, K=K, D=D)
+                dmp.fit(t, Y)
+                return dmp.rollout()
+
+            seconds, (_, Yr) = best_of(fit_ours, runs)
+            ours[2].append(seconds)
+            ours[0].append(rmse(Yr, Y))
+            ours[1].append(float(np.linalg.norm(Yr[-1] - Y[-1])))
+            if not have_peer:
+                continue
+
+            def fit_peer(t=t, Y=Y):
+                other = PeerDMP(2, execution_time=t[-1], dt=t[1] - t[0], n_weights_per_dim=N_BASIS, alpha_y=D,
+                                beta_y=K / D, smooth_scaling=True)
+                other.imitate(t, Y)
+                return other.open_loop(step_function="rk4-cython")
+
+            seconds, (tp, Yp) = best_of(fit_peer, runs)
+            peer[2].append(seconds)
+            peer[0].append(rmse(Yp, Y))  # its grid is t's, with one sample past tau where rounding adds it
+            peer[1].append(float(np.linalg.norm(Yp[int(np.argmin(np.abs(tp - t[-1])))] - Y[-1])))
+        worse = (sum(a > b for a, b in zip(ours[0], peer[0])), sum(a > b for a, b in zip(ours[1], peer[1])))
+        results.append((name, ours, peer if have_peer else None, *worse))
+    return results
+
+
+def best_of(call, runs):
+    """(the shortest of `runs` calls in s, the last call's result)."""
+    best = math.inf
+    for _ in range(runs):
+        start = time.perf_counter()
+        result = call()
+        best = min(best, time.perf_counter() - start)
+    return best, result
 
 
 def timed(call, repeat):
@@ -221,6 +318,10 @@ def main() -> int:
         t_peer_m, M_peer = peer_m.open_loop(run_t=3 * tau)
         drift_peer, over_peer = spring_damper_excess(t_peer_m, M_peer, M[-1], tau)
 
+    # ------------------------------------------------------------------ sharp turns
+    n_demos = 2 if args.tiny else 7
+    turns = sharp_turns(n_demos, 1 if args.tiny else 3, have_peer)
+
     # ------------------------------------------------------------------ report
     def peer_cell(value, text, width):
         return f"{text(value) if value is not None else 'skipped':>{width}s}"
@@ -237,21 +338,55 @@ def main() -> int:
     print(f"{'step without y_measured':38s} {us(step_ours_open):>24s}")
     print()
     rmse_met = ("met" if rmse_ours <= rmse_peer else "MISSED") if have_peer else "(no peer)"
-    print(f"{'3-D reproduction RMSE':38s} {rmse_ours * 1e3:21.3f} mm "
-          f"{peer_cell(rmse_peer, lambda v: f'{v * 1e3:.3f} mm', 26)}   {rmse_met} (no worse)")
+    print(f"{'3-D reproduction RMSE':38s} {rmse_ours * 1e3:21.4f} mm "
+          f"{peer_cell(rmse_peer, lambda v: f'{v * 1e3:.4f} mm', 26)}   {rmse_met} (no worse)")
     print(f"{'rollout samples, 1000 over 0.999 s':38s} {len(t_ours):24d} "
           f"{peer_cell(t_peer, lambda v: str(len(v)), 26)}")
     print(f"{'rollout samples, 1000 over 1 s':38s} {counts_1s[0]:24d} {peer_cell(counts_1s[1], str, 26)}")
-    print(f"{'7-D pose reproduction, position':38s} {pos_rmse_ours * 1e3:21.3f} mm "
-          f"{peer_cell(pos_rmse_peer, lambda v: f'{v * 1e3:.3f} mm', 26)}")
-    print(f"{'7-D pose reproduction, orientation':38s} {math.degrees(ang_ours):20.3f} deg"
-          f" {peer_cell(ang_peer, lambda v: f'{math.degrees(v):.3f} deg', 26)}")
+    print(f"{'7-D pose reproduction, position':38s} {pos_rmse_ours * 1e3:21.4f} mm "
+          f"{peer_cell(pos_rmse_peer, lambda v: f'{v * 1e3:.4f} mm', 26)}")
+    print(f"{'7-D pose reproduction, orientation':38s} {math.degrees(ang_ours):20.4f} deg"
+          f" {peer_cell(ang_peer, lambda v: f'{math.degrees(v):.4f} deg', 26)}")
     print(f"{'after tau, demo ending while moving:':38s}")
     print(f"{'  drift from the spring-damper':38s} {drift_ours * 1e3:21.2e} mm "
           f"{peer_cell(drift_peer, lambda v: f'{v * 1e3:.3f} mm', 26)}"
           f"   {'met' if drift_ours < 1e-6 else 'MISSED'} (none)")
     print(f"{'  max distance from goal, tau..3 tau':38s} {over_ours * 1e3:21.3f} mm "
           f"{peer_cell(over_peer, lambda v: f'{v * 1e3:.3f} mm', 26)}")
+
+    print(f"\nsharp turns: 2-D shapes 40 mm across, {n_demos} demonstrations each, {N} samples over 3.5-5 s, "
+          f"{N_BASIS} basis functions; the peer with smooth_scaling=True, rk4-cython")
+    print(f"{'':10s} {'mean RMSE (mm)':>25s} {'largest final-point error (mm)':>32s} {'ours worse on':>16s} "
+          f"{'fit + rollout (ms)':>22s}")
+    print(f"{'shape':10s} {'learning.dmp':>12s} {'peer':>12s} {'learning.dmp':>16s} {'peer':>15s} "
+          f"{'RMSE':>7s} {'final':>8s} {'learning.dmp':>12s} {'peer':>9s}")
+
+    def turn_row(name, ours, peer, worse_rmse, worse_final, total):
+        def cell(value, width, digits):
+            return f"{value:{width}.{digits}f}" if value is not None else f"{'skipped':>{width}s}"
+        p = peer or ((None,), (None,), (None,))
+        mean_peer_rmse = float(np.mean(p[0])) * 1e3 if peer else None
+        max_peer_final = float(np.max(p[1])) * 1e3 if peer else None
+        mean_peer_time = float(np.mean(p[2])) * 1e3 if peer else None
+        worse = f"{worse_rmse}/{total}" if peer else "-"
+        worse_f = f"{worse_final}/{total}" if peer else "-"
+        print(f"{name:10s} {np.mean(ours[0]) * 1e3:12.4f} {cell(mean_peer_rmse, 12, 4)} "
+              f"{np.max(ours[1]) * 1e3:16.5f} {cell(max_peer_final, 15, 5)} {worse:>7s} {worse_f:>8s} "
+              f"{np.mean(ours[2]) * 1e3:12.2f} {cell(mean_peer_time, 9, 1)}")
+
+    for name, ours, peer, worse_rmse, worse_final in turns:
+        turn_row(name, ours, peer, worse_rmse, worse_final, n_demos)
+    every = tuple(sum((list(r[1][i]) for r in turns), []) for i in range(3))
+    every_peer = tuple(sum((list(r[2][i]) for r in turns), []) for i in range(3)) if have_peer else None
+    total_worse = (sum(r[3] for r in turns), sum(r[4] for r in turns))
+    turn_row("all", every, every_peer, *total_worse, n_demos * len(turns))
+    if have_peer:
+        rmse_ok = np.mean(every[0]) <= np.mean(every_peer[0])
+        final_ok = np.max(every[1]) <= np.max(every_peer[1])
+        speed = np.mean(every_peer[2]) / np.mean(every[2])
+        print(f"sharp turns: mean RMSE {'met' if rmse_ok else 'MISSED'}, largest final-point error "
+              f"{'met' if final_ok else 'MISSED'} (no worse than the peer); fit + rollout {speed:.1f} times "
+              f"faster")
     return 0
 
 

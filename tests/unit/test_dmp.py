@@ -2,6 +2,7 @@
 goal, sample counts), the closed-loop step with phase stopping and goal changes, fit_many."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -33,6 +34,29 @@ def rmse(A, B):
     return float(np.sqrt(np.mean(np.sum((A - B) ** 2, axis=1))))
 
 
+def w_demo(n=1000, duration=4.0, radius=1.5e-3):
+    """A handwritten-like 2-D W (four strokes, 40 mm wide, metres): the polyline's corners rounded by a Gaussian
+    of `radius` along the path, slower at each corner (speed ~ curvature^(-1/3)), minimum-jerk overall, at rest at
+    both ends."""
+    corners = np.array([[-40, 30], [-30, -10], [-20, 20], [-10, -10], [0, 30]]) * 1e-3
+    lengths = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(corners, axis=0), axis=1))])
+    arc = np.linspace(0.0, lengths[-1], 20000)
+    step = arc[1] - arc[0]
+    path = np.stack([np.interp(arc, lengths, corners[:, j]) for j in range(2)], axis=1)
+    half = int(4 * radius / step)
+    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) * step / radius) ** 2)
+    padded = np.concatenate([np.repeat(path[:1], half, 0), path, np.repeat(path[-1:], half, 0)])
+    path = np.stack([np.convolve(padded[:, j], kernel / kernel.sum(), "valid") for j in range(2)], axis=1)
+    d1 = np.gradient(path, step, axis=0)
+    d2 = np.gradient(d1, step, axis=0)
+    curvature = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.linalg.norm(d1, axis=1) ** 3
+    law_time = np.concatenate([[0.0], np.cumsum(step * (curvature[1:] + 20.0) ** (1.0 / 3.0))])
+    t = np.linspace(0.0, duration, n)
+    p = t / duration
+    progress = p**3 * (10 - 15 * p + 6 * p**2) * law_time[-1]
+    return t, np.stack([np.interp(progress, law_time, path[:, j]) for j in range(2)], axis=1)
+
+
 @pytest.fixture(scope="module")
 def fitted():
     t, Y = smooth_demo()
@@ -49,6 +73,61 @@ def test_reproduces_a_smooth_demonstration_within_a_millimetre(fitted):
     assert rmse(Y2, Y) < 1e-3
     np.testing.assert_array_equal(Y2[0], Y[0])
     assert np.linalg.norm(Y2[-1] - Y[-1]) < 1e-3
+
+
+def test_reproduces_the_sharp_turns_of_a_w_within_a_tenth_of_a_millimetre():
+    # Format version 1's locally weighted regression blurred the forcing term: 0.39 mm on this W, 0.30 mm at
+    # the corner (0.057 and 0.050 mm now).
+    t, Y = w_demo()
+    dmp = DMP(2)
+    dmp.fit(t, Y)
+    _, Y2 = dmp.rollout()
+    assert rmse(Y2, Y) < 1e-4
+    at_corner = np.argmin(Y[:, 1])  # the first bottom corner, where the W turns fastest
+    assert np.linalg.norm(Y2[at_corner] - Y[at_corner]) < 2e-4
+
+
+@pytest.mark.parametrize("demo", [w_demo, smooth_demo])
+def test_the_integrated_motion_reaches_the_goal_at_tau_within_a_micrometre(demo):
+    # Nothing snaps the last sample to the goal: rollout and step integrate to it (version 1: 2.6 um on the W,
+    # 5.3 um on the smooth reach; now 0.14 and 0.47 um).
+    t, Y = demo()
+    dmp = DMP(Y.shape[1])
+    dmp.fit(t, Y)
+    _, Y2 = dmp.rollout()
+    assert 0.0 < np.linalg.norm(Y2[-1] - Y[-1]) < 1e-6
+    dmp.reset()
+    for dt in np.diff(t):
+        y, _ = dmp.step(dt)
+    assert 0.0 < np.linalg.norm(y - Y[-1]) < 1e-6
+
+
+def test_the_fit_recovers_any_forcing_term_the_basis_can_represent():
+    # Least squares over all basis functions at once: a target that is exactly a weighted sum of them gives back
+    # those weights (LWR fits each alone and returns a blurred copy).
+    s = np.exp(-canonical.ALPHA * np.linspace(0.0, 1.0, 700))
+    centres, widths = forcing.basis(30)
+    truth = np.random.default_rng(3).normal(0.0, 1.0, (2, 30))
+    targets = np.zeros((len(s), 2))
+    for k in range(len(s)):  # the forcing term as the integration evaluates it
+        forcing.evaluate_into(s[k], truth, centres, widths, targets[k])
+    weights, fitted = forcing.fit_weights(s, targets, centres, widths)
+    np.testing.assert_allclose(fitted, targets, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(weights, truth, rtol=0, atol=1e-6)
+
+
+def test_a_basis_function_that_sees_no_sample_keeps_weight_zero():
+    # All samples but the last in the first 5 % of the time: the basis functions of the rest see none of them.
+    t = np.concatenate([np.linspace(0.0, 0.05, 60), [1.0]])
+    Y = np.stack([np.sin(3 * t), t**2], axis=1)
+    dmp = DMP(2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        dmp.fit(t, Y)
+        _, Y2 = dmp.rollout(dt=0.01)
+    weights = dmp.weights
+    assert np.isfinite(weights).all() and np.isfinite(Y2).all()
+    assert np.all(weights[:, 15:] == 0.0) and np.any(weights[:, :3] != 0.0)
 
 
 def test_fit_reports_its_residual(fitted):

@@ -52,7 +52,7 @@ def test_file_states_its_format_and_version(tmp_path):
     dmp.fit(*demo())
     dmp.save(tmp_path / "a.json")
     document = json.loads((tmp_path / "a.json").read_text())
-    assert document["format"] == "wmra.dmp" and document["format_version"] == io.FORMAT_VERSION == 1
+    assert document["format"] == "wmra.dmp" and document["format_version"] == io.FORMAT_VERSION == 2
     assert document["kind"] == "DMP" and document["n_dims"] == 4
     assert not list(tmp_path.glob(".*tmp"))
 
@@ -66,7 +66,8 @@ def edit(path, change):
 @pytest.mark.parametrize(
     "change, message",
     [
-        (lambda d: d.update(format_version=2), "format_version 2"),
+        (lambda d: d.update(format_version=3), "format_version 3, this wmra reads 1 and 2"),
+        (lambda d: d.update(format_version=True), "format_version True"),
         (lambda d: d.update(format="other"), "not a wmra.dmp file"),
         (lambda d: d.update(kind="CartesianDMP"), "holds a 'CartesianDMP'"),
         (lambda d: d.pop("weights"), "missing field 'weights'"),
@@ -85,6 +86,37 @@ def test_a_bad_file_is_refused_naming_the_file_and_field(tmp_path, change, messa
     with pytest.raises(ValueError, match=message) as error:
         DMP.load(path)
     assert str(path) in str(error.value)
+
+
+# Written by format version 1's code (LWR weights on its narrower basis functions) from a 1-D demonstration of
+# 8 samples over 0.7 s, with n_basis=5; V1_ROLLOUT is that code's rollout(goal=[0.25], tau=0.9, dt=0.1).
+V1_FILE = {
+    "format": "wmra.dmp", "format_version": 1, "kind": "DMP", "n_dims": 1, "n_basis": 5, "K": 100.0, "D": 20.0,
+    "phase_stop_gain": 2500.0,
+    "weights": [[0.010837555368008307, -0.046798208942260534, 0.24574693639658418, 0.32898441898456016,
+                 0.3042028848547854]],
+    "demo_start": [0.0], "demo_goal": [0.2], "demo_duration": 0.7,
+    "demo_time": [0.0, 0.09999999999999999, 0.19999999999999998, 0.3, 0.39999999999999997, 0.49999999999999994,
+                  0.6, 0.7],
+    "fit_residual": {"channels": ["y0"], "rmse": [[0.009113461278337686]], "forcing_rms": [0.014621410106434014]},
+}
+V1_ROLLOUT = [0.0, 0.016408962922523966, 0.06021139942887467, 0.10826873187655879, 0.1548229777410102,
+              0.19790125843468961, 0.224946774942476, 0.2393972910903668, 0.24611712882712575, 0.24871899594319852]
+
+
+def test_a_version_1_file_replays_exactly_as_before_and_is_saved_as_version_1(tmp_path):
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(V1_FILE))
+    old = DMP.load(path)
+    assert old.rollout(goal=[0.25], tau=0.9, dt=0.1)[1][:, 0].tolist() == V1_ROLLOUT
+    assert json.loads(old.to_bytes()) == V1_FILE  # its weights mean nothing on today's basis
+    # Refitted, it moves to today's basis and format.
+    t = np.linspace(0.0, 0.7, 8)
+    old.fit(t, 0.2 * (t / 0.7)[:, None] ** 2)
+    assert json.loads(old.to_bytes())["format_version"] == io.FORMAT_VERSION == 2
+    fresh = DMP(1, n_basis=5)
+    fresh.fit(t, 0.2 * (t / 0.7)[:, None] ** 2)
+    assert np.array_equal(old.rollout(dt=0.01)[1], fresh.rollout(dt=0.01)[1])
 
 
 def test_unreadable_and_non_json_files(tmp_path):
