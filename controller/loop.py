@@ -41,6 +41,14 @@ from drivers.base import ArmDriver, ArmState, StopKind
 log = logging.getLogger("wmra.loop")
 
 SPIN_STALL_S = 0.5e-3
+# A replay's plan runs at most REPLAY_LEAD_PERIODS control periods ahead of where the arm was last measured along it
+# (`ControlLoop._replay_target`); one whose arm gets no further along it for REPLAY_STALLED_S while the plan waits
+# fails. The rows next to the arm's nearest one and within PROGRESS_TIE_RAD (joint space) of it count too: where the
+# plan is at rest (its start, its end, a hold) the arm is at all of them; the plan waits on the last of them and
+# never falls behind the first.
+REPLAY_LEAD_PERIODS = 3
+REPLAY_STALLED_S = 1.0
+PROGRESS_TIE_RAD = 1e-4
 
 
 @dataclass(frozen=True)
@@ -197,6 +205,13 @@ class ControlLoop:
         # can have moved the arm along a replay.
         self._command_hold_s = float(driver.info.command_timeout_s)
         self._replay_max_error_m = 0.0
+        # The first and the last plan row where the arm was last measured (`_arm_rows`), and the loop clock when the
+        # last one last moved on.
+        self._replay_row = self._replay_row_last = 0
+        self._replay_row_since = 0.0
+        self._replay_waited_s = 0.0                 # how long the plan has waited for the arm, in all
+        # How far past the plan's row the arm can be found: the lead, plus what its last command carries it on.
+        self._progress_rows = REPLAY_LEAD_PERIODS + int(math.ceil(self._command_hold_s * settings.rate_hz)) + 1
         self.run_id: str | None = None
         self.task: str | None = None
         self.primitive: int | None = None
@@ -578,14 +593,39 @@ class ControlLoop:
         the last command until their command timeout (`ArmInfo.command_timeout_s`), so through a late period the arm
         goes on along the plan for the period's length, up to that timeout, and then stops. A count of periods would
         fall behind the arm, and the tracking term would pull it back; the wall clock would run ahead of an arm that
-        stopped (tests/unit/test_modes_loop.py, 90 ms and 0.3 s stalls: 0.35 and 0.83 mm off the plan; counting
-        periods 3.5 and 4.0 mm; the wall clock 0.35 and 6.9 mm)."""
+        stopped (tests/unit/test_modes_loop.py, 90 ms and 0.3 s stalls, before the bound below: 0.35 and 0.83 mm
+        off the plan; counting periods 3.5 and 4.0 mm; the wall clock 0.35 and 6.9 mm).
+
+        That time is bounded by where the arm is measured along the plan (`_arm_rows`): at most REPLAY_LEAD_PERIODS
+        ahead of it, and never behind it. An arm that does not move in time with its commands (a simulator short of
+        CPU that skips time or publishes late, a link that stalls, a limit of the safety filter) has the plan wait for
+        it instead of running away from it, which left the tracking term to catch up at the joint-speed limit,
+        centimetres behind (tests/unit/test_modes_loop.py, an arm paused 0.3 s: 0.79 mm off the plan as without the
+        pause, 10.4 mm without the bound); an arm that went on while its state came late, or braked on after its
+        command timeout, is picked up where it is (the 0.3 s stall: 0.47 mm, 0.83 mm without). One that gets no
+        further for REPLAY_STALLED_S while the plan waits fails the task."""
         trajectory = self._replay
-        if self._replay_last is not None:
+        period = self.period_s
+        n = self._dq_sent.shape[0]
+        if self._replay_last is None:
+            self._replay_row_since = now
+        else:
             self._replay_time_s += min(now - self._replay_last, self._command_hold_s)
         self._replay_last = now
-        k = int(math.floor(self._replay_time_s / self.period_s + 0.5))
-        n = self._dq_sent.shape[0]
+        first, last = self._arm_rows(trajectory, np.asarray(state.q_rad, float))
+        self._replay_row = max(self._replay_row, first)
+        if last > self._replay_row_last:
+            self._replay_row_last, self._replay_row_since = last, now
+        lead_s = (self._replay_row_last + REPLAY_LEAD_PERIODS) * period
+        if self._replay_time_s > lead_s:
+            self._replay_waited_s += self._replay_time_s - lead_s
+            self._replay_time_s = lead_s
+            if now - self._replay_row_since > REPLAY_STALLED_S:
+                self._finish_replay(f"the arm stopped following its plan at t = {lead_s:.2f} s (no further along "
+                                    f"it for {REPLAY_STALLED_S:g} s)", ok=False)
+                return np.zeros(n), None
+        self._replay_time_s = max(self._replay_time_s, self._replay_row * period)
+        k = int(math.floor(self._replay_time_s / period + 0.5))
         if k >= len(trajectory.t_s):
             self._finish_replay("finished", ok=True)
             return np.zeros(n), None
@@ -596,6 +636,25 @@ class ControlLoop:
         f = float(trajectory.fingers[k])
         fingers = np.full(len(state.fingers), f) if len(state.fingers) else None
         return dq, fingers
+
+    def _arm_rows(self, trajectory: JointTrajectory, q_rad: np.ndarray) -> tuple[int, int]:
+        """The first and the last plan row where the arm can be, for its measured configuration: the nearest row
+        (joint space) and its neighbours within PROGRESS_TIE_RAD of it (more than one where the plan is at rest).
+        Searched around the plan's present row, from the first row found last time (never backwards) to what the
+        arm's last command can have carried it past that row (not onto a later pass of the path)."""
+        row = int(self._replay_time_s / self.period_s + 0.5)
+        start = max(self._replay_row, row - self._progress_rows)
+        end = min(len(trajectory.t_s), max(start, row) + self._progress_rows)
+        if end - start <= 1:
+            return start, start
+        d = np.linalg.norm(_wrap(trajectory.q_rad[start:end] - q_rad), axis=1)
+        first = last = int(np.argmin(d))
+        near = d[first] + PROGRESS_TIE_RAD
+        while first > 0 and d[first - 1] <= near:
+            first -= 1
+        while last + 1 < d.size and d[last + 1] <= near:
+            last += 1
+        return start + first, start + last
 
     def _jacobian_at(self, state: ArmState) -> np.ndarray:
         """The Jacobian at this period's state, computed at most once per period."""
@@ -714,6 +773,8 @@ class ControlLoop:
         self._replay = trajectory
         self._replay_last, self._replay_time_s = None, 0.0
         self._replay_max_error_m = 0.0
+        self._replay_row = self._replay_row_last = 0
+        self._replay_waited_s = 0.0
         self.publish_event("task_started", run=trajectory.run, task=trajectory.task,
                            duration_s=float(trajectory.t_s[-1] - trajectory.t_s[0]))
         return {"run": trajectory.run}
@@ -732,6 +793,7 @@ class ControlLoop:
             fields: dict[str, Any] = {"run": run, "task": task}
             if trajectory is not None:
                 fields["max_path_error_m"] = self._replay_max_error_m
+                fields["waited_s"] = round(self._replay_waited_s, 3)
             if ok:
                 self.publish_event("task_finished", **fields)
             else:

@@ -215,9 +215,10 @@ def test_state_stamp_follows_the_loop_statistics(rig, monkeypatch):
 def test_a_replay_follows_its_plan_in_time_through_a_late_period(stall_s, command_timeout_s):
     # Drivers hold the last command until their command timeout (ArmInfo.command_timeout_s), then stop: through a
     # stall of the loop the arm goes on along the plan for the stall's length, up to that timeout, and the loop must
-    # pick the plan up where the arm now is. Off the plan here, 90 ms and 0.3 s stalls: 0.35 and 0.83 mm; counting
+    # pick the plan up where the arm now is. Off the plan here, 90 ms and 0.3 s stalls: 0.35 and 0.47 mm (0.83 mm
+    # before the plan was kept from falling behind where the arm is measured: it brakes on past its timeout); counting
     # periods instead 3.5 and 4.0 mm; following the wall clock 0.35 and 6.9 mm. A driver with a 30 ms timeout, 0.3 s
-    # stall: 0.80 mm; with the loop's former fixed 0.1 s hold instead of the driver's own timeout, 1.92 mm.
+    # stall: 0.45 mm (0.80 mm); with the loop's former fixed 0.1 s hold instead of the driver's own timeout, 1.92 mm.
     loop, driver, run, states, events = make_rig(command_timeout_s=command_timeout_s)
     try:
         _replay_through_a_stall(loop, driver, run, events, stall_s)
@@ -244,3 +245,78 @@ def _replay_through_a_stall(loop, driver, run, events, stall_s):
     finished = [f for kind, f in events if kind == "task_finished"]
     assert finished and finished[-1]["run"] == "r1"
     assert finished[-1]["max_path_error_m"] < 0.001, finished[-1]
+
+
+def _ramp_plan(loop, seconds=1.5):
+    """A plan on joint 1 from where the arm is: 0.1 rad/s, reached in 0.3 s (within the filter's limits)."""
+    q0 = np.asarray(loop.state.q_rad, float)
+    t = np.arange(int(round(seconds * 100))) * 0.01
+    speed = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    dq = speed * np.minimum(t / 0.3, 1.0)[:, None]
+    q = q0 + np.cumsum(dq, axis=0) * 0.01 - dq[0] * 0.01
+    return JointTrajectory("r1", "test", t, q, dq, np.full(t.size, float(loop.state.fingers[0])),
+                           np.zeros(t.size, int), np.array([ee_pose(row)[:3] for row in q]))
+
+
+def _pause_the_arm(loop, periods):
+    """The loop goes on while the arm does not: the simulated arm's clock stands still (its process got no CPU, or
+    skipped the time it could not step), so every state read is the one before the pause."""
+    for _ in range(periods):
+        loop.tick()
+        loop.clock.now += 0.01
+
+
+def test_a_replay_waits_for_an_arm_that_paused_while_the_loop_went_on(rig):
+    # The loop on time, the arm not (the simulator short of CPU): the plan must not run away from the arm, or the
+    # tracking term catches up at the joint-speed limit, centimetres behind (issue 19: 5-85 mm on a loaded machine).
+    loop, driver, run, states, events = rig
+    run(2)
+    loop.begin_task("r1", "test")
+    loop.start_trajectory(_ramp_plan(loop))
+    run(60)
+    _pause_the_arm(loop, 30)
+    run(150)
+    finished = [f for kind, f in events if kind == "task_finished"]
+    assert finished and finished[-1]["run"] == "r1", events[-3:]
+    assert finished[-1]["max_path_error_m"] < 0.001, finished[-1]
+    assert finished[-1]["waited_s"] >= 0.2, finished[-1]   # the plan waited most of the pause
+
+
+def test_a_replay_whose_arm_stops_following_fails_instead_of_waiting_for_ever(rig):
+    from controller.loop import REPLAY_STALLED_S
+
+    loop, driver, run, states, events = rig
+    run(2)
+    loop.begin_task("r1", "test")
+    loop.start_trajectory(_ramp_plan(loop, seconds=3.0))
+    run(40)
+    _pause_the_arm(loop, int(REPLAY_STALLED_S * 100) + 10)
+    failed = [f for kind, f in events if kind == "task_failed"]
+    assert failed and "stopped following its plan" in failed[-1]["error"], events[-3:]
+    assert loop.mode is Mode.IDLE
+
+
+def test_a_replay_keeps_the_holds_of_its_plan(rig):
+    # Where the plan is at rest the arm is at many of its rows at once: the plan must not take the last of them for
+    # where the arm is, or a hold (the straw at the mouth) would be cut short.
+    loop, driver, run, states, events = rig
+    run(2)
+    q0 = np.asarray(loop.state.q_rad, float)
+    s = np.linspace(0.0, 1.0, 60)
+    there = 0.1 * np.sin(np.pi * s) ** 2
+    speed = np.concatenate([there, np.zeros(100), -there])   # joint 1: out, a 1 s hold, back
+    dq = np.zeros((speed.size, 6))
+    dq[:, 0] = speed
+    q = q0 + np.cumsum(dq, axis=0) * 0.01 - dq[0] * 0.01
+    t = np.arange(speed.size) * 0.01
+    plan = JointTrajectory("r1", "test", t, q, dq, np.full(t.size, float(loop.state.fingers[0])),
+                           np.zeros(t.size, int), np.array([ee_pose(row)[:3] for row in q]))
+    loop.begin_task("r1", "test")
+    loop.start_trajectory(plan)
+    periods = 0
+    while not any(kind == "task_finished" for kind, _ in events) and periods < 400:
+        run(1)
+        periods += 1
+    finished = [f for kind, f in events if kind == "task_finished"]
+    assert finished and finished[-1]["max_path_error_m"] < 0.001, finished
+    assert t.size - 10 <= periods <= t.size + 2   # the plan's duration, the hold included
