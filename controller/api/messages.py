@@ -380,9 +380,9 @@ def parse_state(payload: bytes) -> StateMessage:
 
 def event(kind: str, t: float, **fields: Any) -> bytes:
     """`wmra/<arm>/events`: `{"v": 1, "t": unix_s, "event": kind, ...}`. Kinds: `mode` (mode, previous, reason),
-    `task_planning` (run, task), `task_started` (run, task,
-    duration_s), `task_finished` (run, task, max_path_error_m), `task_failed` (run, task, error), `recording_started` /
-    `recording_stopped` (path, rows), `stop`, `estop`, `watchdog` (reason), `fault` (faults)."""
+    `task_planning` (run, task), `task_started` (run, task, duration_s), `task_finished` (run, task,
+    max_path_error_m, waited_s), `task_failed` (run, task, error), `recording_started` (path, task) /
+    `recording_stopped` (path, rows, reason), `stop`, `estop`, `watchdog` (reason), `fault` (faults)."""
     return encode({"t": t, "event": kind, **fields})
 
 
