@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import gc
 import logging
+import os
 import signal
+import sys
 import threading
 
 log = logging.getLogger("wmra.serve")
@@ -63,7 +65,12 @@ def run(args, config) -> int:
         reason = received[0] if received else "exiting"
         log.info("wmra serve: %s, shutting down (the arm is stopped first)", reason)
         service.close(reason)
-        # The interpreter's exit collects every object left, the service's whole heap (its close unfroze it): 1.5-2 s
-        # beside busy cores (measured), past the 3 s a stop may take. All is released by now: freeze it instead.
-        gc.freeze()
-    return 0
+    # Everything the service owned is closed and released by now (the arm stopped, its last state out, zenoh, the
+    # planner, telemetry and the simulator told to end). The interpreter's own finalization after that (a collection
+    # of the whole heap, joining the children multiprocessing and concurrent.futures know of) took up to 2.9 s beside
+    # busy cores, past the 3 s a stop may take: the process ends here instead.
+    gc.freeze()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(0)
