@@ -1,4 +1,7 @@
-"""How early the control loop wakes before each deadline, learned from how late this machine wakes it.
+"""The control loop's clock: absolute deadlines (`DeadlinePacer`), the learned wake margin before each, the spin
+for the rest, and the log of its periods (`PeriodLog`).
+
+How early the loop wakes before each deadline is learned from how late this machine wakes it.
 
 A sleep-paced loop starts each period when the kernel wakes it, and that is later than asked by a varying amount:
 the timer's own slack, the idle CPU's way back from its sleep state and, in a virtual machine, the host
@@ -26,10 +29,16 @@ runs were better with it (docs/benchmarks.md, "Controller service").
 from __future__ import annotations
 
 import ctypes
+import logging
+import os
+import threading
 import time
+from typing import Callable
 
 import numba
 import numpy as np
+
+log = logging.getLogger("wmra.loop")
 
 _clock_gettime = ctypes.CDLL(None, use_errno=True).clock_gettime
 _clock_gettime.argtypes = [ctypes.c_int, ctypes.c_void_p]
@@ -104,3 +113,129 @@ class WakeMargin:
             seen = self._lateness[:min(self._count, self._lateness.size)]
             learned = float(np.percentile(seen, self.quantile)) + self.allowance_s
             self.margin_s = min(self.max_s, learned)
+
+
+SPIN_STALL_S = 0.5e-3
+
+
+class DeadlinePacer:
+    """Paces one thread on absolute deadlines `period_s` apart: it sleeps until each deadline (less the learned
+    margin where spinning is on, `spin_max_s` > 0) and spins the rest. `wake()`, from any thread, interrupts the
+    sleep or the spin and calls `on_wake` on the paced thread; the wait goes on while `on_wake` returns True."""
+
+    def __init__(self, period_s: float, spin_max_s: float, on_wake: Callable[[], bool],
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.period_s = period_s
+        self.margin = WakeMargin(spin_max_s)
+        self.on_wake = on_wake
+        self.clock = clock
+        self._event = threading.Event()
+        self._spinner = Spinner() if spin_max_s > 0 else None
+        self.overruns = 0          # periods that started more than one period late
+        self.spin_stalls = 0       # spins in which the thread lost its CPU for over SPIN_STALL_S
+        self.spin_log_ms = np.zeros(1000)   # time spun before each deadline
+        self._spins = 0
+
+    def wake(self) -> None:
+        self._event.set()
+        if self._spinner is not None:
+            self._spinner.wake()
+
+    def next_deadline(self, deadline: float) -> float:
+        """The deadline after `deadline`. Far behind it (a stall, or periods longer than a period), a fresh
+        schedule starts one period from now instead of bursting to catch up, so the real-time thread always sleeps."""
+        deadline += self.period_s
+        now = self.clock()
+        if now > deadline + self.period_s:
+            self.overruns += 1
+            deadline = now + self.period_s
+        return deadline
+
+    def wait_until(self, deadline: float) -> None:
+        """Sleep until `deadline` (less the wake margin, if spinning), serving wakes meanwhile; spin the rest."""
+        timed_out = False
+        while True:
+            wake_at = deadline - self.margin.margin_s
+            now = self.clock()
+            if now >= wake_at:
+                if timed_out:
+                    self.margin.observe(now - wake_at)
+                break
+            timed_out = not self._event.wait(wake_at - now)
+            if not timed_out and not self._serve_wake():
+                return
+        if self._spinner is None:
+            return
+        spin_start = self.clock()
+        longest_gap = 0.0
+        while True:
+            now, gap = self._spinner.spin_until(deadline)
+            longest_gap = max(longest_gap, gap)
+            if now >= deadline:
+                break
+            if not self._serve_wake():   # woken: a stop does not wait for the spin to end
+                break
+        if longest_gap > SPIN_STALL_S:
+            # Between two clock reads of a busy real-time thread that holds no lock: its CPU was taken from it (an
+            # interrupt, or the hypervisor running something else). Counted because no code of ours prevents it.
+            self.spin_stalls += 1
+        self.spin_log_ms[self._spins % self.spin_log_ms.size] = (self.clock() - spin_start) * 1e3
+        self._spins += 1
+
+    def _serve_wake(self) -> bool:
+        self._event.clear()
+        if self._spinner is not None:
+            self._spinner.clear()
+        return self.on_wake()
+
+    def spin_ms_mean(self) -> float:
+        return float(np.mean(self.spin_log_ms[:min(self._spins, self.spin_log_ms.size)])) if self._spins else 0.0
+
+
+class PeriodLog:
+    """The last 1000 period lengths (from one period's start to the next) and busy times (inside the period's
+    work), in milliseconds, and their summary."""
+
+    def __init__(self, period_s: float, size: int = 1000) -> None:
+        self.period_s = period_s
+        self._periods = np.zeros(size)
+        self._busy = np.zeros(size)
+        self.count = 0            # periods measured (each start after the first)
+        self._busy_count = 0
+        self._last_start: float | None = None
+
+    def start(self, now: float) -> None:
+        if self._last_start is not None:
+            self._periods[self.count % self._periods.size] = (now - self._last_start) * 1e3
+            self.count += 1
+        self._last_start = now
+
+    def busy(self, seconds: float) -> None:
+        self._busy[self._busy_count % self._busy.size] = seconds * 1e3
+        self._busy_count += 1
+
+    def summary(self) -> dict:
+        """Period mean and percentiles, jitter (distance from the nominal period), busy time; {} before any."""
+        n = min(self.count, self._periods.size)
+        if n == 0:
+            return {}
+        p = self._periods[:n]
+        jitter = np.abs(p - self.period_s * 1e3)
+        busy = self._busy[:min(self._busy_count, self._busy.size)]
+        return {"period_ms_mean": float(np.mean(p)),
+                "period_ms_p50": float(np.percentile(p, 50)), "period_ms_p99": float(np.percentile(p, 99)),
+                "jitter_ms_p99": float(np.percentile(jitter, 99)), "jitter_ms_max": float(np.max(jitter)),
+                "tick_ms_p50": float(np.percentile(busy, 50)), "tick_ms_p99": float(np.percentile(busy, 99))}
+
+
+def use_realtime_priority(priority: int) -> None:
+    """SCHED_FIFO at `priority` for the calling thread only (0: normal scheduling): other processes' load must not
+    delay the loop (it sleeps most of each period, so it cannot starve the machine). Needs CAP_SYS_NICE (the
+    systemd unit grants it)."""
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(priority))
+        log.info("control loop: SCHED_FIFO priority %d", priority)
+    except (OSError, AttributeError) as e:
+        log.warning("control loop: no real-time priority (%s); running with normal scheduling", e)

@@ -9,7 +9,7 @@ closes, the planner and telemetry processes end. Paths that cannot work are refu
 
 Threads: the control loop has its own; zenoh calls the handlers below on its own threads; they parse, validate
 and hand over to the loop (never blocking it). Planning (learning.planner, IK of the whole plan, ruckig) runs in a
-separate process (`controller.replay.Planner`); rerun logging in another (`controller.telemetry`).
+separate process (`controller.planning.PlanningProcess`); rerun logging in another (`controller.telemetry`).
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ from controller.api import messages as msg
 from controller.api.keys import ArmKeys
 from controller.api.session import config_dict, open_session, settings_from_config, subscribe
 from controller.errors import WmraError
-from controller.loop import ControlLoop, JointTrajectory, LoopSettings
+from controller.loop import ControlLoop, LoopSettings
+from controller.trajectory import JointTrajectory
 from controller.notify import Notifier
 from controller.recorder import Recorder
 from controller.rejections import Counters
@@ -106,9 +107,10 @@ class ControllerService:
                             f"{str(e).split(' at /')[0]}") from None
         self._declare()
         if self._planner is None:
-            from controller.replay import Planner
+            from controller.planning import PlanningProcess
+            from controller.trajectory import ReplaySettings
 
-            self._planner = Planner.from_config(self.config, info)
+            self._planner = PlanningProcess(ReplaySettings.from_config(self.config), limits)
         self._planner.start()
         if self.telemetry_enabled and (self.rrd or self.viewer):
             from controller.telemetry import TelemetryProcess
@@ -163,19 +165,13 @@ class ControllerService:
             self.session = None
         if self._telemetry is not None:
             self._telemetry.stop()  # it can receive nothing more: it closes its recording meanwhile
-        planning = []
         if self._planner is not None and self._owns_planner:
-            planning = _planner_processes(self._planner)
             self._planner.close()
         self.driver.disconnect()
         if self._telemetry is not None:
             self._telemetry.close(TELEMETRY_CLOSE_S)
-        # A planning process still alive now is ended: a plan in progress would run to its end (seconds) and the
-        # interpreter's exit wait for it. It holds nothing that needs saving.
-        for process in planning:
-            if process.is_alive():
-                process.kill()  # (SIGTERM waits while a process is stopped; SIGKILL never waits)
-                process.join(1.0)
+        if self._planner is not None and self._owns_planner:
+            self._planner.kill_leftovers()
         self.notifier.close()
         # What start-up froze can be collected again once the service is gone (a process that starts services one
         # after another, as the tests do, would otherwise keep every closed one).
@@ -494,13 +490,6 @@ class ControllerService:
 
 _DEFERRED = object()
 TELEMETRY_CLOSE_S = 1.0   # the telemetry process's time to close its .rrd (tens of ms) before it is ended
-
-
-def _planner_processes(planner) -> list:
-    """The processes of a `controller.replay.Planner`'s executor (a ProcessPoolExecutor keeps them in
-    `_processes`); none for another kind of planner."""
-    executor = getattr(planner, "_executor", None)
-    return list((getattr(executor, "_processes", None) or {}).values())
 
 
 def _world_mouth(driver) -> np.ndarray | None:

@@ -18,7 +18,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from controller.commands.segmentation_options import add_segmentation_options, segmentation_choice
+from controller.commands.segmentation_options import add_segmentation_options, segmentation_flags
 
 log = logging.getLogger("wmra.segment")
 
@@ -66,13 +66,14 @@ def _atomic_target(path: Path) -> Path:
 
 
 def run(args, config) -> int:
+    from controller.learning_options import segmentation_choice
     from learning.segmentation import segment
     from learning.segmentation.models import model_named
 
     columns = [c.strip() for c in args.columns.split(",")] if args.columns else None
     if columns is not None and (not all(columns) or len(set(columns)) != len(columns)):
         raise ValueError(f"--columns: empty or repeated column name in {args.columns!r}")
-    model, overrides = segmentation_choice(args, config)
+    model, overrides = segmentation_choice(config, **segmentation_flags(args))
     out = Path(args.out)
     plot = Path(args.plot) if args.plot else None
     for target, flag in ((out, "--out"), (plot, "--plot")):

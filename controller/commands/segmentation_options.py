@@ -19,23 +19,7 @@ def add_segmentation_options(p) -> None:
                    help="moving-average smoothing radius in rows before scaling (default: the model's)")
 
 
-def _at_least(value, low: int, flag: str):
-    if value is not None and value < low:
-        raise ValueError(f"{flag} must be at least {low} (got {value})")
-    return value
-
-
-def segmentation_choice(args, config) -> tuple[str, dict]:
-    """(model name, settings that override it) from the flags and the [learning] section; the budget is always
-    among the overrides. Raises ValueError naming the flag that is out of range."""
-    learning = config["learning"]
-    workers = _at_least(args.workers, 0, "--workers")
-    overrides = {
-        "chains": _at_least(args.chains, 1, "--chains") or int(learning["chains"]),
-        "iterations": _at_least(args.iterations, 1, "--iterations") or int(learning["iterations"]),
-        "seed": args.seed if args.seed is not None else int(learning["seed"]),
-        "workers": (workers if workers is not None else int(learning["workers"])) or None,
-        "select": args.select,
-        "smooth_radius": _at_least(args.smooth, 0, "--smooth"),
-    }
-    return args.model or str(learning["model"]), overrides
+def segmentation_flags(args) -> dict:
+    """The shared flags as the options of `controller.learning_options` (None where not given)."""
+    return dict(model=args.model, chains=args.chains, iterations=args.iterations, seed=args.seed,
+                workers=args.workers, select=args.select, smooth=args.smooth)

@@ -1,6 +1,6 @@
 """The whole experiment, end to end (seed paper Figure 3): demonstrations by the simulated teacher -> joint
 segmentation and learning (`wmra learn`'s code path) -> the library -> a plan for the new bottle spot ->
-replay through the controller's own path (controller.replay.plan_trajectory: planner, IK, ruckig; then
+replay through the controller's own path (controller.trajectory.plan_trajectory: planner, IK, ruckig; then
 controller.loop.ControlLoop at 100 Hz with the one safety filter) on the simulated arm -> measurements.
 
 What crosses from the teacher to learning is only the demonstration files (CSV + JSON); the `phase` column is
@@ -11,9 +11,7 @@ stages that do not depend on it still run.
 
 from __future__ import annotations
 
-import argparse
 import logging
-import math
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor
@@ -97,18 +95,17 @@ def generate_demonstrations(out: Path, seed: int, workers: int) -> dict[str, lis
 
 
 def learn(out: Path, config, chains: int, iterations: int, seed: int, workers: int) -> Path:
-    """`wmra learn` on both experiments' demonstrations together (one joint segmentation), into a fresh library."""
-    from controller.commands import learn as learn_command
+    """`learning.learn` on both experiments' demonstrations together (one joint segmentation), into a fresh
+    library, with the [learning] settings and this budget."""
+    from controller.learning_options import learn_settings
+    from learning.learn import learn as learn_library
 
     library = out / "library.sqlite"
     if library.exists():
         library.unlink()
-    dirs = [str(out / "demonstrations" / s.name) for s in EXPERIMENTS.values()]
-    args = argparse.Namespace(demo_dirs=dirs, library=str(library), chains=chains, iterations=iterations,
-                              seed=seed, workers=workers, rate_hz=None, cluster_distance_m=0.03, dmp_basis=50,
-                              model=None, select=None, smooth=None,
-                              json=False)
-    learn_command.run(args, config)
+    dirs = [out / "demonstrations" / s.name for s in EXPERIMENTS.values()]
+    settings = learn_settings(config, chains=chains, iterations=iterations, seed=seed, workers=workers)
+    learn_library(library, dirs, settings)
     return library
 
 
@@ -211,7 +208,7 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[
     from controller.experiments.scoring import TaskMonitor
     from controller.loop import ControlLoop, LoopSettings
     from controller.modes import Mode
-    from controller.replay import PlanJob, ReplaySettings, plan_trajectory
+    from controller.trajectory import PlanJob, ReplaySettings, plan_trajectory
 
     driver = SimDriver(clock="batch", scene=scene.name)
     driver.connect()

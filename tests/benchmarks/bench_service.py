@@ -94,7 +94,7 @@ CHANCE_SHIFT_S = 0.5      # the peer's late periods moved this far: what matches
 def plan_repeatedly(job, seconds: float):
     """Runs in the planning process: plan `job` over and over for `seconds` (at least once); the last plan and the
     count. The planning process works exactly as when it plans a replay, and answers once."""
-    from controller.replay import plan_trajectory
+    from controller.trajectory import plan_trajectory
 
     end, count = time.monotonic() + seconds, 0
     while True:
@@ -125,7 +125,7 @@ def main() -> int:
     parser.add_argument("--plan-interval", type=float, default=0.0, metavar="S",
                         help="seconds between one answer and the next request (default 0: the planner process "
                              "always busy)")
-    from controller.replay import PLANNER_POLICIES
+    from controller.trajectory import PLANNER_POLICIES
 
     parser.add_argument("--planner-policy", choices=PLANNER_POLICIES, default="idle",
                         help="CPU scheduling of the planning process ([replay] planner_policy; default idle)")
@@ -145,7 +145,8 @@ def main() -> int:
         parser.error("--result-every and --plan-interval take seconds >= 0")
 
     from controller.api import messages as msg
-    from controller.replay import Planner, ReplaySettings
+    from controller.planning import PlanningProcess
+    from controller.trajectory import ReplaySettings
     from controller.safety import limits_from_config
     from controller.service import ControllerService
     from drivers.base import StopKind
@@ -196,7 +197,7 @@ def main() -> int:
         key, _, value = setting.partition("=")
         config.override(key.strip(), tomllib.loads(f"v = {value}")["v"])
     limits = limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0)
-    planner = Planner(ReplaySettings(library=str(tmp / "library.sqlite"), planner_policy=args.planner_policy),
+    planner = PlanningProcess(ReplaySettings(library=str(tmp / "library.sqlite"), planner_policy=args.planner_policy),
                       limits)
     planner.start()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -278,7 +279,7 @@ def main() -> int:
     bare_alongside = subprocess.Popen([sys.executable, "-c", BARE_LOOP, str(args.seconds), "0", "stamps"],
                                       stdout=subprocess.PIPE, text=True)
     assert bare_alongside.stdout.readline().strip() == "ready"
-    period_count_before, stalls_before = service.loop._period_count, service.loop.stats.spin_stalls
+    period_count_before, stalls_before = service.loop.periods.count, service.loop.pacer.spin_stalls
     reads_before = len(driver.reads)
     time.sleep(args.seconds)
     reads = np.array(driver.reads[reads_before:])
@@ -294,8 +295,8 @@ def main() -> int:
     bare_alongside_ends = np.array(bare_alongside_run["ends"])
     latencies, delivery = received["latency"], received["delivery"]
     sub.wait(10)
-    n = service.loop._period_count - period_count_before
-    spin_stalls = service.loop.stats.spin_stalls - stalls_before
+    n = service.loop.periods.count - period_count_before
+    spin_stalls = service.loop.pacer.spin_stalls - stalls_before
     # Every period of the measurement, from the driver's state reads (the loop's own log keeps only the last 1000).
     jitter_s = np.abs(np.diff(reads) - 0.01)
 
@@ -399,7 +400,7 @@ def main() -> int:
         "request_to_answer_ms": percentiles([a - b for b, a, _ in complete]) if complete else None,
         "planning_ms_per_plan": (1e3 * sum(a - b for b, a, _ in complete) / sum(n for _, _, n in complete)
                                  if complete else None),
-        "loop_overruns": service.loop.stats.overruns,
+        "loop_overruns": service.loop.pacer.overruns,
         "loop_spin_stalls_during_measurement": spin_stalls,
         "loop_status": service.loop.timing(),
         "state_latency_ms": percentiles(latencies),

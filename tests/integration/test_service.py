@@ -25,7 +25,8 @@ from controller.api import messages as msg
 from controller.api.keys import ArmKeys
 from controller.api.session import SessionSettings, open_session, subscribe
 from controller.config import load_config
-from controller.replay import Planner, ReplaySettings
+from controller.planning import PlanningProcess
+from controller.trajectory import ReplaySettings
 from controller.safety import limits_from_config
 from controller.service import ControllerService
 from drivers.jaco.limits import arm_info
@@ -55,7 +56,7 @@ def service_config(tmp_path, **overrides):
 def planner():
     config = load_config(None)
     limits = limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0)
-    p = Planner(ReplaySettings.from_config(config), limits)
+    p = PlanningProcess(ReplaySettings.from_config(config), limits)
     p.start()
     yield p
     p.close()

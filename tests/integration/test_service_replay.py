@@ -12,7 +12,8 @@ import pytest
 
 from controller.api import messages as msg
 from controller.config import load_config
-from controller.replay import Planner, ReplaySettings
+from controller.planning import PlanningProcess
+from controller.trajectory import ReplaySettings
 from controller.safety import limits_from_config
 from controller.service import ControllerService
 from drivers.jaco.kinematics import ee_pose
@@ -82,7 +83,7 @@ def library(tmp_path_factory):
 def planner(library):
     config = load_config(None)
     settings = ReplaySettings(library=str(library))
-    p = Planner(settings, limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0))
+    p = PlanningProcess(settings, limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0))
     p.start()
     yield p
     p.close()
@@ -178,7 +179,7 @@ def _plan_arc(seconds, scale=1.0):
 
 
 def test_retimed_ruckig_trajectory_stays_within_the_limits_and_on_the_path():
-    from controller.replay import joint_path, retime, ruckig_trajectory
+    from controller.trajectory import joint_path, retime, ruckig_trajectory
     from drivers.jaco.kinematics import forward_kinematics
 
     limits = _limits()
@@ -198,14 +199,14 @@ def test_retimed_ruckig_trajectory_stays_within_the_limits_and_on_the_path():
     assert near.any() and np.all(speed[near] <= limits.face_speed_m_s * 1.05)
     assert np.all(speed <= limits.ee_speed_m_s * 1.05)
     # the planned path follows the Cartesian plan (distance to its polyline)
-    from controller.replay import _distance_to_polyline
+    from controller.trajectory import _distance_to_polyline
     assert np.max(_distance_to_polyline(ee, poses[:, :3])) < 0.003
 
 
 def test_position_extrema_beyond_the_limits_are_caught():
     from ruckig import InputParameter, Ruckig, Trajectory
 
-    from controller.replay import _within_position_limits
+    from controller.trajectory import _within_position_limits
 
     limits = _limits()
     inp = InputParameter(6)
@@ -221,7 +222,7 @@ def test_position_extrema_beyond_the_limits_are_caught():
 
 
 def test_an_unreachable_plan_sample_is_refused_with_its_time():
-    from controller.replay import ReplayError, joint_path
+    from controller.trajectory import ReplayError, joint_path
 
     t, poses = _plan_arc(1.0, scale=8.0)
     with pytest.raises(ReplayError, match=r"out of the arm's reach at t = \d+\.\d\d s"):
@@ -229,7 +230,7 @@ def test_an_unreachable_plan_sample_is_refused_with_its_time():
 
 
 def test_a_plan_through_a_singular_configuration_is_refused_not_jumped_through():
-    from controller.replay import MAX_JOINT_STEP_RAD, ReplayError, joint_path
+    from controller.trajectory import MAX_JOINT_STEP_RAD, ReplayError, joint_path
 
     t = np.arange(0.0, 0.5 + 1e-9, 0.01)
     s = _min_jerk(t / 0.5)
@@ -283,7 +284,7 @@ def test_instruction_alone_replays_on_where_the_simulated_cup_now_stands(tmp_pat
     moved = np.array(cup, float)
     moved[:3] += [0.03, 0.03, 0.0]  # a place no demonstration had
     driver.world.set_object_pose("cup", moved)
-    cup_planner = Planner(ReplaySettings(library=str(tmp_path / "cup.sqlite")), planner.limits)
+    cup_planner = PlanningProcess(ReplaySettings(library=str(tmp_path / "cup.sqlite")), planner.limits)
     cup_planner.start()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = service_config(tmp_path)
@@ -312,7 +313,7 @@ def test_the_planning_process_runs_at_idle_priority_unless_configured_otherwise(
 
     assert ReplaySettings.from_config(load_config(None)).planner_policy == "idle"
     assert planner.call(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
-    normal = Planner(ReplaySettings(library=str(library), planner_policy="normal"), planner.limits)
+    normal = PlanningProcess(ReplaySettings(library=str(library), planner_policy="normal"), planner.limits)
     normal.start()
     try:
         assert normal.call(os.sched_getscheduler, 0).result(timeout=60) == os.SCHED_OTHER
@@ -323,7 +324,7 @@ def test_the_planning_process_runs_at_idle_priority_unless_configured_otherwise(
 
 
 def test_a_plan_that_takes_too_long_is_reported_once_and_its_late_result_ignored(planner, library):
-    hasty = Planner(ReplaySettings(library=str(library), plan_timeout_s=0.001), planner.limits)
+    hasty = PlanningProcess(ReplaySettings(library=str(library), plan_timeout_s=0.001), planner.limits)
     hasty.start()
     hasty.call(int).result(timeout=60)  # the planning process is up: the plan alone is timed
     outcomes, done = [], threading.Event()
@@ -369,7 +370,7 @@ def test_a_planner_closed_while_every_core_is_busy_still_ends(planner, library):
     # SIGTERM while a learn run kept both cores busy).
     import os
 
-    closing = Planner(ReplaySettings(library=str(library)), planner.limits)
+    closing = PlanningProcess(ReplaySettings(library=str(library)), planner.limits)
     closing.start()
     pid = closing.call(os.getpid).result(timeout=60)
     deadline = time.monotonic() + 30.0   # a start-up starved by other work is lifted until the guard sees it wait

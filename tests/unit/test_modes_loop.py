@@ -8,7 +8,9 @@ import pytest
 
 from controller.api.messages import JoystickCommand
 from controller.config import load_config
-from controller.loop import ControlLoop, JointTrajectory, LoopSettings, Mailbox
+from controller.inbox import Mailbox
+from controller.loop import ControlLoop, LoopSettings
+from controller.trajectory import JointTrajectory
 from controller.modes import Mode
 from controller.safety import limits_from_config
 from drivers.jaco.kinematics import ee_pose, jacobian
@@ -283,14 +285,14 @@ def test_a_replay_waits_for_an_arm_that_paused_while_the_loop_went_on(rig):
 
 
 def test_a_replay_whose_arm_stops_following_fails_instead_of_waiting_for_ever(rig):
-    from controller.loop import REPLAY_STALLED_S
+    from controller.motions.replay import STALLED_S
 
     loop, driver, run, states, events = rig
     run(2)
     loop.begin_task("r1", "test")
     loop.start_trajectory(_ramp_plan(loop, seconds=3.0))
     run(40)
-    _pause_the_arm(loop, int(REPLAY_STALLED_S * 100) + 10)
+    _pause_the_arm(loop, int(STALLED_S * 100) + 10)
     failed = [f for kind, f in events if kind == "task_failed"]
     assert failed and "stopped following its plan" in failed[-1]["error"], events[-3:]
     assert loop.mode is Mode.IDLE

@@ -73,15 +73,13 @@ def test_a_period_never_starts_before_its_deadline(spin_max_s):
     try:
         loop = ControlLoop(driver, limits_from_config(config["safety"], driver.info, 100.0),
                            LoopSettings(spin_max_s=spin_max_s), jacobian)
-        loop._running.set()
         early = []
         for _ in range(50):
             deadline = time.monotonic() + 0.004
-            loop._wait_until(deadline)
+            loop.pacer.wait_until(deadline)
             early.append(deadline - time.monotonic())
-            loop.stats.periods += 1
         assert max(early) <= 0.0
-        assert loop._margin.margin_s == spin_max_s  # 50 sleeps: too few to have learned anything yet
+        assert loop.pacer.margin.margin_s == spin_max_s  # 50 sleeps: too few to have learned anything yet
     finally:
         driver.disconnect()
 
@@ -93,14 +91,13 @@ def test_a_stop_during_the_spin_is_served_at_once_not_after_it():
     try:
         loop = ControlLoop(driver, limits_from_config(config["safety"], driver.info, 100.0),
                            LoopSettings(spin_max_s=0.002), jacobian)
-        loop._running.set()
         loop.tick()
         loop.request_estop("test")
         # The deadline is nearer than the margin: no sleep, straight into the spin, with the e-stop already waiting.
-        loop._wait_until(time.monotonic() + 0.001)
+        loop.pacer.wait_until(time.monotonic() + 0.001)
         assert loop.stats.wakeups_for_estop == 1 and loop.mode.value == "estopped"
         loop.request_stop("test")
-        loop._wait_until(time.monotonic() + 0.001)
+        loop.pacer.wait_until(time.monotonic() + 0.001)
         assert loop.stats.wakeups_for_stop == 1
     finally:
         driver.disconnect()

@@ -1,10 +1,10 @@
-"""Plan timeouts on one thread (controller.replay.Timeouts): each fires once after its delay unless cancelled, and a
+"""Plan timeouts on one thread (controller.planning.Timeouts): each fires once after its delay unless cancelled, and a
 nearer deadline added while the thread waits for a farther one is not held up by it."""
 
 import threading
 import time
 
-from controller.replay import Timeouts
+from controller.planning import Timeouts
 
 
 def test_a_timeout_fires_once_after_its_delay_and_a_cancelled_one_never():
