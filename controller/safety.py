@@ -39,7 +39,6 @@ from drivers.base import ArmInfo
 # Names of the rules, as reported in `FilterResult.limited` and on the state topic.
 INVALID = "invalid"
 ACCELERATION = "acceleration"
-JERK = "jerk"
 JOINT_SPEED = "joint_speed"
 JOINT_POSITION = "joint_position"
 EE_SPEED = "ee_speed"

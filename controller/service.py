@@ -38,7 +38,7 @@ from controller.trajectory import JointTrajectory
 from controller.notify import Notifier
 from controller.recorder import Recorder
 from controller.rejections import Counters
-from drivers.base import ArmDriver
+from drivers.base import ArmDriver, PerceivesObjects
 
 log = logging.getLogger("wmra.service")
 SWITCH_INTERVAL_S = 0.0005
@@ -450,8 +450,9 @@ class ControllerService:
                                  float(np.mean(state.fingers)) if len(state.fingers) else 0.0, planned)
         except Exception as e:  # noqa: BLE001 - the run must not stay in `replaying` without a planner
             self._take_query(run_id)  # the handler answers it
-            self.loop.call(lambda: self.loop.fail_task(run_id, f"planner unavailable: {e}"))
-            raise RuntimeError(f"planner unavailable: {e}") from None
+            error = f"planner unavailable: {e}"
+            self.loop.call(lambda: self.loop.fail_task(run_id, error))
+            raise RuntimeError(error) from None
         return _DEFERRED
 
     # ----- objects ------------------------------------------------------------------------------------------
@@ -459,16 +460,8 @@ class ControllerService:
     def _known_objects(self) -> dict[str, np.ndarray]:
         with self._objects_lock:
             known = dict(self.objects)
-        world = getattr(self.driver, "world", None)
-        if world is not None:  # the simulated world knows where everything is right now
-            try:
-                for name in world.object_names():
-                    known.setdefault(name, np.asarray(world.object_pose(name), float))
-            except Exception:  # noqa: BLE001 - a world that cannot answer leaves the published poses
-                log.exception("reading the simulated world's objects failed")
-        mouth = _world_mouth(self.driver)
-        if mouth is not None:
-            known.setdefault("mouth", mouth)
+        for name, pose in _perceived_objects(self.driver).items():   # published poses win
+            known.setdefault(name, pose)
         return known
 
     def _load_initial_objects(self) -> None:
@@ -477,7 +470,7 @@ class ControllerService:
             if len(mouth) != 3 or not all(isinstance(v, (int, float)) for v in mouth):
                 raise ValueError(f"[safety] mouth_m must be [x, y, z] in metres, got {mouth!r}")
             self.objects["mouth"] = np.array([*mouth, 0.0, 0.0, 0.0, 1.0], dtype=float)
-        mouth = _world_mouth(self.driver)
+        mouth = _perceived_objects(self.driver).get("mouth")
         if mouth is not None:
             self.objects["mouth"] = mouth
 
@@ -492,15 +485,15 @@ _DEFERRED = object()
 TELEMETRY_CLOSE_S = 1.0   # the telemetry process's time to close its .rrd (tens of ms) before it is ended
 
 
-def _world_mouth(driver) -> np.ndarray | None:
-    """The simulated user's mouth as a pose (a point: identity orientation), where the driver has a world."""
-    world = getattr(driver, "world", None)
-    if world is None or not hasattr(world, "mouth_position"):
-        return None
+def _perceived_objects(driver: ArmDriver) -> dict[str, np.ndarray]:
+    """The objects a driver perceives (`drivers.base.PerceivesObjects`: the simulated world); none otherwise."""
+    if not isinstance(driver, PerceivesObjects):
+        return {}
     try:
-        return np.array([*np.asarray(world.mouth_position(), float)[:3], 0.0, 0.0, 0.0, 1.0])
-    except Exception:  # noqa: BLE001 - no world (not connected): no mouth
-        return None
+        return {name: np.asarray(pose, float) for name, pose in driver.object_poses().items()}
+    except Exception:  # noqa: BLE001 - a world that cannot answer (not connected) leaves the published poses
+        log.exception("reading the simulated world's objects failed")
+        return {}
 
 
 def _reply(query, payload: bytes) -> None:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import enum
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -144,3 +144,12 @@ class ArmDriver(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.disconnect()
+
+
+@runtime_checkable
+class PerceivesObjects(Protocol):
+    """An optional part of the driver contract: a driver whose world knows where its objects are (the simulator).
+    `object_poses()`: every object's pose in the base frame (x y z qx qy qz qw), the user's mouth among them where
+    there is one (as a point: identity orientation); only while connected."""
+
+    def object_poses(self) -> dict[str, np.ndarray]: ...

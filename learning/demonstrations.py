@@ -177,11 +177,9 @@ def metadata_path(csv_path: str | os.PathLike) -> Path:
     return Path(csv_path).with_suffix(".json")
 
 
-def _read_header(path: Path) -> list[str]:
+def _read_header(path: Path, text: str) -> list[str]:
     try:
-        header = next(csv.reader(io.StringIO(read_text(path, newline=""), newline="")), None)
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read: {e.strerror}") from None
+        header = next(csv.reader(io.StringIO(text, newline="")), None)
     except csv.Error as e:
         raise ValueError(f"{path}: line 1: not a CSV header: {e}") from None
     if not header:
@@ -199,9 +197,20 @@ def read_demonstration(csv_path: str | os.PathLike) -> Demonstration:
         raise ValueError(f"{path}: its metadata file {meta_file.name} is missing (task, phrases, objects)") from None
     except OSError as e:
         raise ValueError(f"{meta_file}: cannot read: {e.strerror}") from None
-    task, phrases, objects, other = validate_metadata(meta, str(meta_file))
+    try:
+        text = read_text(path, newline="")
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read: {e.strerror}") from None
+    return parse_demonstration(text, meta, path, meta_file, source=str(path))
 
-    header = _read_header(path)
+
+def parse_demonstration(csv_text: str, meta: Any, csv_where: str | os.PathLike, meta_where: str | os.PathLike,
+                        name: str | None = None, source: str = "") -> Demonstration:
+    """A demonstration from its CSV text and its parsed JSON metadata; errors name `csv_where` or `meta_where`
+    (with line and column). `name` defaults to the CSV's file stem."""
+    path = Path(csv_where)
+    task, phrases, objects, other = validate_metadata(meta, str(meta_where))
+    header = _read_header(path, csv_text)
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
         raise ValueError(f"{path}: line 1: missing column(s) {', '.join(missing)} "
@@ -212,14 +221,14 @@ def read_demonstration(csv_path: str | os.PathLike) -> Demonstration:
                          f"(known: {' '.join(KNOWN_COLUMNS)})")
     numeric = [c for c in header if c != LABEL_COLUMN]
     keep = (LABEL_COLUMN,) if LABEL_COLUMN in header else ()
-    names, data, *kept = read_numeric_csv(path, columns=numeric, keep=keep)
+    names, data, *kept = read_numeric_csv(path, columns=numeric, keep=keep, text=csv_text)
     col = {n: data[:, i] for i, n in enumerate(names)}
     pose = np.column_stack([col[c] for c in POSE_COLUMNS])
     t, pose, fingers = validate_samples(col["t"], pose, col["fingers"], str(path))
     extra = {c: col[c] for c in OPTIONAL_NUMERIC_COLUMNS if c in col}
     phase = tuple(str(v) for v in kept[0][LABEL_COLUMN]) if keep else None
-    return Demonstration(name=path.stem, t=t, pose=pose, fingers=fingers, task=task, phrases=phrases,
-                         objects=objects, extra=extra, phase=phase, meta=other, source=str(path))
+    return Demonstration(name=name or path.stem, t=t, pose=pose, fingers=fingers, task=task, phrases=phrases,
+                         objects=objects, extra=extra, phase=phase, meta=other, source=source)
 
 
 def read_demonstration_dir(directory: str | os.PathLike) -> list[Demonstration]:

@@ -30,7 +30,6 @@ import difflib
 import json
 import logging
 import math
-import tempfile
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -41,7 +40,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
 from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, channel_names, check_channels,
-                                     demonstration_csv_text, orientation_reference, read_demonstration, resample,
+                                     demonstration_csv_text, orientation_reference, parse_demonstration, resample,
                                      sample_at, segmentation_channels)
 from learning.frames import ROBOT_FRAME, FrameSettings, SegmentEnd, infer_frame
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
@@ -136,19 +135,15 @@ def stored_from_files(demo: Demonstration) -> StoredDemonstration:
 
 
 def parse_stored(stored: Sequence[StoredDemonstration]) -> list[Demonstration]:
-    """Read stored demonstrations back through the one reader of the format (errors name the stored name)."""
+    """Read stored demonstrations back through the one parser of the format (errors name the stored name)."""
     out = []
-    with tempfile.TemporaryDirectory(prefix="wmra-demos-") as tmp:
-        for i, s in enumerate(stored):
-            stem = f"{i:05d}"
-            csv_path = Path(tmp) / f"{stem}.csv"
-            csv_path.write_text(s.csv_text, encoding="utf-8")    # what read_demonstration reads
-            csv_path.with_suffix(".json").write_text(s.metadata_text, encoding="utf-8")
-            try:
-                demo = read_demonstration(csv_path)
-            except ValueError as e:
-                raise ValueError(f"stored demonstration '{s.name}': {str(e).replace(str(csv_path), 'csv')}") from None
-            out.append(replace(demo, name=s.name, source=""))
+    for s in stored:
+        where = f"stored demonstration '{s.name}'"
+        try:
+            meta = json.loads(s.metadata_text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{where}: metadata: line {e.lineno}, column {e.colno}: {e.msg}") from None
+        out.append(parse_demonstration(s.csv_text, meta, f"{where}: csv", f"{where}: metadata", name=s.name))
     return out
 
 

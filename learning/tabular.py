@@ -37,7 +37,7 @@ def _parse_cell(text: str, path: Path, line: int, column: str) -> float:
 
 def read_numeric_csv(path: str | os.PathLike, columns: list[str] | tuple[str, ...] | None = None,
                      exclude: tuple[str, ...] | list[str] = DEFAULT_EXCLUDE,
-                     keep: tuple[str, ...] | list[str] = (), keep_numeric: bool = False,
+                     keep: tuple[str, ...] | list[str] = (), keep_numeric: bool = False, text: str | None = None,
                      ) -> tuple[list[str], np.ndarray] | tuple[list[str], np.ndarray, dict[str, np.ndarray]]:
     """Read the numeric channels of a CSV file with a header row.
 
@@ -49,11 +49,11 @@ def read_numeric_csv(path: str | os.PathLike, columns: list[str] | tuple[str, ..
     Raises ValueError naming the file (and line and column where one is at fault) for: an empty file, text that is
     not UTF-8, an empty or duplicated header name, a requested column that is absent, a row with too few or too
     many cells, and an empty, non-numeric, NaN or infinite cell in a selected column. OSError passes through
-    (missing file).
+    (missing file). `text`: the file's content already read (`path` then only names it in errors).
     """
     path = Path(path)
     # The whole text first (newlines kept, as csv wants them): a byte that is not UTF-8 is reported with its line.
-    with io.StringIO(read_text(path, newline=""), newline="") as f:
+    with io.StringIO(read_text(path, newline="") if text is None else text, newline="") as f:
         reader = csv.reader(f)
         try:
             header = next(reader)

@@ -99,11 +99,6 @@ def world_to_base(scene: ExperimentScene, pose_world: np.ndarray) -> np.ndarray:
     return pose_from_transform(np.linalg.inv(base) @ transform_from_pose(np.asarray(pose_world, dtype=float)))
 
 
-def base_to_world(scene: ExperimentScene, pose_base: np.ndarray) -> np.ndarray:
-    base = transform_from_pose(base_pose_world(scene))
-    return pose_from_transform(base @ transform_from_pose(np.asarray(pose_base, dtype=float)))
-
-
 def point_world_to_base(scene: ExperimentScene, point_world: np.ndarray) -> np.ndarray:
     return world_to_base(scene, np.array([*point_world, 0.0, 0.0, 0.0, 1.0]))[:3]
 

@@ -74,16 +74,6 @@ class TeacherPhase:
     cartesian: bool = False
 
 
-@dataclass(frozen=True)
-class TeacherPath:
-    """The teacher's intended motion, sampled at `RATE_HZ`."""
-
-    t: np.ndarray                       # (N,) s
-    pose: np.ndarray                    # (N, 7) base frame
-    fingers: np.ndarray                 # (N,)
-    labels: tuple[str, ...]             # (N,) the teacher's phase
-
-
 # ----------------------------------------------------------------------------------------------- geometry
 
 def _pose(position: np.ndarray, rotation: Rotation) -> np.ndarray:
@@ -110,11 +100,6 @@ def hand_pose_for_bottle(bottle_pose: np.ndarray, grasp_height_m: float) -> np.n
     centre point on the axis `grasp_height_m` above the bottom."""
     r = _rot(bottle_pose)
     return _pose(bottle_pose[:3] + r.apply([0.0, 0.0, grasp_height_m]), r * _GRASP_IN_BOTTLE)
-
-
-def bottle_pose_for_hand(hand_pose: np.ndarray, grasp_height_m: float) -> np.ndarray:
-    r = _rot(hand_pose) * _GRASP_IN_BOTTLE.inv()
-    return _pose(hand_pose[:3] - r.apply([0.0, 0.0, grasp_height_m]), r)
 
 
 def _horizontal_unit(v: np.ndarray) -> np.ndarray:

@@ -231,6 +231,13 @@ class SimDriver(ArmDriver):
             raise RuntimeError("the sim driver is not connected: call connect() before using its world")
         return self._world
 
+    def object_poses(self) -> dict[str, np.ndarray]:
+        """`drivers.base.PerceivesObjects`: the world's objects and the mouth, base frame."""
+        world = self.world
+        poses = {name: np.asarray(world.object_pose(name), float) for name in world.object_names()}
+        poses["mouth"] = np.array([*np.asarray(world.mouth_position(), float)[:3], 0.0, 0.0, 0.0, 1.0])
+        return poses
+
     @property
     def sim_time_s(self) -> float:
         return self._ticks * self.timing.control_period_s

@@ -272,6 +272,12 @@ class SimProcessDriver(ArmDriver):
             raise RuntimeError("the sim driver is not connected: call connect() before using its world")
         return _WorldProxy(self)
 
+    def object_poses(self) -> dict[str, np.ndarray]:
+        """`drivers.base.PerceivesObjects`, answered by the simulator's process in one query."""
+        if self._process is None:
+            raise RuntimeError("the sim driver is not connected: call connect() before asking for its objects")
+        return self._query("driver", "object_poses", (), {})
+
     @property
     def held_object(self) -> str | None:
         return self._query("attr", "held_object", (), {})

@@ -209,3 +209,19 @@ def test_a_relative_channel_needs_its_object():
     demo = _demo(np.linspace(0, 1, 5), np.tile([0.0, 0.0, 0.0, 1.0], (5, 1)))
     with pytest.raises(ValueError, match="d: channel group 'relative:cup' needs the object 'cup'"):
         segmentation_channels(demo, np.array([0, 0, 0, 1.0]), ("position", "relative:cup"))
+
+
+def test_a_stored_demonstration_is_parsed_from_its_text_and_errors_name_it(tmp_path):
+    from learning.library import StoredDemonstration
+    from learning.skills import parse_stored
+
+    rows = good_rows()
+    csv_text = HEADER + "\n" + "\n".join(rows) + "\n"
+    demo, = parse_stored([StoredDemonstration("kept", "drink water", csv_text, json.dumps(META))])
+    assert demo.name == "kept" and demo.n_samples == 20 and demo.source == ""
+    assert demo.pose.tobytes() == read_demonstration(write_pair(tmp_path, rows)).pose.tobytes()
+    bad = HEADER + "\n" + "\n".join(rows[:2] + ["0.2,0.3,0.1,abc,0,0,0,1,0"]) + "\n"
+    with pytest.raises(ValueError, match=r"^stored demonstration 'kept': csv: line 4, column 'z'"):
+        parse_stored([StoredDemonstration("kept", "drink water", bad, json.dumps(META))])
+    with pytest.raises(ValueError, match=r"^stored demonstration 'kept': metadata: line 1, column 2"):
+        parse_stored([StoredDemonstration("kept", "drink water", csv_text, "{nope")])
