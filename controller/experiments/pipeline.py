@@ -51,7 +51,7 @@ def generate_one(job: DemoJob) -> dict[str, Any]:
     from drivers.jaco.kinematics import ee_pose
     from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
 
-    from controller.experiments import teacher
+    from controller.experiments import following, teacher
 
     scene = EXPERIMENTS[job.scene]
     rng = np.random.default_rng(job.seed)
@@ -61,14 +61,14 @@ def generate_one(job: DemoJob) -> dict[str, Any]:
     for attempt in range(1, TEACHER_ATTEMPTS + 1):
         phases = teacher.teacher_phases(scene, spot, ee_pose(HOME_RAD), rng)
         try:
-            reference = teacher.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=rng)
+            reference = following.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=rng)
             break
         except ValueError:
             if attempt == TEACHER_ATTEMPTS:
                 raise
     name = _demo_name(scene, job.index)
     path = Path(job.directory) / f"{name}.csv"
-    recorded = teacher.record_demonstration(scene, spot, reference, path, str(scene.demo_spot_of(job.index) + 1))
+    recorded = following.record_demonstration(scene, spot, reference, path, str(scene.demo_spot_of(job.index) + 1))
     return {"name": name, "path": str(path), "duration_s": round(recorded.duration_s, 2),
             "n_samples": recorded.n_samples, "outcome": recorded.outcome,
             "speed_factors": [round(p.speed_factor, 3) for p in phases],
@@ -171,14 +171,14 @@ def nominal_path(scene: ExperimentScene, spot_xy_m: tuple[float, float], directo
     from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
     from learning.demonstrations import read_demonstration, resample
 
-    from controller.experiments import teacher
+    from controller.experiments import following, teacher
 
     nominal = teacher.NominalDraws()
     phases = teacher.teacher_phases(scene, spot_xy_m, ee_pose(HOME_RAD), nominal)
-    reference = teacher.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s)
+    reference = following.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s)
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / f"{scene.name}_nominal_at_new_spot.csv"
-    teacher.record_demonstration(scene, spot_xy_m, reference, path, "nominal")
+    following.record_demonstration(scene, spot_xy_m, reference, path, "nominal")
     return resample(read_demonstration(path), SCORING_RATE_HZ).pose[:, :3]
 
 

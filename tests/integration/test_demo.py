@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.experiments import scenes, scoring, teacher
+from controller.experiments import following, scenes, scoring, teacher
 from drivers.jaco.kinematics import ee_pose
 from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
 
@@ -47,7 +47,7 @@ def test_teacher_varies_like_a_person(scene):
     offsets = [np.linalg.norm(ka.pose[:3] - kb.pose[:3]) for pa, pb in zip(a, b)
                for ka, kb in zip(pa.keypoints, pb.keypoints)]
     assert max(offsets) >= 0.02
-    ref = teacher.joint_reference(scene, a, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=np.random.default_rng(1))
+    ref = following.joint_reference(scene, a, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=np.random.default_rng(1))
     assert 20.0 <= ref.t[-1] <= 40.0
     assert list(dict.fromkeys(ref.labels)) == list(scene.phases)
     speed = np.abs(np.diff(ref.q_rad, axis=0)) / np.diff(ref.t)[:, None]
@@ -61,8 +61,8 @@ def test_one_drinking_demonstration_in_the_simulator(tmp_path):
     spot = scene.demo_spots_xy_m[0]
     rng = np.random.default_rng(7)
     phases = teacher.teacher_phases(scene, spot, ee_pose(HOME_RAD), rng)
-    ref = teacher.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=rng)
-    recorded = teacher.record_demonstration(scene, spot, ref, tmp_path / "d.csv", "1")
+    ref = following.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=rng)
+    recorded = following.record_demonstration(scene, spot, ref, tmp_path / "d.csv", "1")
     outcome = recorded.outcome
     assert outcome["drank"], outcome
     assert outcome["success"], outcome
