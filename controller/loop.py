@@ -38,6 +38,7 @@ from controller.motions.joystick import JoystickInput, JoystickMotion
 from controller.motions.motion import Motion
 from controller.motions.replay import ReplayMotion
 from controller.inbox import Request
+from controller.output import FilteredOutput
 from controller.pacing import DeadlinePacer, PeriodLog, use_realtime_priority
 from controller.trajectory import JointTrajectory, wrap_angle
 from drivers.base import ArmDriver, ArmState, StopKind
@@ -124,13 +125,9 @@ class ControlLoop:
         self._running = threading.Event()
         self._thread: threading.Thread | None = None
         # Loop-thread state.
-        self._dq_sent = np.zeros(limits.speed_rad_s.shape[0])
-        self._ddq_sent = np.zeros_like(self._dq_sent)
-        self._dq_cmd = np.zeros_like(self._dq_sent)
-        self._limited: tuple[str, ...] = ()
+        self.output = FilteredOutput(driver, limits)
         self._jacobian: np.ndarray | None = None
         self._motion: Motion | None = None
-        self._finger_sent: np.ndarray | None = None
         # How long the driver goes on with the last velocity command when no new one comes: the most a late period
         # can have moved the arm along a replay.
         self._command_hold_s = float(driver.info.command_timeout_s)
@@ -236,9 +233,8 @@ class ControlLoop:
             state = self.driver.read_state()
         except Exception:  # noqa: BLE001 - the last measured state will do
             state = self.state
-        self._reset_filter()
-        self._dq_cmd = np.zeros_like(self._dq_sent)
-        self._limited = ()
+        self.output.reset()
+        self.output.hold(np.zeros_like(self.output.sent))
         self._transition(Event.DISCONNECTED, reason)
         if state is not None:
             self.state = state
@@ -328,7 +324,7 @@ class ControlLoop:
     def _enter_fault(self, reason: str) -> None:
         self._safe_driver_stop(StopKind.QUICK)
         self._end_motion()
-        self._reset_filter()
+        self.output.reset()
         if self.mode is not Mode.FAULT and self.mode is not Mode.ESTOPPED:
             self._transition(Event.FAULT, reason)
             self.publish_event("fault", faults=list(self.state.faults) if self.state else [], reason=reason)
@@ -339,12 +335,12 @@ class ControlLoop:
             return
         # Zero at once, then the driver's own emergency stop (drops any queued trajectory).
         try:
-            self.driver.send_joint_velocity(np.zeros_like(self._dq_sent))
+            self.driver.send_joint_velocity(np.zeros_like(self.output.sent))
         except Exception:  # noqa: BLE001
             self.stats.driver_errors += 1
         self._safe_driver_stop(StopKind.EMERGENCY)
-        self._dq_cmd = np.zeros_like(self._dq_sent)
-        self._reset_filter()
+        self.output.reset()
+        self.output.hold(np.zeros_like(self.output.sent))
         self._end_motion()
         self._transition(Event.ESTOP, reason)
         self.publish_event("estop", reason=reason)
@@ -355,10 +351,6 @@ class ControlLoop:
         except Exception:  # noqa: BLE001 - stop never raises by contract
             self.stats.driver_errors += 1
             log.exception("driver stop failed")
-
-    def _reset_filter(self) -> None:
-        self._dq_sent = np.zeros_like(self._dq_sent)
-        self._ddq_sent = np.zeros_like(self._dq_sent)
 
     def _drop_joystick(self, neutral_needed: bool) -> None:
         """The joystick no longer drives the arm; with `neutral_needed`, a joystick still held must return to
@@ -440,7 +432,7 @@ class ControlLoop:
     def _target(self, state: ArmState, now: float) -> tuple[np.ndarray, np.ndarray | None]:
         motion = self._motion
         if motion is None or self.mode not in motion.modes:
-            return np.zeros(self._dq_sent.shape[0]), None
+            return np.zeros_like(self.output.sent), None
         dq, fingers = motion.target(state, now, lambda: self._jacobian_at(state))
         if motion.outcome is not None:
             self._finish_replay(motion.outcome.how, ok=motion.outcome.ok)
@@ -453,47 +445,19 @@ class ControlLoop:
         return self._jacobian
 
     def _send(self, state: ArmState, target: np.ndarray, fingers: np.ndarray | None) -> None:
-        self._dq_cmd = target
         if self.mode in (Mode.ESTOPPED, Mode.FAULT, Mode.DISCONNECTED):
-            self._limited = ()
+            self.output.hold(target)
             return
-        if fingers is not None:
-            self._send_fingers(state, fingers)
-        moving_before = bool(np.any(self._dq_sent != 0))
-        if not moving_before and not np.any(target != 0):
-            self._limited = ()
-            self._maybe_stopped(state)
-            return
-        jac = self._jacobian_at(state)
-        pose = np.asarray(state.ee_pose, float)
-        result = safety.filter_velocity(self.limits, np.asarray(state.q_rad, float), pose[:3], jac[:3], target,
-                                        self._dq_sent, self._ddq_sent, self.mouth_m)
-        self._limited = result.limited
         try:
-            self.driver.send_joint_velocity(result.dq_rad_s)
+            self.output.send(state, target, fingers, lambda: self._jacobian_at(state), self.mouth_m)
         except Exception as e:  # noqa: BLE001 - never raises by contract
             self.stats.driver_errors += 1
             self._enter_fault(f"driver send_joint_velocity failed: {e}")
             return
-        self._dq_sent, self._ddq_sent = result.dq_rad_s, result.ddq_rad_s2
         self._maybe_stopped(state)
 
-    def _send_fingers(self, state: ArmState, fingers: np.ndarray) -> None:
-        f = safety.filter_fingers(fingers, np.asarray(state.fingers, float))
-        if self._finger_sent is None or np.max(np.abs(f - self._finger_sent)) > 1e-3:
-            try:
-                self.driver.send_fingers(f)
-            except Exception:  # noqa: BLE001 - never raises by contract
-                self.stats.driver_errors += 1
-            self._finger_sent = f
-
     def _maybe_stopped(self, state: ArmState) -> None:
-        if self.mode is not Mode.STOPPING:
-            return
-        threshold = self.settings.stopped_speed_rad_s
-        if np.all(np.abs(self._dq_sent) < threshold) and np.all(np.abs(np.asarray(state.dq_rad_s)) < threshold):
-            self._dq_sent = np.zeros_like(self._dq_sent)
-            self._ddq_sent = np.zeros_like(self._dq_sent)
+        if self.mode is Mode.STOPPING and self.output.at_rest(state, self.settings.stopped_speed_rad_s):
             if self._shutting_down:
                 self._running.clear()  # at rest for good: this period's state, in `stopping`, is the loop's last
             else:
@@ -509,8 +473,8 @@ class ControlLoop:
         fields = dict(
             seq=int(state.seq), mode=self.mode.value, q=_list(state.q_rad), dq=_list(state.dq_rad_s),
             pose=_list(state.ee_pose), fingers=_list(state.fingers), task=self.task, primitive=self.primitive,
-            run=self.run_id, recording=self.recording, faults=list(state.faults), cmd=_list(self._dq_cmd),
-            sent=_list(self._dq_sent), limits=list(self._limited),
+            run=self.run_id, recording=self.recording, faults=list(state.faults), cmd=_list(self.output.command),
+            sent=_list(self.output.sent), limits=list(self.output.limited),
             loop=self.timing() if self.stats.periods % int(round(self.settings.rate_hz)) == 0 else None)
         message = StateMessage(t=time.time(), **fields)
         try:
@@ -535,7 +499,7 @@ class ControlLoop:
         self.state = state
         if state.faults:
             raise RuntimeError(f"the arm still reports faults: {'; '.join(state.faults)}")
-        self._reset_filter()
+        self.output.reset()
         self._transition(Event.RESUME, "resume requested")
         return {"mode": self.mode.value}
 
@@ -613,7 +577,7 @@ class ControlLoop:
                 "overruns": pacer.overruns, "estop_wakeups": self.stats.wakeups_for_estop,
                 "stop_wakeups": self.stats.wakeups_for_stop,
                 "joystick_dropped": self._joystick.dropped, "joystick_ignored": self._joystick.ignored,
-                "driver_errors": self.stats.driver_errors, "spin_stalls": pacer.spin_stalls}
+                "driver_errors": self.stats.driver_errors + self.output.finger_errors, "spin_stalls": pacer.spin_stalls}
 
 
 def _list(values: Any) -> list[float]:
