@@ -507,3 +507,43 @@ def segmentation_channels(demo: Demonstration, reference: np.ndarray,
                                  f"demonstration does not have (it has: {', '.join(demo.objects) or 'none'})")
             columns.append(demo.pose[:, :3] - np.asarray(demo.objects[obj], dtype=float)[:3])
     return np.column_stack(columns)
+
+
+@dataclass(frozen=True)
+class StillRule:
+    """When a sample is still: the hand slower than `speed_m_s` and turning slower than `turn_rad_s`, and the
+    fingers changing slower than `fingers_1_s` (finger fraction per second), all over the step to the sample."""
+
+    speed_m_s: float = 0.01
+    turn_rad_s: float = 0.05
+    fingers_1_s: float = 0.02
+
+    def to_dict(self) -> dict:
+        return {"speed_m_s": self.speed_m_s, "turn_rad_s": self.turn_rad_s, "fingers_1_s": self.fingers_1_s}
+
+
+def moving_samples(demo: Demonstration, rule: StillRule) -> np.ndarray:
+    """(N,) bool: the samples that are not still under `rule` (the first sample as its successor). A
+    demonstration still throughout keeps every sample."""
+    n = demo.n_samples
+    if n < 2:
+        return np.ones(n, dtype=bool)
+    dt = np.diff(demo.t)
+    speed = np.linalg.norm(np.diff(demo.pose[:, :3], axis=0), axis=1) / dt
+    q = demo.pose[:, 3:7]
+    turn = 2.0 * np.arccos(np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=1)), 0.0, 1.0)) / dt
+    fingers = np.abs(np.diff(demo.fingers)) / dt
+    step = (speed >= rule.speed_m_s) | (turn >= rule.turn_rad_s) | (fingers >= rule.fingers_1_s)
+    moving = np.concatenate([step[:1], step])
+    return moving if moving.any() else np.ones(n, dtype=bool)
+
+
+def fill_still_labels(moving_labels: np.ndarray, moving: np.ndarray) -> np.ndarray:
+    """Labels for every sample from the labels of the moving ones: a still sample takes the label of the moving
+    sample before it (those before the first moving sample take its label), so a pause belongs to the move it
+    ends."""
+    moving_labels = np.asarray(moving_labels, dtype=int)
+    if moving_labels.shape[0] != int(moving.sum()):
+        raise ValueError(f"{moving_labels.shape[0]} labels for {int(moving.sum())} moving samples")
+    index = np.maximum(np.cumsum(moving) - 1, 0)
+    return moving_labels[index]

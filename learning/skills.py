@@ -40,8 +40,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
 from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, channel_names, check_channels,
-                                     demonstration_csv_text, orientation_reference, parse_demonstration, resample,
-                                     sample_at, segmentation_channels)
+                                     demonstration_csv_text, fill_still_labels, moving_samples, orientation_reference,
+                                     parse_demonstration, resample, sample_at, segmentation_channels)
 from learning.frames import ROBOT_FRAME, FrameSettings, SegmentEnd, infer_frame
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
 from learning.textfiles import read_text
@@ -117,6 +117,30 @@ def bparhmm_segmenter(settings: LearnSettings, progress: Callable | None = None)
         return SegmentationOutcome([np.asarray(lab, dtype=int) for lab in result.labels], summary)
 
     return run
+
+
+def _segment_moves(series: list[np.ndarray], resampled: Sequence[Demonstration], settings: LearnSettings,
+                   segmenter: Segmenter) -> SegmentationOutcome:
+    """Segment the series; where the model leaves still samples out, only the moving ones, each still sample then
+    taking the label of the move before it (learning.demonstrations.fill_still_labels)."""
+    from learning.segmentation.models import model_named
+
+    rule = model_named(settings.model).still
+    moving = [moving_samples(d, rule) if rule is not None else np.ones(d.n_samples, bool) for d in resampled]
+    kept = [s[m] for s, m in zip(series, moving)]
+    log.info("segmenting %d demonstrations (%d of %d rows at %g Hz, %d channels)", len(series),
+             sum(k.shape[0] for k in kept), sum(s.shape[0] for s in series), settings.rate_hz, series[0].shape[1])
+    outcome = segmenter(kept)
+    if len(outcome.labels) != len(series):
+        raise ValueError(f"segmentation returned {len(outcome.labels)} label sequences for {len(series)} series")
+    if rule is None:
+        return outcome
+    labels = [fill_still_labels(lab, m) for lab, m in zip(outcome.labels, moving)]
+    summary = dict(outcome.summary)
+    summary["preprocessing"] = {**summary.get("preprocessing", {}),
+                                "still_left_out": {**rule.to_dict(), "rows": int(sum((~m).sum() for m in moving)),
+                                                   "of": int(sum(m.size for m in moving))}}
+    return SegmentationOutcome(labels, summary)
 
 
 def _json_scalar(v):
@@ -359,11 +383,7 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
         raise ValueError(f"learn: demonstration(s) {', '.join(short)} have fewer than 10 samples at "
                          f"{settings.rate_hz:g} Hz (need at least 1 s of motion)")
     series = [segmentation_channels(d, reference, settings.channels) for d in resampled]
-    log.info("segmenting %d demonstrations (%d rows at %g Hz, %d channels)", len(series),
-             sum(s.shape[0] for s in series), settings.rate_hz, series[0].shape[1])
-    outcome = segmenter(series)
-    if len(outcome.labels) != len(series):
-        raise ValueError(f"segmentation returned {len(outcome.labels)} label sequences for {len(series)} series")
+    outcome = _segment_moves(series, resampled, settings, segmenter)
 
     segments: list[_Segment] = []
     for i, (d, r) in enumerate(zip(demos, resampled)):

@@ -3,7 +3,9 @@
 model's; the budget (chains, iterations, seed, workers) is never part of a model.
 
 A model's minimum duration is given in seconds and turned into steps at the data's rate, so the same model means
-the same thing at 10 Hz and at 30 Hz.
+the same thing at 10 Hz and at 30 Hz. A model may leave still samples out (`still`): where the series are
+demonstrations, `wmra learn` segments only the samples where the hand or the fingers move and gives every still
+sample the label of the move it ends (other series are segmented whole).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping
 
+from learning.demonstrations import StillRule
 from learning.segmentation.settings import SegmentationSettings
 
 BUDGET = ("chains", "iterations", "seed", "workers")
@@ -23,6 +26,7 @@ class SegmentationModel:
     summary: str
     values: Mapping[str, Any] = field(default_factory=dict)   # SegmentationSettings fields
     min_duration_s: float = 0.0                               # 0: no minimum (the ordinary HMM)
+    still: StillRule | None = None                            # demonstrations: leave still samples out
 
     def settings(self, rate_hz: float, **overrides: Any) -> SegmentationSettings:
         """The model's settings at this data rate, with `overrides` (None values ignored) applied last."""
@@ -40,7 +44,7 @@ class SegmentationModel:
 
     def to_dict(self) -> dict:
         return {"name": self.name, "summary": self.summary, "values": dict(self.values),
-                "min_duration_s": self.min_duration_s}
+                "min_duration_s": self.min_duration_s, "still": self.still.to_dict() if self.still else None}
 
 
 # The seed paper's method as it states it: Fox's preprocessing and parameters, AR order 1, the reversible-jump
@@ -63,7 +67,13 @@ AFFINE2 = SegmentationModel(
     "affine2", "affine VAR(2): an intercept and two lags, runs of at least 1 s",
     dict(ar_order=2, intercept=True), min_duration_s=1.0)
 
-MODELS: dict[str, SegmentationModel] = {m.name: m for m in (PAPER, VAR1, AFFINE2)}
+# Affine VAR(2) on the moves alone: pauses and holds are no behaviour of their own but the end of the move before
+# them, so a move's behaviour does not depend on how long the teacher paused after it.
+MOVES = SegmentationModel(
+    "moves", "affine VAR(2) on the moving samples; a pause belongs to the move it ends",
+    dict(ar_order=2, intercept=True), still=StillRule())
+
+MODELS: dict[str, SegmentationModel] = {m.name: m for m in (PAPER, VAR1, AFFINE2, MOVES)}
 DEFAULT_MODEL = "var1"
 
 

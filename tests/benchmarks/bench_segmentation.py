@@ -13,7 +13,8 @@ per task instead of the demo's 6 + 8, and 1 x 3 for the JACO-like speed check; o
 
 Every model of learning.segmentation.models.MODELS (or --models) is built with model.settings(10 Hz, chains,
 iterations, seed, workers, then the --set overrides) and run on each data set (or --datasets), once per run seed
-0 .. seeds - 1. Before each timed run, one untimed chain of at most 3 iterations runs in this process on the same
+0 .. seeds - 1. A model that leaves still samples out (`moves`) does so on the demo and robot sets, as `wmra learn`
+does on demonstrations, and segments mocap6 and the affine set whole. Before each timed run, one untimed chain of at most 3 iterations runs in this process on the same
 data, so that loading the compiled kernels is not timed (the chain workers are forked from this process).
 
 Data sets (all at 10 Hz):
@@ -65,6 +66,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from controller.experiments.scoring import (boundaries, boundary_agreement, matched_hamming,  # noqa: E402
                                             moving_orders, order_agreement, purity)
 from learning.segmentation import SegmentationSettings, segment  # noqa: E402
+from learning.demonstrations import Demonstration, StillRule, fill_still_labels, moving_samples  # noqa: E402
 from learning.segmentation.models import DEFAULT_MODEL, MODELS  # noqa: E402
 from learning.segmentation.synthetic import (robot_like, stable_dynamics,  # noqa: E402
                                              switching_affine_var)
@@ -94,6 +96,7 @@ class DataSet:
     groups: dict[str, list[int]]             # scored separately: name -> indices of its series
     skip_rows: int = 0                       # rows at the start of each series left out of the scores
     moving: list[tuple[np.ndarray, np.ndarray]] | None = None   # per series (hand positions, fingers)
+    demonstrations: list | None = None       # per series the Demonstration it came from (a model's still rule)
 
 
 # ----------------------------------------------------------------------------------------------- data sets
@@ -153,7 +156,7 @@ def demo_dataset(cache: Path, seed: int, workers: int, tiny: bool) -> DataSet:
     counts = " + ".join(f"{len(g)} {t}" for t, g in groups.items())
     return DataSet("demo", f"demo: {counts} demonstrations (teacher seed {seed}), {sum(len(s) for s in series)} "
                            f"steps x {series[0].shape[1]} channels at 10 Hz, segmented together, scored per task",
-                   series, truth, groups, moving=moving)
+                   series, truth, groups, moving=moving, demonstrations=resampled)
 
 
 def affine_dataset() -> DataSet:
@@ -175,7 +178,10 @@ def robot_dataset() -> DataSet:
                             f"{min(map(len, series))}-{max(map(len, series))} steps x 8 channels (4 of them a "
                             f"constant quaternion), 6 phases (rest, reach, grasp, carry, release, return)",
                    series, labels, {"all": list(range(len(series)))},
-                   moving=[(y[:, :3], y[:, 7]) for y in series])
+                   moving=[(y[:, :3], y[:, 7]) for y in series],
+                   demonstrations=[Demonstration(name=f"robot{i}", t=np.arange(len(y)) / RATE_HZ, pose=y[:, :7],
+                                                 fingers=y[:, 7], task="pick and place", phrases=(), objects={})
+                                   for i, y in enumerate(series)])
 
 
 def jaco_like_demos(rng: np.random.Generator, n: int = 6, T: int = 300, d: int = 7) -> list[np.ndarray]:
@@ -323,13 +329,18 @@ def score(labels: list[np.ndarray], ds: DataSet, group: str) -> dict:
     return out
 
 
-def run_model(ds: DataSet, settings: SegmentationSettings) -> tuple[dict, object]:
-    """One timed segmentation (after an untimed warm-up in this process) and its scores per group."""
-    segment(ds.series, replace(settings, chains=1, iterations=min(WARMUP_ITERATIONS, settings.iterations),
-                               workers=1))
+def run_model(ds: DataSet, settings: SegmentationSettings, still: StillRule | None = None) -> tuple[dict, object]:
+    """One timed segmentation (after an untimed warm-up in this process) and its scores per group. With a model's
+    `still` rule and a data set of demonstrations, only the moving samples are segmented, as `wmra learn` does, and
+    every still sample takes the label of the move before it."""
+    moving = ([moving_samples(d, still) for d in ds.demonstrations] if still is not None and ds.demonstrations
+              else [np.ones(len(y), bool) for y in ds.series])
+    series = [y[m] for y, m in zip(ds.series, moving)]
+    segment(series, replace(settings, chains=1, iterations=min(WARMUP_ITERATIONS, settings.iterations), workers=1))
     t0, c0 = time.perf_counter(), cpu_seconds()
-    r = segment(ds.series, settings)
+    r = segment(series, settings)
     wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
+    r.labels = [fill_still_labels(lab, m) for lab, m in zip(r.labels, moving)]
     workers = min(settings.workers or os.cpu_count() or 1, settings.chains)
     runs = settings.chains * settings.iterations
     return ({"seed": settings.seed, "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
@@ -458,7 +469,7 @@ def main() -> int:
                                model)
             runs = []
             for seed in range(args.seeds):
-                run, result = run_model(ds, replace(s, seed=seed))
+                run, result = run_model(ds, replace(s, seed=seed), MODELS[model].still)
                 runs.append(run)
                 figures = "; ".join(f"{g}: Hamming {x['hamming']:.3f}, boundary F1 {x['boundary_f1']:.2f}, "
                                     f"{x['primitives']} primitives" for g, x in run["groups"].items())

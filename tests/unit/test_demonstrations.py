@@ -225,3 +225,40 @@ def test_a_stored_demonstration_is_parsed_from_its_text_and_errors_name_it(tmp_p
         parse_stored([StoredDemonstration("kept", "drink water", bad, json.dumps(META))])
     with pytest.raises(ValueError, match=r"^stored demonstration 'kept': metadata: line 1, column 2"):
         parse_stored([StoredDemonstration("kept", "drink water", csv_text, "{nope")])
+
+
+def _moves_with_a_pause(pause_s=2.0, rate=10.0):
+    """Rest, a 0.2 m move along x, a pause, the same move again from where the first ended, fingers closing."""
+    from learning.segmentation.synthetic import minimum_jerk
+
+    a, b, c = np.array([0.3, 0.1, 0.2]), np.array([0.5, 0.1, 0.2]), np.array([0.7, 0.1, 0.2])
+    n_move, n_pause = int(2.0 * rate), int(pause_s * rate)
+    pos = np.vstack([np.repeat(a[None], 5, 0), minimum_jerk(a, b, n_move + 1)[1:], np.repeat(b[None], n_pause, 0),
+                     minimum_jerk(b, c, n_move + 1)[1:], np.repeat(c[None], 5, 0)])
+    n = pos.shape[0]
+    quat = np.tile([0.0, 1.0, 0.0, 0.0], (n, 1))
+    return Demonstration(name="p", t=np.arange(n) / rate, pose=np.hstack([pos, quat]), fingers=np.zeros(n),
+                         task="t", phrases=("t",), objects={}), n_move, n_pause
+
+
+def test_still_samples_are_found_and_take_the_label_of_the_move_they_end():
+    from learning.demonstrations import StillRule, fill_still_labels, moving_samples
+
+    demo, n_move, n_pause = _moves_with_a_pause()
+    moving = moving_samples(demo, StillRule())
+    # the rests and the pause are still; each minimum-jerk move is moving but for its slow first and last steps
+    assert not moving[:5].any() and not moving[5 + n_move:5 + n_move + n_pause].any() and not moving[-5:].any()
+    assert moving[5 + 2:5 + n_move - 2].all() and moving[5 + n_move + n_pause + 2:-5 - 2].all()
+    runs = np.concatenate([[1], np.flatnonzero(np.diff(moving.astype(int)) == 1) + 1])
+    labels = fill_still_labels(np.cumsum(np.isin(np.flatnonzero(moving), runs)), moving)
+    assert labels[0] == labels[5 + n_move // 2] == labels[5 + n_move + n_pause - 1] == 1   # the pause: move 1's
+    assert labels[-1] == 2
+    # a finger change alone is a motion; a demonstration still throughout keeps every sample
+    closing = Demonstration(name="f", t=demo.t, pose=np.tile(demo.pose[:1], (demo.n_samples, 1)),
+                            fingers=np.clip((demo.t - 1.0) / 1.0, 0.0, 1.0), task="t", phrases=("t",), objects={})
+    assert moving_samples(closing, StillRule())[12:19].all()
+    still = Demonstration(name="s", t=demo.t, pose=np.tile(demo.pose[:1], (demo.n_samples, 1)),
+                          fingers=np.zeros(demo.n_samples), task="t", phrases=("t",), objects={})
+    assert moving_samples(still, StillRule()).all()
+    with pytest.raises(ValueError, match="3 labels for 2 moving samples"):
+        fill_still_labels(np.zeros(3, int), np.array([True, False, True]))

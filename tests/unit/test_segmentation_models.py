@@ -69,3 +69,44 @@ def test_the_configured_model_is_the_default(demos, tmp_path):
                  "--config", str(config), "--out", str(out)]) == 0
     r = json.loads(out.read_text())
     assert r["model"] == "affine2" and r["settings"]["min_duration"] == 10 and r["settings"]["intercept"]
+
+
+def test_the_moves_model_segments_the_moving_samples_and_a_pause_belongs_to_the_move_it_ends():
+    """Two demonstrations of a move along x, a pause, the same move again further on: the segmenter is given only
+    the moving samples; the pause takes the label of the move before it; the same move at two places is one
+    behaviour (the real sampler, a small budget)."""
+    from learning.segmentation.synthetic import minimum_jerk
+    from learning.demonstrations import Demonstration
+    from learning.skills import LearnSettings, bparhmm_segmenter, learn_library, stored_from_files
+
+    rate = 10.0
+    rng = np.random.default_rng(4)
+    demos, pauses = [], []
+    for k in range(2):
+        a = np.array([0.3, 0.1 * k, 0.2])
+        b, c = a + [0.2, 0.0, 0.0], a + [0.4, 0.0, 0.0]
+        n_pause = int(rng.uniform(1.5, 3.0) * rate)
+        pos = np.vstack([np.repeat(a[None], 5, 0), minimum_jerk(a, b, 21)[1:], np.repeat(b[None], n_pause, 0),
+                         minimum_jerk(b, c, 21)[1:], np.repeat(c[None], 5, 0)])
+        pos = pos + rng.normal(0.0, 2e-4, pos.shape)
+        n = pos.shape[0]
+        demos.append(Demonstration(name=f"d{k}", t=np.arange(n) / rate,
+                                   pose=np.hstack([pos, np.tile([0.0, 1.0, 0.0, 0.0], (n, 1))]),
+                                   fingers=np.zeros(n), task="push", phrases=("push",), objects={}))
+        pauses.append((25, 25 + n_pause))
+    settings = LearnSettings(chains=2, iterations=150, seed=0, workers=1, model="moves", channels=("position",))
+    seen = []
+    real = bparhmm_segmenter(settings)
+
+    def segmenter(series):
+        seen.append([s.shape[0] for s in series])
+        return real(series)
+
+    content = learn_library([stored_from_files(d) for d in demos], demos, settings, segmenter=segmenter)
+    assert all(kept < d.n_samples - 20 for kept, d in zip(seen[0], demos))   # rests and pauses left out
+    assert content.last_run["segmentation"]["preprocessing"]["still_left_out"]["rows"] > 40
+    for d, (p0, p1) in zip(demos, pauses):
+        segs = [s for s in content.segments if s.demonstration == d.name]
+        labels = np.concatenate([[s.primitive_id] * (s.end_row - s.start_row) for s in segs])
+        assert len(set(labels[p0:p1])) == 1 and labels[p0] == labels[p0 - 5]   # the pause: the first move's
+        assert labels[10] == labels[p1 + 10]                                   # the same move, one behaviour
