@@ -186,11 +186,17 @@ def _smooth(limits: SafetyLimits, dq_target: np.ndarray, dq_prev: np.ndarray, dd
     return np.where(away, dq_prev, dq), np.where(away, 0.0, ddq)
 
 
-def _face_speed_limit(limits: SafetyLimits, distance_m: float) -> float:
-    if distance_m <= limits.face_radius_m:
-        return limits.face_speed_m_s
-    v = math.sqrt(limits.face_speed_m_s ** 2 + 2.0 * limits.cartesian_accel_m_s2 * (distance_m - limits.face_radius_m))
-    return min(limits.ee_speed_m_s, v)
+def ee_speed_allowed(limits: SafetyLimits, positions_m: np.ndarray, mouth_m: np.ndarray | None) -> np.ndarray:
+    """The end-effector speed allowed at each position (N, 3): the face speed within the face radius of the mouth,
+    rising outside it as fast as the Cartesian acceleration allows, up to the end-effector limit. The distance is
+    taken one period's travel closer than the position, since a command holds for that period. Where the face is
+    unknown it could be anywhere: the face speed applies everywhere."""
+    positions_m = np.atleast_2d(np.asarray(positions_m, float))
+    if mouth_m is None:
+        return np.full(positions_m.shape[0], limits.face_speed_m_s)
+    d = np.linalg.norm(positions_m - mouth_m, axis=1) - limits.ee_speed_m_s * limits.dt_s
+    taper = np.sqrt(limits.face_speed_m_s ** 2 + 2 * limits.cartesian_accel_m_s2 * np.maximum(d - limits.face_radius_m, 0))
+    return np.where(d <= limits.face_radius_m, limits.face_speed_m_s, np.minimum(taper, limits.ee_speed_m_s))
 
 
 def _segment_inside_fraction(box: Box, p: np.ndarray, d: np.ndarray) -> float:
@@ -244,11 +250,7 @@ def _speed_scale(limits: SafetyLimits, dq: np.ndarray, jacobian_linear: np.ndarr
     peak = float(np.max(np.abs(dq) / limits.speed_rad_s))
     if peak > 1.0:
         scale, rule = 1.0 / peak, JOINT_SPEED
-    # Where the face is unknown it could be anywhere: the face speed applies everywhere. The distance is taken
-    # one period's travel closer than now, since the command holds for that period.
-    distance = 0.0 if mouth_m is None else float(np.linalg.norm(ee_position_m - mouth_m))
-    distance = max(0.0, distance - limits.ee_speed_m_s * limits.dt_s)
-    speed_max = _face_speed_limit(limits, distance)
+    speed_max = float(ee_speed_allowed(limits, ee_position_m, mouth_m)[0])
     ee_rule = FACE_SPEED if speed_max < limits.ee_speed_m_s else EE_SPEED
     speed = float(np.linalg.norm(jacobian_linear @ dq)) * scale
     if speed > speed_max:

@@ -29,7 +29,7 @@ from typing import Mapping
 
 import numpy as np
 
-from controller.safety import SafetyLimits
+from controller.safety import SafetyLimits, ee_speed_allowed
 
 log = logging.getLogger("wmra.trajectory")
 
@@ -163,16 +163,6 @@ def joint_path(poses: np.ndarray, q_seed: np.ndarray, t_s: np.ndarray, limits) -
     return q
 
 
-def ee_speed_limit(limits: SafetyLimits, positions_m: np.ndarray, mouth_m: np.ndarray | None) -> np.ndarray:
-    """The end-effector speed allowed at each position: the safety filter's rule (controller.safety)."""
-    if mouth_m is None:
-        return np.full(positions_m.shape[0], limits.face_speed_m_s)
-    d = np.linalg.norm(positions_m - mouth_m, axis=1) - limits.ee_speed_m_s * limits.dt_s
-    taper = np.sqrt(limits.face_speed_m_s ** 2
-                    + 2 * limits.cartesian_accel_m_s2 * np.maximum(d - limits.face_radius_m, 0))
-    return np.where(d <= limits.face_radius_m, limits.face_speed_m_s, np.minimum(taper, limits.ee_speed_m_s))
-
-
 def retime(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, limits: SafetyLimits,
            mouth_m: np.ndarray | None, fraction: float, passes: int = 12) -> np.ndarray:
     """New sample times: each interval stretched (never shortened) so that joint and end-effector speeds stay
@@ -181,8 +171,8 @@ def retime(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, limits: Safe
     time-optimal path parameterisation, with the path itself unchanged)."""
     dt = np.diff(t_s)
     joint_dt = np.max(np.abs(np.diff(q, axis=0)) / (fraction * limits.speed_rad_s), axis=1)
-    v_max = fraction * np.minimum(ee_speed_limit(limits, positions_m[:-1], mouth_m),
-                                  ee_speed_limit(limits, positions_m[1:], mouth_m))
+    v_max = fraction * np.minimum(ee_speed_allowed(limits, positions_m[:-1], mouth_m),
+                                  ee_speed_allowed(limits, positions_m[1:], mouth_m))
     ee_dt = np.linalg.norm(np.diff(positions_m, axis=0), axis=1) / v_max
     dt = _smooth_profile(np.maximum.reduce([dt, joint_dt, ee_dt]), np.maximum.reduce([dt, joint_dt, ee_dt]))
     a_max, j_max = fraction * limits.accel_rad_s2, fraction * limits.jerk_rad_s3
@@ -365,17 +355,27 @@ def _connect(t_s: np.ndarray, q: np.ndarray, fingers: np.ndarray, primitive: np.
                            ee_position_m=forward_kinematics(q_out)[:, :3, 3])
 
 
-class _IKReach:
-    """learning.planner's ArmModel: a pose is reachable when the project's IK reaches it from the arm's
-    configuration or from home."""
+class IKReach:
+    """learning.planner's ArmModel on the project's JACO IK: a pose is reachable when the IK reaches it, within its
+    tolerances inside the joint limits, from one of `seeds`; with `chain`, from the last pose found first (poses
+    checked in plan order)."""
 
-    def __init__(self, seeds: list[np.ndarray]) -> None:
-        self.seeds = seeds
+    def __init__(self, seeds: list[np.ndarray], chain: bool = False) -> None:
+        self.seeds = [np.asarray(s, float) for s in seeds]
+        self.chain = chain
+        self._last: np.ndarray | None = None
 
     def reachable(self, pose: np.ndarray) -> bool:
         from drivers.jaco.kinematics import solve_ik
 
-        return any(solve_ik(np.asarray(pose, float), s).ok for s in self.seeds)
+        seeds = ([self._last] if self._last is not None else []) + self.seeds
+        for seed in seeds:
+            solution = solve_ik(np.asarray(pose, float), seed)
+            if solution.ok:
+                if self.chain:
+                    self._last = solution.q_rad
+                return True
+        return False
 
 
 def plan_trajectory(job: PlanJob) -> JointTrajectory:
@@ -391,7 +391,7 @@ def plan_trajectory(job: PlanJob) -> JointTrajectory:
         content = read_library(library)
         start = np.concatenate([job.ee_start, [job.fingers_start]])
         plan = plan_task(content, job.instruction, dict(job.objects), start=start,
-                         arm=_IKReach([np.asarray(job.q_start_rad, float), np.asarray(HOME_RAD, float)]))
+                         arm=IKReach([job.q_start_rad, HOME_RAD]))
     except (PlanningError, ValueError) as e:
         raise ReplayError(str(e)) from None
     q = joint_path(plan.pose, job.q_start_rad, plan.t, job.limits)

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from learning.tabular import read_numeric_csv
-from learning.textfiles import read_json, read_text
+from learning.textfiles import read_json, read_text, write_atomic
 
 POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 REQUIRED_COLUMNS = ("t",) + POSE_COLUMNS + ("fingers",)
@@ -277,7 +277,7 @@ class DemonstrationWriter:
                 if p.exists():
                     raise ValueError(f"{p}: exists; a demonstration is never overwritten (choose another name)")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        _write_atomic(self.meta_path, json.dumps(dict(meta), indent=2) + "\n")
+        write_atomic(self.meta_path, json.dumps(dict(meta), indent=2) + "\n")
         flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
         self._fd: int | None = os.open(self.path, flags, 0o644)
         self._pending: list[str] = [",".join(self.columns) + "\n"]
@@ -354,15 +354,6 @@ class DemonstrationWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def demonstration_rows(demo: Demonstration) -> tuple[tuple[str, ...], list[list[Any]]]:

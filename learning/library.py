@@ -47,6 +47,7 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
+from learning.phrases import matching_tasks, normalise_phrase
 from learning.frames import ROBOT_FRAME, FrameChoice
 from learning.textfiles import read_json, read_text
 
@@ -680,28 +681,15 @@ def import_library(directory: str | os.PathLike) -> LibraryContent:
 
 
 def find_task(content: LibraryContent, instruction: str) -> Task:
-    """The task an instruction names: its name or one of its phrases (case, spacing and punctuation ignored),
-    else the one task whose name or a phrase appears in the instruction as whole words."""
-    want = normalise_phrase(instruction)
-    if not want:
+    """The task an instruction names (learning.phrases: its name or one of its phrases, else the one task whose name
+    or a phrase appears in the instruction as whole words)."""
+    if not normalise_phrase(instruction):
         raise LibraryError("empty task instruction")
-    exact = [t for t in content.tasks.values() if want in {normalise_phrase(p) for p in (t.name, *t.phrases)}]
-    if len(exact) == 1:
-        return exact[0]
-    padded = f" {want} "
-    contained = [t for t in content.tasks.values()
-                 if any(f" {normalise_phrase(p)} " in padded for p in (t.name, *t.phrases))]
-    matches = exact or contained
+    matches = matching_tasks(instruction, {t.name: t.phrases for t in content.tasks.values()})
     known = ", ".join(repr(t.name) for t in content.tasks.values()) or "none"
     if len(matches) > 1:
         raise LibraryError(f"task instruction {instruction!r} is ambiguous: it matches "
-                           f"{', '.join(repr(t.name) for t in matches)}")
+                           f"{', '.join(repr(name) for name in matches)}")
     if not matches:
         raise LibraryError(f"unknown task {instruction!r} (tasks in the library: {known})")
-    return matches[0]
-
-
-def normalise_phrase(text: str) -> str:
-    kept = "".join(ch if ch.isalnum() else " " for ch in text.casefold())
-    return " ".join(kept.split())
-
+    return content.tasks[matches[0]]

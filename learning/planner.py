@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from learning.frames import ROBOT_FRAME, goal_in_base
 from learning.library import LibraryContent, Task, find_task
+from learning.textfiles import write_atomic
 
 PLAN_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw", "fingers", "primitive")
 PLAN_RATE_HZ = 100.0
@@ -201,17 +202,9 @@ def write_plan_csv(plan: Plan, path: str | os.PathLike) -> Path:
     """Write the plan (columns `PLAN_COLUMNS`) atomically: the file appears complete or not at all."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w") as f:
-            f.write(",".join(PLAN_COLUMNS) + "\n")
-            for i in range(plan.t.shape[0]):
-                cells = [f"{plan.t[i]:.4f}", *(repr(float(v)) for v in plan.pose[i]), repr(float(plan.fingers[i])),
-                         str(int(plan.primitive[i]))]
-                f.write(",".join(cells) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    lines = [",".join(PLAN_COLUMNS)]
+    for i in range(plan.t.shape[0]):
+        lines.append(",".join([f"{plan.t[i]:.4f}", *(repr(float(v)) for v in plan.pose[i]),
+                               repr(float(plan.fingers[i])), str(int(plan.primitive[i]))]))
+    write_atomic(path, "\n".join(lines) + "\n")
     return path

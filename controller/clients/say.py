@@ -12,12 +12,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from learning.phrases import matching_tasks, normalise_phrase
+
 STOP_WORDS = ("stop", "halt", "freeze", "stop stop")
-
-
-def normalise(text: str) -> str:
-    kept = "".join(ch if ch.isalnum() else " " for ch in text.casefold())
-    return " ".join(kept.split())
 
 
 @dataclass(frozen=True)
@@ -33,16 +30,10 @@ class Match:
 
 def match_instruction(text: str, tasks: list[dict]) -> Match:
     """Which task (by name) the text asks for; `candidates` lists the tasks it might mean when unclear."""
-    want = normalise(text)
+    want = normalise_phrase(text)
     if want in STOP_WORDS or want.startswith("stop "):
         return Match(None, (), stop=True)
-    phrases = {t["name"]: {normalise(p) for p in (t["name"], *t.get("phrases", []))} for t in tasks}
-    exact = [name for name, ps in phrases.items() if want in ps]
-    if len(exact) == 1:
-        return Match(exact[0], tuple(exact))
-    padded = f" {want} "
-    contained = [name for name, ps in phrases.items() if any(p and f" {p} " in padded for p in ps)]
-    matches = exact or contained
+    matches = matching_tasks(text, {t["name"]: t.get("phrases", []) for t in tasks})
     if len(matches) == 1:
         return Match(matches[0], tuple(matches))
-    return Match(None, tuple(matches) if matches else tuple(phrases))
+    return Match(None, tuple(matches) if matches else tuple(t["name"] for t in tasks))

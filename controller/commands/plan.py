@@ -30,26 +30,6 @@ def register(sub, common) -> None:
     p.set_defaults(func=run)
 
 
-class JacoReach:
-    """The planner's ArmModel on the project's JACO IK: a pose is reachable when IK converges within its
-    tolerances inside the joint limits. Poses are checked in plan order, each seeded from the last answer."""
-
-    def __init__(self) -> None:
-        import numpy as np
-
-        from drivers.jaco.kinematics import solve_ik
-        from drivers.jaco.limits import HOME_RAD
-
-        self._solve = solve_ik
-        self._seed = np.array(HOME_RAD, dtype=float)
-
-    def reachable(self, pose) -> bool:
-        solution = self._solve(pose, self._seed)
-        if solution.ok:
-            self._seed = solution.q_rad
-        return bool(solution.ok)
-
-
 def read_objects(path: str) -> dict:
     from learning.demonstrations import parse_objects
     from learning.textfiles import read_json
@@ -75,6 +55,8 @@ def parse_start(text: str | None) -> list[float] | None:
 
 
 def run(args, config) -> int:
+    from controller.trajectory import IKReach
+    from drivers.jaco.limits import HOME_RAD
     from learning.library import read_library
     from learning.planner import plan_task, write_plan_csv
 
@@ -82,7 +64,7 @@ def run(args, config) -> int:
     objects = read_objects(args.objects)
     start = parse_start(args.start)
     content = read_library(lib)
-    plan = plan_task(content, args.task, objects, start=start, arm=JacoReach())
+    plan = plan_task(content, args.task, objects, start=start, arm=IKReach([HOME_RAD], chain=True))
     summary = plan.to_json_dict()
     if args.plot:
         from learning.plan_plot import plot_plan

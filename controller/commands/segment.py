@@ -12,10 +12,11 @@ file, line and column; nothing is written then. The model, chains, iterations, s
 
 from __future__ import annotations
 
+import contextlib
+
 import json
 import logging
 import os
-import tempfile
 from pathlib import Path
 
 from controller.commands.segmentation_options import add_segmentation_options, segmentation_flags
@@ -56,16 +57,8 @@ def read_demonstrations(files: list[str], columns: list[str] | None):
     return names0, series
 
 
-def _atomic_target(path: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)   # mkstemp creates 0600; the result gets the usual permissions
-    return Path(tmp)
-
-
 def run(args, config) -> int:
+    from learning.textfiles import replaced_on_success
     from controller.learning_options import segmentation_choice
     from learning.segmentation import segment
     from learning.segmentation.models import model_named
@@ -107,23 +100,13 @@ def run(args, config) -> int:
     content = result.to_json_dict()
     content["channels"] = names
     content["model"] = model
-    # write everything to temporary files first, so that an error leaves nothing behind
-    tmp_plot = None
-    tmp_out = _atomic_target(out)
-    try:
-        if plot is not None:
+    # both files written to temporary files first, so that an error leaves nothing behind
+    with replaced_on_success(out) as tmp_out, (replaced_on_success(plot) if plot is not None
+                                                else contextlib.nullcontext()) as tmp_plot:
+        if tmp_plot is not None:
             from learning.segmentation.plot import plot_segmentation
-            tmp_plot = _atomic_target(plot)
             plot_segmentation(series, result.labels, tmp_plot, titles=list(args.files), channel_names=names)
         tmp_out.write_text(json.dumps(content) + "\n")
-        if tmp_plot is not None:
-            os.replace(tmp_plot, plot)
-        os.replace(tmp_out, out)
-    except BaseException:
-        for t in (tmp_out, tmp_plot):
-            if t is not None and t.exists():
-                t.unlink()
-        raise
     log.info("segment: %d primitives, log joint %.1f, log likelihood %.1f (chain %d); wrote %s%s",
              result.n_primitives, result.log_joint, result.log_likelihood, result.best_chain, out,
              f" and {plot}" if plot else "")

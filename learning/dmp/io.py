@@ -14,9 +14,9 @@ found.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
+
+from learning.textfiles import write_atomic
 
 FORMAT = "wmra.dmp"
 FORMAT_VERSION = 2
@@ -56,17 +56,7 @@ def write(path, kind: str, fields: dict, version: int = FORMAT_VERSION) -> None:
     """Write atomically (temporary file in the same folder, then rename): a crash leaves the old file."""
     path = Path(path)
     data = encode(kind, fields, version)
-    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
+    write_atomic(path, data)
 
 
 def read(path, kind: str) -> dict:
