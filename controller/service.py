@@ -36,9 +36,10 @@ from controller.errors import WmraError
 from controller.loop import ControlLoop, LoopSettings
 from controller.trajectory import JointTrajectory
 from controller.notify import Notifier
+from controller.objects import ObjectPoses
 from controller.recorder import Recorder
 from controller.rejections import Counters
-from drivers.base import ArmDriver, PerceivesObjects
+from drivers.base import ArmDriver
 
 log = logging.getLogger("wmra.service")
 SWITCH_INTERVAL_S = 0.0005
@@ -64,8 +65,7 @@ class ControllerService:
         self.viewer = config["telemetry"]["viewer"] if viewer is None else viewer
         self.telemetry_enabled = config["telemetry"]["enabled"] if telemetry is None else telemetry
         self.counters = Counters()
-        self.objects: dict[str, np.ndarray] = {}
-        self._objects_lock = threading.Lock()
+        self.objects: ObjectPoses | None = None
         self._planner = planner
         self._owns_planner = planner is None
         self._telemetry = None
@@ -94,7 +94,7 @@ class ControllerService:
         self.driver.connect()
         info = self.driver.info
         limits = safety.limits_from_config(self.config["safety"], info, float(self.config["control"]["rate_hz"]))
-        self._load_initial_objects()
+        self.objects = ObjectPoses(self.driver, self.config["safety"]["mouth_m"])
         self.loop = ControlLoop(self.driver, limits, LoopSettings.from_config(self.config), jacobian_for(info),
                                 publish_state=self._publish_state, publish_event=self._publish_event,
                                 record_sample=self.recorder.sample, on_recording_end=self._recording_ended,
@@ -323,8 +323,7 @@ class ControllerService:
         self.counters.got(key)
         try:
             update = msg.parse_objects(self._payload(sample))
-            with self._objects_lock:
-                self.objects.update(update.objects)
+            self.objects.update(update.objects)
             self._update_mouth()
         except msg.MessageError as e:
             self.counters.reject(key, e)
@@ -372,8 +371,7 @@ class ControllerService:
         msg.parse_empty_request(payload, "srv/status")
         info = self.driver.info
         limits = self.loop.limits
-        with self._objects_lock:
-            objects = {k: [float(x) for x in v] for k, v in self.objects.items()}
+        objects = {k: [float(x) for x in v] for k, v in self.objects.published().items()}
         return {"mode": self.loop.mode.value, "arm": self.keys.arm, "model": info.model, "driver": self.driver.name,
                 "loop": self.loop.timing(), "messages": self.counters.as_dict(), "objects": objects,
                 "owner": self.loop.owner, "run": self.loop.run_id, "task": self.loop.task,
@@ -401,7 +399,7 @@ class ControllerService:
         if self.loop.mode.value not in ("idle", "teaching"):
             raise RuntimeError(f"cannot start recording in mode '{self.loop.mode.value}' (possible in idle, "
                                f"teaching)")
-        objects = dict(request.objects) or self._known_objects()
+        objects = dict(request.objects) or self.objects.known()
         path = self.recorder.start(request.task, request.phrases, objects,
                                    {"arm": self.driver.info.model, "rate_hz": float(self.config["control"]["rate_hz"])})
         try:
@@ -422,7 +420,7 @@ class ControllerService:
 
     def _srv_task(self, query, payload: bytes):
         request = msg.parse_task_request(payload)
-        objects = self._known_objects()
+        objects = self.objects.known()
         objects.update(request.objects)
         run_id = uuid.uuid4().hex[:12]
         self.loop.call(lambda: self.loop.begin_task(run_id, request.instruction))
@@ -455,45 +453,14 @@ class ControllerService:
             raise RuntimeError(error) from None
         return _DEFERRED
 
-    # ----- objects ------------------------------------------------------------------------------------------
-
-    def _known_objects(self) -> dict[str, np.ndarray]:
-        with self._objects_lock:
-            known = dict(self.objects)
-        for name, pose in _perceived_objects(self.driver).items():   # published poses win
-            known.setdefault(name, pose)
-        return known
-
-    def _load_initial_objects(self) -> None:
-        mouth = self.config["safety"]["mouth_m"]
-        if mouth:
-            if len(mouth) != 3 or not all(isinstance(v, (int, float)) for v in mouth):
-                raise ValueError(f"[safety] mouth_m must be [x, y, z] in metres, got {mouth!r}")
-            self.objects["mouth"] = np.array([*mouth, 0.0, 0.0, 0.0, 1.0], dtype=float)
-        mouth = _perceived_objects(self.driver).get("mouth")
-        if mouth is not None:
-            self.objects["mouth"] = mouth
-
     def _update_mouth(self) -> None:
-        with self._objects_lock:
-            mouth = self.objects.get("mouth")
+        mouth = self.objects.mouth_m()
         if self.loop is not None and mouth is not None:
-            self.loop.mouth_m = np.asarray(mouth[:3], float).copy()
+            self.loop.mouth_m = mouth
 
 
 _DEFERRED = object()
 TELEMETRY_CLOSE_S = 1.0   # the telemetry process's time to close its .rrd (tens of ms) before it is ended
-
-
-def _perceived_objects(driver: ArmDriver) -> dict[str, np.ndarray]:
-    """The objects a driver perceives (`drivers.base.PerceivesObjects`: the simulated world); none otherwise."""
-    if not isinstance(driver, PerceivesObjects):
-        return {}
-    try:
-        return {name: np.asarray(pose, float) for name, pose in driver.object_poses().items()}
-    except Exception:  # noqa: BLE001 - a world that cannot answer (not connected) leaves the published poses
-        log.exception("reading the simulated world's objects failed")
-        return {}
 
 
 def _reply(query, payload: bytes) -> None:

@@ -396,7 +396,7 @@ def test_fuzzed_payloads_never_move_the_arm_and_never_stop_the_service(running, 
     service, client, _ = running
     rng = random.Random(1234)
     before = np.array(client.state.q)
-    objects_before = {k: v.copy() for k, v in service.objects.items()}
+    objects_before = service.objects.published()
     keys = [KEYS.joystick, KEYS.objects]
     payloads = _fuzz_payloads(rng, 3000)
     for i, payload in enumerate(payloads):
@@ -418,7 +418,7 @@ def test_fuzzed_payloads_never_move_the_arm_and_never_stop_the_service(running, 
     assert np.max(np.abs(after - before)) < 1e-3
     assert all(s.mode == "idle" for s in client.states_since(time.time() - 2.0))
     for name, pose in objects_before.items():
-        assert np.allclose(service.objects[name], pose)
+        assert np.allclose(service.objects.published()[name], pose)
     # valid commands interleaved with garbage still work
     start = position(client.state)
     end = time.monotonic() + 0.8
@@ -445,7 +445,7 @@ def test_numbers_beyond_a_float_are_rejected_counted_and_logged_once_without_a_t
     caplog.set_level(logging.WARNING)
     service, client, _ = running
     before = np.array(client.state.q)
-    objects_before = {k: v.copy() for k, v in service.objects.items()}
+    objects_before = service.objects.published()
     repeats = 40
     for key in ("cmd/joystick", "objects"):
         payloads = BEYOND_A_FLOAT[key] * repeats
@@ -465,7 +465,7 @@ def test_numbers_beyond_a_float_are_rejected_counted_and_logged_once_without_a_t
     assert messages["rejected"]["srv/record"] == len(BEYOND_A_FLOAT["srv/record"])
     assert np.max(np.abs(np.array(client.state.q) - before)) < 1e-3 and client.state.mode == "idle"
     for name, pose in objects_before.items():
-        assert np.allclose(service.objects[name], pose)
+        assert np.allclose(service.objects.published()[name], pose)
     # No traceback, and one line per key for its kind of error (MessageError) within the 10 s.
     assert not [r for r in caplog.records if r.exc_info or r.name.startswith("zenoh")], caplog.text
     assert "Traceback" not in caplog.text
