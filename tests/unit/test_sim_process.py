@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from drivers.base import ArmState, ControlMode, StopKind
-from drivers.sim.process import SILENT_FAULT_S, SimProcessDriver, StateBlock, VelocityMailbox, in_order
+from drivers.sim.link import Command, Query, StateBlock, Velocity, VelocityMailbox, in_order
+from drivers.sim.process import SILENT_FAULT_S, SimProcessDriver
 from drivers.sim.shared_record import SharedRecord
 from processes import process_is_running, still_running_after
 
@@ -240,21 +241,21 @@ def test_the_simulator_ends_with_its_callers_process():
 def test_a_velocity_written_between_the_mailbox_read_and_a_stop_is_not_obeyed_after_the_stop():
     """The simulator reads the mailbox, then the pipe. A velocity (seq 5) written between the two, then a stop
     (seq 6): the round sees the older velocity (seq 4) and the stop; the next round must not obey seq 5."""
-    stop = ("command", 6, "stop", (StopKind.EMERGENCY,))
+    stop = Command(6, "stop", (StopKind.EMERGENCY,))
     first, motion_seq = in_order((4, 0.0, np.full(6, 0.1)), [stop], 3)
-    assert [m[0] for m in first] == ["velocity", "command"] and motion_seq == 6
+    assert [type(m) for m in first] == [Velocity, Command] and motion_seq == 6
     second, motion_seq = in_order((5, 0.0, np.full(6, 0.1)), [], motion_seq)
     assert second == [] and motion_seq == 6
     # A velocity sent after the stop acts; a query or the fingers in between do not make it stale.
-    query = ("query", 7, "world", "object_names", (), {})
-    fingers = ("command", 8, "send_fingers", (np.ones(3),))
+    query = Query(7, "world", "object_names")
+    fingers = Command(8, "send_fingers", (np.ones(3),))
     third, motion_seq = in_order((9, 0.0, np.full(6, 0.2)), [fingers, query], motion_seq)
-    assert [m[0] for m in third] == ["query", "command", "velocity"] and motion_seq == 9
-    fourth, _ = in_order((10, 0.0, np.full(6, 0.2)), [("query", 11, "attr", "held_object", (), {})], motion_seq)
-    assert [m[0] for m in fourth] == ["velocity", "query"]
+    assert [type(m) for m in third] == [Query, Command, Velocity] and motion_seq == 9
+    fourth, _ = in_order((10, 0.0, np.full(6, 0.2)), [Query(11, "attr", "held_object")], motion_seq)
+    assert [type(m) for m in fourth] == [Velocity, Query]
     # A reconnect (or an injected fault) ends a velocity too: the arm holds afterwards.
-    fifth, motion_seq = in_order((12, 0.0, np.full(6, 0.2)), [("query", 14, "driver", "reconnect", (), {})], 10)
-    assert [m[0] for m in fifth] == ["velocity", "query"] and motion_seq == 14
+    fifth, motion_seq = in_order((12, 0.0, np.full(6, 0.2)), [Query(14, "driver", "reconnect")], 10)
+    assert [type(m) for m in fifth] == [Velocity, Query] and motion_seq == 14
     assert in_order((13, 0.0, np.full(6, 0.2)), [], motion_seq)[0] == []
 
 
