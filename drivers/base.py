@@ -114,21 +114,61 @@ class ArmDriver(ABC):
     def read_state(self) -> ArmState:
         """The latest state. When the link is down it returns the last known state with a fault set."""
 
-    @abstractmethod
-    def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
-        """Command joint velocities for the next control period (the latest command wins)."""
+    # Motion commands: checked, locked and guarded here once; each backend sends (python-can's send / _send split).
+    # A command that fails its check raises ValueError and never reaches the arm; one given while the driver does
+    # not accept motion (faulted, disconnected: its state says why) is dropped.
 
-    @abstractmethod
+    def send_joint_velocity(self, dq_rad_s: np.ndarray, *, sent_s_ago: float = 0.0) -> None:
+        """Command joint velocities for the next control period (the latest command wins). `sent_s_ago`: how long
+        ago the command was sent, for a caller that hands it on late (it then holds only for the rest of the
+        command timeout)."""
+        from drivers.targets import checked_joint_velocities   # (drivers.targets imports this module)
+
+        dq = checked_joint_velocities(dq_rad_s, self.info)
+        with self._command_lock():
+            if self._accepts_motion():
+                self._send_joint_velocity(dq, max(0.0, float(sent_s_ago)))
+
     def send_joint_position(self, q_rad: np.ndarray) -> None:
         """Start a motion to joint positions at the default speed; returns at once."""
+        from drivers.targets import checked_joint_targets
 
-    @abstractmethod
+        q = checked_joint_targets(q_rad, self.info)
+        with self._command_lock():
+            if self._accepts_motion():
+                self._send_joint_position(q)
+
     def send_fingers(self, position: np.ndarray) -> None:
         """Move the fingers towards targets 0 (open) .. 1 (closed), one per finger; returns at once."""
+        from drivers.targets import checked_finger_targets
 
-    @abstractmethod
+        f = checked_finger_targets(position, self.info)
+        with self._command_lock():
+            if self._accepts_motion():
+                self._send_fingers(f)
+
     def home(self) -> None:
         """Start a motion to the home configuration; returns at once."""
+        with self._command_lock():
+            if self._accepts_motion():
+                self._send_joint_position(np.asarray(self.info.home_rad, float))
+
+    @abstractmethod
+    def _command_lock(self):
+        """The context manager that guards the backend's command state."""
+
+    @abstractmethod
+    def _accepts_motion(self) -> bool:
+        """Under the command lock: whether motion commands reach the arm now."""
+
+    @abstractmethod
+    def _send_joint_velocity(self, dq_rad_s: np.ndarray, sent_s_ago: float) -> None: ...
+
+    @abstractmethod
+    def _send_joint_position(self, q_rad: np.ndarray) -> None: ...
+
+    @abstractmethod
+    def _send_fingers(self, position: np.ndarray) -> None: ...
 
     @abstractmethod
     def stop(self, kind: StopKind = StopKind.SOFT) -> None:

@@ -32,13 +32,12 @@ import numpy as np
 
 from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, stop_kind
 from drivers.jaco.kinematics import ee_pose
-from drivers.jaco.limits import HOME_RAD, MODEL, arm_info
+from drivers.jaco.limits import MODEL, arm_info
 from drivers.kinova import commands as cmd
 from drivers.kinova import units
 from drivers.kinova.errors import KinovaLinkError, LinkClosed
 from drivers.kinova.link import KinovaLink
 from drivers.kinova.transports.base import Transport
-from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
 
 log = logging.getLogger("wmra.kinova")
 
@@ -212,45 +211,34 @@ class KinovaDriver(ArmDriver):
                             fingers=self._fingers.copy(), mode=self._mode, faults=faults)
 
     # --- ArmDriver: commands --------------------------------------------------------------------------------
-    def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
-        dq = checked_joint_velocities(dq_rad_s, self._info)
+    def _command_lock(self):
+        return self._lock
+
+    def _send_joint_velocity(self, dq_rad_s: np.ndarray, sent_s_ago: float) -> None:
+        dq = dq_rad_s
         # Over the hardware maxima: scaled down together so the direction of motion is kept (as the sim does).
         ratio = float(np.max(np.abs(dq) / self._info.limits.speed_max_rad_s))
         if ratio > 1.0:
             dq = dq / ratio
-        with self._lock:
-            if not self._accepts_motion():
-                return
-            mail = self._mail
-            if self._mode in (ControlMode.JOINT_POSITION, ControlMode.STOPPING) or mail.position_point_due:
-                mail.erase_due = True
-            mail.position_goal_deg, mail.position_point_due = None, False
-            mail.velocity_deg_s = units.rad_s_to_command_deg_s(dq)
-            mail.velocity_stamp = time.monotonic()
-            self._mode = ControlMode.JOINT_VELOCITY
+        mail = self._mail
+        if self._mode in (ControlMode.JOINT_POSITION, ControlMode.STOPPING) or mail.position_point_due:
+            mail.erase_due = True
+        mail.position_goal_deg, mail.position_point_due = None, False
+        mail.velocity_deg_s = units.rad_s_to_command_deg_s(dq)
+        mail.velocity_stamp = time.monotonic() - sent_s_ago
+        self._mode = ControlMode.JOINT_VELOCITY
 
-    def send_joint_position(self, q_rad: np.ndarray) -> None:
-        q = checked_joint_targets(q_rad, self._info)
-        with self._lock:
-            if not self._accepts_motion():
-                return
-            self._mail.velocity_deg_s = None
-            self._mail.position_goal_deg = units.rad_to_kinova_deg(q)
+    def _send_joint_position(self, q_rad: np.ndarray) -> None:
+        self._mail.velocity_deg_s = None
+        self._mail.position_goal_deg = units.rad_to_kinova_deg(q_rad)
+        self._mail.position_point_due = True
+        self._mode = ControlMode.JOINT_POSITION
+
+    def _send_fingers(self, position: np.ndarray) -> None:
+        self._mail.finger_goal_units = units.fraction_to_finger_units(position, self.finger_closed_units)
+        if self._mode != ControlMode.JOINT_VELOCITY:
+            # Without a velocity stream the fingers move by a position point at the current joint goal.
             self._mail.position_point_due = True
-            self._mode = ControlMode.JOINT_POSITION
-
-    def send_fingers(self, position: np.ndarray) -> None:
-        target = checked_finger_targets(position, self._info)
-        with self._lock:
-            if not self._accepts_motion():
-                return
-            self._mail.finger_goal_units = units.fraction_to_finger_units(target, self.finger_closed_units)
-            if self._mode != ControlMode.JOINT_VELOCITY:
-                # Without a velocity stream the fingers move by a position point at the current joint goal.
-                self._mail.position_point_due = True
-
-    def home(self) -> None:
-        self.send_joint_position(HOME_RAD)
 
     def stop(self, kind: StopKind = StopKind.SOFT) -> None:
         kind = stop_kind(kind)
@@ -412,7 +400,7 @@ class KinovaDriver(ArmDriver):
 
     # --- helpers --------------------------------------------------------------------------------------------
     def _accepts_motion(self) -> bool:
-        """Lock held. Motion commands while faulted or disconnected are dropped: the state already says why."""
+        """Motion commands while faulted or disconnected are dropped: the state already says why."""
         return self._mode not in (ControlMode.FAULT, ControlMode.DISCONNECTED)
 
     def _fault(self, error: Exception) -> None:

@@ -36,7 +36,6 @@ from drivers.sim.firmware import Firmware, FirmwareTiming
 from drivers.sim.grasp import GRASP_MIN_TARGET, Grasp
 from drivers.sim.quiet import import_pybullet, quiet_fds
 from drivers.sim.world import World, scene_layout
-from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
 
 pybullet, bullet_client = import_pybullet()
 
@@ -263,38 +262,20 @@ class SimDriver(ArmDriver):
             self._last_state = self._measure(mode, self._faults)
             return self._last_state
 
-    def send_joint_velocity(self, dq_rad_s: np.ndarray, *, sent_s_ago: float = 0.0) -> None:
-        """`sent_s_ago`: how long ago the command was sent, for a caller that hands it on late (the simulator in a
-        process of its own, after a stall): it holds only for the rest of its command timeout, as on the arm."""
-        dq = checked_joint_velocities(dq_rad_s, self._info)
-        with self._lock:
-            if not self._accepting():
-                return
-            self._catch_up()
-            self._firmware.command_velocity(dq, self.sim_time_s - max(0.0, float(sent_s_ago)))
+    def _command_lock(self):
+        return self._lock
 
-    def send_joint_position(self, q_rad: np.ndarray) -> None:
-        q = checked_joint_targets(q_rad, self._info)
-        with self._lock:
-            if not self._accepting():
-                return
-            self._catch_up()
-            self._firmware.command_position(q)
+    def _send_joint_velocity(self, dq_rad_s: np.ndarray, sent_s_ago: float) -> None:
+        self._catch_up()
+        self._firmware.command_velocity(dq_rad_s, self.sim_time_s - sent_s_ago)
 
-    def send_fingers(self, position: np.ndarray) -> None:
-        f = checked_finger_targets(position, self._info)
-        with self._lock:
-            if not self._accepting():
-                return
-            self._catch_up()
-            self._firmware.command_fingers(f)
+    def _send_joint_position(self, q_rad: np.ndarray) -> None:
+        self._catch_up()
+        self._firmware.command_position(q_rad)
 
-    def home(self) -> None:
-        with self._lock:
-            if not self._accepting():
-                return
-            self._catch_up()
-            self._firmware.command_position(self._info.home_rad)
+    def _send_fingers(self, position: np.ndarray) -> None:
+        self._catch_up()
+        self._firmware.command_fingers(position)
 
     def stop(self, kind: StopKind = StopKind.SOFT) -> None:
         kind = stop_kind(kind)
@@ -336,7 +317,7 @@ class SimDriver(ArmDriver):
             self._faults = (*self._faults, str(fault))
 
     # -- internals ---------------------------------------------------------------------------------------------
-    def _accepting(self) -> bool:
+    def _accepts_motion(self) -> bool:
         """Motion commands reach the firmware only while connected and not faulted (else they are dropped and
         the state says why)."""
         return self._client is not None and not self._faults

@@ -30,7 +30,6 @@ from drivers.base import ArmDriver, ArmInfo, ArmState, ControlMode, StopKind, st
 from drivers.sim.driver import SimDriver, disconnected_state
 from drivers.sim.link import FRAME, MESSAGE_BYTES_MAX, Command, Query, StateBlock, VelocityMailbox
 from drivers.sim.server import STOP_WAIT_S, serve
-from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
 
 log = logging.getLogger("wmra.sim")
 
@@ -236,22 +235,22 @@ class SimProcessDriver(ArmDriver):
         """The simulator's own faults, without one this driver added earlier (each read says it afresh)."""
         return tuple(f for f in state.faults if not f.startswith("the simulator's process"))
 
-    def send_joint_velocity(self, dq_rad_s: np.ndarray) -> None:
-        dq = checked_joint_velocities(dq_rad_s, self._info)
-        with self._send_lock:
-            if self._mailbox is None:
-                return
-            self._mailbox.write(next(self._seq), dq, time.monotonic())
-            self._write(b"")  # a wake-up; if the pipe is full the mailbox still holds the command
+    def _command_lock(self):
+        return self._send_lock
 
-    def send_joint_position(self, q_rad: np.ndarray) -> None:
-        self._command("send_joint_position", checked_joint_targets(q_rad, self._info))
+    def _accepts_motion(self) -> bool:
+        """Connected (the simulator's process drops what its arm does not accept, and its state says why)."""
+        return self._mailbox is not None
 
-    def send_fingers(self, position: np.ndarray) -> None:
-        self._command("send_fingers", checked_finger_targets(position, self._info))
+    def _send_joint_velocity(self, dq_rad_s: np.ndarray, sent_s_ago: float) -> None:
+        self._mailbox.write(next(self._seq), dq_rad_s, time.monotonic() - sent_s_ago)
+        self._write(b"")  # a wake-up; if the pipe is full the mailbox still holds the command
 
-    def home(self) -> None:
-        self._command("home")
+    def _send_joint_position(self, q_rad: np.ndarray) -> None:
+        self._command("send_joint_position", q_rad)
+
+    def _send_fingers(self, position: np.ndarray) -> None:
+        self._command("send_fingers", position)
 
     def stop(self, kind: StopKind = StopKind.SOFT) -> None:
         try:
@@ -271,10 +270,9 @@ class SimProcessDriver(ArmDriver):
 
     # -- the pipes ---------------------------------------------------------------------------------------------
     def _command(self, method: str, *args: Any) -> None:
-        """A command without an answer, in order with every other."""
-        with self._send_lock:
-            if self._cmd_conn is not None:
-                self._write(pickle.dumps(Command(next(self._seq), method, args)))
+        """A command without an answer, in order with every other (under `_send_lock`)."""
+        if self._cmd_conn is not None:
+            self._write(pickle.dumps(Command(next(self._seq), method, args)))
 
     def _query(self, kind: str, name: str, args: tuple, kwargs: dict, timeout_s: float = QUERY_TIMEOUT_S) -> Any:
         with self._query_lock:
