@@ -16,8 +16,9 @@ result (one transaction). Steps:
    old id, the rest get ids never used before;
 6. a task's primitive order is the most frequent order among its demonstrations (ties: the earliest); every
    position of that order is a step;
-7. every demonstration of the task is aligned to that order (`align_to_order`: difflib's SequenceMatcher on
-   the primitive-id sequences), so a demonstration with an extra or a missing segment still gives its matched
+7. every demonstration of the task is aligned to that order (`align_to_order`: a global alignment of the
+   primitive-id sequences that also weighs how far apart in relative time a segment and a step are), so a
+   demonstration with an extra or a missing segment still gives its matched
    segments to their steps; an unmatched segment fills no step (it still shapes its primitive's DMP). Each
    step's frame and goal are inferred from the end points of the segments that fill it (the paper's rule,
    per step rather than pooled over the primitive: one primitive recurs in a task with different goals in
@@ -26,7 +27,6 @@ result (one transaction). Steps:
 
 from __future__ import annotations
 
-import difflib
 import json
 import logging
 import math
@@ -316,16 +316,42 @@ def load_dmp(primitive: Primitive):
 
 # ----------------------------------------------------------------------------------------------- task steps
 
-def align_to_order(order: Sequence[int], sequence: Sequence[int]) -> list[int | None]:
+# A segment pairs with a step of its primitive for a score of 1 less ALIGN_TIME_WEIGHT times how far apart they are in
+# relative time (each a fraction of its own demonstration): one more than a quarter of a demonstration away never pairs.
+ALIGN_TIME_WEIGHT = 4.0
+
+
+def align_to_order(order: Sequence[int], sequence: Sequence[int], order_times: Sequence[float] | None = None,
+                   times: Sequence[float] | None = None) -> list[int | None]:
     """For every segment of one demonstration (its primitive ids, `sequence`), the step of the task's `order` it
-    fills, or None for a segment the order does not have (an extra one). Matching blocks of difflib's
-    SequenceMatcher (longest common runs first, no junk heuristic) pair equal ids in order; a step no segment
-    matches is one this demonstration skipped."""
-    out: list[int | None] = [None] * len(sequence)
-    matcher = difflib.SequenceMatcher(None, list(order), list(sequence), autojunk=False)
-    for block in matcher.get_matching_blocks():
-        for k in range(block.size):
-            out[block.b + k] = block.a + k
+    fills, or None for a segment the order does not have (an extra one); a step no segment fills is one this
+    demonstration skipped. A global alignment (Needleman-Wunsch, gaps free): equal ids pair in order, for the
+    highest total score; with relative start times (`order_times` per step, `times` per segment, each 0..1 of its
+    demonstration) a pair scores less the further apart in time (ALIGN_TIME_WEIGHT), so a primitive that recurs
+    (a rest, a grasp) fills the step at the same point of the task, not another one of its steps. Ties go to the
+    earlier step."""
+    n, m = len(order), len(sequence)
+    timed = order_times is not None and times is not None
+
+    def pair(i: int, j: int) -> float:
+        if order[i] != sequence[j]:
+            return -math.inf
+        return 1.0 - ALIGN_TIME_WEIGHT * abs(order_times[i] - times[j]) if timed else 1.0
+
+    score = np.zeros((n + 1, m + 1))
+    for i in range(1, n + 1):
+        for j in range(1, m + 1):
+            score[i, j] = max(score[i - 1, j], score[i, j - 1], score[i - 1, j - 1] + max(pair(i - 1, j - 1), -1.0))
+    out: list[int | None] = [None] * m
+    i, j = n, m
+    while i > 0 and j > 0:
+        if score[i, j] == score[i - 1, j]:
+            i -= 1
+        elif pair(i - 1, j - 1) > 0 and score[i, j] == score[i - 1, j - 1] + pair(i - 1, j - 1):
+            out[j - 1] = i - 1
+            i, j = i - 1, j - 1
+        else:
+            j -= 1
     return out
 
 
@@ -336,9 +362,13 @@ def _task_steps(order: Sequence[int], members: Sequence[int], segments: Sequence
     goal and duration from the segments that fill it. Returns the steps and the alignment of every demonstration."""
     filling: list[list[int]] = [[] for _ in order]      # segment indices per step
     alignment = []
+    relative = {i: [(segments[k].t_start - float(demos[i].t[0])) / max(float(demos[i].t[-1] - demos[i].t[0]), 1e-9)
+                    for k, s in enumerate(segments) if s.demo == i] for i in members}
+    # the order is one demonstration's own sequence: its segments' times are the steps'
+    reference = next(i for i in members if tuple(pid_of[s.label] for s in segments if s.demo == i) == tuple(order))
     for i in members:
         mine = [k for k, s in enumerate(segments) if s.demo == i]
-        steps_of = align_to_order(order, [pid_of[segments[k].label] for k in mine])
+        steps_of = align_to_order(order, [pid_of[segments[k].label] for k in mine], relative[reference], relative[i])
         for k, step in zip(mine, steps_of):
             if step is not None:
                 filling[step].append(k)

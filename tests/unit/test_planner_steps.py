@@ -176,3 +176,14 @@ def test_a_step_never_loosens_a_closed_hand():
     assert closing[:, 7].min() >= 0.0 and closing[:, 7].max() <= 1.0
     unclamped = dmp.rollout(start=closed, goal=goal, tau=2.0, dt=0.01)[1][:, 7]
     assert np.abs(unclamped - 1.0).max() > 0.05             # what the clamp prevents is really there
+
+
+def test_align_to_order_gives_a_recurring_primitive_to_the_step_at_the_same_point_of_the_task():
+    """A rest (primitive 0) recurs; the demonstration made other moves (7, 8) than the order's (5, 6). By ids alone
+    its last rest may fill step 4 or step 6 (both leave four segments matched); in relative time it is at the end,
+    where step 6 is. A pair more than a quarter of a demonstration apart never forms."""
+    order, order_times = (0, 4, 0, 5, 0, 6, 0), (0.0, 0.2, 0.35, 0.5, 0.65, 0.8, 0.95)
+    sequence, times = (0, 4, 7, 0, 8, 0), (0.0, 0.2, 0.3, 0.5, 0.7, 0.95)
+    assert align_to_order(order, sequence) == [0, 1, None, 2, None, 4]
+    assert align_to_order(order, sequence, order_times, times) == [0, 1, None, 2, None, 6]
+    assert align_to_order((0, 1), (1, 0), (0.0, 1.0), (0.0, 1.0)) == [None, None]
