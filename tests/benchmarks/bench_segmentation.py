@@ -22,8 +22,8 @@ Data sets (all at 10 Hz):
    there; a --mocap6 DIR given must exist): all 12 channels, scored as the data set's README says: all sequences
    concatenated, the first step of each excluded (2058 steps, for every model whatever its AR order), unmatched
    estimated states count as errors. --truth-joint prints, per model and seed, the collapsed joint log p(y, F, z)
-   (BPARHMM.md section 4) of the ground truth (z = the human labels, F = each sequence's set of labels) beside the
-   selected sample's, term by term, under the same priors and preprocessing: whether the sampler misses a better
+   (docs/segmentation.md, mathematics section 4) of the ground truth (z = the human labels, F = each sequence's
+   set of labels) beside the selected sample's, term by term, under the same priors and preprocessing: whether the sampler misses a better
    state (truth higher) or the model prefers more features (truth lower). --truth-start N runs, per model, one chain
    (the first of seed 0) for N iterations from the ground truth and prints its best joint, features and Hamming.
 2. demo: the demo's demonstrations by the simulated teacher (controller.experiments.pipeline, teacher seed

@@ -1,4 +1,5 @@
-"""'Getting it right' joint-distribution tests (Geweke 2004; BPARHMM.md section 5) for the feature moves.
+"""'Getting it right' joint-distribution tests (Geweke 2004; docs/segmentation.md, mathematics section 5) for the
+feature moves.
 
 Successive-conditional simulator: alternate y ~ p(y | z, F) (a fresh theta from its prior each time, the first
 step fixed) with one sampler sweep restricted to the move under test; the chain's (F, z) must then follow the

@@ -90,7 +90,8 @@ def test_accepted_splits_and_merges_keep_the_statistics_exact(power):
 
 
 def test_split_merge_alone_leaves_the_prior_invariant():
-    """Geweke joint test (BPARHMM.md section 5) with only split-merge and the z Gibbs step: no flips, no births."""
+    """Geweke joint test (docs/segmentation.md, mathematics section 5) with only split-merge and the z Gibbs step:
+    no flips, no births."""
     from tests.unit.test_segmentation_geweke import BASE, NAMES, prior_stats, run_joint_chain, z_scores
 
     settings = SegmentationSettings(flips=False, births="none", **{**BASE, "split_merge": 1})
