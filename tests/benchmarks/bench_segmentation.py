@@ -23,9 +23,10 @@ Data sets (all at 10 Hz):
    concatenated, the first step of each excluded (2058 steps, for every model whatever its AR order), unmatched
    estimated states count as errors. --truth-joint prints, per model and seed, the collapsed joint log p(y, F, z)
    (docs/segmentation.md, mathematics section 4) of the ground truth (z = the human labels, F = each sequence's
-   set of labels) beside the selected sample's, term by term, under the same priors and preprocessing: whether the sampler misses a better
-   state (truth higher) or the model prefers more features (truth lower). --truth-start N runs, per model, one chain
-   (the first of seed 0) for N iterations from the ground truth and prints its best joint, features and Hamming.
+   set of labels) beside the selected sample's, term by term, under the same priors and preprocessing: whether the
+   sampler misses a better state (truth higher) or the model prefers more features (truth lower). --truth-start N
+   runs, per model, one chain (the first of seed 0) for N iterations from the ground truth and prints its best
+   joint, features and Hamming.
 2. demo: the demo's demonstrations by the simulated teacher (controller.experiments.pipeline, teacher seed
    --demo-seed, as `wmra demo --seed`), generated once into --demo-cache (default: a temporary folder, removed at the
    end; a folder given keeps them for the next run, which reuses them when seed and count match). Both tasks are
