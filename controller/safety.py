@@ -186,17 +186,21 @@ def _smooth(limits: SafetyLimits, dq_target: np.ndarray, dq_prev: np.ndarray, dd
     return np.where(away, dq_prev, dq), np.where(away, 0.0, ddq)
 
 
+def face_speed_allowed(limits: SafetyLimits, distance_m):
+    """The end-effector speed allowed at `distance_m` (a float or an array) from the mouth: the face speed within
+    the face radius, rising outside it as fast as the Cartesian acceleration allows, up to the end-effector limit."""
+    excess = np.maximum(distance_m - limits.face_radius_m, 0.0)
+    return np.minimum(np.sqrt(limits.face_speed_m_s ** 2 + 2.0 * limits.cartesian_accel_m_s2 * excess),
+                      limits.ee_speed_m_s)
+
+
 def ee_speed_allowed(limits: SafetyLimits, positions_m: np.ndarray, mouth_m: np.ndarray | None) -> np.ndarray:
-    """The end-effector speed allowed at each position (N, 3): the face speed within the face radius of the mouth,
-    rising outside it as fast as the Cartesian acceleration allows, up to the end-effector limit. The distance is
-    taken one period's travel closer than the position, since a command holds for that period. Where the face is
-    unknown it could be anywhere: the face speed applies everywhere."""
+    """`face_speed_allowed` at each position (N, 3), its distance taken one period's travel closer than the position
+    (a command holds for that period). Where the face is unknown it could be anywhere: the face speed applies."""
     positions_m = np.atleast_2d(np.asarray(positions_m, float))
     if mouth_m is None:
         return np.full(positions_m.shape[0], limits.face_speed_m_s)
-    d = np.linalg.norm(positions_m - mouth_m, axis=1) - limits.ee_speed_m_s * limits.dt_s
-    taper = np.sqrt(limits.face_speed_m_s ** 2 + 2 * limits.cartesian_accel_m_s2 * np.maximum(d - limits.face_radius_m, 0))
-    return np.where(d <= limits.face_radius_m, limits.face_speed_m_s, np.minimum(taper, limits.ee_speed_m_s))
+    return face_speed_allowed(limits, np.linalg.norm(positions_m - mouth_m, axis=1) - limits.ee_speed_m_s * limits.dt_s)
 
 
 def _segment_inside_fraction(box: Box, p: np.ndarray, d: np.ndarray) -> float:
@@ -250,7 +254,12 @@ def _speed_scale(limits: SafetyLimits, dq: np.ndarray, jacobian_linear: np.ndarr
     peak = float(np.max(np.abs(dq) / limits.speed_rad_s))
     if peak > 1.0:
         scale, rule = 1.0 / peak, JOINT_SPEED
-    speed_max = float(ee_speed_allowed(limits, ee_position_m, mouth_m)[0])
+    # (ee_speed_allowed for one position, without its array overhead: this runs every period)
+    if mouth_m is None:
+        speed_max = limits.face_speed_m_s
+    else:
+        distance = float(np.linalg.norm(ee_position_m - mouth_m)) - limits.ee_speed_m_s * limits.dt_s
+        speed_max = float(face_speed_allowed(limits, distance))
     ee_rule = FACE_SPEED if speed_max < limits.ee_speed_m_s else EE_SPEED
     speed = float(np.linalg.norm(jacobian_linear @ dq)) * scale
     if speed > speed_max:
