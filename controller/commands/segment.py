@@ -92,6 +92,9 @@ def run(args, config) -> int:
         if args.model is None and isinstance(resume.get("model"), str):
             model = resume["model"]
     settings = model_named(model).settings(float(config["learning"]["rate_hz"]), **overrides)
+    if model_named(model).still is not None:
+        log.warning("segment: model %s leaves still samples out only where it knows the hand and the fingers "
+                    "(wmra learn on demonstrations); these columns are segmented whole", model)
     log.info("segment: %d files, %d channels (%s), model %s, %d chains x %d iterations, seed %d, %s workers",
              len(series), len(names), ", ".join(names), model, settings.chains, settings.iterations, settings.seed,
              settings.workers or os.cpu_count())
