@@ -61,7 +61,9 @@ class ControllerService:
         self.driver = driver
         self.keys = ArmKeys(arm or config["zenoh"]["arm"])
         self.listen = list(listen if listen is not None else config["zenoh"]["listen"])
+        # --rrd FILE (or [telemetry] rrd) is that file; else a new one per start in [telemetry] rrd_dir; "" none
         self.rrd = config["telemetry"]["rrd"] if rrd is None else rrd
+        self._rrd_per_run = rrd is None and not self.rrd and bool(config["telemetry"]["rrd_dir"])
         self.viewer = config["telemetry"]["viewer"] if viewer is None else viewer
         self.telemetry_enabled = config["telemetry"]["enabled"] if telemetry is None else telemetry
         self.counters = Counters()
@@ -184,9 +186,12 @@ class ControllerService:
         directory or telemetry .rrd file, an existing [replay] library that is not a wmra library (a missing one is
         fine: tasks are then refused, each with the reason)."""
         self.recorder.check()
-        if self.telemetry_enabled and self.rrd and self._telemetry_endpoint():
-            from controller.telemetry import check_rrd
+        if self.telemetry_enabled and self._telemetry_endpoint():
+            from controller.telemetry import check_rrd, rrd_for_run
 
+            if self._rrd_per_run:
+                t = self.config["telemetry"]
+                self.rrd = str(rrd_for_run(t["rrd_dir"], int(t["keep_rrd"])))
             check_rrd(self.rrd)
         library = Path(self.config["replay"]["library"])
         if library.exists():

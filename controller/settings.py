@@ -186,7 +186,9 @@ class ReplaySettings:
 @dataclass(frozen=True)
 class TelemetrySettings:
     enabled: bool = setting()
-    rrd: str = setting()
+    rrd: str = setting()                       # one fixed file ("": a new one per start in rrd_dir)
+    rrd_dir: str = setting()                   # a new timestamped .rrd per service start ("": none)
+    keep_rrd: int = setting(ge=1, le=100_000)  # of those, how many remain
     viewer: str = setting()
 
 

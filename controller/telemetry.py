@@ -19,6 +19,7 @@ import re
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,39 @@ def check_rrd(path: str) -> None:
     problem = writable_directory_problem(rrd.parent)
     if problem is not None:
         raise WmraError(f"{what}: cannot be written ({problem})")
+
+
+def rrd_for_run(directory: str | os.PathLike, keep: int, now: float | None = None) -> Path:
+    """A new .rrd file in `directory` for this service start, `wmra-YYYYmmdd-HHMMSS.rrd` (local time; -2, -3, ...
+    when taken): never an existing file. The oldest earlier `wmra-*.rrd` there are removed so that `keep` remain
+    with the new one; no other file is touched. Refuses a directory that cannot be written, with one line."""
+    folder = Path(directory)
+    what = f"[telemetry] rrd_dir {folder}"
+    if folder.exists() and not folder.is_dir():
+        raise WmraError(f"{what}: is not a directory")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise WmraError(f"{what}: cannot be created ({e.strerror})") from None
+    problem = writable_directory_problem(folder)
+    if problem is not None:
+        raise WmraError(f"{what}: cannot be written ({problem})")
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    # after the highest number this second has used, so that a name is never used twice (even once removed)
+    used = [1 if f.stem == f"wmra-{stamp}" else int(f.stem.rsplit("-", 1)[1])
+            for f in folder.glob(f"wmra-{stamp}*.rrd") if re.fullmatch(rf"wmra-{stamp}(-\d+)?", f.stem)]
+    k = max(used, default=0) + 1
+    while True:
+        path = folder / (f"wmra-{stamp}.rrd" if k == 1 else f"wmra-{stamp}-{k}.rrd")
+        try:
+            path.touch(exist_ok=False)   # the name is this run's from now on
+            break
+        except FileExistsError:
+            k += 1
+    earlier = sorted((f for f in folder.glob("wmra-*.rrd") if f != path), key=lambda f: (f.stat().st_mtime, f.name))
+    for old in earlier[:max(0, len(earlier) - (keep - 1))]:
+        old.unlink(missing_ok=True)
+    return path
 
 
 class TelemetryLogger:

@@ -21,7 +21,9 @@ def register(sub, common) -> None:
     p.add_argument("--listen", metavar="ENDPOINT", action="append",
                    help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)")
     p.add_argument("--arm", metavar="NAME", help="arm name: keys live under wmra/<arm>/ (default jaco)")
-    p.add_argument("--rrd", metavar="PATH", help="rerun .rrd file to write (default from [telemetry] rrd; '' none)")
+    p.add_argument("--rrd", metavar="PATH",
+                   help="write exactly this rerun .rrd file ('' none; default: a new timestamped one per start in "
+                        "[telemetry] rrd_dir)")
     p.add_argument("--viewer", metavar="127.0.0.1:PORT",
                    help="also stream telemetry to a rerun viewer on this loopback address")
     p.set_defaults(func=run)

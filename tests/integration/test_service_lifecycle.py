@@ -310,3 +310,27 @@ def test_a_failing_telemetry_process_reports_its_error_in_one_line_not_a_traceba
     line = errors[0].getMessage()
     assert "\n" not in line and "exit code 1" in line and "goes on without telemetry" in line, line
     assert "Traceback" not in capfd.readouterr().err
+
+
+def test_every_start_writes_a_new_rrd_and_a_second_start_leaves_the_first_intact(tmp_path, planner):
+    """Without --rrd, [telemetry] rrd_dir: each service start writes its own timestamped .rrd (never an earlier
+    one's name), and a second start leaves the first one's recording as it was."""
+    folder = tmp_path / "telemetry"
+    written = []
+    for _ in range(2):
+        config = service_config(tmp_path, **{"telemetry.enabled": True, "telemetry.rrd": "",
+                                             "telemetry.rrd_dir": str(folder), "telemetry.keep_rrd": 5})
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        service = ControllerService(config, create_driver("sim"), listen=[endpoint], planner=planner)
+        service.start()
+        try:
+            rrd = service.rrd
+            assert rrd and os.path.dirname(rrd) == str(folder) and rrd not in written
+            assert _wait_for(lambda: os.path.getsize(rrd) > 1000, 90.0), "telemetry never logged"
+        finally:
+            service.close()
+        written.append(rrd)
+        if len(written) == 1:
+            first_bytes = open(written[0], "rb").read()
+    assert open(written[0], "rb").read() == first_bytes
+    assert sorted(str(p) for p in folder.glob("wmra-*.rrd")) == sorted(written)

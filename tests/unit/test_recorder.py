@@ -90,3 +90,26 @@ def test_a_killed_recording_loses_at_most_the_last_second(tmp_path):
     assert demo.t[-1] >= 2.49 - 1.0  # at most the last second is lost
     with open(path) as f:
         assert f.read().endswith("\n")  # never half a line
+
+
+def test_a_new_rrd_per_run_never_reuses_a_name_and_keeps_the_newest(tmp_path):
+    import os
+
+    from controller.errors import WmraError
+    from controller.telemetry import rrd_for_run
+
+    folder = tmp_path / "telemetry"
+    (folder).mkdir()
+    (folder / "notes.txt").write_text("mine")
+    paths = []
+    for k in range(5):
+        p = rrd_for_run(folder, keep=3, now=1_700_000_000.0)   # the same second every time
+        os.utime(p, (1000.0 + k, 1000.0 + k))
+        paths.append(p)
+    assert len(set(paths)) == 5 and paths[0].name.startswith("wmra-") and paths[1].name.endswith("-2.rrd")
+    assert sorted(folder.glob("wmra-*.rrd")) == sorted(paths[2:])          # the three newest remain
+    assert (folder / "notes.txt").read_text() == "mine"                   # nothing else is touched
+    blocker = tmp_path / "a file"
+    blocker.write_text("")
+    with pytest.raises(WmraError, match=r"\[telemetry\] rrd_dir .*a file: is not a directory"):
+        rrd_for_run(blocker, keep=3)

@@ -145,7 +145,7 @@ def test_the_defaults_are_exactly_the_schema():
 def test_the_installed_example_holds_every_key_with_the_defaults_but_its_deployment_paths():
     example = tomllib.loads((ROOT / "deploy" / "wmra.toml").read_text())
     defaults = load_defaults()
-    deployment = {"driver.name", "teleop.recordings_dir", "replay.library", "telemetry.rrd"}
+    deployment = {"driver.name", "teleop.recordings_dir", "replay.library", "telemetry.rrd_dir"}
     for section, table in defaults.items():
         assert set(example.get(section, {})) == set(table), f"deploy/wmra.toml [{section}]"
         for key, value in table.items():
