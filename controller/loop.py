@@ -69,15 +69,15 @@ class LoopSettings:
 
     @classmethod
     def from_config(cls, config) -> "LoopSettings":
-        c, t, r = config["control"], config["teleop"], config["replay"]
-        return cls(rate_hz=float(c["rate_hz"]), joystick_timeout_s=float(c["joystick_timeout_ms"]) / 1000.0,
-                   stopped_speed_rad_s=math.radians(float(c["stopped_speed_deg_s"])),
-                   teleop_damping=float(t["damping"]), preempt_linear_m_s=float(t["preempt_linear_m_s"]),
-                   preempt_angular_rad_s=float(t["preempt_angular_rad_s"]),
-                   preempt_fingers_1_s=float(t["preempt_fingers_1_s"]),
-                   tracking_gain_1_s=float(r["tracking_gain_1_s"]),
-                   realtime_priority=int(c["realtime_priority"]),
-                   spin_max_s=float(c["spin_max_ms"]) / 1000.0)
+        c, t, r = config.settings.control, config.settings.teleop, config.settings.replay
+        return cls(rate_hz=float(c.rate_hz), joystick_timeout_s=float(c.joystick_timeout_ms) / 1000.0,
+                   stopped_speed_rad_s=math.radians(float(c.stopped_speed_deg_s)),
+                   teleop_damping=float(t.damping), preempt_linear_m_s=float(t.preempt_linear_m_s),
+                   preempt_angular_rad_s=float(t.preempt_angular_rad_s),
+                   preempt_fingers_1_s=float(t.preempt_fingers_1_s),
+                   tracking_gain_1_s=float(r.tracking_gain_1_s),
+                   realtime_priority=int(c.realtime_priority),
+                   spin_max_s=float(c.spin_max_ms) / 1000.0)
 
 
 @dataclass

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -91,13 +91,14 @@ class SafetyLimits:
         return self.dt_s + self.ee_speed_m_s / self.cartesian_accel_m_s2
 
 
-def limits_from_config(safety: dict[str, Any], info: ArmInfo, rate_hz: float) -> SafetyLimits:
-    """SafetyLimits from the `[safety]` table and the arm's own limits; refuses a profile above the hardware's."""
+def limits_from_config(safety, info: ArmInfo, rate_hz: float) -> SafetyLimits:
+    """SafetyLimits from the `[safety]` settings (`controller.settings.SafetySettings`) and the arm's own limits;
+    refuses a profile above the hardware's."""
     n = info.dof
     hw = info.limits
 
     def per_joint(key: str, scale: float) -> np.ndarray:
-        values = safety[key]
+        values = getattr(safety, key)
         if len(values) != n or not all(isinstance(v, (int, float)) and v > 0 for v in values):
             raise ValueError(f"[safety] {key}: needs {n} positive numbers, got {values!r}")
         return np.array(values, dtype=float) * scale
@@ -116,26 +117,26 @@ def limits_from_config(safety: dict[str, Any], info: ArmInfo, rate_hz: float) ->
         raise ValueError(f"[safety] joint_accel_deg_s2: joint {i + 1} exceeds the arm's maximum "
                          f"{hw.accel_max_rad_s2[i] / deg:g} deg/s^2")
     jerk = per_joint("joint_jerk_deg_s3", deg)
-    margin = float(safety["joint_margin_deg"]) * deg
+    margin = float(safety.joint_margin_deg) * deg
     if margin < 0:
         raise ValueError("[safety] joint_margin_deg must not be negative")
     lower = np.where(np.isfinite(hw.lower_rad), hw.lower_rad + margin, -np.inf)
     upper = np.where(np.isfinite(hw.upper_rad), hw.upper_rad - margin, np.inf)
     for key in ("ee_speed_max_m_s", "face_speed_max_m_s", "face_radius_m", "cartesian_accel_m_s2"):
-        if not safety[key] > 0:
+        if not getattr(safety, key) > 0:
             raise ValueError(f"[safety] {key} must be positive")
-    if safety["face_speed_max_m_s"] > safety["ee_speed_max_m_s"]:
+    if safety.face_speed_max_m_s > safety.ee_speed_max_m_s:
         raise ValueError("[safety] face_speed_max_m_s must not exceed ee_speed_max_m_s")
-    workspace = Box.from_list(safety["workspace"], "[safety] workspace")
-    keep_out = tuple(Box.from_list(b, f"[safety] keep_out[{i}]") for i, b in enumerate(safety["keep_out"]))
+    workspace = Box.from_list(safety.workspace, "[safety] workspace")
+    keep_out = tuple(Box.from_list(b, f"[safety] keep_out[{i}]") for i, b in enumerate(safety.keep_out))
     if not rate_hz > 0:
         raise ValueError("control rate must be positive")
     return SafetyLimits(dt_s=1.0 / rate_hz, lower_rad=lower, upper_rad=upper, speed_rad_s=speed,
                         accel_rad_s2=accel, jerk_rad_s3=jerk,
-                        ee_speed_m_s=float(safety["ee_speed_max_m_s"]),
-                        face_speed_m_s=float(safety["face_speed_max_m_s"]),
-                        face_radius_m=float(safety["face_radius_m"]),
-                        cartesian_accel_m_s2=float(safety["cartesian_accel_m_s2"]),
+                        ee_speed_m_s=float(safety.ee_speed_max_m_s),
+                        face_speed_m_s=float(safety.face_speed_max_m_s),
+                        face_radius_m=float(safety.face_radius_m),
+                        cartesian_accel_m_s2=float(safety.cartesian_accel_m_s2),
                         workspace=workspace, keep_out=keep_out)
 
 

@@ -59,13 +59,14 @@ class ControllerService:
                  telemetry: bool | None = None) -> None:
         self.config = config
         self.driver = driver
-        self.keys = ArmKeys(arm or config["zenoh"]["arm"])
-        self.listen = list(listen if listen is not None else config["zenoh"]["listen"])
+        s = config.settings
+        self.keys = ArmKeys(arm or s.zenoh.arm)
+        self.listen = list(listen if listen is not None else s.zenoh.listen)
         # --rrd FILE (or [telemetry] rrd) is that file; else a new one per start in [telemetry] rrd_dir; "" none
-        self.rrd = config["telemetry"]["rrd"] if rrd is None else rrd
-        self._rrd_per_run = rrd is None and not self.rrd and bool(config["telemetry"]["rrd_dir"])
-        self.viewer = config["telemetry"]["viewer"] if viewer is None else viewer
-        self.telemetry_enabled = config["telemetry"]["enabled"] if telemetry is None else telemetry
+        self.rrd = s.telemetry.rrd if rrd is None else rrd
+        self._rrd_per_run = rrd is None and not self.rrd and bool(s.telemetry.rrd_dir)
+        self.viewer = s.telemetry.viewer if viewer is None else viewer
+        self.telemetry_enabled = s.telemetry.enabled if telemetry is None else telemetry
         self.counters = Counters()
         self.objects: ObjectPoses | None = None
         self._planner = planner
@@ -77,7 +78,7 @@ class ControllerService:
         self._state_pub = None
         self._event_seq = itertools.count()
         self.notifier = Notifier()
-        self.recorder = Recorder(Path(config["teleop"]["recordings_dir"]))
+        self.recorder = Recorder(Path(s.teleop.recordings_dir))
         self.loop: ControlLoop | None = None
         self._stopped = threading.Event()
         self._pending: dict[str, Any] = {}   # deferred queries (srv/task waiting on its plan) by run id
@@ -90,13 +91,14 @@ class ControllerService:
         # would cost the control loop half a period whenever a zenoh callback holds it).
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         # Refuse a bad endpoint or remote-access setting before touching the arm.
-        settings = settings_from_config(self.config["zenoh"], "service", listen=self.listen)
+        s = self.config.settings
+        settings = settings_from_config(s.zenoh, "service", listen=self.listen)
         config_dict(settings)
         self._check_paths()
         self.driver.connect()
         info = self.driver.info
-        limits = safety.limits_from_config(self.config["safety"], info, float(self.config["control"]["rate_hz"]))
-        self.objects = ObjectPoses(self.driver, self.config["safety"]["mouth_m"])
+        limits = safety.limits_from_config(s.safety, info, s.control.rate_hz)
+        self.objects = ObjectPoses(self.driver, s.safety.mouth_m)
         self.loop = ControlLoop(self.driver, limits, LoopSettings.from_config(self.config), jacobian_for(info),
                                 publish_state=self._publish_state, publish_event=self._publish_event,
                                 record_sample=self.recorder.sample, on_recording_end=self._recording_ended,
@@ -133,7 +135,7 @@ class ControllerService:
         gc.collect()
         gc.freeze()
         self.loop.start()
-        transmit_priority = int(self.config["control"]["transmit_realtime_priority"])
+        transmit_priority = s.control.transmit_realtime_priority
         if transmit_priority > 0:
             threading.Thread(target=self._raise_transmit_priority, args=(transmit_priority,),
                              name="wmra-transmit-priority", daemon=True).start()
@@ -190,10 +192,10 @@ class ControllerService:
             from controller.telemetry import check_rrd, rrd_for_run
 
             if self._rrd_per_run:
-                t = self.config["telemetry"]
-                self.rrd = str(rrd_for_run(t["rrd_dir"], int(t["keep_rrd"])))
+                t = self.config.settings.telemetry
+                self.rrd = str(rrd_for_run(t.rrd_dir, t.keep_rrd))
             check_rrd(self.rrd)
-        library = Path(self.config["replay"]["library"])
+        library = Path(self.config.settings.replay.library)
         if library.exists():
             from learning.library import Library, LibraryError
 
@@ -286,7 +288,7 @@ class ControllerService:
                 return  # zenoh's transmit runtime has a fixed number of threads, started together
 
     def _publish_state(self, state: msg.StateMessage) -> None:
-        if self._state_pub is not None and self.config["control"]["publish_state"]:
+        if self._state_pub is not None and self.config.settings.control.publish_state:
             self._state_pub.put(state.encode())
 
     def _publish_event(self, kind: str, **fields: Any) -> None:
@@ -307,7 +309,7 @@ class ControllerService:
         self.counters.got(key)
         try:
             command = msg.parse_joystick(self._payload(sample), time.time(),
-                                         float(self.config["control"]["joystick_timeout_ms"]) / 1000.0)
+                                         self.config.settings.control.joystick_timeout_ms / 1000.0)
             self.loop.offer_joystick(command)
         except msg.MessageError as e:
             self.counters.reject(key, e)
@@ -406,7 +408,7 @@ class ControllerService:
                                f"teaching)")
         objects = dict(request.objects) or self.objects.known()
         path = self.recorder.start(request.task, request.phrases, objects,
-                                   {"arm": self.driver.info.model, "rate_hz": float(self.config["control"]["rate_hz"])})
+                                   {"arm": self.driver.info.model, "rate_hz": self.config.settings.control.rate_hz})
         try:
             self.loop.call(lambda: self.loop.begin_recording(str(path)))
         except Exception:

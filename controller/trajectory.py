@@ -92,11 +92,11 @@ class ReplaySettings:
 
     @classmethod
     def from_config(cls, config) -> "ReplaySettings":
-        r = config["replay"]
-        return cls(library=str(r["library"]), plan_timeout_s=float(r["plan_timeout_s"]),
-                   keypoint_interval_s=float(r["keypoint_interval_s"]),
-                   path_tolerance_m=float(r["path_tolerance_m"]), limit_fraction=float(r["limit_fraction"]),
-                   planner_policy=str(r["planner_policy"]))
+        r = config.settings.replay
+        return cls(library=str(r.library), plan_timeout_s=float(r.plan_timeout_s),
+                   keypoint_interval_s=float(r.keypoint_interval_s),
+                   path_tolerance_m=float(r.path_tolerance_m), limit_fraction=float(r.limit_fraction),
+                   planner_policy=str(r.planner_policy))
 
 
 @dataclass(frozen=True)

@@ -74,16 +74,16 @@ def config_dict(settings: SessionSettings) -> dict[str, Any]:
     connect = [check_endpoint(e, remote, "zenoh connect") for e in settings.connect]
     if settings.mode == "client" and not connect:
         raise ValueError("a zenoh client needs at least one connect endpoint")
-    config: dict[str, Any] = {
+    session: dict[str, Any] = {
         "mode": settings.mode,
         "scouting": {"multicast": {"enabled": False, "listen": False}, "gossip": {"enabled": False}},
         "listen": {"endpoints": listen},
         "connect": {"endpoints": connect},
     }
     if remote:
-        config["transport"] = _remote_transport(settings.remote, settings.mode)
-    config.update(settings.extra)
-    return config
+        session["transport"] = _remote_transport(settings.remote, settings.mode)
+    session.update(settings.extra)
+    return session
 
 
 def _remote_transport(r: RemoteAccess, mode: str) -> dict[str, Any]:
@@ -130,24 +130,24 @@ def subscribe(session, key_expr: str, callback: Callable[[Any], None], *, liveli
     return declarer.declare_subscriber(key_expr, zenoh.handlers.Callback(callback, indirect=False))
 
 
-def settings_from_config(zenoh_section: dict[str, Any], role: str, *, listen: list[str] | None = None,
+def settings_from_config(zenoh, role: str, *, listen: list[str] | None = None,
                          connect: list[str] | None = None) -> SessionSettings:
-    """Session settings from the `[zenoh]` table: role "service" (router, listens) or "client" (connects)."""
+    """Session settings from the `[zenoh]` settings (`controller.settings.ZenohSettings`): role "service" (router,
+    listens) or "client" (connects)."""
     remote = None
-    if zenoh_section.get("remote_access", False):
+    if zenoh.remote_access:
         remote = RemoteAccess(
-            root_ca_certificate=zenoh_section.get("tls_root_ca_certificate", ""),
-            listen_certificate=zenoh_section.get("tls_listen_certificate", ""),
-            listen_private_key=zenoh_section.get("tls_listen_private_key", ""),
-            dictionary_file=zenoh_section.get("auth_dictionary_file", ""),
-            user=zenoh_section.get("auth_user", ""),
-            password=_read_password(zenoh_section.get("auth_password_file", "")))
+            root_ca_certificate=zenoh.tls_root_ca_certificate,
+            listen_certificate=zenoh.tls_listen_certificate,
+            listen_private_key=zenoh.tls_listen_private_key,
+            dictionary_file=zenoh.auth_dictionary_file,
+            user=zenoh.auth_user,
+            password=_read_password(zenoh.auth_password_file))
     if role == "service":
-        return SessionSettings(mode="router", listen=tuple(listen if listen is not None else zenoh_section["listen"]),
+        return SessionSettings(mode="router", listen=tuple(listen if listen is not None else zenoh.listen),
                                remote=remote)
     if role == "client":
-        return SessionSettings(mode="client",
-                               connect=tuple(connect if connect is not None else zenoh_section["connect"]),
+        return SessionSettings(mode="client", connect=tuple(connect if connect is not None else zenoh.connect),
                                remote=remote)
     raise ValueError(f"unknown session role {role!r}")
 

@@ -45,14 +45,14 @@ def run(args, config) -> int:
     from controller.experiments.report import results_table, write_summary
 
     out = Path(args.out)
-    learning = config["learning"]
+    learning = config.settings.learning
     chains = args.chains if args.chains is not None else (QUICK_CHAINS if args.quick else DEMO_CHAINS)
     iterations = (args.iterations if args.iterations is not None
                   else (QUICK_ITERATIONS if args.quick else DEMO_ITERATIONS))
     if chains < 1 or iterations < 1:
         raise ValueError(f"--chains and --iterations must be at least 1 (got {chains}, {iterations})")
-    seed = args.seed if args.seed is not None else int(learning["seed"])
-    workers = int(learning["workers"]) or (os.cpu_count() or 1)
+    seed = args.seed if args.seed is not None else int(learning.seed)
+    workers = int(learning.workers) or (os.cpu_count() or 1)
     log.info("wmra demo: writing to %s (%d chains x %d iterations%s)", out, chains, iterations,
              ", --quick" if args.quick else "")
     summary = run_pipeline(out, config, chains, iterations, seed, workers)

@@ -30,8 +30,8 @@ def run(args, config) -> int:
         raise WmraError("wmra joystick needs a terminal (stdin is not a tty)")
     if not (0 < args.speed <= 0.2 and 0 < args.turn <= 1.0):
         raise ValueError("--speed must be in (0, 0.2] m/s and --turn in (0, 1] rad/s")
-    keys = ArmKeys(args.arm or config["zenoh"]["arm"])
-    settings = settings_from_config(config["zenoh"], "client", connect=[args.connect] if args.connect else None)
+    keys = ArmKeys(args.arm or config.settings.zenoh.arm)
+    settings = settings_from_config(config.settings.zenoh, "client", connect=[args.connect] if args.connect else None)
     session = open_session(settings)
     gamepad = None
     if not args.no_gamepad:

@@ -23,12 +23,8 @@ def register(sub, common) -> None:
 
 
 def library_path(args, config) -> Path:
-    if getattr(args, "library", None):
-        return Path(args.library)
-    try:
-        return Path(config.get("replay.library"))
-    except KeyError:
-        raise ValueError("--library LIB is required (no [replay] library in the configuration)") from None
+    """--library, else [replay] library."""
+    return Path(args.library) if getattr(args, "library", None) else Path(config.settings.replay.library)
 
 
 def run(args, config) -> int:

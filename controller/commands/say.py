@@ -42,8 +42,8 @@ def run(args, config) -> int:
     from controller.api.session import open_session, settings_from_config
     from controller.clients.say import match_instruction
 
-    keys = ArmKeys(args.arm or config["zenoh"]["arm"])
-    settings = settings_from_config(config["zenoh"], "client", connect=[args.connect] if args.connect else None)
+    keys = ArmKeys(args.arm or config.settings.zenoh.arm)
+    settings = settings_from_config(config.settings.zenoh, "client", connect=[args.connect] if args.connect else None)
     session = open_session(settings)
     try:
         text = args.text
@@ -76,7 +76,7 @@ def run(args, config) -> int:
                 log.info("not started")
                 return 1
         reply = _query(session, keys.srv("task"), msg.TaskRequest(match.task).encode(),
-                       float(config["replay"]["plan_timeout_s"]) + 5.0)
+                       config.settings.replay.plan_timeout_s + 5.0)
         if not reply["ok"]:
             raise WmraError(f"task {match.task!r} refused: {reply['error']}")
         log.info("task %r started (run %s, %.1f s)", match.task, reply.get("run"), reply.get("duration_s", 0.0))

@@ -91,7 +91,7 @@ def run(args, config) -> int:
             overrides["seed"] = int(resume.get("seed", overrides["seed"]))
         if args.model is None and isinstance(resume.get("model"), str):
             model = resume["model"]
-    settings = model_named(model).settings(float(config["learning"]["rate_hz"]), **overrides)
+    settings = model_named(model).settings(config.settings.learning.rate_hz, **overrides)
     if model_named(model).still is not None:
         log.warning("segment: model %s leaves still samples out only where it knows the hand and the fingers "
                     "(wmra learn on demonstrations); these columns are segmented whole", model)

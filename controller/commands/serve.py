@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import os
@@ -31,15 +32,15 @@ def register(sub, common) -> None:
 
 def driver_options(config, name: str) -> dict:
     """A driver's options: the configuration table named after it ([sim], [kinova]), if there is one."""
-    section = config.data.get(name, {})
-    return dict(section) if isinstance(section, dict) else {}
+    section = getattr(config.settings, name, None)
+    return dataclasses.asdict(section) if dataclasses.is_dataclass(section) else {}
 
 
 def run(args, config) -> int:
     from controller.service import ControllerService
     from drivers.registry import create_driver
 
-    name = args.driver or config["driver"]["name"]
+    name = args.driver or config.settings.driver.name
     if args.transport:
         if name != "kinova":
             raise ValueError(f"--transport is an option of the kinova driver, not of {name!r}")

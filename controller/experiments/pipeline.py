@@ -224,7 +224,7 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[
             objects["mouth"] = scenes_mod.world_to_base(
                 scene, np.array([*world.mouth_position("world"), 0.0, 0.0, 0.0, 1.0]))
         state = driver.read_state()
-        limits = safety.limits_from_config(config["safety"], driver.info, float(config["control"]["rate_hz"]))
+        limits = safety.limits_from_config(config.settings.safety, driver.info, config.settings.control.rate_hz)
         settings = replace(ReplaySettings.from_config(config), library=str(library))
         job = PlanJob("demo", scene.task, objects, np.asarray(state.q_rad, float), np.asarray(state.ee_pose, float),
                       float(np.mean(state.fingers)), limits, settings)

@@ -196,7 +196,7 @@ def main() -> int:
     for setting in args.set:
         key, _, value = setting.partition("=")
         config.override(key.strip(), tomllib.loads(f"v = {value}")["v"])
-    limits = limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0)
+    limits = limits_from_config(config.settings.safety, arm_info(command_timeout_s=0.1), 100.0)
     planner = PlanningProcess(ReplaySettings(library=str(tmp / "library.sqlite"), planner_policy=args.planner_policy),
                       limits)
     planner.start()

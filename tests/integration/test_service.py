@@ -55,7 +55,7 @@ def service_config(tmp_path, **overrides):
 @pytest.fixture(scope="module")
 def planner():
     config = load_config(None)
-    limits = limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0)
+    limits = limits_from_config(config.settings.safety, arm_info(command_timeout_s=0.1), 100.0)
     p = PlanningProcess(ReplaySettings.from_config(config), limits)
     p.start()
     yield p

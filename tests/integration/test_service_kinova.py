@@ -29,7 +29,7 @@ def running(tmp_path):
     # 100 ms default faulted the link before the loop's first state, and the service rightly stayed there.
     options.update(transport="emulator", emulator_channel=f"wmra-test-{free_port()}", reply_timeout_s=0.5)
     driver = create_driver("kinova", **options)
-    limits = limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0)
+    limits = limits_from_config(config.settings.safety, arm_info(command_timeout_s=0.1), 100.0)
     planner = PlanningProcess(ReplaySettings.from_config(config), limits)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     service = ControllerService(config, driver, listen=[endpoint], planner=planner)

@@ -4,6 +4,7 @@ the arm; a client with a wrong password, or without TLS, cannot even connect."""
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import subprocess
 import time
@@ -54,8 +55,8 @@ def test_only_authenticated_clients_reach_the_service(tmp_path, planner):
             time.sleep(0.02)
 
         def client_settings(user, password_file):
-            z = dict(config["zenoh"], tls_root_ca_certificate=str(tmp_path / "ca.pem"), auth_user=user,
-                     auth_password_file=str(password_file))
+            z = dataclasses.replace(config.settings.zenoh, tls_root_ca_certificate=str(tmp_path / "ca.pem"),
+                                    auth_user=user, auth_password_file=str(password_file))
             return settings_from_config(z, "client", connect=[endpoint])
 
         alice = open_session(client_settings("alice", tmp_path / "alice.pw"))

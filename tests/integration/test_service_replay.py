@@ -83,7 +83,7 @@ def library(tmp_path_factory):
 def planner(library):
     config = load_config(None)
     settings = ReplaySettings(library=str(library))
-    p = PlanningProcess(settings, limits_from_config(config["safety"], arm_info(command_timeout_s=0.1), 100.0))
+    p = PlanningProcess(settings, limits_from_config(config.settings.safety, arm_info(command_timeout_s=0.1), 100.0))
     p.start()
     yield p
     p.close()
@@ -165,7 +165,7 @@ def test_joystick_preempts_a_replay_but_streaming_zeros_does_not(running):
 # ----- the replay pipeline's pure steps ------------------------------------------------------------------------
 
 def _limits():
-    return limits_from_config(load_config(None)["safety"], arm_info(command_timeout_s=0.1), 100.0)
+    return limits_from_config(load_config(None).settings.safety, arm_info(command_timeout_s=0.1), 100.0)
 
 
 def _plan_arc(seconds, scale=1.0):

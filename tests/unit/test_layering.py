@@ -69,3 +69,38 @@ NOT_IN_MOTION_CODE = ("multiprocessing", "concurrent", "threading", "subprocess"
 def test_trajectory_and_motions_import_no_process_zenoh_or_driver_backend(module):
     bad = sorted(name for name in imported_modules(ROOT / module) if _under(name, NOT_IN_MOTION_CODE))
     assert not bad, f"{module} imports {', '.join(bad)}"
+
+
+def _reads_raw_configuration(path: Path) -> list[int]:
+    """Lines where a module indexes the configuration (`config[...]`, `self.config[...]`) or reaches its raw
+    tables (`config.get(...)`, `config.data`) instead of its typed settings (`config.settings`)."""
+    def is_config(node) -> bool:
+        return (isinstance(node, ast.Name) and node.id == "config") or (isinstance(node, ast.Attribute)
+                                                                          and node.attr == "config")
+    lines = []
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Subscript) and is_config(node.value):
+            lines.append(node.lineno)
+        elif isinstance(node, ast.Attribute) and node.attr in ("get", "data") and is_config(node.value):
+            lines.append(node.lineno)
+    return sorted(set(lines))
+
+
+# The configuration's own module, and `wmra config show`, which prints the raw values with their origins.
+RAW_CONFIGURATION_READERS = {"controller/config.py", "controller/commands/config.py"}
+
+
+def test_only_the_configuration_module_reads_the_raw_configuration():
+    offenders = [f"{path.relative_to(ROOT)}:{line}"
+                 for package in ("controller", "drivers", "learning")
+                 for path in sorted((ROOT / package).rglob("*.py"))
+                 if str(path.relative_to(ROOT)) not in RAW_CONFIGURATION_READERS
+                 for line in _reads_raw_configuration(path)]
+    assert not offenders, "read the typed settings (config.settings) instead: " + ", ".join(offenders)
+
+
+def test_the_raw_configuration_check_sees_reads(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("a = config['control']\nb = self.config['x']['y']\nc = config.get('a.b')\nd = config.data\n"
+                     "e = config.settings.control.rate_hz\nf = other['control']\n")
+    assert _reads_raw_configuration(probe) == [1, 2, 3, 4]

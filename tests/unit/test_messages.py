@@ -1,5 +1,6 @@
 """The zenoh payload schemas, keys and session configuration: every field's validation, and the loopback rule."""
 
+import dataclasses
 import json
 import math
 import warnings
@@ -10,7 +11,7 @@ import pytest
 from controller.api import messages as msg
 from controller.api.keys import ArmKeys, check_name
 from controller.api.session import RemoteAccess, SessionSettings, config_dict, settings_from_config, zenoh_config
-from controller.config import load_defaults
+from controller.config import load_config
 
 NOW = 1_700_000_000.0
 
@@ -158,7 +159,7 @@ def test_session_config_is_loopback_only_with_scouting_off():
 
 
 def test_defaults_give_a_loopback_router_and_client():
-    z = load_defaults()["zenoh"]
+    z = load_config(None).settings.zenoh
     service = settings_from_config(z, "service")
     client = settings_from_config(z, "client")
     assert service.mode == "router" and service.listen == ("tcp/127.0.0.1:7447",) and service.remote is None
@@ -179,8 +180,9 @@ def test_remote_access_needs_tls_and_authentication(tmp_path):
         config_dict(SessionSettings(mode="router", listen=("tcp/0.0.0.0:7447",), remote=remote))
     password = tmp_path / "password"
     password.write_text("secret\n")
-    z = dict(load_defaults()["zenoh"], remote_access=True, connect=["tls/arm.local:7447"], auth_user="alice",
-             auth_password_file=str(password), tls_root_ca_certificate="/etc/wmra/ca.pem")
+    z = dataclasses.replace(load_config(None).settings.zenoh, remote_access=True, connect=("tls/arm.local:7447",),
+                            auth_user="alice", auth_password_file=str(password),
+                            tls_root_ca_certificate="/etc/wmra/ca.pem")
     client = settings_from_config(z, "client")
     c = config_dict(client)
     assert c["transport"]["auth"]["usrpwd"] == {"user": "alice", "password": "secret"}

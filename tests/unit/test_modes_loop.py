@@ -40,7 +40,7 @@ def make_rig(**driver_options):
     driver.connect()
     clock = Clock()
     states, events = [], []
-    loop = ControlLoop(driver, limits_from_config(config["safety"], driver.info, 100.0),
+    loop = ControlLoop(driver, limits_from_config(config.settings.safety, driver.info, 100.0),
                        LoopSettings.from_config(config), jacobian, publish_state=states.append,
                        publish_event=lambda kind, **f: events.append((kind, f)), clock=clock)
     loop.mouth_m = np.array([5.0, 5.0, 5.0])  # far away: the general speed limit applies

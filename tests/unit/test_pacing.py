@@ -71,7 +71,7 @@ def test_a_period_never_starts_before_its_deadline(spin_max_s):
     driver = create_driver("sim", clock="batch")
     driver.connect()
     try:
-        loop = ControlLoop(driver, limits_from_config(config["safety"], driver.info, 100.0),
+        loop = ControlLoop(driver, limits_from_config(config.settings.safety, driver.info, 100.0),
                            LoopSettings(spin_max_s=spin_max_s), jacobian)
         early = []
         for _ in range(50):
@@ -89,7 +89,7 @@ def test_a_stop_during_the_spin_is_served_at_once_not_after_it():
     driver = create_driver("sim", clock="batch")
     driver.connect()
     try:
-        loop = ControlLoop(driver, limits_from_config(config["safety"], driver.info, 100.0),
+        loop = ControlLoop(driver, limits_from_config(config.settings.safety, driver.info, 100.0),
                            LoopSettings(spin_max_s=0.002), jacobian)
         loop.tick()
         loop.request_estop("test")

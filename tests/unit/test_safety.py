@@ -1,14 +1,14 @@
 """The safety filter: every rule, alone and together, on a linear stand-in for the arm's kinematics (p = p0 + J q)
 so that each rule's geometry is exact; plus randomised commands whose output must satisfy every hard limit."""
 
-import copy
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from controller import safety
-from controller.config import load_defaults
+from controller.config import load_config
 from drivers.jaco.limits import arm_info
 
 DEG = math.pi / 180
@@ -19,9 +19,8 @@ FAR_MOUTH = np.array([5.0, 5.0, 5.0])
 
 
 def section(**changes):
-    s = copy.deepcopy(load_defaults()["safety"])
-    s.update(changes)
-    return s
+    """The default [safety] settings with `changes` (not checked here: limits_from_config's own checks are tested)."""
+    return dataclasses.replace(load_config(None).settings.safety, **changes)
 
 
 def make_limits(**changes):
