@@ -27,17 +27,9 @@ pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim
 from processes import process_is_running, still_running_after  # noqa: E402
 from test_service import KEYS, Client, free_port, planner, running, service_config  # noqa: E402,F401  (fixtures)
 from test_service_clients import children_of, exit_code, serve_log_tail, served_process  # noqa: E402
+from waiting import wait_until  # noqa: E402
 
 SIGTERM_EXIT_S = 3.0
-
-
-def _wait_for(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.1)
-    return False
 
 
 def spawned_children(pid: int) -> list[int]:
@@ -69,7 +61,7 @@ def test_sigterm_stops_the_arm_publishes_the_last_state_answers_a_pending_task_a
     try:
         client.wait_for(lambda s: s.mode == "idle", 10.0)
         rrd = tmp_path / "telemetry.rrd"  # telemetry logging (its start takes seconds beside busy cores)
-        assert _wait_for(lambda: rrd.exists() and rrd.stat().st_size > 1000, 90.0), "telemetry never logged"
+        assert wait_until(lambda: rrd.exists() and rrd.stat().st_size > 1000, 90.0), "telemetry never logged"
         # The planning process is the first one the service spawns (telemetry follows): stopped, the plan of the
         # task below never comes, as with a long plan in progress.
         spawned = spawned_children(proc.pid)
@@ -281,7 +273,7 @@ def test_a_telemetry_process_killed_later_is_reported_in_one_line_and_the_servic
         telemetry = [p for p in multiprocessing.active_children() if p.name == "wmra-telemetry"]
         assert len(telemetry) == 1
         os.kill(telemetry[0].pid, signal.SIGKILL)
-        assert _wait_for(lambda: _telemetry_errors(caplog), 10.0), "the telemetry process's end was not reported"
+        assert wait_until(lambda: _telemetry_errors(caplog), 10.0), "the telemetry process's end was not reported"
         t_reported = time.time()
         time.sleep(0.3)
         assert client.states_since(t_reported) and client.state.mode == "idle"  # the service runs on
@@ -302,7 +294,7 @@ def test_a_failing_telemetry_process_reports_its_error_in_one_line_not_a_traceba
     telemetry = TelemetryProcess(f"tcp/127.0.0.1:{free_port()}", "jaco", str(tmp_path / "rrd"), "")
     telemetry.start()
     try:
-        assert _wait_for(lambda: _telemetry_errors(caplog), 120.0), "the telemetry process's end was not reported"
+        assert wait_until(lambda: _telemetry_errors(caplog), 120.0), "the telemetry process's end was not reported"
     finally:
         telemetry.close(1.0)
     errors = _telemetry_errors(caplog)
@@ -326,7 +318,7 @@ def test_every_start_writes_a_new_rrd_and_a_second_start_leaves_the_first_intact
         try:
             rrd = service.rrd
             assert rrd and os.path.dirname(rrd) == str(folder) and rrd not in written
-            assert _wait_for(lambda: os.path.getsize(rrd) > 1000, 90.0), "telemetry never logged"
+            assert wait_until(lambda: os.path.getsize(rrd) > 1000, 90.0), "telemetry never logged"
         finally:
             service.close()
         written.append(rrd)

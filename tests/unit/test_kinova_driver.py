@@ -13,15 +13,7 @@ from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
 from drivers.kinova.driver import KinovaDriver
 from drivers.kinova.emulator import SERIAL
 from drivers.registry import create_driver
-
-
-def wait_until(predicate, timeout_s: float, period_s: float = 0.01) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(period_s)
-    return predicate()
+from waiting import wait_until
 
 
 def stream(driver, dq, duration_s: float, rate_hz: float = 100.0) -> None:

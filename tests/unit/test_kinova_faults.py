@@ -15,15 +15,7 @@ from drivers.kinova.driver import KinovaDriver
 from drivers.kinova.errors import CommandMismatch, LinkClosed, MalformedPacket, ReplyTimeout
 from drivers.kinova.link import KinovaLink
 from drivers.kinova.transports.can import CanTransport
-
-
-def wait_until(predicate, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
+from waiting import wait_until
 
 
 def hx(text: str) -> bytes:
