@@ -186,7 +186,8 @@ class ControllerService:
     def _check_paths(self) -> None:
         """Refuse, before the arm is connected, the files the service could not use: an unwritable recordings
         directory or telemetry .rrd file, an existing [replay] library that is not a wmra library (a missing one is
-        fine: tasks are then refused, each with the reason)."""
+        fine: tasks are then refused, each with the reason). Without a fixed .rrd, this is where the start takes its
+        new one in [telemetry] rrd_dir (`rrd_for_run`)."""
         self.recorder.check()
         if self.telemetry_enabled and self._telemetry_endpoint():
             from controller.telemetry import check_rrd, rrd_for_run

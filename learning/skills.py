@@ -355,20 +355,19 @@ def align_to_order(order: Sequence[int], sequence: Sequence[int], order_times: S
     return out
 
 
-def _task_steps(order: Sequence[int], members: Sequence[int], segments: Sequence[_Segment],
+def _task_steps(order: Sequence[int], exemplar: int, members: Sequence[int], segments: Sequence[_Segment],
                 samples: Sequence[tuple[np.ndarray, np.ndarray]], demos: Sequence[Demonstration],
                 pid_of: Mapping[int, int], settings: LearnSettings) -> tuple[list[TaskStep], list[dict]]:
-    """The steps of one task: its demonstrations (`members`) aligned to `order`, each step's frame, goal, finger
-    goal and duration from the segments that fill it. Returns the steps and the alignment of every demonstration."""
+    """The steps of one task: its demonstrations (`members`) aligned to `order` (the sequence of demonstration
+    `exemplar`, whose segments' times are the steps'), each step's frame, goal, finger goal and duration from the
+    segments that fill it. Returns the steps and the alignment of every demonstration."""
     filling: list[list[int]] = [[] for _ in order]      # segment indices per step
     alignment = []
     relative = {i: [(segments[k].t_start - float(demos[i].t[0])) / max(float(demos[i].t[-1] - demos[i].t[0]), 1e-9)
                     for k, s in enumerate(segments) if s.demo == i] for i in members}
-    # the order is one demonstration's own sequence: its segments' times are the steps'
-    reference = next(i for i in members if tuple(pid_of[s.label] for s in segments if s.demo == i) == tuple(order))
     for i in members:
         mine = [k for k, s in enumerate(segments) if s.demo == i]
-        steps_of = align_to_order(order, [pid_of[segments[k].label] for k in mine], relative[reference], relative[i])
+        steps_of = align_to_order(order, [pid_of[segments[k].label] for k in mine], relative[exemplar], relative[i])
         for k, step in zip(mine, steps_of):
             if step is not None:
                 filling[step].append(k)
@@ -459,8 +458,9 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
         orders = [tuple(pid_of[s.label] for s in segments if s.demo == i) for i in members]
         counts = Counter(orders)
         best = max(counts.values())
-        order = next(o for o in orders if counts[o] == best)
-        steps, alignment = _task_steps(order, members, segments, samples, demos, pid_of, settings)
+        exemplar = next(i for i, o in zip(members, orders) if counts[o] == best)
+        order = orders[members.index(exemplar)]
+        steps, alignment = _task_steps(order, exemplar, members, segments, samples, demos, pid_of, settings)
         for k, step in enumerate(steps):
             log.info("task %r step %d: primitive %d, %d segments, %.2f s, frame %s (%s), fingers %.2f", name, k,
                      step.primitive, step.stats["n_segments"], step.duration_s, step.frame.frame, step.frame.method,
