@@ -176,8 +176,10 @@ def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event
     keys = ArmKeys(arm)
     logger = TelemetryLogger(rrd_path, viewer)
     lock = threading.Lock()
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    terminated: list[int] = []
+    # Only a list append in the handler: a lock it took (threading.Event.set) could deadlock with this thread
+    # holding it inside Event.wait when the signal lands.
+    signal.signal(signal.SIGTERM, lambda signum, _frame: terminated.append(signum))
 
     def on_state(sample) -> None:
         try:
@@ -196,7 +198,7 @@ def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event
             logger.event(data)
 
     try:  # the recording is closed however this ends, a failed or skipped connection included
-        if done.is_set() or (stop_event is not None and stop_event.is_set()):
+        if terminated or (stop_event is not None and stop_event.is_set()):
             return  # stopped while starting up
         session = open_session(SessionSettings(mode="client", connect=(connect,)))
         # zenoh-python's own callback thread, not `subscribe`: writing to rerun may take long, and zenoh's receive
@@ -204,10 +206,12 @@ def run_telemetry(connect: str, arm: str, rrd_path: str, viewer: str, stop_event
         subscribers = [session.declare_subscriber(keys.state, on_state),
                        session.declare_subscriber(keys.events, on_event)]
         try:
-            while not done.is_set():
-                if stop_event is not None and stop_event.wait(0.2):
-                    break
-                done.wait(0.2 if stop_event is None else 0.0)
+            while not terminated:
+                if stop_event is not None:
+                    if stop_event.wait(0.2):
+                        break
+                else:
+                    time.sleep(0.2)
                 if parent_pid is not None and os.getppid() != parent_pid:
                     break
         finally:

@@ -8,7 +8,7 @@ import logging
 import os
 import signal
 import sys
-import threading
+import time
 
 log = logging.getLogger("wmra.serve")
 
@@ -36,6 +36,9 @@ def driver_options(config, name: str) -> dict:
     return dataclasses.asdict(section) if dataclasses.is_dataclass(section) else {}
 
 
+SIGNAL_POLL_S = 0.05
+
+
 def run(args, config) -> int:
     from controller.service import ControllerService
     from drivers.registry import create_driver
@@ -47,12 +50,12 @@ def run(args, config) -> int:
         config.override("kinova.transport", args.transport)
     driver = create_driver(name, **driver_options(config, name))
     service = ControllerService(config, driver, listen=args.listen, arm=args.arm, rrd=args.rrd, viewer=args.viewer)
-    done = threading.Event()
     received: list[str] = []  # the signal's name, for the last state's reason and the pending queries' errors
 
     def on_signal(signum, _frame) -> None:
+        # Only a list append: a lock taken here (threading.Event.set) can deadlock with the main thread holding it
+        # inside Event.wait when the signal lands, and the service then never shuts down.
         received.append(signal.Signals(signum).name)
-        done.set()
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
@@ -62,8 +65,8 @@ def run(args, config) -> int:
         service.close()  # whatever did start (the driver, the loop) is stopped and released
         raise
     try:
-        while not done.wait(0.5):
-            pass
+        while not received:
+            time.sleep(SIGNAL_POLL_S)   # the handler runs during the sleep; the loop sees it within SIGNAL_POLL_S
     finally:
         reason = received[0] if received else "exiting"
         log.info("wmra serve: %s, shutting down (the arm is stopped first)", reason)
