@@ -86,6 +86,7 @@ class LoopStats:
     wakeups_for_estop: int = 0
     wakeups_for_stop: int = 0
     driver_errors: int = 0
+    stops: int = 0          # e-stops and faults handled: a resume under way is refused when this changes
 
 
 class ControlLoop:
@@ -133,6 +134,7 @@ class ControlLoop:
         self._command_hold_s = float(driver.info.command_timeout_s)
         self.recording: str | None = None
         self.state: ArmState | None = None
+        self._resuming = False
 
     # ----- doors for other threads ------------------------------------------------------------------------
 
@@ -322,6 +324,7 @@ class ControlLoop:
             self._transition(Event.CONNECTED, "driver connected")
 
     def _enter_fault(self, reason: str) -> None:
+        self.stats.stops += 1
         self._safe_driver_stop(StopKind.QUICK)
         self._end_motion()
         self.output.reset()
@@ -333,6 +336,7 @@ class ControlLoop:
         reason, self._estop_reason = self._estop_reason, None
         if reason is None:
             return
+        self.stats.stops += 1
         # Zero at once, then the driver's own emergency stop (drops any queued trajectory).
         try:
             self.driver.send_joint_velocity(np.zeros_like(self.output.sent))
@@ -484,18 +488,43 @@ class ControlLoop:
 
     # ----- requests (run on the loop thread through `call`) ---------------------------------------------
 
-    def resume(self) -> dict:
-        """Leave `estopped` or `fault` for `idle`: never moves; a fault that persists after reconnecting stays."""
+    def resume(self, timeout_s: float = 2.0) -> dict:
+        """Leave `estopped` or `fault` for `idle`; never moves. Called from a thread other than the loop's: the
+        driver's reconnect (a link re-opened, or a simulator started again: 0.1-1 s) runs on the caller's thread
+        while the loop goes on publishing. An e-stop or fault that comes meanwhile wins: the resume is refused."""
+        if threading.current_thread() is self._thread:
+            raise RuntimeError("resume waits on the loop: it is called from another thread")
+        on_loop = self.call if self._thread is not None else (lambda action, timeout_s: action())
+        ticket = on_loop(self._begin_resume, timeout_s)
+        if "note" in ticket:
+            return ticket
+        try:
+            self.driver.reconnect()
+        except Exception as e:  # noqa: BLE001
+            on_loop(self._abandon_resume, timeout_s)
+            raise RuntimeError(f"reconnect failed: {e}") from None
+        return on_loop(lambda: self._finish_resume(ticket["stops"]), timeout_s)
+
+    def _begin_resume(self) -> dict:
         mode = self.mode
         if mode not in (Mode.ESTOPPED, Mode.FAULT):
             return {"mode": mode.value, "note": "nothing to resume"}
-        # Re-establish control after the driver's emergency or quick stop (on a real arm the stop may have
-        # released API control); reconnecting never moves the arm.
-        try:
-            self.driver.reconnect()
-            state = self.driver.read_state()
-        except Exception as e:  # noqa: BLE001
-            raise RuntimeError(f"reconnect failed: {e}") from None
+        if self._resuming:
+            raise RuntimeError("a resume is already in progress")
+        self._resuming = True
+        return {"stops": self.stats.stops}
+
+    def _abandon_resume(self) -> dict:
+        self._resuming = False
+        return {}
+
+    def _finish_resume(self, stops: int) -> dict:
+        self._resuming = False
+        if self.stats.stops != stops or self.mode not in (Mode.ESTOPPED, Mode.FAULT):
+            raise RuntimeError(f"an e-stop or fault came during the resume: the arm stays in mode '{self.mode.value}'")
+        state = self._read_state()
+        if state is None:
+            raise RuntimeError("the driver failed after reconnecting")
         self.state = state
         if state.faults:
             raise RuntimeError(f"the arm still reports faults: {'; '.join(state.faults)}")

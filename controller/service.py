@@ -81,7 +81,7 @@ class ControllerService:
         self.recorder = Recorder(Path(s.teleop.recordings_dir))
         self.loop: ControlLoop | None = None
         self._stopped = threading.Event()
-        self._pending: dict[str, Any] = {}   # deferred queries (srv/task waiting on its plan) by run id
+        self._pending: dict[str, tuple] = {}  # deferred queries (srv/task waiting on its plan, srv/resume), by key
         self._pending_lock = threading.Lock()
 
     # ----- life cycle ---------------------------------------------------------------------------------------
@@ -209,22 +209,24 @@ class ControllerService:
         """The telemetry process is a local client: it needs a loopback endpoint among those listened on."""
         return next((e for e in self.listen if e.startswith("tcp/127.0.0.1:")), None)
 
-    def _hold_query(self, run_id: str, query) -> None:
-        """Keep a deferred query until its answer (or the service's close) takes it."""
+    def _hold_query(self, key: str, query, **fields: Any) -> None:
+        """Keep a deferred query until its answer (or the service's close, replying an error with `fields`)
+        takes it."""
         with self._pending_lock:
             if self._stopped.is_set():
                 raise RuntimeError("the service is shutting down")
-            self._pending[run_id] = query
+            self._pending[key] = (query, fields)
 
-    def _take_query(self, run_id: str):
+    def _take_query(self, key: str):
         with self._pending_lock:
-            return self._pending.pop(run_id, None)
+            query, _ = self._pending.pop(key, (None, None))
+            return query
 
     def _answer_pending(self, error: str) -> None:
         with self._pending_lock:
             pending, self._pending = self._pending, {}
-        for run_id, query in pending.items():
-            _reply(query, msg.reply_error(error, run=run_id))
+        for query, fields in pending.values():
+            _reply(query, msg.reply_error(error, **fields))
 
     def wait(self, timeout_s: float | None = None) -> bool:
         return self._stopped.wait(timeout_s)
@@ -371,9 +373,28 @@ class ControllerService:
 
     # ----- queryables ---------------------------------------------------------------------------------------
 
-    def _srv_resume(self, query, payload: bytes) -> dict:
+    def _srv_resume(self, query, payload: bytes):
+        """The driver's reconnect takes up to a second: it runs on a thread of its own, so that neither the loop
+        nor zenoh's thread (which may carry the next stop) waits for it."""
         msg.parse_empty_request(payload, "srv/resume")
-        return self.loop.call(self.loop.resume)
+        key = f"resume-{uuid.uuid4().hex[:12]}"
+        self._hold_query(key, query)
+
+        def resume() -> None:
+            try:
+                reply = msg.reply_ok(**self.loop.resume())
+            except (RuntimeError, TimeoutError) as e:
+                self.counters.reject("srv/resume", e)
+                reply = msg.reply_error(str(e))
+            except Exception as e:  # noqa: BLE001 - a bug answers with an error, never kills the service
+                self.counters.failed("srv/resume", e)
+                reply = msg.reply_error(f"internal error: {type(e).__name__}: {e}")
+            query_now = self._take_query(key)
+            if query_now is not None:  # else answered already: the service is shutting down
+                _reply(query_now, reply)
+
+        threading.Thread(target=resume, name="wmra-resume", daemon=True).start()
+        return _DEFERRED
 
     def _srv_status(self, query, payload: bytes) -> dict:
         msg.parse_empty_request(payload, "srv/status")
@@ -449,7 +470,7 @@ class ControllerService:
             except Exception as e:  # noqa: BLE001 - the reply carries it
                 _reply(query, msg.reply_error(str(e), run=run_id))
 
-        self._hold_query(run_id, query)
+        self._hold_query(run_id, query, run=run_id)
         try:
             self._planner.submit(run_id, request.instruction, objects, np.asarray(state.q_rad, float),
                                  np.asarray(state.ee_pose, float),

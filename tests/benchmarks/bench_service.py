@@ -365,7 +365,7 @@ def main() -> int:
             out.append((found - t_sent) if found is not None else float("nan"))
             if key == KEYS.estop:
                 wait_mode("estopped", 2.0)
-                service.loop.call(service.loop.resume)
+                service.loop.resume()
         return out
 
     stops = stop_trials(KEYS.stop)

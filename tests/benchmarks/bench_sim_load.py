@@ -144,9 +144,9 @@ RESUMES_S: list[float] = []  # how long each resume took (srv/resume answers wit
 
 def resume(service: ControllerService) -> None:
     """Clear a fault as a user would (srv/resume): the driver's reconnect restarts a silent simulator (a fork and a
-    world build, on the loop's thread: seconds on a loaded machine, so waited for longer than srv/resume does)."""
+    world build, off the loop's thread: seconds on a loaded machine, so each loop request is waited for longer)."""
     started = time.monotonic()
-    service.loop.submit(service.loop.resume).wait(60.0)
+    service.loop.resume(timeout_s=60.0)
     wait_mode(service, "idle", 30.0)
     RESUMES_S.append(time.monotonic() - started)
 

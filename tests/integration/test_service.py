@@ -525,6 +525,48 @@ def test_a_driver_fault_stops_everything_and_resume_never_moves(running):
     assert np.linalg.norm(position(client.state) - before) < 0.002
 
 
+def slow_reconnect(driver, seconds: float) -> None:
+    """The driver's reconnect takes `seconds` longer, as a simulator started again or a USB link re-opened does."""
+    reconnect = driver.reconnect
+
+    def slow() -> None:
+        time.sleep(seconds)
+        reconnect()
+
+    driver.reconnect = slow
+
+
+def test_the_state_stream_goes_on_while_resume_reconnects(running):
+    service, client, _ = running
+    service.driver.inject_fault("motor overheated")
+    client.wait_for(lambda s: s.mode == "fault", 1.0)
+    slow_reconnect(service.driver, 0.6)
+    asked = time.time()
+    reply = client.query("resume")
+    answered = time.time()
+    assert reply["ok"] and reply["mode"] == "idle", reply
+    during = [s.t for s in client.states_since(asked) if s.t <= answered]
+    assert answered - asked >= 0.6 and len(during) >= 30, (answered - asked, len(during))  # 100 Hz: about 60
+    assert max(np.diff([asked, *during, answered])) < 0.3  # no stall the length of the reconnect
+
+
+def test_an_estop_during_a_resume_wins(running):
+    service, client, _ = running
+    client.session.put(KEYS.estop, b"")
+    client.wait_for(lambda s: s.mode == "estopped", 1.0)
+    slow_reconnect(service.driver, 0.6)
+    resumed: list[dict] = []
+    asking = threading.Thread(target=lambda: resumed.append(client.query("resume")))
+    asking.start()
+    time.sleep(0.2)
+    client.session.put(KEYS.estop, b"")
+    asking.join(5.0)
+    assert resumed and resumed[0]["ok"] is False and "e-stop or fault came during the resume" in resumed[0]["error"]
+    time.sleep(0.2)
+    assert client.state.mode == "estopped"
+    assert client.query("resume")["mode"] == "idle"  # a resume of its own clears it
+
+
 def _can_use_sched_fifo() -> bool:
     result = []
 
