@@ -1,8 +1,9 @@
 """The control loop's inbound doors, cheap and non-blocking for the caller: a size-one mailbox (a newer item
-replaces an unread one) and a request run on the loop thread with a reply."""
+replaces an unread one) and requests run on the loop thread with a reply."""
 
 from __future__ import annotations
 
+import queue
 import threading
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -43,3 +44,27 @@ class Request:
         if self.error is not None:
             raise self.error
         return self.result or {}
+
+
+class RequestQueue:
+    """Requests from any thread, run in arrival order by the loop thread (`run_all`, once a period)."""
+
+    def __init__(self) -> None:
+        self._queue: queue.SimpleQueue[Request] = queue.SimpleQueue()
+
+    def submit(self, action: Callable[[], dict]) -> Request:
+        request = Request(action)
+        self._queue.put(request)
+        return request
+
+    def run_all(self) -> None:
+        while True:
+            try:
+                request = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                request.result = request.action()
+            except BaseException as e:  # noqa: BLE001 - handed back to the requester
+                request.error = e
+            request.done.set()

@@ -1,32 +1,21 @@
 """The 100 Hz control loop: read the state, take the one pending command, filter it, send it, publish.
 
-It runs in its own thread and does nothing CPU-heavy: planning, IK of whole plans and file writing happen
-elsewhere (another process, or an I/O thread fed through a queue), because a CPU-bound Python thread delays a
-sleep-paced loop by about 5 ms (docs/reference.md, section 6). It is paced by absolute deadlines
-(`controller.pacing`).
-
-Inputs arrive from other threads through three doors, all cheap and non-blocking for the caller:
-- `offer_joystick`: a size-one mailbox; a newer command replaces an unread one (stale commands are dropped,
-  never queued), and the loop keeps the last one it read until the joystick timeout.
-- `request_stop` / `request_estop`: flags that also wake the loop at once. The e-stop sends zero and tells the
-  driver to stop before anything else; a soft stop runs one extra period straight away, so the first
-  decelerating command does not wait for the next period.
-- `submit`: a request (resume, record, replay, ...) executed by the loop between periods, with a reply.
-
-What moves the arm is one motion object at a time (`controller.motions`: the joystick, a replay); the loop asks it
-for its target each period, in the modes it runs in, and sends that through `controller.safety.filter_velocity`.
-Every state change goes through `controller.modes`; recording observes the published state.
+It runs in its own thread, paced by absolute deadlines (`controller.pacing`), and does nothing CPU-heavy (planning
+runs in another process, file writing on an I/O thread): a CPU-bound Python thread delays a sleep-paced loop by
+about 5 ms (docs/reference.md, section 6). Other threads reach it through cheap, non-blocking doors
+(`controller.inbox`): the joystick's size-one mailbox (a newer command replaces an unread one), stop and e-stop
+flags that wake it at once (the e-stop sends zero and stops the driver before anything else; a soft stop's first
+decelerating command goes out at once), and requests run between periods with a reply. One motion object at a
+time moves the arm (`controller.motions`), its target sent through `controller.safety.filter_velocity`; every mode
+change goes through `controller.modes`; recording observes the published state (`controller.recording_tap`).
 """
 
 from __future__ import annotations
 
 import logging
-import math
-import queue
 import threading
 import time
-from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
@@ -37,56 +26,16 @@ from controller.modes import (ACCEPTS_JOYSTICK, ACCEPTS_RECORD_START, ACCEPTS_TA
 from controller.motions.joystick import JoystickInput, JoystickMotion
 from controller.motions.motion import Motion
 from controller.motions.replay import ReplayMotion
-from controller.inbox import Request
+from controller.inbox import Request, RequestQueue
+from controller.loop_settings import LoopSettings, LoopStats
 from controller.output import FilteredOutput
-from controller.pacing import DeadlinePacer, PeriodLog, use_realtime_priority
-from controller.trajectory import JointTrajectory, wrap_angle
+from controller.pacing import DeadlinePacer, PacedThread, PeriodLog
+from controller.recording_tap import RecordingTap
+from controller.state_report import loop_timing, state_message
+from controller.trajectory import JointTrajectory
 from drivers.base import ArmDriver, ArmState, StopKind
 
 log = logging.getLogger("wmra.loop")
-
-@dataclass(frozen=True)
-class LoopSettings:
-    rate_hz: float = 100.0
-    joystick_timeout_s: float = 0.2
-    stopped_speed_rad_s: float = math.radians(0.5)
-    teleop_damping: float = 0.03
-    preempt_linear_m_s: float = 0.01
-    preempt_angular_rad_s: float = 0.05
-    preempt_fingers_1_s: float = 0.05
-    tracking_gain_1_s: float = 4.0
-    replay_start_tolerance_rad: float = 0.05
-    realtime_priority: int = 0   # SCHED_FIFO priority of the loop thread; 0: normal scheduling
-    spin_max_s: float = 0.0      # cap of the learned wake margin spun before each deadline; 0: sleep only
-
-    def __post_init__(self) -> None:
-        # Bounded: the spin takes a CPU that the service's other threads (zenoh's, the planner's result thread) need
-        # on a small machine, so at least three quarters of every period stay free of it.
-        quarter_period_s = 0.25 / self.rate_hz
-        if not 0.0 <= self.spin_max_s <= quarter_period_s:
-            raise ValueError(f"[control] spin_max_ms must be between 0 and a quarter of the period "
-                             f"({quarter_period_s * 1e3:g} ms at {self.rate_hz:g} Hz), got {self.spin_max_s * 1e3:g}")
-
-    @classmethod
-    def from_config(cls, config) -> "LoopSettings":
-        c, t, r = config.settings.control, config.settings.teleop, config.settings.replay
-        return cls(rate_hz=float(c.rate_hz), joystick_timeout_s=float(c.joystick_timeout_ms) / 1000.0,
-                   stopped_speed_rad_s=math.radians(float(c.stopped_speed_deg_s)),
-                   teleop_damping=float(t.damping), preempt_linear_m_s=float(t.preempt_linear_m_s),
-                   preempt_angular_rad_s=float(t.preempt_angular_rad_s),
-                   preempt_fingers_1_s=float(t.preempt_fingers_1_s),
-                   tracking_gain_1_s=float(r.tracking_gain_1_s),
-                   realtime_priority=int(c.realtime_priority),
-                   spin_max_s=float(c.spin_max_ms) / 1000.0)
-
-
-@dataclass
-class LoopStats:
-    periods: int = 0
-    wakeups_for_estop: int = 0
-    wakeups_for_stop: int = 0
-    driver_errors: int = 0
-    stops: int = 0          # e-stops and faults handled: a resume under way is refused when this changes
 
 
 class ControlLoop:
@@ -106,8 +55,7 @@ class ControlLoop:
         self.jacobian = jacobian
         self.publish_state = publish_state
         self.publish_event = publish_event or (lambda kind, **fields: None)
-        self.record_sample = record_sample
-        self.on_recording_end = on_recording_end
+        self.recording_tap = RecordingTap(record_sample, on_recording_end)
         self.on_tick = on_tick
         self.clock = clock
         self.period_s = 1.0 / settings.rate_hz
@@ -116,30 +64,28 @@ class ControlLoop:
         self.stats = LoopStats()
         self.pacer = DeadlinePacer(self.period_s, settings.spin_max_s, self._serve_wake, clock)
         self.periods = PeriodLog(self.period_s)
-        self._joystick = JoystickInput(settings.joystick_timeout_s, (settings.preempt_linear_m_s,
+        self.joystick_input = JoystickInput(settings.joystick_timeout_s, (settings.preempt_linear_m_s,
                                        settings.preempt_angular_rad_s, settings.preempt_fingers_1_s), clock)
-        self._requests: queue.SimpleQueue[Request] = queue.SimpleQueue()
+        self._requests = RequestQueue()
         self._stop_reason: str | None = None
         self._estop_reason: str | None = None
         self._shutdown_reason: str | None = None    # set once by `shut_down`; the loop then never leaves stopping
         self._shutting_down = False                 # loop thread: the shutdown's soft stop was made
-        self._running = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._paced = PacedThread("wmra-control", self.tick, self.pacer, settings.realtime_priority)
+        self._running = self._paced.running
         # Loop-thread state.
         self.output = FilteredOutput(driver, limits)
         self._jacobian: np.ndarray | None = None
         self._motion: Motion | None = None
-        # How long the driver goes on with the last velocity command when no new one comes: the most a late period
-        # can have moved the arm along a replay.
+        # How long the driver goes on with its last velocity command: the most a late period moves a replay on.
         self._command_hold_s = float(driver.info.command_timeout_s)
-        self.recording: str | None = None
         self.state: ArmState | None = None
         self._resuming = False
 
     # ----- doors for other threads ------------------------------------------------------------------------
 
     def offer_joystick(self, command: JoystickCommand) -> None:
-        self._joystick.offer(command)
+        self.joystick_input.offer(command)
 
     def request_stop(self, reason: str = "stop") -> None:
         self._stop_reason = reason
@@ -150,9 +96,7 @@ class ControlLoop:
         self.pacer.wake()
 
     def submit(self, action: Callable[[], dict]) -> Request:
-        request = Request(action)
-        self._requests.put(request)
-        return request
+        return self._requests.submit(action)
 
     def call(self, action: Callable[[], dict], timeout_s: float = 2.0) -> dict:
         """Run `action` on the loop thread and return its reply."""
@@ -193,6 +137,11 @@ class ControlLoop:
         return self._motion if isinstance(self._motion, ReplayMotion) else None
 
     @property
+    def recording(self) -> str | None:
+        """The recording in progress, if any."""
+        return self.recording_tap.name
+
+    @property
     def primitive(self) -> int | None:
         """The learned primitive the active motion executes."""
         motion = self._motion
@@ -201,33 +150,22 @@ class ControlLoop:
     # ----- life cycle ---------------------------------------------------------------------------------------
 
     def start(self) -> None:
-        if self._thread is not None:
-            return
         if self.clock is not time.monotonic:
             raise ValueError("the loop thread paces itself on time.monotonic; a custom clock is for driving tick()")
-        self._running.set()
-        self._thread = threading.Thread(target=self._run, name="wmra-control", daemon=True)
-        self._thread.start()
+        self._paced.start()
 
     def stop(self, timeout_s: float = 2.0) -> None:
-        self._running.clear()
-        self.pacer.wake()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-            self._thread = None
-        try:
-            self.driver.stop(StopKind.SOFT)
-        except Exception:  # noqa: BLE001 - stop never raises by contract; be sure anyway
-            log.exception("driver stop failed")
+        self._paced.stop(timeout_s)
+        self._safe_driver_stop(StopKind.SOFT)
 
     def shut_down(self, reason: str, rest_timeout_s: float = 1.0) -> None:
         """End the loop for good (the service is closing): a soft stop brings the arm to rest through the filter in
         mode `stopping` (for at most `rest_timeout_s`), the driver stops it, and `disconnected` is the last state
         published, with its `mode` event. Nothing is accepted meanwhile: `stopping` takes no joystick nor task."""
-        if self._thread is not None and self._running.is_set():
+        if self._paced.thread is not None and self._running.is_set():
             self._shutdown_reason = reason
             self.pacer.wake()
-            self._thread.join(rest_timeout_s)
+            self._paced.thread.join(rest_timeout_s)
         self.stop()
         # The loop thread has ended (or is stuck in a driver call, where nothing better can be done): from here on
         # this thread owns the mode machine.
@@ -242,20 +180,9 @@ class ControlLoop:
             self.state = state
             self._publish(state)
 
-    def _run(self) -> None:
-        use_realtime_priority(self.settings.realtime_priority)
-        deadline = self.clock()
-        while self._running.is_set():
-            self.tick()
-            if not self._running.is_set():
-                break
-            deadline = self.pacer.next_deadline(deadline)
-            self.pacer.wait_until(deadline)
-
     def _serve_wake(self) -> bool:
-        """The pacer was woken: an e-stop is handled now; a stop's first decelerating command goes out now, not at
-        the next period (the period schedule itself is kept: drivers hold the latest command, so nothing queues up).
-        Returns whether the loop goes on."""
+        """The pacer was woken: an e-stop is handled now, a stop's first decelerating command goes out now (the
+        period schedule is kept: drivers hold the latest command). Returns whether the loop goes on."""
         if self._estop_reason is not None:
             self.stats.wakeups_for_estop += 1
             self._handle_estop()
@@ -280,7 +207,7 @@ class ControlLoop:
         if self._estop_reason is not None:
             self._handle_estop()
         self._check_faults(state)
-        self._run_requests()
+        self._requests.run_all()
         if self._stop_reason is not None:
             reason, self._stop_reason = self._stop_reason, None
             self._soft_stop(reason)
@@ -362,21 +289,21 @@ class ControlLoop:
         if isinstance(self._motion, JoystickMotion):
             self._motion = None
         if neutral_needed:
-            self._joystick.neutral_needed = True
+            self.joystick_input.neutral_needed = True
 
     def _end_motion(self) -> None:
-        """Forget every motion: the joystick's, a replay's (no task_done transition: the caller's e-stop or fault
-        sets the mode); a recording ends."""
+        """Forget every motion and end a recording (no task_done transition: the caller's e-stop or fault sets
+        the mode)."""
         self._drop_joystick(neutral_needed=True)
         if self._replay() is not None:
             self._finish_replay("cancelled", ok=False, done_event=False)
-        self._close_recording("motion ended")
+        self.recording_tap.close("motion ended")
 
     def _soft_stop(self, reason: str) -> None:
         self._drop_joystick(neutral_needed=True)
         if self.run_id is not None:
             self._finish_replay(f"stopped: {reason}", ok=False, done_event=False)
-        self._close_recording(f"stopped: {reason}")
+        self.recording_tap.close(f"stopped: {reason}")
         t = self._transition(Event.STOP, reason)
         if t is not None:
             self.publish_event("stop", reason=reason)
@@ -398,21 +325,9 @@ class ControlLoop:
         if self.mode is Mode.TEACHING:
             self._transition(Event.STOP, reason)
 
-    def _run_requests(self) -> None:
-        while True:
-            try:
-                request = self._requests.get_nowait()
-            except queue.Empty:
-                return
-            try:
-                request.result = request.action()
-            except BaseException as e:  # noqa: BLE001 - handed back to the requester
-                request.error = e
-            request.done.set()
-
     def _take_joystick(self) -> None:
         mode = self.mode
-        taken = self._joystick.take(mode in ACCEPTS_JOYSTICK)
+        taken = self.joystick_input.take(mode in ACCEPTS_JOYSTICK)
         if taken is None:
             return
         command, arrived, active = taken
@@ -470,19 +385,9 @@ class ControlLoop:
     def _publish(self, state: ArmState) -> None:
         if self.publish_state is None:
             return
-        if self.record_sample is not None and self.recording is not None:
-            self.record_sample(state, {"primitive": self.primitive})
-        # Every field is built before `t` is stamped (the loop statistics, once a second, take about 0.5 ms), so
-        # `t` is the moment the message leaves the loop: only its encoding and zenoh's delivery follow it.
-        fields = dict(
-            seq=int(state.seq), mode=self.mode.value, q=_list(state.q_rad), dq=_list(state.dq_rad_s),
-            pose=_list(state.ee_pose), fingers=_list(state.fingers), task=self.task, primitive=self.primitive,
-            run=self.run_id, recording=self.recording, faults=list(state.faults), cmd=_list(self.output.command),
-            sent=_list(self.output.sent), limits=list(self.output.limited),
-            loop=self.timing() if self.stats.periods % int(round(self.settings.rate_hz)) == 0 else None)
-        message = StateMessage(t=time.time(), **fields)
+        self.recording_tap.observe(state, self.primitive)
         try:
-            self.publish_state(message)
+            self.publish_state(state_message(self, state))
         except Exception:  # noqa: BLE001 - a publishing failure must not stop the control loop
             log.exception("state publish failed")
 
@@ -492,34 +397,31 @@ class ControlLoop:
         """Leave `estopped` or `fault` for `idle`; never moves. Called from a thread other than the loop's: the
         driver's reconnect (a link re-opened, or a simulator started again: 0.1-1 s) runs on the caller's thread
         while the loop goes on publishing. An e-stop or fault that comes meanwhile wins: the resume is refused."""
-        if threading.current_thread() is self._thread:
+        if threading.current_thread() is self._paced.thread:
             raise RuntimeError("resume waits on the loop: it is called from another thread")
-        on_loop = self.call if self._thread is not None else (lambda action, timeout_s: action())
+        on_loop = self.call if self._paced.thread is not None else (lambda action, timeout_s: action())
         ticket = on_loop(self._begin_resume, timeout_s)
         if "note" in ticket:
             return ticket
+        failed = None
         try:
             self.driver.reconnect()
-        except Exception as e:  # noqa: BLE001
-            on_loop(self._abandon_resume, timeout_s)
-            raise RuntimeError(f"reconnect failed: {e}") from None
-        return on_loop(lambda: self._finish_resume(ticket["stops"]), timeout_s)
+        except Exception as e:  # noqa: BLE001 - the reply carries it
+            failed = f"reconnect failed: {e}"
+        return on_loop(lambda: self._finish_resume(ticket["stops"], failed), timeout_s)
 
     def _begin_resume(self) -> dict:
-        mode = self.mode
-        if mode not in (Mode.ESTOPPED, Mode.FAULT):
-            return {"mode": mode.value, "note": "nothing to resume"}
+        if self.mode not in (Mode.ESTOPPED, Mode.FAULT):
+            return {"mode": self.mode.value, "note": "nothing to resume"}
         if self._resuming:
             raise RuntimeError("a resume is already in progress")
         self._resuming = True
         return {"stops": self.stats.stops}
 
-    def _abandon_resume(self) -> dict:
+    def _finish_resume(self, stops: int, failed: str | None) -> dict:
         self._resuming = False
-        return {}
-
-    def _finish_resume(self, stops: int) -> dict:
-        self._resuming = False
+        if failed is not None:
+            raise RuntimeError(failed)
         if self.stats.stops != stops or self.mode not in (Mode.ESTOPPED, Mode.FAULT):
             raise RuntimeError(f"an e-stop or fault came during the resume: the arm stays in mode '{self.mode.value}'")
         state = self._read_state()
@@ -548,12 +450,11 @@ class ControlLoop:
         moved since planning."""
         if self.mode is not Mode.REPLAYING or self.run_id != trajectory.run:
             raise RuntimeError(f"run {trajectory.run} is no longer in progress (mode '{self.mode.value}')")
-        q = np.asarray(self.state.q_rad, float)
-        offset = float(np.max(np.abs(wrap_angle(trajectory.q_rad[0] - q))))
-        if offset > self.settings.replay_start_tolerance_rad:
-            self._finish_replay(f"the arm moved {offset:.3f} rad since planning", ok=False)
-            raise RuntimeError("the arm moved since planning")
-        self._replay().start(trajectory)
+        try:
+            self._replay().start(trajectory, self.state.q_rad, self.settings.replay_start_tolerance_rad)
+        except ValueError as e:
+            self._finish_replay(str(e), ok=False)
+            raise RuntimeError("the arm moved since planning") from None
         self.publish_event("task_started", run=trajectory.run, task=trajectory.task,
                            duration_s=float(trajectory.t_s[-1] - trajectory.t_s[0]))
         return {"run": trajectory.run}
@@ -576,38 +477,15 @@ class ControlLoop:
         if self.mode not in ACCEPTS_RECORD_START:
             raise RuntimeError(f"cannot start recording in mode '{self.mode.value}' (possible in idle, teaching)")
         self._transition(Event.RECORD_START, f"recording {name}")
-        self.recording = name
+        self.recording_tap.begin(name)
         return {}
 
     def end_recording(self) -> dict:
-        name = self.recording
-        self.recording = None  # the caller closes the recorder (an explicit stop, not an implicit end)
+        name = self.recording_tap.end()
         if self.mode is Mode.RECORDING:
             self._transition(Event.RECORD_STOP, "recording stopped")
         return {"recording": name}
 
-    def _close_recording(self, reason: str) -> None:
-        if self.recording is None:
-            return
-        self.recording = None
-        if self.on_recording_end is not None:
-            try:
-                self.on_recording_end(reason)
-            except Exception:  # noqa: BLE001 - the recorder's trouble must not stop the loop
-                log.exception("closing the recording failed")
-
     def timing(self) -> dict:
-        summary = self.periods.summary()
-        if not summary:
-            return {"periods": self.stats.periods}
-        pacer = self.pacer
-        return {"periods": self.stats.periods, **summary,
-                "wake_margin_ms": pacer.margin.margin_s * 1e3, "spin_ms_mean": pacer.spin_ms_mean(),
-                "overruns": pacer.overruns, "estop_wakeups": self.stats.wakeups_for_estop,
-                "stop_wakeups": self.stats.wakeups_for_stop,
-                "joystick_dropped": self._joystick.dropped, "joystick_ignored": self._joystick.ignored,
-                "driver_errors": self.stats.driver_errors + self.output.finger_errors, "spin_stalls": pacer.spin_stalls}
-
-
-def _list(values: Any) -> list[float]:
-    return [float(x) for x in np.asarray(values, dtype=float).ravel()]
+        """The loop's timing and counters (`srv/status`, and once a second in the state)."""
+        return loop_timing(self)

@@ -192,6 +192,42 @@ class DeadlinePacer:
         return float(np.mean(self.spin_log_ms[:min(self._spins, self.spin_log_ms.size)])) if self._spins else 0.0
 
 
+class PacedThread:
+    """Calls `tick` on a thread of its own, once per period on the pacer's deadlines, while `running` is set (the
+    thread clears it to end itself); at `realtime_priority` (SCHED_FIFO, 0: normal scheduling)."""
+
+    def __init__(self, name: str, tick: Callable[[], None], pacer: DeadlinePacer, realtime_priority: int) -> None:
+        self.name = name
+        self.tick = tick
+        self.pacer = pacer
+        self.realtime_priority = realtime_priority
+        self.running = threading.Event()
+        self.thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        if self.thread is None:
+            self.running.set()
+            self.thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+            self.thread.start()
+
+    def stop(self, timeout_s: float) -> None:
+        self.running.clear()
+        self.pacer.wake()
+        if self.thread is not None:
+            self.thread.join(timeout_s)
+            self.thread = None
+
+    def _run(self) -> None:
+        use_realtime_priority(self.realtime_priority)
+        deadline = self.pacer.clock()
+        while self.running.is_set():
+            self.tick()
+            if not self.running.is_set():
+                break
+            deadline = self.pacer.next_deadline(deadline)
+            self.pacer.wait_until(deadline)
+
+
 class PeriodLog:
     """The last 1000 period lengths (from one period's start to the next) and busy times (inside the period's
     work), in milliseconds, and their summary."""

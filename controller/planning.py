@@ -19,7 +19,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from controller.safety import SafetyLimits
-from controller.trajectory import JointTrajectory, PlanJob, ReplayError, ReplaySettings, plan_trajectory
+from controller.trajectory import JointTrajectory, PlanJob, PlanSettings, ReplayError, plan_trajectory
 
 log = logging.getLogger("wmra.planning")
 
@@ -196,10 +196,10 @@ class Timeouts:
 
 
 class PlanningProcess:
-    """Runs `plan_trajectory` in one separate process, at SCHED_IDLE by default (`ReplaySettings.planner_policy`),
+    """Runs `plan_trajectory` in one separate process, at SCHED_IDLE by default (`PlanSettings.planner_policy`),
     within `limits` (the control loop's)."""
 
-    def __init__(self, settings: ReplaySettings, limits: SafetyLimits) -> None:
+    def __init__(self, settings: PlanSettings, limits: SafetyLimits) -> None:
         self.settings = settings
         self.limits = limits
         self._executor: ProcessPoolExecutor | None = None

@@ -33,7 +33,8 @@ from controller.api import messages as msg
 from controller.api.keys import ArmKeys
 from controller.api.session import config_dict, open_session, settings_from_config, subscribe
 from controller.errors import WmraError
-from controller.loop import ControlLoop, LoopSettings
+from controller.loop import ControlLoop
+from controller.loop_settings import LoopSettings
 from controller.trajectory import JointTrajectory
 from controller.notify import Notifier
 from controller.objects import ObjectPoses
@@ -112,9 +113,9 @@ class ControllerService:
         self._declare()
         if self._planner is None:
             from controller.planning import PlanningProcess
-            from controller.trajectory import ReplaySettings
+            from controller.trajectory import PlanSettings
 
-            self._planner = PlanningProcess(ReplaySettings.from_config(self.config), limits)
+            self._planner = PlanningProcess(PlanSettings.from_config(self.config), limits)
         self._planner.start()
         if self.telemetry_enabled and (self.rrd or self.viewer):
             from controller.telemetry import TelemetryProcess

@@ -74,7 +74,7 @@ PLANNER_POLICIES = ("idle", "normal")
 
 
 @dataclass(frozen=True)
-class ReplaySettings:
+class PlanSettings:
     library: str
     plan_timeout_s: float = 60.0
     keypoint_interval_s: float = 0.2
@@ -91,7 +91,7 @@ class ReplaySettings:
                              f"(got {self.planner_policy!r})")
 
     @classmethod
-    def from_config(cls, config) -> "ReplaySettings":
+    def from_config(cls, config) -> "PlanSettings":
         r = config.settings.replay
         return cls(library=str(r.library), plan_timeout_s=float(r.plan_timeout_s),
                    keypoint_interval_s=float(r.keypoint_interval_s),
@@ -108,7 +108,7 @@ class PlanJob:
     ee_start: np.ndarray
     fingers_start: float
     limits: SafetyLimits
-    settings: ReplaySettings
+    settings: PlanSettings
 
 
 # ----- pure steps -------------------------------------------------------------------------------------------

@@ -206,9 +206,10 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[
 
     from controller import safety
     from controller.experiments.scoring import TaskMonitor
-    from controller.loop import ControlLoop, LoopSettings
+    from controller.loop import ControlLoop
+    from controller.loop_settings import LoopSettings
     from controller.modes import Mode
-    from controller.trajectory import PlanJob, ReplaySettings, plan_trajectory
+    from controller.trajectory import PlanJob, PlanSettings, plan_trajectory
 
     driver = SimDriver(clock="batch", scene=scene.name)
     driver.connect()
@@ -225,7 +226,7 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[
                 scene, np.array([*world.mouth_position("world"), 0.0, 0.0, 0.0, 1.0]))
         state = driver.read_state()
         limits = safety.limits_from_config(config.settings.safety, driver.info, config.settings.control.rate_hz)
-        settings = replace(ReplaySettings.from_config(config), library=str(library))
+        settings = replace(PlanSettings.from_config(config), library=str(library))
         job = PlanJob("demo", scene.task, objects, np.asarray(state.q_rad, float), np.asarray(state.ee_pose, float),
                       float(np.mean(state.fingers)), limits, settings)
         t_plan = time.perf_counter()

@@ -51,7 +51,11 @@ class ReplayMotion(Motion):
         # How far past the plan's row the arm can be found: the lead, plus what its last command carries it on.
         self._progress_rows = LEAD_PERIODS + int(math.ceil(command_hold_s / period_s)) + 1
 
-    def start(self, trajectory: JointTrajectory) -> None:
+    def start(self, trajectory: JointTrajectory, q_rad: np.ndarray, tolerance_rad: float) -> None:
+        """Stream `trajectory`, if the arm (at `q_rad`) is within `tolerance_rad` of its start: else ValueError."""
+        offset = float(np.max(np.abs(wrap_angle(trajectory.q_rad[0] - np.asarray(q_rad, float)))))
+        if offset > tolerance_rad:
+            raise ValueError(f"the arm moved {offset:.3f} rad since planning")
         self.trajectory = trajectory
 
     def report(self) -> dict:

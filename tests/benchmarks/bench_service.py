@@ -146,7 +146,7 @@ def main() -> int:
 
     from controller.api import messages as msg
     from controller.planning import PlanningProcess
-    from controller.trajectory import ReplaySettings
+    from controller.trajectory import PlanSettings
     from controller.safety import limits_from_config
     from controller.service import ControllerService
     from drivers.base import StopKind
@@ -197,7 +197,7 @@ def main() -> int:
         key, _, value = setting.partition("=")
         config.override(key.strip(), tomllib.loads(f"v = {value}")["v"])
     limits = limits_from_config(config.settings.safety, arm_info(command_timeout_s=0.1), 100.0)
-    planner = PlanningProcess(ReplaySettings(library=str(tmp / "library.sqlite"), planner_policy=args.planner_policy),
+    planner = PlanningProcess(PlanSettings(library=str(tmp / "library.sqlite"), planner_policy=args.planner_policy),
                       limits)
     planner.start()
     endpoint = f"tcp/127.0.0.1:{free_port()}"

@@ -26,7 +26,7 @@ from controller.api.keys import ArmKeys
 from controller.api.session import SessionSettings, open_session, subscribe
 from controller.config import load_config
 from controller.planning import PlanningProcess
-from controller.trajectory import ReplaySettings
+from controller.trajectory import PlanSettings
 from controller.safety import limits_from_config
 from controller.service import ControllerService
 from drivers.jaco.limits import arm_info
@@ -56,7 +56,7 @@ def service_config(tmp_path, **overrides):
 def planner():
     config = load_config(None)
     limits = limits_from_config(config.settings.safety, arm_info(command_timeout_s=0.1), 100.0)
-    p = PlanningProcess(ReplaySettings.from_config(config), limits)
+    p = PlanningProcess(PlanSettings.from_config(config), limits)
     p.start()
     yield p
     p.close()

@@ -18,7 +18,7 @@ def running(tmp_path):
     from controller.commands.serve import driver_options
     from controller.config import load_config
     from controller.planning import PlanningProcess
-    from controller.trajectory import ReplaySettings
+    from controller.trajectory import PlanSettings
     from controller.safety import limits_from_config
     from drivers.jaco.limits import arm_info
 
@@ -30,7 +30,7 @@ def running(tmp_path):
     options.update(transport="emulator", emulator_channel=f"wmra-test-{free_port()}", reply_timeout_s=0.5)
     driver = create_driver("kinova", **options)
     limits = limits_from_config(config.settings.safety, arm_info(command_timeout_s=0.1), 100.0)
-    planner = PlanningProcess(ReplaySettings.from_config(config), limits)
+    planner = PlanningProcess(PlanSettings.from_config(config), limits)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     service = ControllerService(config, driver, listen=[endpoint], planner=planner)
     service.start()

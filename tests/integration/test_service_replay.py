@@ -13,7 +13,7 @@ import pytest
 from controller.api import messages as msg
 from controller.config import load_config
 from controller.planning import PlanningProcess
-from controller.trajectory import ReplaySettings
+from controller.trajectory import PlanSettings
 from controller.safety import limits_from_config
 from controller.service import ControllerService
 from drivers.jaco.kinematics import ee_pose
@@ -82,7 +82,7 @@ def library(tmp_path_factory):
 @pytest.fixture(scope="module")
 def planner(library):
     config = load_config(None)
-    settings = ReplaySettings(library=str(library))
+    settings = PlanSettings(library=str(library))
     p = PlanningProcess(settings, limits_from_config(config.settings.safety, arm_info(command_timeout_s=0.1), 100.0))
     p.start()
     yield p
@@ -284,7 +284,7 @@ def test_instruction_alone_replays_on_where_the_simulated_cup_now_stands(tmp_pat
     moved = np.array(cup, float)
     moved[:3] += [0.03, 0.03, 0.0]  # a place no demonstration had
     driver.world.set_object_pose("cup", moved)
-    cup_planner = PlanningProcess(ReplaySettings(library=str(tmp_path / "cup.sqlite")), planner.limits)
+    cup_planner = PlanningProcess(PlanSettings(library=str(tmp_path / "cup.sqlite")), planner.limits)
     cup_planner.start()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     config = service_config(tmp_path)
@@ -311,20 +311,20 @@ def test_the_planning_process_runs_at_idle_priority_unless_configured_otherwise(
     # Any woken thread must preempt planning at once (state delivery on two cores); "normal" stays available.
     import os
 
-    assert ReplaySettings.from_config(load_config(None)).planner_policy == "idle"
+    assert PlanSettings.from_config(load_config(None)).planner_policy == "idle"
     assert planner.call(os.sched_getscheduler, 0).result(timeout=30) == os.SCHED_IDLE
-    normal = PlanningProcess(ReplaySettings(library=str(library), planner_policy="normal"), planner.limits)
+    normal = PlanningProcess(PlanSettings(library=str(library), planner_policy="normal"), planner.limits)
     normal.start()
     try:
         assert normal.call(os.sched_getscheduler, 0).result(timeout=60) == os.SCHED_OTHER
     finally:
         normal.close()
     with pytest.raises(ValueError, match="planner_policy"):
-        ReplaySettings(library=str(library), planner_policy="realtime")
+        PlanSettings(library=str(library), planner_policy="realtime")
 
 
 def test_a_plan_that_takes_too_long_is_reported_once_and_its_late_result_ignored(planner, library):
-    hasty = PlanningProcess(ReplaySettings(library=str(library), plan_timeout_s=0.001), planner.limits)
+    hasty = PlanningProcess(PlanSettings(library=str(library), plan_timeout_s=0.001), planner.limits)
     hasty.start()
     hasty.call(int).result(timeout=60)  # the planning process is up: the plan alone is timed
     outcomes, done = [], threading.Event()
@@ -370,7 +370,7 @@ def test_a_planner_closed_while_every_core_is_busy_still_ends(planner, library):
     # SIGTERM while a learn run kept both cores busy).
     import os
 
-    closing = PlanningProcess(ReplaySettings(library=str(library)), planner.limits)
+    closing = PlanningProcess(PlanSettings(library=str(library)), planner.limits)
     closing.start()
     pid = closing.call(os.getpid).result(timeout=60)
     deadline = time.monotonic() + 30.0   # a start-up starved by other work is lifted until the guard sees it wait

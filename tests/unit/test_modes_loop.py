@@ -9,7 +9,8 @@ import pytest
 from controller.api.messages import JoystickCommand
 from controller.config import load_config
 from controller.inbox import Mailbox
-from controller.loop import ControlLoop, LoopSettings
+from controller.loop import ControlLoop
+from controller.loop_settings import LoopSettings
 from controller.trajectory import JointTrajectory
 from controller.modes import Mode
 from controller.safety import limits_from_config

@@ -9,7 +9,8 @@ import time
 import pytest
 
 from controller.config import load_config
-from controller.loop import ControlLoop, LoopSettings
+from controller.loop import ControlLoop
+from controller.loop_settings import LoopSettings
 from controller.pacing import Spinner, WakeMargin
 from controller.safety import limits_from_config
 from drivers.jaco.kinematics import jacobian
