@@ -17,8 +17,6 @@ from __future__ import annotations
 import gc
 import itertools
 import logging
-import os
-import re
 import sys
 import threading
 import time
@@ -31,7 +29,7 @@ import numpy as np
 from controller import safety
 from controller.api import messages as msg
 from controller.api.keys import ArmKeys
-from controller.api.session import config_dict, open_session, settings_from_config, subscribe
+from controller.api.session import config_dict, open_session, raise_transmit_priority, settings_from_config, subscribe
 from controller.errors import WmraError
 from controller.loop import ControlLoop
 from controller.loop_settings import LoopSettings
@@ -138,7 +136,7 @@ class ControllerService:
         self.loop.start()
         transmit_priority = s.control.transmit_realtime_priority
         if transmit_priority > 0:
-            threading.Thread(target=self._raise_transmit_priority, args=(transmit_priority,),
+            threading.Thread(target=raise_transmit_priority, args=(transmit_priority, self._stopped),
                              name="wmra-transmit-priority", daemon=True).start()
         self.notifier.ready(f"arm {self.keys.arm} on {', '.join(self.listen)}")
         log.info("wmra serve: arm %s (%s, driver %s) on %s", self.keys.arm, info.model, self.driver.name,
@@ -257,39 +255,6 @@ class ControllerService:
                     "tasks": self._srv_tasks, "status": self._srv_status}
         for name, handler in handlers.items():
             self._declared.append(s.declare_queryable(k.srv(name), self._query_handler(name, handler)))
-
-    def _raise_transmit_priority(self, priority: int) -> None:
-        """SCHED_FIFO for zenoh's transmit thread(s) of this process, once zenoh has started them.
-
-        Every state reaches its subscribers through two threads that must wake: zenoh's transmit thread here
-        and the subscriber's receive thread. At normal priority, on two cores kept busy by the planner and other
-        CPU-bound work, each waits up to a scheduler tick (4 ms) now and then (measured: a real-time
-        subscriber still saw p99 6.5-7 ms until this thread was real-time too, then 1.1-2.8 ms; docs/benchmarks.md,
-        "Controller service"). zenoh starts its transmit runtime ("tx-N" threads) with the first client link,
-        hence the polling. The thread only writes batches to sockets; the loop keeps the higher priority."""
-        raised: set[int] = set()
-        while not self._stopped.wait(1.0):
-            try:
-                tids = [int(t) for t in os.listdir("/proc/self/task")]
-            except OSError:
-                return  # not Linux
-            for tid in tids:
-                if tid in raised:
-                    continue
-                try:
-                    with open(f"/proc/self/task/{tid}/comm", encoding="ascii") as f:
-                        name = f.read().strip()
-                    if re.fullmatch(r"tx-\d+", name):
-                        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-                        raised.add(tid)
-                        log.info("zenoh transmit thread %s: SCHED_FIFO priority %d", name, priority)
-                except (ProcessLookupError, FileNotFoundError):
-                    continue  # the thread ended between the listing and now
-                except (OSError, AttributeError) as e:
-                    log.warning("zenoh transmit thread: no real-time priority (%s)", e)
-                    return
-            if raised:
-                return  # zenoh's transmit runtime has a fixed number of threads, started together
 
     def _publish_state(self, state: msg.StateMessage) -> None:
         if self._state_pub is not None and self.config.settings.control.publish_state:

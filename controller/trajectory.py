@@ -211,7 +211,7 @@ def _velocities(t_s: np.ndarray, q: np.ndarray) -> np.ndarray:
     return v
 
 
-def _distance_to_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+def distance_to_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
     """Distance of each point (M, 3) to the polyline (L, 3)."""
     if polyline.shape[0] == 1:
         return np.linalg.norm(points - polyline[0], axis=1)
@@ -257,7 +257,8 @@ def _segment(q: np.ndarray, v: np.ndarray, a: int, b: int, t_s: np.ndarray, stat
     return trajectory
 
 
-def _within_position_limits(trajectory, limits: SafetyLimits) -> bool:
+def within_position_limits(trajectory, limits: SafetyLimits) -> bool:
+    """Whether a ruckig trajectory's position extrema stay inside the joint limits (ruckig itself ignores them)."""
     for i, extrema in enumerate(trajectory.position_extrema):
         if extrema.min < limits.lower_rad[i] or extrema.max > limits.upper_rad[i]:
             return False
@@ -316,9 +317,9 @@ def _connect(t_s: np.ndarray, q: np.ndarray, fingers: np.ndarray, primitive: np.
             trajectory = _segment(q, v, a, b, t_s, state, limits, fraction)
             samples = np.arange(0.0, trajectory.duration, dt)
             q_seg = np.array([trajectory.at_time(float(s))[0] for s in samples] + [q[b].tolist()])
-            ok = _within_position_limits(trajectory, limits)
+            ok = within_position_limits(trajectory, limits)
             if ok:
-                deviation = _distance_to_polyline(forward_kinematics(q_seg)[:, :3, 3], positions[a:b + 1])
+                deviation = distance_to_polyline(forward_kinematics(q_seg)[:, :3, 3], positions[a:b + 1])
                 ok = float(np.max(deviation)) <= path_tolerance_m
             if ok:
                 break

@@ -10,10 +10,14 @@ command the arm. The service runs in router mode so that clients connected to it
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
+import threading
 from dataclasses import dataclass, field
 from typing import Any, Callable
+
+log = logging.getLogger("wmra.zenoh")
 
 # zenoh's runtimes for this process, read once when its first session opens (RON, `ZENOH_RUNTIME`). By default
 # a received sample passes through three threads before a subscriber sees it: the "rx" runtime's two workers (one
@@ -160,3 +164,36 @@ def _read_password(path: str) -> str:
             return f.read().strip()
     except OSError as e:
         raise ValueError(f"zenoh auth_password_file {path}: cannot read: {e.strerror}") from None
+
+
+def raise_transmit_priority(priority: int, stop: threading.Event) -> None:
+    """SCHED_FIFO for zenoh's transmit thread(s) of this process, once zenoh has started them.
+
+    Every state reaches its subscribers through two threads that must wake: zenoh's transmit thread here and the
+    subscriber's receive thread; at normal priority on a busy machine each waits up to a scheduler tick now and then
+    (docs/benchmarks.md, "Controller service"). zenoh starts its transmit runtime ("tx-N" threads) with the first client link,
+    hence the polling (every second, until `stop` is set). The thread only writes batches to sockets; the loop keeps
+    the higher priority."""
+    raised: set[int] = set()
+    while not stop.wait(1.0):
+        try:
+            tids = [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:
+            return  # not Linux
+        for tid in tids:
+            if tid in raised:
+                continue
+            try:
+                with open(f"/proc/self/task/{tid}/comm", encoding="ascii") as f:
+                    name = f.read().strip()
+                if re.fullmatch(r"tx-\d+", name):
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                    raised.add(tid)
+                    log.info("zenoh transmit thread %s: SCHED_FIFO priority %d", name, priority)
+            except (ProcessLookupError, FileNotFoundError):
+                continue  # the thread ended between the listing and now
+            except (OSError, AttributeError) as e:
+                log.warning("zenoh transmit thread: no real-time priority (%s)", e)
+                return
+        if raised:
+            return  # zenoh's transmit runtime has a fixed number of threads, started together

@@ -23,7 +23,7 @@ import pytest
 
 from controller.api import messages as msg
 from controller.api.keys import ArmKeys
-from controller.api.session import SessionSettings, open_session, subscribe
+from controller.api.session import SessionSettings, open_session, raise_transmit_priority, subscribe
 from controller.config import load_config
 from controller.planning import PlanningProcess
 from controller.trajectory import PlanSettings
@@ -482,7 +482,7 @@ def test_an_exception_in_a_subscriber_is_counted_and_logged_once_never_raised_in
         raise ZeroDivisionError("a bug")
 
     monkeypatch.setattr(service.loop, "offer_joystick", broken)
-    monkeypatch.setattr(service, "_update_mouth", broken)
+    monkeypatch.setattr(service.objects, "update", broken)
     monkeypatch.setattr(service.loop, "client_lost", broken)
     for _ in range(30):
         client.session.put(KEYS.joystick, b'{"v": 1, "linear": [0, 0.01, 0]}')  # no `t`: never stale
@@ -621,8 +621,8 @@ def test_a_thread_that_ends_meanwhile_does_not_stop_the_transmit_priority(runnin
     service, _, _ = running
     real_listdir = os.listdir
     monkeypatch.setattr(os, "listdir", lambda path: ["999999999", *real_listdir(path)])  # a tid that is gone
-    with caplog.at_level(logging.INFO, logger="wmra.service"):
-        service._raise_transmit_priority(int(service.config["control"]["transmit_realtime_priority"]))
+    with caplog.at_level(logging.INFO, logger="wmra.zenoh"):
+        raise_transmit_priority(service.config.settings.control.transmit_realtime_priority, threading.Event())
     assert "no real-time priority" not in caplog.text
     assert "SCHED_FIFO priority" in caplog.text
 

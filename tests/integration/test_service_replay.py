@@ -199,14 +199,14 @@ def test_retimed_ruckig_trajectory_stays_within_the_limits_and_on_the_path():
     assert near.any() and np.all(speed[near] <= limits.face_speed_m_s * 1.05)
     assert np.all(speed <= limits.ee_speed_m_s * 1.05)
     # the planned path follows the Cartesian plan (distance to its polyline)
-    from controller.trajectory import _distance_to_polyline
-    assert np.max(_distance_to_polyline(ee, poses[:, :3])) < 0.003
+    from controller.trajectory import distance_to_polyline
+    assert np.max(distance_to_polyline(ee, poses[:, :3])) < 0.003
 
 
 def test_position_extrema_beyond_the_limits_are_caught():
     from ruckig import InputParameter, Ruckig, Trajectory
 
-    from controller.trajectory import _within_position_limits
+    from controller.trajectory import within_position_limits
 
     limits = _limits()
     inp = InputParameter(6)
@@ -218,7 +218,7 @@ def test_position_extrema_beyond_the_limits_are_caught():
     trajectory = Trajectory(6)
     Ruckig(6).calculate(inp, trajectory)
     assert trajectory.position_extrema[1].max > upper  # ruckig itself ignores position limits
-    assert not _within_position_limits(trajectory, limits)
+    assert not within_position_limits(trajectory, limits)
 
 
 def test_an_unreachable_plan_sample_is_refused_with_its_time():
