@@ -1,29 +1,16 @@
 """The control loop's clock: absolute deadlines (`DeadlinePacer`), the learned wake margin before each, the spin
-for the rest, and the log of its periods (`PeriodLog`).
+for the rest, the paced thread (`PacedThread`) and the log of its periods (`PeriodLog`).
 
-How early the loop wakes before each deadline is learned from how late this machine wakes it.
+A sleep-paced loop starts each period when the kernel wakes it, later than asked by a varying amount: the timer's
+slack, an idle CPU's way back from its sleep state and, in a virtual machine, the host scheduling the virtual CPU
+again (figures in docs/benchmarks.md). So the loop may sleep until `margin` before the deadline and spin for the
+rest. The margin is a high quantile of the loop's own recent lateness plus a small allowance, bounded by `max_s`:
+where wakes are prompt the spin is short, and only where they are not does the loop buy its timing with CPU.
 
-A sleep-paced loop starts each period when the kernel wakes it, and that is later than asked by a varying amount:
-the timer's own slack, the idle CPU's way back from its sleep state and, in a virtual machine, the host
-scheduling the halted virtual CPU again. On the 2-core development VM a SCHED_FIFO Python thread with nothing
-else running wakes 0.19 ms late at the median, 0.5 ms at p99 and several milliseconds now and then; its period
-jitter p99 ranged from 0.45 to 2.2 ms over repeated 10 s runs (docs/benchmarks.md). A bare-metal PC wakes
-within tens of microseconds.
-
-So the loop sleeps until `margin` before the deadline and spins (awake) for the rest. The margin is a high
-quantile of the loop's own recent lateness plus a small allowance, bounded by `max_s`: wherever wakes are prompt
-the loop spins for a fraction of a millisecond, and only where they are not does it buy its timing with CPU.
-
-The spin runs compiled, without the GIL (`spin_until`). A spin in Python would hold it, and every other thread of
-the service that wanted it meanwhile (zenoh callbacks, the planner's result handling) would take it by a forced
-switch after the 0.5 ms switch interval and hand it back through a wake-up of the loop's thread: traced during
-planning, the spinning loop went to sleep on the GIL up to ten times in one late period. Without the GIL, those
-threads run beside the spin and the loop takes the GIL once, at its deadline.
-
-Off by default (`[control] spin_max_ms = 0`). It halves a bare loop's jitter p99 on the development VM, but in the
-service there the spinning CPU is missing to the other threads of a 2-core machine: while planning back to back the
-jitter p99 was higher with it in every pair measured. With the service idle, whose CPUs halt on that VM, a few later
-runs were better with it (docs/benchmarks.md, "Controller service").
+The spin runs compiled, without the GIL (`spin_until`): a spin in Python would hold it, and every other thread that
+wanted it (zenoh callbacks, the planner's result handling) would take it by a forced switch and hand it back through
+a wake-up of the loop's thread. Off by default (`[control] spin_max_ms = 0`): on a 2-core machine the spinning CPU
+is missing to the service's other threads (docs/benchmarks.md, "Controller service").
 """
 
 from __future__ import annotations

@@ -85,9 +85,8 @@ def _leave_idle_to_end(tid: int, ending: threading.Event, policy_lock: threading
     which ran the initializer and every job, and which, ending, runs atexit and the interpreter's finalization).
 
     The interpreter's finalization (garbage collection of everything the planner imported) is CPU work done by
-    this thread, and the guard, a daemon thread, is frozen by then. At SCHED_IDLE, beside normal work on every core
-    (a learn run), the process never ended, and the service's own exit, which waits for its worker, hung with it
-    (measured: `wmra serve` still running 20 s after SIGTERM, four times in four beside two busy processes)."""
+    this thread, and the guard, a daemon thread, is frozen by then: at SCHED_IDLE beside busy cores the process
+    would never end, nor would the service's exit, which waits for it."""
     with policy_lock:   # the guard must not put it back
         ending.set()
         try:

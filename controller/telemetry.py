@@ -234,8 +234,8 @@ def _telemetry_main(report, *args) -> None:
     except Exception as e:  # noqa: BLE001 - whatever it was, one line for the service's log
         report.send(f"{type(e).__name__}: {str(e).split(' at /')[0]}"[:500])  # zenoh appends its source path
         code = 1
-    # The recording is flushed and closed by now; the interpreter's own exit after rerun and zenoh took 1.5 s
-    # and more (measured beside busy cores), time the service's stop waits for: end at once.
+    # The recording is flushed and closed by now; the interpreter's own exit after rerun and zenoh takes seconds
+    # beside busy cores, which the service's stop would wait for: end at once.
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

@@ -22,10 +22,9 @@ log = logging.getLogger("wmra.zenoh")
 # zenoh's runtimes for this process, read once when its first session opens (RON, `ZENOH_RUNTIME`). By default
 # a received sample passes through three threads before a subscriber sees it: the "rx" runtime's two workers (one
 # reads the socket and wakes the other) and the "app" worker. Handing "rx" over to "app" leaves one thread, which
-# reads, routes and (with `subscribe`) runs the callback. Each thread wake-up avoided is 0.1-0.2 ms at 100 Hz
-# on a small virtual machine, whose idle cores sleep between messages; measured with a 100 Hz publisher in
-# another process: delivery p99 1.6 ms with zenoh's defaults, 1.2-1.3 with direct callbacks, 0.95-1.05 with both
-# (docs/benchmarks.md, "Controller service"). A value the user sets in the environment wins.
+# reads, routes and (with `subscribe`) runs the callback: each thread wake-up avoided shortens delivery where idle
+# cores sleep between messages (docs/benchmarks.md, "Controller service"). A value the user sets in the environment
+# wins.
 RUNTIME_PARAMETERS = "(rx: (handover: app))"
 
 _LOOPBACK = re.compile(r"^tcp/127\.0\.0\.1:(\d{1,5})$")
