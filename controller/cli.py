@@ -59,6 +59,20 @@ def parse_args(parser: argparse.ArgumentParser, argv: list[str] | None) -> argpa
     return args
 
 
+def present_commands() -> tuple[str, ...]:
+    """The subcommands this install offers: those of COMMANDS whose module is present, in COMMANDS' order."""
+    present = []
+    for name in COMMANDS:
+        try:
+            importlib.import_module(f"controller.commands.{name}")
+        except ModuleNotFoundError as e:
+            if e.name == f"controller.commands.{name}":
+                continue
+            raise
+        present.append(name)
+    return tuple(present)
+
+
 def build_parser() -> argparse.ArgumentParser:
     common = _common_options()
     parser = argparse.ArgumentParser(
@@ -68,14 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"wmra {_version()}")
     parser.set_defaults(func=None)
     sub = parser.add_subparsers(title="commands", metavar="COMMAND")
-    for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"controller.commands.{name}")
-        except ModuleNotFoundError as e:
-            if e.name == f"controller.commands.{name}":
-                continue
-            raise
-        module.register(sub, common)
+    for name in present_commands():
+        importlib.import_module(f"controller.commands.{name}").register(sub, common)
     return parser
 
 

@@ -17,14 +17,18 @@ SEND_TIMEOUT_S = 0.5
 
 
 class Notifier:
-    def __init__(self, environ: dict[str, str] | None = None) -> None:
+    """`send_socket`, where given, is the socket READY, STOPPING and STATUS go out on (used only with
+    $NOTIFY_SOCKET set, closed by `close`) instead of a new AF_UNIX datagram one: a test may pass a wrapper."""
+
+    def __init__(self, environ: dict[str, str] | None = None, send_socket: socket.socket | None = None) -> None:
         env = os.environ if environ is None else environ
         address = env.get("NOTIFY_SOCKET", "")
         self._address = ("\0" + address[1:]) if address.startswith("@") else address
         self._socket: socket.socket | None = None       # READY, STOPPING, STATUS: may wait a little
         self._watchdog_socket: socket.socket | None = None  # WATCHDOG, from the control loop: never waits
         if self._address:
-            self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self._socket = send_socket if send_socket is not None else socket.socket(
+                socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
             self._socket.settimeout(SEND_TIMEOUT_S)
             self._watchdog_socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
             self._watchdog_socket.setblocking(False)

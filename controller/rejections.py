@@ -31,6 +31,12 @@ class RateLimitedLog:
         self._lock = threading.Lock()
         self._last: dict[tuple[str, str], tuple[float, int]] = {}  # (key, kind) -> (time logged, suppressed since)
 
+    @property
+    def remembered(self) -> int:
+        """How many (key, kind) pairs the log remembers now (past MAX_KINDS, a key's further kinds share one)."""
+        with self._lock:
+            return len(self._last)
+
     def log(self, level: int, key: str, kind: str, message: str) -> bool:
         """Log `message` unless a line of this key and kind went out less than `interval_s` ago; True if logged."""
         now = self.clock()

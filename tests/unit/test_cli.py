@@ -1,7 +1,10 @@
+import re
 import subprocess
 import sys
 
-from controller.cli import COMMANDS, build_parser, main
+import pytest
+
+from controller.cli import COMMANDS, build_parser, main, present_commands
 
 
 def run_wmra(*args, env=None):
@@ -9,14 +12,19 @@ def run_wmra(*args, env=None):
                           env=env, timeout=120)
 
 
-def test_help_lists_present_subcommands():
+def test_help_lists_present_subcommands(capsys):
     result = run_wmra("--help")
     assert result.returncode == 0
-    assert "commands" in result.stdout
-    choices = build_parser()._subparsers._group_actions[0].choices
-    for name in choices:
-        assert name in COMMANDS
-        assert name in result.stdout
+    section = result.stdout.split("\ncommands:\n", 1)[1]
+    listed = re.findall(r"^    ([a-z][\w-]*)(?:\s|$)", section, flags=re.MULTILINE)
+    assert listed == list(present_commands()) and set(listed) <= set(COMMANDS) and listed
+    # The parser takes exactly the listed ones of COMMANDS (one registered without help= would be missing above).
+    parser = build_parser()
+    for name in COMMANDS:
+        with pytest.raises(SystemExit) as done:
+            parser.parse_args([name, "--help"])
+        assert done.value.code == (0 if name in listed else 2), name
+    capsys.readouterr()
 
 
 def test_version():

@@ -56,11 +56,13 @@ def test_no_watchdog_before_ready_even_when_the_loop_ticks_while_ready_is_sent(s
     """The loop's thread may run between any two lines of `ready`: its tick must not overtake READY=1 (systemd
     would see a watchdog ping from a service that never said it was ready; CI once saw exactly that)."""
     path, server = systemd_socket
-    n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"})
 
     class LoopTicksFirst:  # the loop's thread gets its turn just as READY=1 is about to go out
         def __init__(self, sock):
             self.sock, self.ticked = sock, None
+
+        def settimeout(self, timeout_s):
+            self.sock.settimeout(timeout_s)
 
         def sendto(self, data, address):
             self.ticked = n.tick(100.0)
@@ -69,9 +71,10 @@ def test_no_watchdog_before_ready_even_when_the_loop_ticks_while_ready_is_sent(s
         def close(self):
             self.sock.close()
 
-    n._socket = LoopTicksFirst(n._socket)
+    sock = LoopTicksFirst(socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC))
+    n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000"}, send_socket=sock)
     assert n.ready()
-    assert n._socket.ticked is False
+    assert sock.ticked is False
     assert receive(server) == ["READY=1"]
     assert n.tick(100.0)
     assert receive(server) == ["WATCHDOG=1"]

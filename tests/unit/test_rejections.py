@@ -83,5 +83,5 @@ def test_a_line_is_one_line_of_bounded_length_and_the_kinds_remembered_are_bound
             c.log.log(logging.WARNING, "srv/task", f"Kind{i}", "m")
     logged = lines(caplog)
     assert logged[0].startswith("rejected srv/task: first\\nsecond") and len(logged[0]) < 600
-    assert len(c.log._last) <= MAX_KINDS + 1  # past MAX_KINDS, further kinds share one entry
+    assert c.log.remembered <= MAX_KINDS + 1  # past MAX_KINDS, further kinds share one entry
     assert len(logged) <= MAX_KINDS + 1
