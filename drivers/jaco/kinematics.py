@@ -177,7 +177,7 @@ _STATUS_STALLED = 2
 
 
 @numba.njit(cache=True)
-def _fk_jacobian_kernel(q, a, d, cos_alpha, sin_alpha, sign, offset, rotation, position, jac):
+def fk_jacobian_kernel(q, a, d, cos_alpha, sin_alpha, sign, offset, rotation, position, jac):
     """End-effector rotation (3x3), position (3) and geometric Jacobian (6x6) at q, written into the outputs.
     The same DH chain as `link_frames`, as explicit scalar loops."""
     for r in range(3):
@@ -213,7 +213,7 @@ def _fk_jacobian_kernel(q, a, d, cos_alpha, sin_alpha, sign, offset, rotation, p
 
 
 @numba.njit(cache=True)
-def _pose_error_kernel(target_rotation, target_position, rotation, position, error):
+def pose_error_kernel(target_rotation, target_position, rotation, position, error):
     """error[:3] = target - current position; error[3:] = rotation vector of target * current^T (the rotation,
     in the base frame, that takes the current orientation to the target: the log map of SO(3))."""
     for r in range(3):
@@ -303,8 +303,8 @@ def _damped_least_squares(target_rotation, target_position, q, lower, upper, tol
     normal, matrix = np.empty((n, n)), np.empty((n, n))
     held = np.zeros(n, dtype=np.bool_)
     w2 = orientation_weight * orientation_weight
-    _fk_jacobian_kernel(q, a, d, cos_alpha, sin_alpha, sign, offset, rotation, position, jac)
-    _pose_error_kernel(target_rotation, target_position, rotation, position, error)
+    fk_jacobian_kernel(q, a, d, cos_alpha, sin_alpha, sign, offset, rotation, position, jac)
+    pose_error_kernel(target_rotation, target_position, rotation, position, error)
     energy = _weighted_energy(error, orientation_weight)
     mu = 1.0
     status = _STATUS_MAX_ITERATIONS
@@ -356,8 +356,8 @@ def _damped_least_squares(target_rotation, target_position, q, lower, upper, tol
                 break
         for i in range(n):
             trial_q[i] = min(max(q[i] + step[i], lower[i]), upper[i])
-        _fk_jacobian_kernel(trial_q, a, d, cos_alpha, sin_alpha, sign, offset, rotation, position, trial_jac)
-        _pose_error_kernel(target_rotation, target_position, rotation, position, trial_error)
+        fk_jacobian_kernel(trial_q, a, d, cos_alpha, sin_alpha, sign, offset, rotation, position, trial_jac)
+        pose_error_kernel(target_rotation, target_position, rotation, position, trial_error)
         trial_energy = _weighted_energy(trial_error, orientation_weight)
         if trial_energy < energy:
             q[:] = trial_q
@@ -459,15 +459,17 @@ RESTART_FRACTIONS = np.random.default_rng(20261213).random((DEFAULT_RESTARTS, 6)
 and seed always give the same answer."""
 RESTART_FRACTIONS.setflags(write=False)
 
-_SHOULDER_M = (0.0, 0.0, float(JACO2_6DOF.d_m[0]))
+SHOULDER_M = (0.0, 0.0, float(JACO2_6DOF.d_m[0]))
+"""The shoulder (joint 2's origin) in the base frame, m: where the reach below is measured from."""
 MAX_REACH_FROM_SHOULDER_M = 0.91128
 """The greatest distance from the shoulder (joint 2's origin) to the end effector, over all configurations, m.
 Joints 1 and 2 turn about axes through the shoulder, so it depends on q3..q6 only; the maximum 0.911271 m is at
 q3..q6 = (2.99511, 1.73311, 0.0, 4.72809) rad (found by optimisation; tests check it bounds and is attained)."""
 
-_DH_KERNEL_ARGS = (np.ascontiguousarray(JACO2_6DOF.a_m), np.ascontiguousarray(JACO2_6DOF.d_m),
-                   np.cos(JACO2_6DOF.alpha_rad), np.sin(JACO2_6DOF.alpha_rad),
-                   np.ascontiguousarray(JACO2_6DOF.sign), np.ascontiguousarray(JACO2_6DOF.offset_rad))
+DH_KERNEL_ARGS = (np.ascontiguousarray(JACO2_6DOF.a_m), np.ascontiguousarray(JACO2_6DOF.d_m),
+                  np.cos(JACO2_6DOF.alpha_rad), np.sin(JACO2_6DOF.alpha_rad),
+                  np.ascontiguousarray(JACO2_6DOF.sign), np.ascontiguousarray(JACO2_6DOF.offset_rad))
+"""The JACO2 6-DOF's DH parameters as the compiled kernels take them: `fk_jacobian_kernel(q, *DH_KERNEL_ARGS, ...)`."""
 
 
 def _target_rotation_position(target_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -526,7 +528,7 @@ def solve_ik(target_pose: np.ndarray, q_seed: np.ndarray, *, limits: JointLimits
     if lower.shape != (DOF,) or upper.shape != (DOF,) or not np.all(lower <= upper):
         raise ValueError(f"solve_ik: limits must give {DOF} lower <= upper position bounds, got "
                          f"{lower.tolist()} .. {upper.tolist()}")
-    distance_m = math.dist(position.tolist(), _SHOULDER_M)
+    distance_m = math.dist(position.tolist(), SHOULDER_M)
     if distance_m > MAX_REACH_FROM_SHOULDER_M:
         q = np.clip(seed, lower, upper)
         reached = forward_kinematics(q)
@@ -537,7 +539,7 @@ def solve_ik(target_pose: np.ndarray, q_seed: np.ndarray, *, limits: JointLimits
     q, iterations, status, position_error, orientation_error, attempts, q_first, first_status = _ik_kernel(
         rotation, position, seed, lower, upper, float(tol_position_m), float(tol_orientation_rad),
         int(max_iterations), STALL_WINDOW, RESTART_FRACTIONS[:restarts], ORIENTATION_WEIGHT_M, DAMPING_FLOOR,
-        *_DH_KERNEL_ARGS)
+        *DH_KERNEL_ARGS)
     if status == _STATUS_CONVERGED:
         return _solution(q, True, position_error, orientation_error, iterations, "converged", attempts, "")
     reached = forward_kinematics(q_first)

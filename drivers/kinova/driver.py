@@ -118,6 +118,12 @@ class KinovaDriver(ArmDriver):
     def info(self) -> ArmInfo:
         return self._info
 
+    @property
+    def round_trips(self) -> int:
+        """Request/reply round trips completed on the link since the latest connect (0 before one)."""
+        link = self._link
+        return 0 if link is None else link.round_trips
+
     def connect(self) -> None:
         """Open the transport, read the arm's identity, take API control in angular mode, start the link thread.
         Raises ConnectionError when the arm cannot be reached (the state keeps the fault)."""

@@ -238,6 +238,20 @@ class SimDriver(ArmDriver):
         return poses
 
     @property
+    def physics(self):
+        """The pybullet client of this connection, for tests and diagnostics that query the simulation directly."""
+        if self._client is None:
+            raise RuntimeError("the sim driver is not connected: call connect() before using its physics")
+        return self._client
+
+    @property
+    def reference_q_rad(self) -> np.ndarray:
+        """The firmware's joint reference now (what the motors track), a copy; the start pose before a connect."""
+        with self._lock:
+            self._catch_up()
+            return (self._start_q if self._firmware is None else self._firmware.q_ref).copy()
+
+    @property
     def sim_time_s(self) -> float:
         return self._ticks * self.timing.control_period_s
 
@@ -302,7 +316,7 @@ class SimDriver(ArmDriver):
             self._batch_target_s += dt_s
             n = int(math.floor(self._batch_target_s / self.timing.control_period_s + 1e-9)) - self._ticks
             for _ in range(max(n, 0)):
-                self._tick()
+                self.tick()
 
     def inject_fault(self, fault: str) -> None:
         """Simulate an arm fault (for tests of fault handling): the arm stops at once and ignores motion
@@ -349,30 +363,35 @@ class SimDriver(ArmDriver):
             if wall_s is not None:
                 n = 1
             for _ in range(n):
-                self._tick()
+                self.tick()
             budget_ticks -= n
 
-    def _tick(self) -> None:
-        fw = self._firmware
-        fw.tick(self.sim_time_s)
-        self._apply_motors()
-        q_before = self._joint_positions()
-        for _ in range(self._substeps):
-            self._p.stepSimulation()
-        self._ticks += 1
-        q_after = self._joint_positions()
-        # pybullet's reported joint velocity leaves out the motors' position correction (it read 40% of the true
-        # speed here), so the state's velocity is the motion over the last control period.
-        self._dq_measured = (q_after - q_before) / self.timing.control_period_s
-        behind = np.abs(fw.q_ref - q_after)
-        if not self._faults and np.max(behind) > FOLLOWING_ERROR_FAULT_RAD:
-            j = int(np.argmax(behind))
-            fw.stop(StopKind.EMERGENCY, q_after)
+    def tick(self) -> None:
+        """Simulate one control period now: firmware, motors, physics steps, grasp. `advance` and the real-time
+        catch-up call it; a test may wrap it on an instance to make a period slow."""
+        with self._lock:
+            if self._client is None:
+                raise RuntimeError("the sim driver is not connected: call connect() before tick()")
+            fw = self._firmware
+            fw.tick(self.sim_time_s)
             self._apply_motors()
-            self._faults = (f"following_error: joint {j + 1} was {behind[j]:.3f} rad behind its reference "
-                            f"(blocked?); stopped",)
-        closing = bool(np.min(fw.finger_target) >= GRASP_MIN_TARGET and np.all(fw.finger_target >= fw.finger_ref))
-        self._grasp.update(closing, self.timing.control_period_s)
+            q_before = self._joint_positions()
+            for _ in range(self._substeps):
+                self._p.stepSimulation()
+            self._ticks += 1
+            q_after = self._joint_positions()
+            # pybullet's reported joint velocity leaves out the motors' position correction (it read 40% of the true
+            # speed here), so the state's velocity is the motion over the last control period.
+            self._dq_measured = (q_after - q_before) / self.timing.control_period_s
+            behind = np.abs(fw.q_ref - q_after)
+            if not self._faults and np.max(behind) > FOLLOWING_ERROR_FAULT_RAD:
+                j = int(np.argmax(behind))
+                fw.stop(StopKind.EMERGENCY, q_after)
+                self._apply_motors()
+                self._faults = (f"following_error: joint {j + 1} was {behind[j]:.3f} rad behind its reference "
+                                f"(blocked?); stopped",)
+            closing = bool(np.min(fw.finger_target) >= GRASP_MIN_TARGET and np.all(fw.finger_target >= fw.finger_ref))
+            self._grasp.update(closing, self.timing.control_period_s)
 
     def _apply_motors(self) -> None:
         p, fw = self._p, self._firmware

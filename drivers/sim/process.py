@@ -99,6 +99,16 @@ class SimProcessDriver(ArmDriver):
         process = self._process
         return None if process is None else process.pid
 
+    @property
+    def state_block(self) -> StateBlock | None:
+        """Where the latest simulator's process publishes its state (None before a connect); tests, diagnostics."""
+        return self._block
+
+    @property
+    def last_published_s(self) -> float:
+        """When the simulator published the latest state read whole (CLOCK_MONOTONIC); -inf before any."""
+        return self._last_published_s
+
     def connect(self) -> None:
         with self._life_lock:
             if self._process is not None:

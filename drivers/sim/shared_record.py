@@ -43,7 +43,7 @@ class SharedRecord:
             raise ValueError(f"a shared record holds {self.size} values, got {values.shape}")
         index = 1 - int(self._v[0])
         slot = self._slots[index]
-        version = slot[0] + 1.0
+        version = slot[-1] + 1.0  # the closing version: the opening one after a whole write, still even after damage()
         slot[0] = version
         slot[-1] = version
         slot[1:1 + self.size] = values
@@ -51,6 +51,20 @@ class SharedRecord:
         slot[-1] = version + 1.0
         slot[0] = version + 1.0
         self._v[0] = index
+
+    def damage(self, which: str = "latest", how: str = "unfinished") -> None:
+        """Fault injection for tests and diagnostics: leave the latest or the previous slot as a torn write would,
+        "unfinished" (begun and never ended: its opening version odd) or "changed" (a value altered under intact
+        versions: only the CRC sees it). The next write to that slot repairs it."""
+        if which not in ("latest", "previous") or how not in ("unfinished", "changed"):
+            raise ValueError(f"damage: which is 'latest' or 'previous', how 'unfinished' or 'changed'; got "
+                             f"{which!r}, {how!r}")
+        latest = int(self._v[0])
+        slot = self._slots[latest if which == "latest" else 1 - latest]
+        if how == "unfinished":
+            slot[0] = slot[-1] + 1.0
+        else:
+            slot[1] = -slot[1]  # the sign bit flipped: other bytes for every value, 0.0 and NaN included
 
     def read(self, attempts: int = 3) -> np.ndarray | None:
         """A copy of the latest whole record (or the one before, while the latest is being overwritten); None

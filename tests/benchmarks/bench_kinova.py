@@ -54,7 +54,7 @@ def bench_driver_cycle(seconds: float) -> dict[str, float]:
     driver.connect()
     try:
         emulator = driver.emulator
-        cycles0, trips0, points0 = driver.cycles, driver._link.round_trips, len(emulator.motion_log)
+        cycles0, trips0, points0 = driver.cycles, driver.round_trips, len(emulator.motion_log)
         stamps = set()
         t0 = time.monotonic()
         next_send = t0
@@ -65,7 +65,7 @@ def bench_driver_cycle(seconds: float) -> dict[str, float]:
             time.sleep(max(0.0, next_send - time.monotonic()))
         elapsed = time.monotonic() - t0
         cycles = driver.cycles - cycles0
-        trips = driver._link.round_trips - trips0
+        trips = driver.round_trips - trips0
         points = len(emulator.motion_log) - points0
         fifo = emulator.snapshot().fifo_depth
         overruns = driver.overruns

@@ -105,7 +105,7 @@ class ProbeDriver(SimProcessDriver):
         before = time.monotonic()
         state = super().read_state()
         with self.lock:
-            published = self._last_published_s
+            published = self.last_published_s
             self.silence_s.append(before - published)
             self.read_at.append(before)
             if not self.published_s or published != self.published_s[-1]:

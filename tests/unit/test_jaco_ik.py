@@ -200,7 +200,7 @@ def test_inconsistent_limits_are_rejected():
 def test_compiled_kernel_agrees_with_numpy_forward_kinematics_and_jacobian():
     rotation, position, jac = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
     for q in random_configurations(50, seed=9):
-        kinematics._fk_jacobian_kernel(q, *kinematics._DH_KERNEL_ARGS, rotation, position, jac)
+        kinematics.fk_jacobian_kernel(q, *kinematics.DH_KERNEL_ARGS, rotation, position, jac)
         expected = forward_kinematics(q)
         np.testing.assert_allclose(rotation, expected[:3, :3], atol=1e-12)
         np.testing.assert_allclose(position, expected[:3, 3], atol=1e-12)
@@ -217,14 +217,14 @@ def test_kernel_rotation_error_is_the_log_map():
     for rotvec in rotvecs:
         current = Rotation.random(random_state=rng.integers(1 << 30)).as_matrix()
         target = Rotation.from_rotvec(rotvec).as_matrix() @ current
-        kinematics._pose_error_kernel(target, np.zeros(3), current, np.zeros(3), error)
+        kinematics.pose_error_kernel(target, np.zeros(3), current, np.zeros(3), error)
         np.testing.assert_allclose(error[3:], rotvec, atol=1e-6)
 
 
 def test_max_reach_constant_bounds_and_is_attained():
     q = random_configurations(20000, seed=12)
     q[:, 2:] = np.random.default_rng(13).uniform(-math.pi, math.pi, size=(20000, 4))  # reach ignores limits
-    shoulder = np.array(kinematics._SHOULDER_M)
+    shoulder = np.array(kinematics.SHOULDER_M)
     distances = np.linalg.norm(forward_kinematics(q)[:, :3, 3] - shoulder, axis=1)
     assert distances.max() <= kinematics.MAX_REACH_FROM_SHOULDER_M
     stretched = np.array([0.0, 0.0, 2.99511, 1.73311, 0.0, 4.72809])

@@ -199,8 +199,10 @@ def test_stop_wins_over_a_queued_command(driver):
 
 def test_disconnect_releases_control_and_is_idempotent():
     d = KinovaDriver("emulator")
+    assert d.round_trips == 0
     d.connect()
     d.connect()
+    assert d.round_trips > 0                               # connect asked the arm who it is and took control
     emulator = d.emulator
     d.disconnect()
     d.disconnect()

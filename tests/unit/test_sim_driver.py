@@ -166,10 +166,10 @@ def test_the_measured_arm_tracks_the_firmware_reference(batch):
     for _ in range(50):
         batch.send_joint_velocity(v)
         batch.advance(0.01)
-    lag = np.abs(batch._firmware.q_ref - batch.read_state().q_rad)
+    lag = np.abs(batch.reference_q_rad - batch.read_state().q_rad)
     assert np.max(lag) < 5e-3
     batch.advance(1.0)
-    np.testing.assert_allclose(batch.read_state().q_rad, batch._firmware.q_ref, atol=1e-4)
+    np.testing.assert_allclose(batch.read_state().q_rad, batch.reference_q_rad, atol=1e-4)
 
 
 def test_the_world_is_there_only_while_connected():
@@ -182,7 +182,11 @@ def test_the_world_is_there_only_while_connected():
     with pytest.raises(RuntimeError, match="not connected"):
         d.world
     with pytest.raises(RuntimeError, match="not connected"):
+        d.physics
+    with pytest.raises(RuntimeError, match="not connected"):
         d.advance(0.1)
+    with pytest.raises(RuntimeError, match="not connected"):
+        d.tick()
 
 
 def test_commands_to_a_faulted_arm_are_dropped_and_reconnect_holds_still(batch):

@@ -47,16 +47,19 @@ def test_a_shared_record_gives_the_write_before_while_the_latest_is_overwritten_
     record.write(np.full(4, 1.0))
     record.write(np.full(4, 2.0))
     np.testing.assert_array_equal(record.read(), np.full(4, 2.0))
-    latest = int(record._v[0])
-    record._slots[latest][0] += 1.0   # a write under way that never ends (the writer lost its CPU, or died)
+    record.damage("latest", "unfinished")  # a write under way that never ends (the writer lost its CPU, or died)
     np.testing.assert_array_equal(record.read(), np.full(4, 1.0))  # one write old, not nothing
-    record._slots[latest][0] -= 1.0
-    record._slots[latest][2] = 7.0    # a value changed under the reader, versions even and equal: the CRC sees it
-    np.testing.assert_array_equal(record.read(), np.full(4, 1.0))
-    record._slots[1 - latest][1] = 7.0
-    assert record.read() is None      # nothing whole left
-    record.write(np.full(4, 3.0))
+    record.damage("previous", "changed")
+    assert record.read() is None           # nothing whole left
+    record.write(np.full(4, 3.0))          # into the previous slot, which it repairs
     np.testing.assert_array_equal(record.read(), np.full(4, 3.0))
+    record.write(np.full(4, 4.0))          # into the unfinished one, which it repairs too
+    np.testing.assert_array_equal(record.read(), np.full(4, 4.0))
+    other = SharedRecord(4)
+    other.write(np.full(4, 1.0))
+    other.write(np.full(4, 2.0))
+    other.damage("latest", "changed")      # a value changed under the reader, versions even and equal: the CRC sees it
+    np.testing.assert_array_equal(other.read(), np.full(4, 1.0))
     with pytest.raises(ValueError, match="holds 4 values"):
         record.write(np.zeros(5))
 
@@ -166,8 +169,7 @@ def test_a_dead_simulator_is_a_fault_its_caller_survives_and_reconnect_never_mov
 
 
 def test_a_simulator_killed_in_the_middle_of_a_write_is_still_reported(arm):
-    record = arm._block.record
-    record._slots[int(record._v[0])][0] += 1.0  # a write under way, never to end
+    arm.state_block.record.damage("latest", "unfinished")  # a write under way, never to end
     os.kill(arm.pid, signal.SIGKILL)
     wait_for(lambda: any("exited" in f for f in arm.read_state().faults), 2.0,
              "a simulator that died mid-write was not reported")
@@ -271,13 +273,13 @@ def test_a_catch_up_bounded_in_wall_time_skips_what_it_could_not_step(monkeypatc
     d.connect()
     try:
         d.read_state()
-        real_tick, real_monotonic, ahead = d._tick, time.monotonic, [0.0]
+        real_tick, real_monotonic, ahead = d.tick, time.monotonic, [0.0]
 
         def slow_tick():  # a period's physics that takes longer than the period: the starved simulator
             time.sleep(0.015)
             real_tick()
 
-        d._tick = slow_tick
+        d.tick = slow_tick
         monkeypatch.setattr(sim_driver.time, "monotonic", lambda: real_monotonic() + ahead[0])
         ahead[0] = 0.4  # the clock jumps: 0.4 s behind, as after a stall
         d.catch_up_wall_s = 0.03
@@ -327,7 +329,7 @@ def test_a_simulator_starved_of_cpu_keeps_publishing_and_is_not_reported_silent(
             state = arm.read_state()
             if state.faulted:
                 faults.append(state.faults)
-            published.append(arm._last_published_s)
+            published.append(arm.last_published_s)
             time.sleep(0.01)
     finally:
         running.clear()
@@ -341,7 +343,7 @@ def test_a_simulator_starved_of_cpu_keeps_publishing_and_is_not_reported_silent(
 def test_a_reader_held_up_after_its_read_does_not_count_its_own_lateness_as_silence(arm):
     """The control loop may lose its CPU (or the GIL) between copying the state and looking at the clock: the
     state it copied was fresh, so that lateness is the reader's, not the simulator's."""
-    block = arm._block
+    block = arm.state_block
     real_read = block.read
 
     def read_then_lose_the_cpu():

@@ -7,10 +7,20 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from drivers.jaco.urdf import EE_LINK_NAME, ROBOT_NAME
 from drivers.sim.driver import SimDriver
 from drivers.sim.world import SCENES, object_tilt_rad, scene_layout
 
 UPRIGHT = [0.0, 0.0, 0.0, 1.0]
+
+
+def ee_link_position_world(p) -> tuple[float, float, float]:
+    """Where pybullet has the arm's end-effector link, world frame: arm and link found by name, not by the driver."""
+    arms = [b for b in map(p.getBodyUniqueId, range(p.getNumBodies())) if p.getBodyInfo(b)[1].decode() == ROBOT_NAME]
+    assert len(arms) == 1
+    links = [j for j in range(p.getNumJoints(arms[0])) if p.getJointInfo(arms[0], j)[12].decode() == EE_LINK_NAME]
+    assert len(links) == 1
+    return p.getLinkState(arms[0], links[0], computeForwardKinematics=True)[4]
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +46,7 @@ def test_the_room_has_a_real_homes_dimensions(sim, world):
     assert lay.table_height_m == 0.75
     assert 2 * lay.bottle_radius_m == pytest.approx(0.07) and lay.bottle_height_m == pytest.approx(0.22)
     assert 0.3 <= lay.bottle_mass_kg <= 0.5
-    p = sim._p
+    p = sim.physics
     assert p.getDynamicsInfo(world.body_id("bottle"), -1)[0] == pytest.approx(lay.bottle_mass_kg)
     # The bottle and the cup stand on the table top (object frame: the centre of the bottom face).
     sim.advance(0.3)
@@ -65,8 +75,7 @@ def test_poses_in_the_base_frame_are_the_world_poses_seen_from_the_arm(sim, worl
     assert world.object_pose("bottle")[2] == pytest.approx(0.0, abs=2e-3)
     # The end effector the driver reports is the same point pybullet's hand is at, seen from the base.
     state = sim.read_state()
-    link = sim._p.getLinkState(sim._arm, sim._ee_link, computeForwardKinematics=True)
-    np.testing.assert_allclose(world.to_world(state.ee_pose)[:3], link[4], atol=1e-9)
+    np.testing.assert_allclose(world.to_world(state.ee_pose)[:3], ee_link_position_world(sim.physics), atol=1e-9)
 
 
 @pytest.mark.parametrize("frame", ["base", "world"])
@@ -171,7 +180,6 @@ def test_the_pouring_scene_reports_the_arm_from_its_wheelchair_mount():
         # The table top is above the arm's base plane here: a bottle standing on it has z > 0 in the base frame.
         assert w.object_pose("bottle")[2] == pytest.approx(w.layout.table_height_m - base[2], abs=2e-3)
         state = d.read_state()
-        link = d._p.getLinkState(d._arm, d._ee_link, computeForwardKinematics=True)
-        np.testing.assert_allclose(w.to_world(state.ee_pose)[:3], link[4], atol=1e-9)
+        np.testing.assert_allclose(w.to_world(state.ee_pose)[:3], ee_link_position_world(d.physics), atol=1e-9)
     finally:
         d.disconnect()
