@@ -43,7 +43,7 @@ import sqlite3
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -282,14 +282,16 @@ class Library:
         return cls(path, conn)
 
     @classmethod
-    def create(cls, path: str | os.PathLike, content: LibraryContent) -> "Library":
-        """Write a new library file holding `content`; refuses an existing path of any kind."""
+    def create(cls, path: str | os.PathLike, content: LibraryContent, *,
+               before_commit: Callable[[], None] | None = None) -> "Library":
+        """Write a new library file holding `content`; refuses an existing path of any kind. `before_commit`, if
+        given, is called inside the write transaction after every row, before COMMIT (a test kills a writer there)."""
         path = Path(path)
         if path.exists():
             raise LibraryError(f"{path}: exists; a new library is never written over an existing file")
         content.check(str(path))
         with writing(path):
-            _create(path, content)
+            _create(path, content, before_commit)
         return cls.open(path)
 
     def close(self) -> None:
@@ -388,9 +390,9 @@ def _version_advice(version: Any) -> str:
     return f"(unknown); this wmra reads version {SCHEMA_VERSION}"
 
 
-def _create(path: Path, content: LibraryContent) -> None:
-    """Build the library in `_temporary(path)` and link it into place (the caller holds the writer's lock)."""
-    tmp = _temporary(path)
+def _create(path: Path, content: LibraryContent, before_commit: Callable[[], None] | None = None) -> None:
+    """Build the library in `temporary_path(path)` and link it into place (the caller holds the writer's lock)."""
+    tmp = temporary_path(path)
     tmp.unlink(missing_ok=True)
     conn = sqlite3.connect(tmp, isolation_level=None)
     try:
@@ -406,6 +408,8 @@ def _create(path: Path, content: LibraryContent) -> None:
         _write_meta(conn, "schema_version", SCHEMA_VERSION)
         _write_meta(conn, "created_at", _now())
         _write_content(conn, content)
+        if before_commit is not None:
+            before_commit()
         conn.execute("COMMIT")
     except BaseException:
         conn.close()
@@ -453,8 +457,9 @@ def lock_path(path: str | os.PathLike) -> Path:
     return path.with_name(f".{path.name}.lock")
 
 
-def _temporary(path: Path, pid: int | None = None) -> Path:
-    """Where `create` builds a new library before linking it into place."""
+def temporary_path(path: str | os.PathLike, pid: int | None = None) -> Path:
+    """Where `create` in process `pid` (default: this one) builds a new library before linking it into place."""
+    path = Path(path)
     return path.with_name(f".{path.name}.tmp{os.getpid() if pid is None else pid}")
 
 

@@ -88,7 +88,7 @@ def _angle_between(q1: np.ndarray, q2: np.ndarray) -> float:
     return float((Rotation.from_quat(q1).inv() * Rotation.from_quat(q2)).magnitude())
 
 
-def _roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) -> np.ndarray:
+def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) -> np.ndarray:
     """Integrate a primitive's DMP step by step from `start` to `goal` over `tau`, then let it settle: returns
     (M, 8) samples at dt, the first being `start`. The fingers stay between their start and goal values: a
     gripper moves one way within a step, and a DMP replaying a shape (Pastor's forcing term is not scaled by
@@ -175,7 +175,7 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
     for k, (step, goal) in enumerate(zip(task.steps, goals)):
         if step.primitive not in loaded:
             loaded[step.primitive] = load_dmp(content.primitives[step.primitive])
-        Y = _roll_out(loaded[step.primitive], state, goal, float(step.duration_s), dt)
+        Y = roll_out(loaded[step.primitive], state, goal, float(step.duration_s), dt)
         first = 0 if not chunks else 1   # the previous step's last sample is this one's start
         chunks.append(Y[first:])
         labels.append(np.full(Y.shape[0] - first, step.primitive, dtype=int))

@@ -29,22 +29,19 @@ def big_content():
 
 
 def killed_create(path: Path) -> int:
-    """Run `write_library(path, big_content())` in a process that is SIGKILLed inside the create's transaction
+    """Run `Library.create(path, big_content())` in a process that is SIGKILLed inside the create's transaction
     (after all rows are written, before COMMIT); returns its pid. The files it leaves are a killed learn's."""
     script = textwrap.dedent(f"""
         import sys, time
         sys.path.insert(0, {UNIT!r})
-        import learning.library as library
+        from learning.library import Library
         from test_library_writers import big_content
-        write_content = library._write_content
 
-        def write_then_hang(conn, c):
-            write_content(conn, c)
+        def hang():
             print("inside the transaction", flush=True)
             time.sleep(120)
 
-        library._write_content = write_then_hang
-        library.write_library({str(path)!r}, big_content())
+        Library.create({str(path)!r}, big_content(), before_commit=hang)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     try:
@@ -64,10 +61,9 @@ def lock_held_by_another_process(path: Path, fork_child: bool = False):
     (process, pid of a child it forked or None). SIGKILL it to release the lock the way a killed learn does."""
     script = textwrap.dedent(f"""
         import os, sys, time
-        from learning.library import _temporary, writing
-        from pathlib import Path
+        from learning.library import temporary_path, writing
         with writing({str(path)!r}):
-            _temporary(Path({str(path)!r})).write_bytes(b"a library being written")
+            temporary_path({str(path)!r}).write_bytes(b"a library being written")
             child = None
             if {fork_child!r}:
                 started, tell = os.pipe()

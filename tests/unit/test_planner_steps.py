@@ -156,7 +156,7 @@ def test_a_step_never_loosens_a_closed_hand():
     would replay the closing shape as a dip and drop what the hand holds); from open to closed it closes
     monotonically within [start, goal]."""
     from learning.dmp import CartesianDMP
-    from learning.planner import _roll_out
+    from learning.planner import roll_out
 
     t = np.linspace(0.0, 2.0, 201)
     s = 10 * (t / 2) ** 3 - 15 * (t / 2) ** 4 + 6 * (t / 2) ** 5
@@ -167,11 +167,11 @@ def test_a_step_never_loosens_a_closed_hand():
     closed = np.array([0.3, -0.2, 0.25, 0.0, 0.0, 0.0, 1.0, 1.0])
     goal = closed.copy()
     goal[2] += 0.05
-    held = _roll_out(dmp, closed, goal, 2.0, 0.01)
+    held = roll_out(dmp, closed, goal, 2.0, 0.01)
     assert np.all(held[:, 7] == 1.0)
     opening = closed.copy()
     opening[7] = 0.0
-    closing = _roll_out(dmp, opening, goal, 2.0, 0.01)
+    closing = roll_out(dmp, opening, goal, 2.0, 0.01)
     assert closing[0, 7] == 0.0 and closing[-1, 7] == pytest.approx(1.0, abs=0.02)
     assert closing[:, 7].min() >= 0.0 and closing[:, 7].max() <= 1.0
     unclamped = dmp.rollout(start=closed, goal=goal, tau=2.0, dt=0.01)[1][:, 7]

@@ -50,7 +50,7 @@ def test_split_allocation_target_mode_scores_what_sample_mode_drew(seed):
     z = [state.z(l).copy() for l in range(3)]
     K = state.K
     km, i, j = 1, 0, 2                              # feature 1 is owned by all three series
-    log_q, pairs, new_z, *_ = splitmerge._allocate(state, state.F, z, km, i, j, [1], rng, None)
+    log_q, pairs, new_z, *_ = splitmerge.allocate(state, state.F, z, km, i, j, [1], rng, None)
     assert math.isfinite(log_q) and log_q <= 0.0
     assert pairs[i][0] == 1 and pairs[j][1] == 1 and set(new_z) == {0, 1, 2}
     for l, zl in new_z.items():                     # only km's steps move, and only to the features l took
@@ -58,13 +58,13 @@ def test_split_allocation_target_mode_scores_what_sample_mode_drew(seed):
         assert np.array_equal(zl[off], z[l][off])
         assert set(np.unique(zl[~off])) <= {K + n for n, f in enumerate(pairs[l]) if f}
     target = {l: (pairs[l], new_z[l]) for l in new_z}
-    again, *_ = splitmerge._allocate(state, state.F, z, km, i, j, [1], rng, target)
+    again, *_ = splitmerge.allocate(state, state.F, z, km, i, j, [1], rng, target)
     assert again == pytest.approx(log_q, abs=1e-9)
     # a target the allocation cannot produce (series 1's km steps on the new feature it did not take): -inf
     if pairs[1] != (1, 1):
         missing = K + 1 if pairs[1] == (1, 0) else K
         bad = {**target, 1: (pairs[1], np.where(z[1] == km, missing, z[1]))}
-        assert splitmerge._allocate(state, state.F, z, km, i, j, [1], rng, bad)[0] == -math.inf
+        assert splitmerge.allocate(state, state.F, z, km, i, j, [1], rng, bad)[0] == -math.inf
 
 
 @pytest.mark.parametrize("power", [1.0, 0.4])

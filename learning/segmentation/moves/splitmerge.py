@@ -72,8 +72,8 @@ def _accept(state: ChainState, F: np.ndarray, raw: np.ndarray, counts: np.ndarra
     state.drop_unowned()
 
 
-def _allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: int, j: int, order: list[int],
-              rng: np.random.Generator, target: dict[int, tuple[tuple[int, int], np.ndarray]] | None):
+def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: int, j: int, order: list[int],
+             rng: np.random.Generator, target: dict[int, tuple[tuple[int, int], np.ndarray]] | None):
     """Sequential allocation of km's owners to (ka, kb) = ids (K, K + 1), on the split-start state (F, z). Sample
     mode (target None) returns (log q, pairs, new z per series, raw_a, n_a, raw_b, n_b); target mode scores
     target[l] = (pair, z_l in the extended ids) and returns the same tuple for it."""
@@ -209,8 +209,8 @@ def split_merge(state: ChainState, rng: np.random.Generator, anneal: float) -> t
         owners = [l for l in range(N) if state.F[l, km]]
         order = [l for l in owners if l not in (i, j)]
         order = [order[n] for n in rng.permutation(len(order))]
-        log_alloc, pairs, new_z, raw_a, n_a, raw_b, n_b = _allocate(state, state.F, z_list, km, i, j, order, rng,
-                                                                    None)
+        log_alloc, pairs, new_z, raw_a, n_a, raw_b, n_b = allocate(state, state.F, z_list, km, i, j, order, rng,
+                                                                   None)
         if not math.isfinite(log_alloc):
             return 0, 1, True
         # proposed state: km's column replaced by ka, kb (ids K, K + 1), later compacted
@@ -271,7 +271,7 @@ def split_merge(state: ChainState, rng: np.random.Generator, anneal: float) -> t
         target[l] = ((int(state.F[l, ki]), int(state.F[l, kj])), zt)
     order = [l for l in owners if l not in (i, j)]
     order = [order[n] for n in rng.permutation(len(order))]
-    log_alloc, *_ = _allocate(state, F_new, z_star, km, i, j, order, rng, target)
+    log_alloc, *_ = allocate(state, F_new, z_star, km, i, j, order, rng, target)
     log_rev = log_rev_choice + log_alloc
     log_r = d_m + d_F + d_z + _hastings(anneal, log_rev - log_fwd_choice)
     if not (math.log(rng.random()) < log_r):
