@@ -22,7 +22,7 @@ from drivers.base import ArmDriver
 ENTRY_POINT_GROUP = "wmra.drivers"
 BUILTIN_DRIVERS = {
     "sim": "drivers.sim.process:sim_driver",
-    "kinova": "drivers.kinova.driver:KinovaDriver",
+    "kinova": "drivers.kinova.driver:kinova_driver",
 }
 
 

@@ -26,6 +26,7 @@ import math
 import threading
 import time
 import uuid
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,13 +36,13 @@ from drivers.jaco.kinematics import ee_pose
 from drivers.jaco.limits import MODEL, arm_info
 from drivers.kinova import commands as cmd
 from drivers.kinova import units
+from drivers.kinova.config import KinovaConfig
 from drivers.kinova.errors import KinovaLinkError, LinkClosed
 from drivers.kinova.link import KinovaLink
 from drivers.kinova.transports.base import Transport
 
 log = logging.getLogger("wmra.kinova")
 
-TRANSPORTS = ("usb", "can", "emulator")
 CAPABILITIES = frozenset({"joint_velocity", "joint_position", "fingers"})
 # The end of a position motion: every joint within this of its goal and slower than the settle speed.
 POSITION_TOLERANCE_RAD = math.radians(0.5)
@@ -66,33 +67,19 @@ class _Mailbox:
 
 
 class KinovaDriver(ArmDriver):
-    """Keyword options are the keys of `[kinova]` in controller/defaults.toml; `transport` may also be a
-    `Transport` instance (tests, custom links)."""
+    """Set up by a `KinovaConfig` (the `[kinova]` section); a `Transport` instance given as `transport` replaces
+    the configured one (tests, custom links)."""
 
     name = "kinova"
 
-    def __init__(self, transport: str | Transport = "usb", *, reply_timeout_s: float = 0.1, rate_hz: float = 100.0,
-                 command_timeout_s: float = 0.1, finger_closed_units: float = units.FINGER_CLOSED_UNITS,
-                 can_interface: str = "socketcan", can_channel: str = "can0", can_host_to_arm_id: int = 0x100,
-                 can_arm_to_host_id: int = 0x101, can_extended_id: bool = False,
-                 usb_vendor_id: int = 0x22CD, usb_product_id: int = 0x0000,
-                 emulator_channel: str = "wmra-kinova-emulator") -> None:
-        if isinstance(transport, str) and transport not in TRANSPORTS:
-            raise ValueError(f"[kinova] transport {transport!r} is not one of {', '.join(TRANSPORTS)}")
-        for key, value in (("reply_timeout_s", reply_timeout_s), ("rate_hz", rate_hz),
-                           ("command_timeout_s", command_timeout_s), ("finger_closed_units", finger_closed_units)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"[kinova] {key} must be a positive number, got {value!r}")
-        self.transport_name = transport if isinstance(transport, str) else type(transport).__name__
-        self._transport_spec = transport
-        self._can = dict(interface=can_interface, channel=can_channel, host_to_arm_id=can_host_to_arm_id,
-                         arm_to_host_id=can_arm_to_host_id, extended_id=can_extended_id)
-        self._usb_ids = (usb_vendor_id, usb_product_id)
-        self._emulator_channel = emulator_channel
-        self.reply_timeout_s = float(reply_timeout_s)
-        self.period_s = 1.0 / float(rate_hz)
-        self.command_timeout_s = float(command_timeout_s)
-        self.finger_closed_units = float(finger_closed_units)
+    def __init__(self, config: KinovaConfig | None = None, transport: Transport | None = None) -> None:
+        self.config = config or KinovaConfig()
+        self.transport_name = self.config.transport if transport is None else type(transport).__name__
+        self._given_transport = transport
+        self.reply_timeout_s = float(self.config.reply_timeout_s)
+        self.period_s = self.config.period_s
+        self.command_timeout_s = float(self.config.command_timeout_s)
+        self.finger_closed_units = float(self.config.finger_closed_units)
         self.emulator = None            # the in-process emulated arm when transport == "emulator"
         self.transport: Transport | None = None
         self._link: KinovaLink | None = None
@@ -173,7 +160,7 @@ class KinovaDriver(ArmDriver):
             if self.emulator is not None:
                 self.emulator.stop()
                 self.emulator = None
-            self.transport = None if isinstance(self._transport_spec, str) else self.transport
+            self.transport = self._given_transport
         with self._lock:
             self._mode = ControlMode.DISCONNECTED
             self._mail = _Mailbox()
@@ -421,21 +408,21 @@ class KinovaDriver(ArmDriver):
             log.error("kinova: %s: %s", code, error)
 
     def _make_transport(self) -> Transport:
-        spec = self._transport_spec
-        if not isinstance(spec, str):
-            return spec
-        if spec == "usb":
+        if self._given_transport is not None:
+            return self._given_transport
+        config = self.config
+        if config.transport == "usb":
             from drivers.kinova.transports.usb import UsbTransport
-            return UsbTransport(*self._usb_ids)
+            return UsbTransport(config.usb.vendor_id, config.usb.product_id)
         from drivers.kinova.transports.can import CanTransport
-        options = dict(self._can)
-        if spec == "emulator":
+        options = dataclasses.asdict(config.can)
+        if config.transport == "emulator":
             from drivers.kinova.emulator import KinovaEmulator
             # A channel of its own, so that two drivers in one process never hear each other's arm.
-            channel = f"{self._emulator_channel}-{uuid.uuid4().hex[:8]}"
-            self.emulator = KinovaEmulator(channel, "virtual", host_to_arm_id=options["host_to_arm_id"],
-                                           arm_to_host_id=options["arm_to_host_id"],
-                                           extended_id=options["extended_id"]).start()
+            channel = f"{config.emulator_channel}-{uuid.uuid4().hex[:8]}"
+            self.emulator = KinovaEmulator(channel, "virtual", host_to_arm_id=config.can.host_to_arm_id,
+                                           arm_to_host_id=config.can.arm_to_host_id,
+                                           extended_id=config.can.extended_id).start()
             options.update(interface="virtual", channel=channel)
         return CanTransport(**options)
 
@@ -447,3 +434,8 @@ class KinovaDriver(ArmDriver):
 class _InjectedFault(Exception):
     fault = "injected"
 
+
+
+def kinova_driver(**options) -> KinovaDriver:
+    """The `kinova` backend of the registry: the driver from the flat `[kinova]` keys."""
+    return KinovaDriver(KinovaConfig.from_options(**options))

@@ -25,6 +25,7 @@ import uuid
 import numpy as np
 
 from drivers.kinova.commands import CommandId
+from drivers.kinova.config import KinovaConfig
 from drivers.kinova.driver import KinovaDriver
 from drivers.kinova.emulator import KinovaEmulator
 from drivers.kinova.link import KinovaLink
@@ -50,7 +51,7 @@ def bench_round_trips(seconds: float) -> dict[str, float]:
 
 
 def bench_driver_cycle(seconds: float) -> dict[str, float]:
-    driver = KinovaDriver("emulator")
+    driver = KinovaDriver(KinovaConfig(transport="emulator"))
     driver.connect()
     try:
         emulator = driver.emulator

@@ -58,9 +58,9 @@ def _sim_process(**options) -> DriverUnderTest:
 
 def _kinova_emulator(**options) -> DriverUnderTest:
     """The Kinova protocol driver against the emulated JACO on python-can's virtual bus (real time)."""
-    from drivers.kinova.driver import KinovaDriver
+    from drivers.kinova.driver import kinova_driver
     # In-process replies take well under a millisecond; the generous timeout rides out a busy CI machine.
-    return DriverUnderTest(KinovaDriver(transport="emulator", reply_timeout_s=0.5, **options), time.sleep,
+    return DriverUnderTest(kinova_driver(transport="emulator", reply_timeout_s=0.5, **options), time.sleep,
                            realtime=True)
 
 

@@ -10,6 +10,7 @@ import pytest
 from drivers.base import ControlMode, StopKind
 from drivers.jaco.kinematics import ee_pose
 from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
+from drivers.kinova.config import KinovaConfig
 from drivers.kinova.driver import KinovaDriver
 from drivers.kinova.emulator import SERIAL
 from drivers.registry import create_driver
@@ -25,7 +26,7 @@ def stream(driver, dq, duration_s: float, rate_hz: float = 100.0) -> None:
 
 @pytest.fixture
 def driver():
-    d = KinovaDriver("emulator", reply_timeout_s=0.5)   # generous: the cores are shared with the whole suite
+    d = KinovaDriver(KinovaConfig(transport="emulator", reply_timeout_s=0.5))   # generous: the cores are shared with the whole suite
     d.connect()
     try:
         yield d
@@ -38,10 +39,16 @@ def test_registry_creates_it_from_the_config_section_keys():
     options = dict(load_config()["kinova"], transport="emulator")
     d = create_driver("kinova", **options)
     assert isinstance(d, KinovaDriver) and d.name == "kinova"
+    # the flat TOML keys nest by transport in the driver's typed config
+    assert (d.config.usb.vendor_id, d.config.can.channel, d.config.can.host_to_arm_id) == \
+        (options["usb_vendor_id"], options["can_channel"], options["can_host_to_arm_id"])
+    assert d.config.command_timeout_s == options["command_timeout_s"] == d.info.command_timeout_s
+    with pytest.raises(ValueError, match="has no key 'can_chanel'"):
+        create_driver("kinova", **{**options, "can_chanel": "can1"})
     with pytest.raises(ValueError, match="transport 'serial'"):
-        KinovaDriver("serial")
+        KinovaConfig(transport="serial")
     with pytest.raises(ValueError, match="rate_hz"):
-        KinovaDriver("emulator", rate_hz=0)
+        KinovaConfig(transport="emulator", rate_hz=0)
 
 
 def test_state_after_connect_is_si_and_matches_the_arm(driver):
@@ -198,7 +205,7 @@ def test_stop_wins_over_a_queued_command(driver):
 
 
 def test_disconnect_releases_control_and_is_idempotent():
-    d = KinovaDriver("emulator")
+    d = KinovaDriver(KinovaConfig(transport="emulator"))
     assert d.round_trips == 0
     d.connect()
     d.connect()

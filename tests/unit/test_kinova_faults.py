@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from drivers.base import ControlMode, StopKind
+from drivers.kinova.config import KinovaConfig
 from drivers.kinova.driver import KinovaDriver
 from drivers.kinova.errors import CommandMismatch, LinkClosed, MalformedPacket, ReplyTimeout
 from drivers.kinova.link import KinovaLink
@@ -24,7 +25,7 @@ def hx(text: str) -> bytes:
 
 @pytest.fixture
 def driver():
-    d = KinovaDriver("emulator")
+    d = KinovaDriver(KinovaConfig(transport="emulator"))
     d.connect()
     try:
         yield d
@@ -131,7 +132,7 @@ def test_injected_fault_latches_until_reconnect(driver):
 
 def test_connect_to_nothing_raises_connection_error_and_keeps_the_fault():
     channel = f"nobody-{uuid.uuid4()}"
-    d = KinovaDriver(CanTransport("virtual", channel), reply_timeout_s=0.05)
+    d = KinovaDriver(KinovaConfig(reply_timeout_s=0.05), transport=CanTransport("virtual", channel))
     with pytest.raises(ConnectionError, match="reply_timeout|no reply"):
         d.connect()
     state = d.read_state()
