@@ -1,7 +1,7 @@
 """The dependency rules of the house: controller -> learning, controller -> drivers; learning imports neither
 controller nor drivers, drivers never import controller or learning. Inside the controller: only the command line
 (cli.py) imports the commands; the trajectory numerics and the motions start no process or thread and know neither
-zenoh nor a driver backend."""
+zenoh nor a driver backend. No test or benchmark reaches a private name of another module."""
 
 import ast
 from pathlib import Path
@@ -104,3 +104,51 @@ def test_the_raw_configuration_check_sees_reads(tmp_path):
     probe.write_text("a = config['control']\nb = self.config['x']['y']\nc = config.get('a.b')\nd = config.data\n"
                      "e = config.settings.control.rate_hz\nf = other['control']\n")
     assert _reads_raw_configuration(probe) == [1, 2, 3, 4]
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+# Private by their own modules' conventions but public by the standard library's: os._exit (a crash on purpose).
+PUBLIC_UNDERSCORED = {"_exit"}
+
+
+def private_reaches(path: Path) -> list[str]:
+    """Where a file reaches a private name of another module or object: `x._name` with x not self or cls,
+    `from m import _name`, and `setattr` / `getattr` / `monkeypatch.setattr` with a private attribute name."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and _private(node.attr) and node.attr not in PUBLIC_UNDERSCORED:
+            if not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls")):
+                found.append(f"{node.lineno}: .{node.attr}")
+        elif isinstance(node, ast.ImportFrom):
+            found += [f"{node.lineno}: import {a.name}" for a in node.names if _private(a.name)]
+        elif isinstance(node, ast.Call) and len(node.args) >= 2 and isinstance(node.args[1], ast.Constant) \
+                and isinstance(node.args[1].value, str) and _private(node.args[1].value):
+            func = node.func
+            name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+            if name in ("setattr", "getattr", "delattr", "hasattr"):
+                found.append(f"{node.lineno}: {name}(..., {node.args[1].value!r})")
+    return sorted(found, key=lambda hit: int(hit.split(":")[0]))
+
+
+# One test checks that a private name is refused: it must name one.
+PRIVATE_ON_PURPOSE = {("tests/unit/test_sim_process.py", "._private")}
+
+
+def test_no_test_or_benchmark_reaches_a_private_name():
+    offenders = []
+    for path in sorted((ROOT / "tests").rglob("*.py")):
+        rel = str(path.relative_to(ROOT))
+        offenders += [f"{rel}:{hit}" for hit in private_reaches(path)
+                      if (rel, hit.split(": ", 1)[1]) not in PRIVATE_ON_PURPOSE]
+    assert not offenders, "use the module's public interface: " + ", ".join(offenders)
+
+
+def test_the_private_name_check_sees_reaches(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("a = driver._link\nb = self._own\nfrom m import _hidden, shown\n"
+                     "monkeypatch.setattr(service, '_update', f)\nos._exit(0)\nc = x.__class__\n")
+    assert private_reaches(probe) == ["1: ._link", "3: import _hidden", "4: setattr(..., '_update')"]
