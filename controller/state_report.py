@@ -3,18 +3,36 @@
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from controller.api.messages import StateMessage
+from controller.loop_settings import LoopSettings, LoopStats
+from controller.modes import Mode
+from controller.motions.joystick import JoystickInput
+from controller.output import FilteredOutput
+from controller.pacing import DeadlinePacer, PeriodLog
 from drivers.base import ArmState
 
-if TYPE_CHECKING:
-    from controller.loop import ControlLoop
+
+class LoopView(Protocol):
+    """What the report reads of the control loop."""
+
+    mode: Mode
+    task: str | None
+    primitive: int | None
+    run_id: str | None
+    recording: str | None
+    output: FilteredOutput
+    stats: LoopStats
+    settings: LoopSettings
+    pacer: DeadlinePacer
+    periods: PeriodLog
+    joystick_input: JoystickInput
 
 
-def state_message(loop: "ControlLoop", state: ArmState) -> StateMessage:
+def state_message(loop: LoopView, state: ArmState) -> StateMessage:
     """The period's state; the loop's timing rides along once every `rate_hz` periods (once a second)."""
     once_a_second = loop.stats.periods % int(round(loop.settings.rate_hz)) == 0
     # Every field is built before `t` is stamped (the timing takes about 0.5 ms), so `t` is the moment the message
@@ -28,7 +46,7 @@ def state_message(loop: "ControlLoop", state: ArmState) -> StateMessage:
     return StateMessage(t=time.time(), **fields)
 
 
-def loop_timing(loop: "ControlLoop") -> dict:
+def loop_timing(loop: LoopView) -> dict:
     """Periods, jitter, wake margin, overruns, and the counts of what was woken for, dropped or failed."""
     stats, pacer = loop.stats, loop.pacer
     summary = loop.periods.summary()

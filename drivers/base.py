@@ -25,6 +25,8 @@ from typing import ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
+from drivers.targets import checked_finger_targets, checked_joint_targets, checked_joint_velocities
+
 
 class ControlMode(str, enum.Enum):
     """What the arm is doing, as the driver sees it."""
@@ -122,27 +124,22 @@ class ArmDriver(ABC):
         """Command joint velocities for the next control period (the latest command wins). `sent_s_ago`: how long
         ago the command was sent, for a caller that hands it on late (it then holds only for the rest of the
         command timeout)."""
-        from drivers.targets import checked_joint_velocities   # (drivers.targets imports this module)
-
-        dq = checked_joint_velocities(dq_rad_s, self.info)
+        dq = checked_joint_velocities(dq_rad_s, self.info.dof)
         with self._command_lock():
             if self._accepts_motion():
                 self._send_joint_velocity(dq, max(0.0, float(sent_s_ago)))
 
     def send_joint_position(self, q_rad: np.ndarray) -> None:
         """Start a motion to joint positions at the default speed; returns at once."""
-        from drivers.targets import checked_joint_targets
-
-        q = checked_joint_targets(q_rad, self.info)
+        limits = self.info.limits
+        q = checked_joint_targets(q_rad, limits.lower_rad, limits.upper_rad)
         with self._command_lock():
             if self._accepts_motion():
                 self._send_joint_position(q)
 
     def send_fingers(self, position: np.ndarray) -> None:
         """Move the fingers towards targets 0 (open) .. 1 (closed), one per finger; returns at once."""
-        from drivers.targets import checked_finger_targets
-
-        f = checked_finger_targets(position, self.info)
+        f = checked_finger_targets(position, self.info.n_fingers)
         with self._command_lock():
             if self._accepts_motion():
                 self._send_fingers(f)

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.base import ArmInfo
-
 
 def checked_vector(values, n: int, what: str) -> np.ndarray:
     """`values` as a copy of `n` finite floats in one dimension, or a ValueError that says what was wrong. A copy:
@@ -23,27 +21,26 @@ def checked_vector(values, n: int, what: str) -> np.ndarray:
     return arr
 
 
-def checked_joint_velocities(dq_rad_s, info: ArmInfo) -> np.ndarray:
+def checked_joint_velocities(dq_rad_s, dof: int) -> np.ndarray:
     """One finite velocity per joint (rad/s); the speed limits are the caller's (a backend scales over-speed
     commands down together, keeping their direction)."""
-    return checked_vector(dq_rad_s, info.dof, "send_joint_velocity: joint velocities")
+    return checked_vector(dq_rad_s, dof, "send_joint_velocity: joint velocities")
 
 
-def checked_joint_targets(q_rad, info: ArmInfo) -> np.ndarray:
+def checked_joint_targets(q_rad, lower_rad: np.ndarray, upper_rad: np.ndarray) -> np.ndarray:
     """A position target within the joint limits (the firmware refuses one outside them)."""
-    q = checked_vector(q_rad, info.dof, "send_joint_position: joint angles")
-    lim = info.limits
-    outside = np.nonzero((q < lim.lower_rad) | (q > lim.upper_rad))[0]
+    q = checked_vector(q_rad, len(lower_rad), "send_joint_position: joint angles")
+    outside = np.nonzero((q < lower_rad) | (q > upper_rad))[0]
     if outside.size:
         j = int(outside[0])
         raise ValueError(f"send_joint_position: joint {j + 1} target {q[j]:.4f} rad is outside its limits "
-                         f"[{lim.lower_rad[j]:.4f}, {lim.upper_rad[j]:.4f}] rad")
+                         f"[{lower_rad[j]:.4f}, {upper_rad[j]:.4f}] rad")
     return q
 
 
-def checked_finger_targets(position, info: ArmInfo) -> np.ndarray:
+def checked_finger_targets(position, n_fingers: int) -> np.ndarray:
     """One finite position per finger, each within 0 (open) .. 1 (closed)."""
-    f = checked_vector(position, info.n_fingers, "send_fingers: finger positions")
+    f = checked_vector(position, n_fingers, "send_fingers: finger positions")
     if np.any(f < 0) or np.any(f > 1):
         raise ValueError(f"send_fingers: finger positions must be within 0 (open) .. 1 (closed), got {f.tolist()}")
     return f
