@@ -19,6 +19,14 @@ Method (docs/learning.md, "wmra learn"):
   mean end position wins if it lies within `nearest_object_max_m`, else the robot frame; reported as such.
 The goal in the chosen frame is the mean of the winning cluster (positions averaged, orientations by the chordal
 mean), replayed by `goal_in_base`.
+
+Two kinds of task step are placed without a frame of their own:
+- a step whose hand hardly moves (a grasp, a pause) holds: its goal is where the step before it left the hand;
+- a step that ends while the hand still moves (mid-way through one of the teacher's moves between two rests) has no
+  place of its own in any frame: the move's start and end are where the objects put them. Its goal is placed along
+  that move (`AlongMove`, `estimate_along_move`, `goal_along`): at the fraction of the way from the move's start to
+  its end that the demonstrations show, plus their mean offset off that line, the hand turned as they turned it
+  from the move's start or, the nearer the end, from its end.
 """
 
 from __future__ import annotations
@@ -58,27 +66,73 @@ class FrameCandidate:
 
 
 @dataclass(frozen=True)
+class AlongMove:
+    """A goal on the way of a move: its position `fraction` of the way from the move's start (the goal of task
+    step `from_step`, -1: the task's start) to its end (the goal of step `to_step`), plus `offset_m` (base frame)
+    off that line. Its orientation is slerped at that fraction from the start's orientation turned by
+    `turn_from_start` to the end's turned by `turn_to_end` (rotation vectors in the hand's frame there), so that
+    near either end it turns with that end. `spread_m`: RMS distance of the demonstrated ends from where this
+    places them."""
+
+    from_step: int
+    to_step: int
+    fraction: float
+    offset_m: np.ndarray
+    turn_from_start: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    turn_to_end: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    spread_m: float = 0.0
+
+    def to_json_dict(self) -> dict:
+        return {"from_step": self.from_step, "to_step": self.to_step, "fraction": self.fraction,
+                "offset_m": [float(v) for v in self.offset_m],
+                "turn_from_start": [float(v) for v in self.turn_from_start],
+                "turn_to_end": [float(v) for v in self.turn_to_end], "spread_m": self.spread_m}
+
+    @classmethod
+    def from_json_dict(cls, d: Mapping) -> "AlongMove":
+        return cls(int(d["from_step"]), int(d["to_step"]), float(d["fraction"]),
+                   np.asarray(d["offset_m"], dtype=float), np.asarray(d["turn_from_start"], dtype=float),
+                   np.asarray(d["turn_to_end"], dtype=float), float(d.get("spread_m", 0.0)))
+
+
+@dataclass(frozen=True)
 class FrameChoice:
-    """The frame of one primitive, its goal in that frame, and how it was decided."""
+    """The frame of one primitive, its goal in that frame, and how it was decided. For a task step, `holds` keeps
+    the hand where the step before left it and `along` places the goal on the move the step ends in; the frame then
+    stays as a summary."""
 
     frame: str
     goal_in_frame: np.ndarray              # x y z qx qy qz qw in `frame`
     method: str                            # "largest-cluster", "tie-to-object", "nearest-object", "robot-default"
     tied_with: tuple[str, ...] = ()        # frames the demonstrations cannot tell apart from `frame`
     candidates: tuple[FrameCandidate, ...] = field(default=())
+    along: AlongMove | None = None
+    holds: bool = False
+
+    @property
+    def by_frame(self) -> bool:
+        """Whether the goal is placed by the frame (neither held nor along a move)."""
+        return self.along is None and not self.holds
 
     def to_json_dict(self) -> dict:
-        return {"frame": self.frame, "goal_in_frame": [float(v) for v in self.goal_in_frame],
-                "method": self.method, "tied_with": list(self.tied_with),
-                "candidates": [{"frame": c.frame, "largest_cluster": c.largest_cluster,
-                                "spread_m": c.spread_m, "members": list(c.members)} for c in self.candidates]}
+        out = {"frame": self.frame, "goal_in_frame": [float(v) for v in self.goal_in_frame],
+               "method": self.method, "tied_with": list(self.tied_with),
+               "candidates": [{"frame": c.frame, "largest_cluster": c.largest_cluster,
+                               "spread_m": c.spread_m, "members": list(c.members)} for c in self.candidates]}
+        if self.along is not None:
+            out["along"] = self.along.to_json_dict()
+        if self.holds:
+            out["holds"] = True
+        return out
 
     @classmethod
     def from_json_dict(cls, d: Mapping) -> "FrameChoice":
         return cls(frame=d["frame"], goal_in_frame=np.asarray(d["goal_in_frame"], dtype=float), method=d["method"],
                    tied_with=tuple(d.get("tied_with", ())),
                    candidates=tuple(FrameCandidate(c["frame"], int(c["largest_cluster"]), float(c["spread_m"]),
-                                                   tuple(c["members"])) for c in d.get("candidates", ())))
+                                                   tuple(c["members"])) for c in d.get("candidates", ())),
+                   along=AlongMove.from_json_dict(d["along"]) if d.get("along") is not None else None,
+                   holds=bool(d.get("holds", False)))
 
 
 def pose_inverse_apply(frame_pose: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -179,3 +233,37 @@ def goal_in_base(choice: FrameChoice, objects: Mapping[str, np.ndarray]) -> np.n
     if choice.frame not in objects:
         raise KeyError(choice.frame)
     return pose_apply(np.asarray(objects[choice.frame], dtype=float), choice.goal_in_frame)
+
+
+def estimate_along_move(starts: np.ndarray, ends: np.ndarray, points: np.ndarray, from_step: int,
+                        to_step: int) -> AlongMove | None:
+    """Where the demonstrations' mid-move end poses `points` lie on their moves from the poses `starts` to the
+    poses `ends` (each (N, 7)): the mean fraction of the way (the projection on the line), the mean offset off it,
+    and the hand's mean turn from either end. None where no move is longer than 1 cm (a fraction of nothing)."""
+    starts, ends, points = (np.asarray(a, dtype=float).reshape(-1, 7) for a in (starts, ends, points))
+    way = ends[:, :3] - starts[:, :3]
+    length2 = np.sum(way * way, axis=1)
+    usable = length2 > 0.01 ** 2
+    if not usable.any():
+        return None
+    way, starts, ends, points = way[usable], starts[usable], ends[usable], points[usable]
+    fraction = np.sum((points[:, :3] - starts[:, :3]) * way, axis=1) / length2[usable]
+    offset = points[:, :3] - starts[:, :3] - fraction[:, None] * way
+    f, r = float(np.mean(fraction)), offset.mean(axis=0)
+    hand = Rotation.from_quat(points[:, 3:7])
+    from_start = (Rotation.from_quat(starts[:, 3:7]).inv() * hand).mean().as_rotvec()
+    to_end = (Rotation.from_quat(ends[:, 3:7]).inv() * hand).mean().as_rotvec()
+    placed = starts[:, :3] + f * way + r
+    spread = float(np.sqrt(np.mean(np.sum((points[:, :3] - placed) ** 2, axis=1))))
+    return AlongMove(from_step, to_step, f, r, from_start, to_end, spread)
+
+
+def goal_along(move: AlongMove, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """The goal pose (x y z qx qy qz qw, base frame) on the move from pose `start` to pose `end`."""
+    start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+    position = start[:3] + move.fraction * (end[:3] - start[:3]) + move.offset_m
+    a = Rotation.from_quat(start[3:7]) * Rotation.from_rotvec(move.turn_from_start)
+    b = Rotation.from_quat(end[3:7]) * Rotation.from_rotvec(move.turn_to_end)
+    s = float(np.clip(move.fraction, 0.0, 1.0))
+    quat = (a * Rotation.from_rotvec(s * (a.inv() * b).as_rotvec())).as_quat()
+    return np.concatenate([position, quat])

@@ -206,6 +206,15 @@ class LibraryContent:
                 if not 0.0 <= step.fingers_goal <= 1.0:
                     raise LibraryError(f"{where}: task '{t.name}' step {k}: fingers_goal must be in 0..1 "
                                        f"(got {step.fingers_goal!r})")
+                along = step.frame.along
+                if along is not None and not (
+                        not step.frame.holds and -1 <= along.from_step < k < along.to_step < len(t.steps)
+                        and t.steps[along.to_step].frame.by_frame
+                        and math.isfinite(along.fraction) and np.asarray(along.offset_m).shape == (3,)
+                        and np.all(np.isfinite(along.offset_m))):
+                    raise LibraryError(f"{where}: task '{t.name}' step {k}: its goal along a move must lie between "
+                                       f"an earlier step and a later one placed by its frame, with a finite "
+                                       f"fraction and a 3-number offset")
         if self.primitives and self.next_primitive_id <= max(self.primitives):
             raise LibraryError(f"{where}: next_primitive_id {self.next_primitive_id} is not above every id")
 

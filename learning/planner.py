@@ -1,7 +1,9 @@
 """Task replay planning (seed paper, "Task replay"): find the task by its instruction, chain its steps (each rolls
 out its primitive's DMP from where the previous step ended, the first from the arm's start), set every step's
-goal from the step's own frame and the new object poses (a step in the robot frame keeps its demonstrated goal)
-with the step's finger goal and duration, and sample the plan at 100 Hz in the demonstration columns plus the
+goal from the step's own frame and the new object poses (a step in the robot frame keeps its demonstrated goal;
+a step whose hand hardly moves holds it where the step before left it; a step that ends mid-move has its goal
+placed along that move, between the goals of the steps around it) with
+the step's finger goal and duration, and sample the plan at 100 Hz in the demonstration columns plus the
 primitive id.
 
 Learning never imports the arm's drivers: reachability is asked of an `ArmModel` the caller passes in.
@@ -18,7 +20,7 @@ from typing import Mapping, Protocol, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from learning.frames import ROBOT_FRAME, goal_in_base
+from learning.frames import ROBOT_FRAME, goal_along, goal_in_base
 from learning.library import LibraryContent, Task, find_task
 from learning.textfiles import write_atomic
 
@@ -162,9 +164,17 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
         raise PlanningError(f"the start pose {np.round(state[:7], 4).tolist()} is out of the arm's reach")
 
     loaded = dict(dmps or {})
+    poses = [goal_in_base(step.frame, objects) for step in task.steps]
+    for k, step in enumerate(task.steps):   # in order: a held or along goal needs the goals before it
+        along = step.frame.along
+        if step.frame.holds:
+            poses[k] = state[:7].copy() if k == 0 else poses[k - 1]
+        elif along is not None:   # the step it moves to is placed by its frame
+            start = state[:7] if along.from_step < 0 else poses[along.from_step]
+            poses[k] = goal_along(along, start, poses[along.to_step])
     goals = []
     for k, step in enumerate(task.steps):
-        goal = np.concatenate([goal_in_base(step.frame, objects), [step.fingers_goal]])
+        goal = np.concatenate([poses[k], [step.fingers_goal]])
         if arm is not None and not arm.reachable(goal[:7]):
             raise PlanningError(f"the goal of primitive {step.primitive} (step {k} of {len(task.steps)}, frame "
                                 f"{step.frame.frame}) at {np.round(goal[:3], 4).tolist()} m is out of the arm's "

@@ -22,7 +22,10 @@ result (one transaction). Steps:
    segments to their steps; an unmatched segment fills no step (it still shapes its primitive's DMP). Each
    step's frame and goal are inferred from the end points of the segments that fill it (the paper's rule,
    per step rather than pooled over the primitive: one primitive recurs in a task with different goals in
-   different frames), its finger goal and duration are the means over those segments.
+   different frames), its finger goal and duration are the means over those segments. A step whose segments
+   end while the hand still moves (mid-way through a move) gets its goal placed along that move, from the rest
+   before it to the rest after it (`learning.frames.AlongMove`), where that fits its demonstrated ends better
+   than any frame does.
 """
 
 from __future__ import annotations
@@ -39,10 +42,11 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
-from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, channel_names, check_channels,
+from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, StillRule, channel_names, check_channels,
                                      demonstration_csv_text, fill_still_labels, moving_samples, orientation_reference,
                                      parse_demonstration, resample, sample_at, segmentation_channels)
-from learning.frames import ROBOT_FRAME, FrameSettings, SegmentEnd, infer_frame
+from learning.frames import (ROBOT_FRAME, FrameChoice, FrameSettings, SegmentEnd, estimate_along_move, goal_in_base,
+                             infer_frame)
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
 from learning.textfiles import read_text
 
@@ -385,7 +389,91 @@ def _task_steps(order: Sequence[int], exemplar: int, members: Sequence[int], seg
         stats = {"n_segments": len(ks), "duration_range_s": [float(min(durations)), float(max(durations))],
                  "demonstrations": [demos[segments[k].demo].name for k in ks]}
         steps.append(TaskStep(pid, choice, fingers, float(np.mean(durations)), stats))
-    return steps, alignment
+    return _place_mid_move_goals(steps, filling, segments, samples, demos, settings.frames), alignment
+
+
+# How far either side of a segment's end the hand's speed is measured, to tell a rest from a move under way.
+END_SPEED_WINDOW_S = 0.1
+# A step whose hand path spans less than this (the diagonal of its positions' bounding box) holds the hand still.
+HOLD_SPAN_M = 0.01
+
+
+def _ends_moving(demo: Demonstration, t_end: float, rule: StillRule = StillRule()) -> bool:
+    """Whether the hand (position or orientation; not the fingers) moves through `t_end`: over the
+    END_SPEED_WINDOW_S before it and over the one after it (a move that starts or stops there does not)."""
+    h = END_SPEED_WINDOW_S
+    times = np.clip(np.array([t_end - h, t_end, t_end + h]), demo.t[0], demo.t[-1])
+    pose, _ = sample_at(demo, times)
+    for a in (0, 1):
+        dt = times[a + 1] - times[a]
+        if dt <= 0:
+            return False
+        speed = float(np.linalg.norm(pose[a + 1, :3] - pose[a, :3])) / dt
+        turn = float((Rotation.from_quat(pose[a, 3:7]).inv() * Rotation.from_quat(pose[a + 1, 3:7])).magnitude()) / dt
+        if speed < rule.speed_m_s and turn < rule.turn_rad_s:
+            return False
+    return True
+
+
+def _frame_rms(choice: FrameChoice, ends: Sequence[SegmentEnd]) -> float:
+    """RMS distance of the demonstrated end points from the goal `choice` places for each demonstration."""
+    placed = [goal_in_base(choice, e.objects)[:3] for e in ends]
+    return float(np.sqrt(np.mean([np.sum((p - e.pose[:3]) ** 2) for p, e in zip(placed, ends)])))
+
+
+def _place_mid_move_goals(steps: list[TaskStep], filling: Sequence[Sequence[int]], segments: Sequence[_Segment],
+                          samples: Sequence[tuple[np.ndarray, np.ndarray]], demos: Sequence[Demonstration],
+                          frames: FrameSettings) -> list[TaskStep]:
+    """Steps whose hand path spans less than HOLD_SPAN_M in most of their segments hold. Steps without a place of
+    their own (most of their segments end with the hand still moving, or their ends cluster in no frame) get their
+    goal along the move from the last step before them that ends at rest (or the task's start) to the first after
+    them that ends at rest where a frame's cluster puts it, if that places the ends of at least two demonstrations
+    closer (RMS) than their frame does."""
+    def most(flags: list[bool]) -> bool:
+        return sum(flags) * 2 > len(flags)
+
+    still = [most([float(np.linalg.norm(np.ptp(samples[k][1][:, :3], axis=0))) < HOLD_SPAN_M for k in ks])
+             for ks in filling]
+    moving = [not still[j] and most([_ends_moving(demos[segments[k].demo], segments[k].t_end) for k in ks])
+              for j, ks in enumerate(filling)]
+
+    def end_in(step: int, demo: int, last: bool) -> np.ndarray | None:
+        ks = [k for k in filling[step] if segments[k].demo == demo]
+        return samples[ks[-1 if last else 0]][1][-1, :7] if ks else None
+
+    placeless = [not still[j] and (moving[j] or s.frame.method in ("robot-default", "nearest-object"))
+                 for j, s in enumerate(steps)]
+    out = list(steps)
+    for k, step in enumerate(steps):
+        if still[k]:
+            out[k] = replace(step, frame=replace(step.frame, holds=True), stats={**step.stats, "ends": "holds"})
+            continue
+        if not placeless[k]:
+            continue
+        before = max((a for a in range(k) if not moving[a]), default=-1)
+        after = next((b for b in range(k + 1, len(steps)) if not still[b] and not placeless[b]), None)
+        if after is None:
+            continue
+        starts, ends, points, frame_ends = [], [], [], []
+        for seg in filling[k]:
+            i = segments[seg].demo
+            start = demos[i].pose[0, :7] if before < 0 else end_in(before, i, last=True)
+            end = end_in(after, i, last=False)
+            if start is None or end is None:
+                continue
+            starts.append(start)
+            ends.append(end)
+            points.append(samples[seg][1][-1, :7])
+            frame_ends.append(SegmentEnd(samples[seg][1][-1, :7], demos[i].objects, demos[i].name))
+        if len(points) < 2:   # as a frame's cluster: one demonstration shows no place
+            continue
+        along = estimate_along_move(np.array(starts), np.array(ends), np.array(points), before, after)
+        if along is None or along.spread_m >= _frame_rms(step.frame, frame_ends):
+            continue
+        out[k] = replace(step, frame=replace(step.frame, along=along),
+                         stats={**step.stats, "ends": "mid-move" if moving[k] else "rest",
+                                "frame_rms_m": _frame_rms(step.frame, frame_ends)})
+    return out
 
 
 # ----------------------------------------------------------------------------------------------- learning

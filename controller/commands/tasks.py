@@ -27,7 +27,8 @@ def run(args, config) -> int:
                           "frame_method": step.frame.method, "tied_with": list(step.frame.tied_with),
                           "duration_s": step.duration_s, "fingers_goal": step.fingers_goal,
                           "n_segments": step.stats.get("n_segments"),
-                          "primitive_frame": content.primitives[step.primitive].frame.frame})
+                          "primitive_frame": content.primitives[step.primitive].frame.frame,
+                          "placed": _placement(step.frame)})
         tasks.append({"name": t.name, "phrases": list(t.phrases), "objects": list(t.objects),
                       "n_demonstrations": t.info.get("n_demonstrations"), "primitives": prims})
     shared = sorted(pid for pid, p in content.primitives.items() if len(p.stats.get("tasks", [])) > 1)
@@ -44,7 +45,19 @@ def run(args, config) -> int:
         for p in t["primitives"]:
             tie = f", cannot be told apart from {', '.join(p['tied_with'])}" if p["tied_with"] else ""
             print(f"  step {p['step']:>2}  primitive {p['id']:>3}  frame {p['frame']:<10} {p['duration_s']:6.2f} s  "
-                  f"fingers {p['fingers_goal']:.2f}  {p['n_segments']} segments ({p['frame_method']}{tie})")
+                  f"fingers {p['fingers_goal']:.2f}  {p['n_segments']} segments ({p['frame_method']}{tie})"
+                  f"{'' if p['placed'] == 'by frame' else ', goal ' + p['placed']}")
     if shared:
         print(f"shared by several tasks: primitives {', '.join(map(str, shared))}")
     return 0
+
+
+def _placement(choice) -> str:
+    """How the step's goal is placed: by its frame, held, or along a move (between which steps, how far)."""
+    if choice.holds:
+        return "held"
+    if choice.along is not None:
+        a = choice.along
+        start = "the start" if a.from_step < 0 else f"step {a.from_step}"
+        return f"along the move from {start} to step {a.to_step} at {a.fraction:.2f}"
+    return "by frame"

@@ -66,6 +66,8 @@ def test_learn_stores_demonstrations_primitives_and_tasks(learned):
     # one entry per task step, each with the step's own frame (as `learn` reported it)
     assert [p["step"] for p in task["primitives"]] == list(range(len(task["primitives"])))
     assert [p["frame"] for p in task["primitives"]] == [s["frame"] for s in summary["steps"]["place bottle"]]
+    assert all(p["placed"] == "by frame" or p["placed"] == "held" or p["placed"].startswith("along the move from")
+               for p in task["primitives"])
     text = wmra("tasks", "--library", lib)
     assert text.returncode == 0 and "place bottle" in text.stdout and "primitive" in text.stdout
     # the library keeps what it was learned with: the model, every setting it resolved to, the preprocessing

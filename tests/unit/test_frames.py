@@ -6,8 +6,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from learning.demonstrations import read_demonstration_dir, resample, sample_at
-from learning.frames import (FrameChoice, FrameSettings, SegmentEnd, goal_in_base, infer_frame, pose_apply,
-                             pose_inverse_apply)
+from learning.frames import (AlongMove, FrameChoice, FrameSettings, SegmentEnd, estimate_along_move, goal_along,
+                             goal_in_base, infer_frame, pose_apply, pose_inverse_apply)
 from learning.skills import segments_from_labels
 from synthetic_tasks import EXPECTED_FRAMES, true_labels, write_demos
 
@@ -97,3 +97,31 @@ def test_tie_between_objects_that_never_moved_goes_to_the_nearest():
     assert set(choice.tied_with) == {"robot", "bottle"}
     near_bottle = [SegmentEnd(np.array([0.45 + d, 0.0, 0.1, 0, 0, 0, 1.0]), objects) for d in (0.0, 0.004)]
     assert infer_frame(near_bottle).frame == "bottle"
+
+
+def test_a_mid_move_end_is_placed_at_its_fraction_of_the_move_wherever_the_move_goes():
+    rng = np.random.default_rng(3)
+    start_q, end_q = Rotation.random(6, random_state=4), Rotation.random(6, random_state=5)
+    starts = np.column_stack([rng.uniform(-0.5, 0.5, (6, 3)), start_q.as_quat()])
+    ends = np.column_stack([rng.uniform(-0.5, 0.5, (6, 3)), end_q.as_quat()])
+    lift, turn = np.array([0.0, 0.0, 0.02]), Rotation.from_euler("x", 0.4)   # the hand turned 0.4 rad about its x
+    points = np.column_stack([starts[:, :3] + 0.3 * (ends[:, :3] - starts[:, :3]) + lift
+                              + rng.normal(0, 0.001, (6, 3)), (start_q * turn).as_quat()])
+    along = estimate_along_move(starts, ends, points, 2, 4)
+    assert (along.from_step, along.to_step) == (2, 4) and abs(along.fraction - 0.3) < 0.02
+    np.testing.assert_allclose(along.offset_m, lift, atol=0.005)
+    np.testing.assert_allclose(along.turn_from_start, [0.4, 0.0, 0.0], atol=1e-9)
+    assert along.spread_m < 0.01
+    # a new move: the goal at 30 % of the way, lifted; turned as demonstrated from the start (fraction 0) and
+    # from the end (fraction 1)
+    start = np.array([0.1, 0.2, 0.3, *Rotation.from_euler("z", 1.0).as_quat()])
+    end = np.array([0.5, -0.2, 0.3, *Rotation.from_euler("y", 0.5).as_quat()])
+    goal = goal_along(AlongMove(0, 2, 0.3, lift, along.turn_from_start), start, end)
+    np.testing.assert_allclose(goal[:3], start[:3] + 0.3 * (end[:3] - start[:3]) + lift, atol=1e-12)
+    for f, expected in ((0.0, Rotation.from_euler("z", 1.0) * turn), (1.0, Rotation.from_euler("y", 0.5) * turn)):
+        goal = goal_along(AlongMove(0, 2, f, lift, turn.as_rotvec(), turn.as_rotvec()), start, end)
+        assert (Rotation.from_quat(goal[3:]).inv() * expected).magnitude() < 1e-9
+    assert AlongMove.from_json_dict(along.to_json_dict()).to_json_dict() == along.to_json_dict()
+    # moves under 1 cm give no fraction to place anything at
+    short = np.column_stack([starts[:, :3] + 0.001, end_q.as_quat()])
+    assert estimate_along_move(starts, short, points, 2, 4) is None

@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from learning.frames import FrameChoice
+from dataclasses import replace
+
+from learning.frames import AlongMove, FrameChoice
 from learning.library import (APPLICATION_ID, SCHEMA_VERSION, Library, LibraryContent, LibraryError, Primitive,
                               StoredDemonstration, StoredSegment, Task, TaskStep, export_library, find_task,
                               import_library, read_library, read_tasks, write_library)
@@ -103,6 +105,16 @@ def test_inconsistent_content_is_refused(tmp_path):
         bad = content()
         bad.tasks["pour water"] = Task("pour water", ("pour",), (wrong,), np.zeros(8), {})
         with pytest.raises(LibraryError, match=f"task 'pour water' {needle}" if "refers" in needle else needle):
+            write_library(tmp_path / "lib.sqlite", bad)
+    # a goal along a move must lie between an earlier and a later step placed by their frames
+    drink = content().tasks["drink water"].steps
+    for between in ((0, 1), (-1, 3), (-2, 2), (0, 2, float("nan"))):
+        bad = content()
+        along = AlongMove(between[0], between[1], between[2] if len(between) > 2 else 0.5, np.zeros(3))
+        steps = list(drink)
+        steps[1] = replace(steps[1], frame=replace(steps[1].frame, along=along))
+        bad.tasks["drink water"] = replace(bad.tasks["drink water"], steps=tuple(steps))
+        with pytest.raises(LibraryError, match="step 1: its goal along a move must lie between"):
             write_library(tmp_path / "lib.sqlite", bad)
     assert not (tmp_path / "lib.sqlite").exists()
 

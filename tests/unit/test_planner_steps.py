@@ -5,11 +5,14 @@ they may occur in different frames of reference"), and the alignment of every de
 Segmentation is given (the teacher's known labels), so these tests check the steps, the alignment and the plan
 exactly."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from learning.demonstrations import read_demonstration_dir
+from learning.frames import goal_in_base
 from learning.library import export_library, import_library, read_library, write_library
 from learning.planner import plan_task
 from learning.skills import LearnSettings, SegmentationOutcome, align_to_order, learn_library, stored_from_files
@@ -187,3 +190,54 @@ def test_align_to_order_gives_a_recurring_primitive_to_the_step_at_the_same_poin
     assert align_to_order(order, sequence) == [0, 1, None, 2, None, 4]
     assert align_to_order(order, sequence, order_times, times) == [0, 1, None, 2, None, 6]
     assert align_to_order((0, 1), (1, 0), (0.0, 1.0), (0.0, 1.0)) == [None, None]
+
+
+def split_the_carry(labels):
+    """The carry (move 4, from above the bottle to above the cup) as two segments, cut half-way through it."""
+    out = []
+    for lab in labels:
+        lab = lab.copy()
+        rows = np.flatnonzero(lab == 4)
+        lab[rows[rows.size // 2]:rows[-1] + 1] = 6
+        out.append(lab)
+    return out
+
+
+def test_a_step_that_ends_mid_move_has_its_goal_placed_along_that_move(demos, tmp_path):
+    content = learn(demos, split_the_carry)
+    task = content.tasks["move bottle"]
+    assert task.primitives == (0, 1, 2, 3, 4, 6, 1, 2, 3, 5)
+    half = task.steps[4]
+    along = half.frame.along
+    assert along is not None and (along.from_step, along.to_step) == (3, 5) and half.stats["ends"] == "mid-move"
+    assert 0.4 < along.fraction < 0.6 and np.linalg.norm(along.offset_m) < 0.01
+    assert all(s.frame.along is None for k, s in enumerate(task.steps) if k != 4)   # the others end at rest
+    # For new object poses the goal lies half-way between above the new bottle and above the new cup, where the
+    # teacher's carry would pass; neither object's frame puts it there.
+    plan = plan_task(content, "move bottle", OBJECTS)
+    goals = move_goals(NEW_BOTTLE, NEW_CUP)
+    start, end = goals[3][0], goals[4][0]
+    truth = start + along.fraction * (end - start)
+    assert np.linalg.norm(plan.steps[4].goal[:3] - truth) < 0.01
+    by_frame = goal_in_base(replace(half.frame, along=None), OBJECTS)[:3]
+    assert np.linalg.norm(by_frame - truth) > 0.05
+    # the hand turned half-way from the new lift's orientation towards the new drop's, as the demonstrations did
+    a = goals[3][1] * Rotation.from_rotvec(along.turn_from_start)
+    b = goals[4][1] * Rotation.from_rotvec(along.turn_to_end)
+    turned = a * Rotation.from_rotvec(along.fraction * (a.inv() * b).as_rotvec())
+    assert_plan_reaches_every_step_goal(plan, [*goals[:4], (truth, turned, 1.0), *goals[4:]])
+    # and it survives the library file
+    write_library(tmp_path / "lib.sqlite", content)
+    stored = read_library(tmp_path / "lib.sqlite").tasks["move bottle"].steps[4].frame.along
+    assert stored.to_json_dict() == along.to_json_dict()
+
+
+def test_a_step_whose_hand_does_not_move_holds_it_where_the_step_before_left_it(library):
+    task = library.tasks["move bottle"]
+    # the finger moves (close, release) keep the hand still; every other move goes somewhere
+    assert [s.frame.holds for s in task.steps] == [f != g for f, g in zip(MOVE_FINGERS, [0.0, *MOVE_FINGERS])]
+    plan = plan_task(library, "move bottle", OBJECTS)
+    for k in (2, 6):
+        rows = plan.step == k
+        assert np.max(np.linalg.norm(plan.pose[rows, :3] - plan.steps[k - 1].goal[:3], axis=1)) < 0.003  # as shown
+        assert np.ptp(plan.fingers[rows]) > 0.9
