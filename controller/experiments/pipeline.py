@@ -196,9 +196,11 @@ def replay_fidelity(executed: np.ndarray, nominal_m: np.ndarray, demo_durations_
     return fidelity
 
 
-def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[str, Any]:
-    """Replay the task at the scene's new bottle spot through the controller's replay path, on a fresh simulated
-    arm; returns the monitor's verdict, the plan's summary and the executed path."""
+def replay(scene: ExperimentScene, library: Path, config, on_step=None,
+           spot_xy_m: tuple[float, float] | None = None) -> dict[str, Any]:
+    """Replay the task with the bottle at `spot_xy_m` (world frame; default the scene's new spot) through the
+    controller's replay path, on a fresh simulated arm; returns the monitor's verdict, the plan's summary and the
+    executed path."""
     from drivers.jaco.kinematics import jacobian
     from drivers.sim.driver import SimDriver
     from learning.library import read_library
@@ -215,7 +217,8 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None) -> dict[
     driver.connect()
     try:
         world = driver.world
-        for obj, pose in scenes_mod.object_poses_world(scene, scene.new_spot_xy_m).items():
+        spot = scene.new_spot_xy_m if spot_xy_m is None else spot_xy_m
+        for obj, pose in scenes_mod.object_poses_world(scene, spot).items():
             if obj in world.object_names():
                 world.set_object_pose(obj, pose, frame="world")
         driver.advance(0.2)

@@ -142,10 +142,15 @@ def object_poses_base(scene: ExperimentScene, spot_xy_m: tuple[float, float]) ->
 
 # ----------------------------------------------------------------------------------------------- checks
 
+def spot_distances_m(scene: ExperimentScene, spot_xy_m: tuple[float, float]) -> list[float]:
+    """Distance of a spot (world x, y) from each demonstrated spot (m)."""
+    new = np.asarray(spot_xy_m)
+    return [float(np.linalg.norm(new - np.asarray(s))) for s in scene.demo_spots_xy_m]
+
+
 def new_spot_distances_m(scene: ExperimentScene) -> list[float]:
     """Distance of the new spot from each demonstrated spot (m)."""
-    new = np.asarray(scene.new_spot_xy_m)
-    return [float(np.linalg.norm(new - np.asarray(s))) for s in scene.demo_spots_xy_m]
+    return spot_distances_m(scene, scene.new_spot_xy_m)
 
 
 def check_scene(scene: ExperimentScene) -> None:

@@ -44,6 +44,8 @@ FIGURES = {
                          rf"other CPUs busy: lost {NUMBER} ms",
                          rf"sleep-paced {NUMBER} / {NUMBER} ms, sleeping then spinning {NUMBER} ms "
                          rf"{NUMBER} / {NUMBER}"],
+    "bench_replay_spots.py": [rf"drink water at \({NUMBER}, {NUMBER}\) \(nearest demonstrated spot {NUMBER} m\): "
+                              rf"(SUCCESS|failure), replay vs teacher mean {NUMBER} cm, max {NUMBER} cm"],
     "bench_segmentation.py": [rf"JACO-like: .* wall {NUMBER} s .* CPU {NUMBER} s"],
     "bench_service.py": [rf"loop jitter p50 {NUMBER} p99 {NUMBER} ms", rf"state latency p50 {NUMBER} p99 {NUMBER} ms",
                          rf"stop p50 {NUMBER} p99 {NUMBER} ms, e-stop p99 {NUMBER} ms",
