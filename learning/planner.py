@@ -186,6 +186,8 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
         if step.primitive not in loaded:
             loaded[step.primitive] = load_dmp(content.primitives[step.primitive])
         Y = roll_out(loaded[step.primitive], state, goal, float(step.duration_s), dt)
+        if step.frame.holds:   # the hand stays exactly still (a DMP between equal poses still traces its shape)
+            Y[:, :7] = state[:7]
         first = 0 if not chunks else 1   # the previous step's last sample is this one's start
         chunks.append(Y[first:])
         labels.append(np.full(Y.shape[0] - first, step.primitive, dtype=int))

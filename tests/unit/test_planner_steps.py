@@ -239,5 +239,5 @@ def test_a_step_whose_hand_does_not_move_holds_it_where_the_step_before_left_it(
     plan = plan_task(library, "move bottle", OBJECTS)
     for k in (2, 6):
         rows = plan.step == k
-        assert np.max(np.linalg.norm(plan.pose[rows, :3] - plan.steps[k - 1].goal[:3], axis=1)) < 0.003  # as shown
+        np.testing.assert_array_equal(plan.pose[rows], np.tile(plan.pose[np.flatnonzero(rows)[0] - 1], (rows.sum(), 1)))
         assert np.ptp(plan.fingers[rows]) > 0.9
