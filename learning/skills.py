@@ -22,10 +22,10 @@ result (one transaction). Steps:
    segments to their steps; an unmatched segment fills no step (it still shapes its primitive's DMP). Each
    step's frame and goal are inferred from the end points of the segments that fill it (the paper's rule,
    per step rather than pooled over the primitive: one primitive recurs in a task with different goals in
-   different frames), its finger goal and duration are the means over those segments. A step whose segments
-   end while the hand still moves (mid-way through a move) gets its goal placed along that move, from the rest
-   before it to the rest after it (`learning.frames.AlongMove`), where that fits its demonstrated ends better
-   than any frame does.
+   different frames), its finger goal and duration are the means over those segments. A step whose hand hardly
+   moves holds it; a step without a place of its own (its segments end mid-move, or its ends cluster in no
+   frame) gets its goal placed along its move, from the rest before it to the rest after it
+   (`learning.frames.AlongMove`), where that fits its demonstrated ends better than its frame does.
 """
 
 from __future__ import annotations
@@ -389,7 +389,7 @@ def _task_steps(order: Sequence[int], exemplar: int, members: Sequence[int], seg
         stats = {"n_segments": len(ks), "duration_range_s": [float(min(durations)), float(max(durations))],
                  "demonstrations": [demos[segments[k].demo].name for k in ks]}
         steps.append(TaskStep(pid, choice, fingers, float(np.mean(durations)), stats))
-    return _place_mid_move_goals(steps, filling, segments, samples, demos, settings.frames), alignment
+    return _place_unanchored_goals(steps, filling, segments, samples, demos), alignment
 
 
 # How far either side of a segment's end the hand's speed is measured, to tell a rest from a move under way.
@@ -421,9 +421,9 @@ def _frame_rms(choice: FrameChoice, ends: Sequence[SegmentEnd]) -> float:
     return float(np.sqrt(np.mean([np.sum((p - e.pose[:3]) ** 2) for p, e in zip(placed, ends)])))
 
 
-def _place_mid_move_goals(steps: list[TaskStep], filling: Sequence[Sequence[int]], segments: Sequence[_Segment],
-                          samples: Sequence[tuple[np.ndarray, np.ndarray]], demos: Sequence[Demonstration],
-                          frames: FrameSettings) -> list[TaskStep]:
+def _place_unanchored_goals(steps: list[TaskStep], filling: Sequence[Sequence[int]], segments: Sequence[_Segment],
+                            samples: Sequence[tuple[np.ndarray, np.ndarray]],
+                            demos: Sequence[Demonstration]) -> list[TaskStep]:
     """Steps whose hand path spans less than HOLD_SPAN_M in most of their segments hold. Steps without a place of
     their own (most of their segments end with the hand still moving, or their ends cluster in no frame) get their
     goal along the move from the last step before them that ends at rest (or the task's start) to the first after
@@ -468,11 +468,11 @@ def _place_mid_move_goals(steps: list[TaskStep], filling: Sequence[Sequence[int]
         if len(points) < 2:   # as a frame's cluster: one demonstration shows no place
             continue
         along = estimate_along_move(np.array(starts), np.array(ends), np.array(points), before, after)
-        if along is None or along.spread_m >= _frame_rms(step.frame, frame_ends):
+        by_frame_m = _frame_rms(step.frame, frame_ends)
+        if along is None or along.spread_m >= by_frame_m:
             continue
         out[k] = replace(step, frame=replace(step.frame, along=along),
-                         stats={**step.stats, "ends": "mid-move" if moving[k] else "rest",
-                                "frame_rms_m": _frame_rms(step.frame, frame_ends)})
+                         stats={**step.stats, "ends": "mid-move" if moving[k] else "rest", "frame_rms_m": by_frame_m})
     return out
 
 
