@@ -96,19 +96,25 @@ class Recorder:
             raise WmraError(f"[teleop] recordings_dir {self.directory}: recordings cannot be written ({problem})")
 
     def start(self, task: str, phrases: tuple[str, ...], objects: Mapping[str, np.ndarray],
-              extra_meta: Mapping[str, Any] | None = None) -> Path:
-        """Open a new demonstration (the JSON side file is written now); raises ValueError if it cannot."""
+              extra_meta: Mapping[str, Any] | None = None, name: str | None = None) -> Path:
+        """Open a new demonstration (the JSON side file is written now), named `name` (default the task and the
+        time); raises ValueError if it cannot. Never writes over an earlier recording."""
         from learning.demonstrations import DemonstrationWriter
 
         with self._lock:
             if self._thread is not None:
                 raise ValueError(f"a recording is already running ({self.path})")
-            stem = file_stem(task, time.time())
-            path = self.directory / f"{stem}.csv"
-            n = 1
-            while path.exists() or path.with_suffix(".json").exists():
-                n += 1
-                path = self.directory / f"{stem}-{n}.csv"
+            if name is not None:
+                path = self.directory / f"{name}.csv"
+                if path.exists() or path.with_suffix(".json").exists():
+                    raise ValueError(f"a recording named {name!r} already exists in {self.directory}")
+            else:
+                stem = file_stem(task, time.time())
+                path = self.directory / f"{stem}.csv"
+                n = 1
+                while path.exists() or path.with_suffix(".json").exists():
+                    n += 1
+                    path = self.directory / f"{stem}-{n}.csv"
             meta = {"task": task, "phrases": list(phrases),
                     "objects": {k: [float(v) for v in p] for k, p in objects.items()},
                     "recorded_by": "wmra serve", **(extra_meta or {})}

@@ -391,12 +391,15 @@ class ControllerService:
                 raise RuntimeError("no recording is running")
             self._publish_event("recording_stopped", path=str(info.path), rows=info.rows, reason="srv/record stop")
             return {"path": str(info.path), "rows": info.rows}
+        if self.recorder.active:
+            raise RuntimeError(f"a recording is already running ({self.recorder.path}): stop it first")
         if self.loop.mode.value not in ("idle", "teaching"):
             raise RuntimeError(f"cannot start recording in mode '{self.loop.mode.value}' (possible in idle, "
                                f"teaching)")
         objects = dict(request.objects) or self.objects.known()
         path = self.recorder.start(request.task, request.phrases, objects,
-                                   {"arm": self.driver.info.model, "rate_hz": self.config.settings.control.rate_hz})
+                                   {"arm": self.driver.info.model, "rate_hz": self.config.settings.control.rate_hz},
+                                   name=request.name)
         try:
             self.loop.call(lambda: self.loop.begin_recording(str(path)))
         except Exception:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -428,21 +429,27 @@ def parse_task_request(payload: bytes) -> TaskRequest:
 
 
 RECORD_ACTIONS = ("start", "stop")
+# A recording's name is its file name in the recordings folder: no path, no leading dot or dash.
+RECORDING_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
 
 
 @dataclass(frozen=True)
 class RecordRequest:
-    """`srv/record`: start a recording of a task (optionally with its phrases and object poses), or stop it."""
+    """`srv/record`: start a recording of a task (optionally with its phrases, object poses and the recording's
+    file name, without .csv), or stop it."""
 
     action: str
     task: str | None = None
     phrases: tuple[str, ...] = ()
     objects: dict[str, np.ndarray] = field(default_factory=dict)
+    name: str | None = None
 
     def encode(self) -> bytes:
         data: dict[str, Any] = {"action": self.action}
         if self.task is not None:
             data["task"] = self.task
+        if self.name is not None:
+            data["name"] = self.name
         if self.phrases:
             data["phrases"] = list(self.phrases)
         if self.objects:
@@ -451,7 +458,8 @@ class RecordRequest:
 
 
 def parse_record_request(payload: bytes) -> RecordRequest:
-    """`action` start or stop; for start, `task` a non-empty string, `phrases` strings, `objects` checked poses."""
+    """`action` start or stop; for start, `task` a non-empty string, `phrases` strings, `objects` checked poses,
+    `name` (optional) a file name (RECORDING_NAME)."""
     what = "srv/record"
     data = decode(payload, what)
     action = _string(data, "action", what)
@@ -464,7 +472,11 @@ def parse_record_request(payload: bytes) -> RecordRequest:
     if not isinstance(phrases, list) or not all(isinstance(p, str) and p.strip() for p in phrases):
         raise MessageError(f"{what}: field 'phrases' must be a list of non-empty strings")
     objects = object_poses(data["objects"], f"{what}: field 'objects'") if data.get("objects") is not None else {}
-    return RecordRequest("start", task.strip(), tuple(p.strip() for p in phrases), objects)
+    name = data.get("name")
+    if name is not None and not (isinstance(name, str) and RECORDING_NAME.fullmatch(name)):
+        raise MessageError(f"{what}: field 'name' must be a file name of letters, digits, '_', '.' and '-' (at most "
+                           f"100, no path), got {name!r}")
+    return RecordRequest("start", task.strip(), tuple(p.strip() for p in phrases), objects, name)
 
 
 def parse_empty_request(payload: bytes | None, what: str) -> dict[str, Any]:

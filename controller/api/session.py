@@ -196,3 +196,15 @@ def raise_transmit_priority(priority: int, stop: threading.Event) -> None:
                 return
         if raised:
             return  # zenoh's transmit runtime has a fixed number of threads, started together
+
+
+def ask_service(session, key: str, payload: bytes, timeout_s: float) -> dict:
+    """Query one of the service's queryables and return its parsed reply (`ok`, and `error` or the fields);
+    WmraError when none answers within `timeout_s`."""
+    from controller.api import messages as msg
+    from controller.errors import WmraError
+
+    for reply in session.get(key, payload=payload, timeout=timeout_s):
+        if reply.ok is not None:
+            return msg.parse_reply(reply.ok.payload.to_bytes(), key)
+    raise WmraError(f"no answer from {key} within {timeout_s:g} s (is `wmra serve` running?)")

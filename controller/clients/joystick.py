@@ -9,6 +9,7 @@ Keys (shown on screen):
     w / s   +x / -x          a / d   +y / -y          r / f   +z / -z
     (in wrist mode the same keys turn about x, y, z; in fingers mode w / s close / open)
     tab or m   next mode     space   release all      x   stop      !   e-stop      u   resume      q   quit
+    c   start / stop recording a demonstration (of the task given as --record-task)
 """
 
 from __future__ import annotations
@@ -51,7 +52,8 @@ class Keys:
         if key == " ":
             self.axes[:] = 0.0
             return None
-        return {"x": "stop", "!": "estop", "u": "resume", "q": "quit", "\x03": "quit", "\x04": "quit"}.get(key)
+        return {"x": "stop", "!": "estop", "u": "resume", "c": "record", "q": "quit", "\x03": "quit",
+                "\x04": "quit"}.get(key)
 
 
 # Linux joystick API (linux/joystick.h): struct js_event { __u32 time; __s16 value; __u8 type; __u8 number; }
@@ -135,13 +137,15 @@ class JoystickClient:
         self.client_id = client_id or f"joystick-{os.getpid()}-{uuid.uuid4().hex[:6]}"
         self.token = session.liveliness().declare_token(keys.client_token(self.client_id))
         self.mode = "?"
+        self.recording: str | None = None   # the recording in progress, as the service's state says
         self._sub = subscribe(session, keys.state, self._on_state)
 
     def _on_state(self, sample) -> None:
         try:
-            self.mode = self.msg.parse_state(sample.payload.to_bytes()).mode
+            state = self.msg.parse_state(sample.payload.to_bytes())
         except self.msg.MessageError:
-            pass
+            return
+        self.mode, self.recording = state.mode, state.recording
 
     def send(self, linear: np.ndarray, angular: np.ndarray, fingers: float) -> None:
         cmd = self.msg.JoystickCommand(linear, angular, fingers, time.time(), self.client_id)
@@ -154,11 +158,27 @@ class JoystickClient:
         self.session.put(self.keys.estop, self.msg.encode({}))
 
     def resume(self) -> str:
-        for reply in self.session.get(self.keys.srv("resume"), payload=self.msg.encode({}), timeout=3.0):
-            if reply.ok is not None:
-                data = self.msg.parse_reply(reply.ok.payload.to_bytes())
-                return data.get("mode", "") if data["ok"] else data["error"]
-        return "no answer"
+        data = self._ask("resume", self.msg.encode({}))
+        return data.get("mode", "") if data["ok"] else data["error"]
+
+    def toggle_recording(self, task: str | None, phrases: tuple[str, ...] = ()) -> str:
+        """Stop the recording in progress, else start one of `task`; returns what happened, for the status line."""
+        if self.recording is not None:
+            data = self._ask("record", self.msg.RecordRequest("stop").encode())
+            return f"recorded {data['rows']} rows to {data['path']}" if data["ok"] else data["error"]
+        if not task:
+            return "to record, start wmra joystick with --record-task TASK"
+        data = self._ask("record", self.msg.RecordRequest("start", task, phrases).encode())
+        return f"recording to {data['path']}" if data["ok"] else data["error"]
+
+    def _ask(self, name: str, payload: bytes) -> dict:
+        from controller.api.session import ask_service
+        from controller.errors import WmraError
+
+        try:
+            return ask_service(self.session, self.keys.srv(name), payload, 3.0)
+        except WmraError as e:
+            return {"ok": False, "error": str(e)}
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -166,8 +186,10 @@ class JoystickClient:
 
 
 def run_terminal(client: JoystickClient, linear_m_s: float, angular_rad_s: float, finger_rate_1_s: float,
-                 gamepad: Gamepad | None = None, stdin=None, out=sys.stderr) -> int:
-    """The interactive loop: raw keys from the terminal, 20 Hz streaming, a one-line status."""
+                 gamepad: Gamepad | None = None, stdin=None, out=sys.stderr, record_task: str | None = None,
+                 record_phrases: tuple[str, ...] = ()) -> int:
+    """The interactive loop: raw keys from the terminal, 20 Hz streaming, a one-line status; `c` records
+    `record_task`."""
     import termios
     import tty
 
@@ -196,6 +218,8 @@ def run_terminal(client: JoystickClient, linear_m_s: float, angular_rad_s: float
                     client.estop()
                 elif action == "resume":
                     note = f"resume: {client.resume()}"
+                elif action == "record":
+                    note = client.toggle_recording(record_task, record_phrases)
             if gamepad is not None:
                 while gamepad.buttons:
                     button = gamepad.buttons.pop(0)

@@ -18,6 +18,9 @@ def register(sub, common) -> None:
     p.add_argument("--speed", type=float, default=0.05, metavar="M_S", help="hand speed in m/s (default 0.05)")
     p.add_argument("--turn", type=float, default=0.3, metavar="RAD_S", help="wrist speed in rad/s (default 0.3)")
     p.add_argument("--no-gamepad", action="store_true", help="ignore /dev/input/js0")
+    p.add_argument("--record-task", metavar="TASK", help="the task that key c records (start, then stop)")
+    p.add_argument("--phrase", action="append", default=[], metavar="P",
+                   help="a phrase that asks for the recorded task (repeatable)")
     p.set_defaults(func=run)
 
 
@@ -42,7 +45,8 @@ def run(args, config) -> int:
     log.info("wmra joystick: %s as %s%s", ", ".join(settings.connect), client.client_id,
              " (gamepad found)" if gamepad else "")
     try:
-        return run_terminal(client, args.speed, args.turn, 0.5, gamepad)
+        return run_terminal(client, args.speed, args.turn, 0.5, gamepad, record_task=args.record_task,
+                            record_phrases=tuple(args.phrase))
     finally:
         if gamepad is not None:
             gamepad.close()

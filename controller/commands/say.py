@@ -27,19 +27,10 @@ def _ask(prompt: str) -> str | None:
     return line.strip() if line else None
 
 
-def _query(session, key: str, payload: bytes, timeout_s: float) -> dict:
-    from controller.api import messages as msg
-
-    for reply in session.get(key, payload=payload, timeout=timeout_s):
-        if reply.ok is not None:
-            return msg.parse_reply(reply.ok.payload.to_bytes(), key)
-    raise WmraError(f"no answer from {key} within {timeout_s:g} s (is `wmra serve` running?)")
-
-
 def run(args, config) -> int:
     from controller.api import messages as msg
     from controller.api.keys import ArmKeys
-    from controller.api.session import open_session, settings_from_config
+    from controller.api.session import ask_service, open_session, settings_from_config
     from controller.clients.say import match_instruction
 
     keys = ArmKeys(args.arm or config.settings.zenoh.arm)
@@ -53,7 +44,7 @@ def run(args, config) -> int:
             if args.json:
                 print(json.dumps({"stopped": True}))
             return 0
-        listing = _query(session, keys.srv("tasks"), msg.encode({}), 5.0)
+        listing = ask_service(session, keys.srv("tasks"), msg.encode({}), 5.0)
         if not listing["ok"]:
             raise WmraError(f"srv/tasks: {listing['error']}")
         for attempt in range(3):
@@ -75,7 +66,7 @@ def run(args, config) -> int:
             if answer is None or answer.strip().lower() not in ("y", "yes"):
                 log.info("not started")
                 return 1
-        reply = _query(session, keys.srv("task"), msg.TaskRequest(match.task).encode(),
+        reply = ask_service(session, keys.srv("task"), msg.TaskRequest(match.task).encode(),
                        config.settings.replay.plan_timeout_s + 5.0)
         if not reply["ok"]:
             raise WmraError(f"task {match.task!r} refused: {reply['error']}")

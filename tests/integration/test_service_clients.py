@@ -26,7 +26,7 @@ from controller.teleop import JoystickMode, twist_from_axes
 
 pytest.importorskip("drivers.sim.driver", reason="the simulated arm (drivers/sim) is needed")
 from processes import still_running_after  # noqa: E402
-from test_service import Client, free_port, planner  # noqa: E402,F401  (planner: a fixture)
+from test_service import Client, free_port, planner, running  # noqa: E402,F401  (planner, running: fixtures)
 from test_service_replay import NEW_MARKER, build_library  # noqa: E402
 
 TASKS = [{"name": "drink water", "phrases": ["drink", "i am thirsty"]},
@@ -51,7 +51,7 @@ def test_keys_latch_and_a_mode_switch_releases_them():
     assert twist_from_axes(keys.mode, keys.axes, 0.05, 0.3, 0.5)[2] == 0.5
     keys.press(" ")
     assert not np.any(keys.axes)
-    assert [keys.press(k) for k in "x!uq"] == ["stop", "estop", "resume", "quit"]
+    assert [keys.press(k) for k in "x!ucq"] == ["stop", "estop", "resume", "record", "quit"]
 
 
 def test_gamepad_events_decode_from_the_kernel_layout():
@@ -306,3 +306,54 @@ def test_terminal_joystick_client_in_a_pseudo_terminal(tmp_path, planner):
         os.close(master)
         watcher.close()
         service.close()
+
+
+def test_record_command_starts_and_stops_a_named_recording(running):
+    service, client, endpoint = running
+    start = wmra("record", "start", "wave-1", "--task", "wave", "--phrase", "say hello", "--connect", endpoint,
+                 "--json")
+    assert start.returncode == 0, start.stderr
+    path = json.loads(start.stdout)["path"]
+    assert path.endswith("/wave-1.csv")
+    client.wait_for(lambda s: s.mode == "recording" and s.recording == path, 2.0)
+    client.stream(0.6, linear=(0.0, 0.03, 0.0))
+    again = wmra("record", "start", "--task", "wave", "--connect", endpoint)
+    assert again.returncode != 0 and "a recording is already running" in again.stderr, again.stderr
+    stop = wmra("record", "stop", "--connect", endpoint, "--json")
+    assert stop.returncode == 0, stop.stderr
+    stopped = json.loads(stop.stdout)
+    assert stopped["path"] == path and stopped["rows"] > 30
+    from learning.demonstrations import read_demonstration
+
+    demo = read_demonstration(path)
+    assert demo.task == "wave" and demo.phrases == ("say hello",) and demo.n_samples == stopped["rows"]
+    assert np.ptp(demo.pose[:, 1]) > 0.01   # the hand moved along y while recorded
+    for args, needle in ((("stop",), "no recording is running"),
+                         (("start", "wave-1", "--task", "wave"), "a recording named 'wave-1' already exists"),
+                         (("start", "../elsewhere", "--task", "wave"), "field 'name' must be a file name"),
+                         (("start",), "--task TASK is required")):
+        refused = wmra("record", *args, "--connect", endpoint)
+        assert refused.returncode != 0 and needle in refused.stderr, (args, refused.stderr)
+    client.wait_for(lambda s: s.mode in ("idle", "teaching") and s.recording is None, 2.0)
+
+
+def test_the_joystick_client_records_with_its_key(running):
+    service, client, endpoint = running
+    session = open_session(SessionSettings(mode="client", connect=(endpoint,)))
+    try:
+        joystick = JoystickClient(session, ArmKeys("jaco"))
+        deadline = time.monotonic() + 3.0
+        while joystick.mode == "?" and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert joystick.toggle_recording(None) == "to record, start wmra joystick with --record-task TASK"
+        started = joystick.toggle_recording("wave", ("say hello",))
+        assert started.startswith("recording to ") and started.endswith(".csv"), started
+        client.wait_for(lambda s: s.recording is not None, 2.0)
+        deadline = time.monotonic() + 2.0
+        while joystick.recording is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        stopped = joystick.toggle_recording("wave")
+        assert stopped.startswith("recorded ") and started.removeprefix("recording to ") in stopped, stopped
+        joystick.close()
+    finally:
+        session.close()

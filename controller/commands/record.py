@@ -1,0 +1,55 @@
+"""`wmra record start [NAME] --task TASK` / `wmra record stop`: record a demonstration on the service."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+from controller.errors import WmraError
+
+log = logging.getLogger("wmra.record")
+
+
+def register(sub, common) -> None:
+    p = sub.add_parser("record", parents=[common], help="start or stop recording a demonstration on the service",
+                       description=__doc__.splitlines()[0] + " The recording goes to the service's [teleop] "
+                       "recordings_dir in the demonstration format, with the objects where the service sees them "
+                       "at the start; the name defaults to the task and the time.")
+    p.add_argument("action", choices=("start", "stop"))
+    p.add_argument("name", nargs="?", help="start: the recording's file name, without .csv (default: the task and "
+                                           "the time)")
+    p.add_argument("--task", help="start: the task demonstrated (required)")
+    p.add_argument("--phrase", action="append", default=[], metavar="P",
+                   help="start: a phrase that asks for the task (repeatable)")
+    p.add_argument("--connect", metavar="ENDPOINT", help="the service's zenoh endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--arm", metavar="NAME", help="arm name (default jaco)")
+    p.set_defaults(func=run)
+
+
+def run(args, config) -> int:
+    from controller.api import messages as msg
+    from controller.api.keys import ArmKeys
+    from controller.api.session import ask_service, open_session, settings_from_config
+
+    if args.action == "start" and not (args.task and args.task.strip()):
+        raise ValueError("wmra record start: --task TASK is required (the task this demonstration shows)")
+    if args.action == "stop" and (args.name or args.task or args.phrase):
+        raise ValueError("wmra record stop takes no name, --task or --phrase")
+    request = (msg.RecordRequest("start", args.task, tuple(args.phrase), name=args.name) if args.action == "start"
+               else msg.RecordRequest("stop"))
+    keys = ArmKeys(args.arm or config.settings.zenoh.arm)
+    settings = settings_from_config(config.settings.zenoh, "client", connect=[args.connect] if args.connect else None)
+    session = open_session(settings)
+    try:
+        reply = ask_service(session, keys.srv("record"), request.encode(), 5.0)
+    finally:
+        session.close()
+    if not reply["ok"]:
+        raise WmraError(f"record {args.action}: {reply['error']}")
+    if args.json:
+        print(json.dumps({k: v for k, v in reply.items() if k not in ("ok", "v")}))
+    elif args.action == "start":
+        print(f"recording to {reply['path']}")
+    else:
+        print(f"recorded {reply['rows']} rows to {reply['path']}")
+    return 0
