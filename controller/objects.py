@@ -26,18 +26,27 @@ class ObjectPoses:
         self.driver = driver
         self._lock = threading.Lock()
         self._published: dict[str, np.ndarray] = {}
+        self._source: dict[str, str] = {}    # where each held pose came from
         if mouth_m:
             if len(mouth_m) != 3 or not all(isinstance(v, (int, float)) for v in mouth_m):
                 raise ValueError(f"[safety] mouth_m must be [x, y, z] in metres, got {mouth_m!r}")
-            self._published["mouth"] = _point(mouth_m)
+            self._published["mouth"], self._source["mouth"] = _point(mouth_m), "configured"
         mouth = self.perceived().get("mouth")
         if mouth is not None:
-            self._published["mouth"] = mouth
+            self._published["mouth"], self._source["mouth"] = mouth, "perceived at start"
 
     def update(self, poses: Mapping[str, np.ndarray]) -> None:
         """Poses a client published."""
         with self._lock:
             self._published.update({k: np.asarray(v, float) for k, v in poses.items()})
+            self._source.update({k: "published" for k in poses})
+
+    def sources(self) -> dict[str, str]:
+        """Where each known object's pose comes from: published (on wmra/<arm>/objects), perceived (the driver's
+        world, now), perceived at start or configured (the mouth)."""
+        with self._lock:
+            held = dict(self._source)
+        return {name: held.get(name, "perceived") for name in self.known()}
 
     def published(self) -> dict[str, np.ndarray]:
         with self._lock:

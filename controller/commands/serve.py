@@ -27,6 +27,13 @@ def register(sub, common) -> None:
                         "[telemetry] rrd_dir)")
     p.add_argument("--viewer", metavar="127.0.0.1:PORT",
                    help="also stream telemetry to a rerun viewer on this loopback address")
+    p.add_argument("--scene", choices=("drinking", "pouring"),
+                   help="the simulated arm in one of `wmra demo`'s scenes, its objects where the demo puts them "
+                        "([sim] scene)")
+    p.add_argument("--spot", type=int, metavar="N",
+                   help="with --scene: the bottle at the scene's spot N (1.. the demonstrated spots, the last one "
+                        "the demo's new spot; default the new spot)")
+    p.add_argument("--library", metavar="LIB", help="the task library to replay from ([replay] library)")
     p.set_defaults(func=run)
 
 
@@ -48,6 +55,19 @@ def run(args, config) -> int:
         if name != "kinova":
             raise ValueError(f"--transport is an option of the kinova driver, not of {name!r}")
         config.override("kinova.transport", args.transport)
+    scene = spot = None
+    if args.spot is not None and not args.scene:
+        raise ValueError("--spot N places the bottle of a --scene: give the scene too")
+    if args.scene:
+        from controller.experiments.scenes import scene_named, spot_xy_m
+
+        if name != "sim":
+            raise ValueError(f"--scene arranges the simulated arm's world; the {name!r} driver has none")
+        scene = scene_named(args.scene)
+        spot = spot_xy_m(scene, args.spot if args.spot is not None else len(scene.demo_spots_xy_m) + 1)
+        config.override("sim.scene", args.scene)
+    if args.library:
+        config.override("replay.library", args.library)
     driver = create_driver(name, **driver_options(config, name))
     service = ControllerService(config, driver, listen=args.listen, arm=args.arm, rrd=args.rrd, viewer=args.viewer)
     received: list[str] = []  # the signal's name, for the last state's reason and the pending queries' errors
@@ -61,6 +81,11 @@ def run(args, config) -> int:
         signal.signal(sig, on_signal)
     try:
         service.start()
+        if scene is not None:
+            from controller.experiments.scenes import arrange_world
+
+            arrange_world(driver.world, scene, spot)
+            log.info("wmra serve: scene %s, the bottle at world (%.2f, %.2f)", scene.name, *spot)
     except BaseException:
         service.close()  # whatever did start (the driver, the loop) is stopped and released
         raise

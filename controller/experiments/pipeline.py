@@ -217,16 +217,10 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None,
     driver.connect()
     try:
         world = driver.world
-        spot = scene.new_spot_xy_m if spot_xy_m is None else spot_xy_m
-        for obj, pose in scenes_mod.object_poses_world(scene, spot).items():
-            if obj in world.object_names():
-                world.set_object_pose(obj, pose, frame="world")
+        scenes_mod.arrange_world(world, scene, scene.new_spot_xy_m if spot_xy_m is None else spot_xy_m)
         driver.advance(0.2)
-        # What a perception client would report: the objects where they now are, in the base frame.
-        objects = {name: world.object_pose(name) for name in ("bottle", "cup") if name in scene.objects}
-        if "mouth" in scene.objects:
-            objects["mouth"] = scenes_mod.world_to_base(
-                scene, np.array([*world.mouth_position("world"), 0.0, 0.0, 0.0, 1.0]))
+        # The simulated arm's perception, as `wmra serve` has it: the scene's objects where they now are.
+        objects = {name: pose for name, pose in driver.object_poses().items() if name in scene.objects}
         state = driver.read_state()
         limits = safety.limits_from_config(config.settings.safety, driver.info, config.settings.control.rate_hz)
         settings = replace(PlanSettings.from_config(config), library=str(library))

@@ -15,8 +15,10 @@ Every new spot is at least `MIN_NEW_SPOT_DISTANCE_M` from every demonstrated one
 
 Object frames follow the world's convention (the centre of the bottom face, z along the object's axis). A
 bottle is round, so its yaw is a convention of whoever reports its pose: here, as a perception client would, its
-x axis points horizontally away from the arm's base (the direction a hand approaches it from). The cup and the
-mouth keep the world's orientation.
+x axis points horizontally away from the arm's base (the direction a hand approaches it from). The cup keeps the
+world's orientation; the mouth is a point (the identity orientation in the base frame), as the simulated arm's
+perception reports it (`drivers.base.PerceivesObjects`), so that what the demo records and what `wmra serve
+--scene` perceives are one definition.
 """
 
 from __future__ import annotations
@@ -136,8 +138,36 @@ def object_poses_world(scene: ExperimentScene, spot_xy_m: tuple[float, float]) -
 
 
 def object_poses_base(scene: ExperimentScene, spot_xy_m: tuple[float, float]) -> dict[str, np.ndarray]:
-    """The same in the arm's base frame (the demonstration JSON's and the planner's frame)."""
-    return {name: world_to_base(scene, pose) for name, pose in object_poses_world(scene, spot_xy_m).items()}
+    """The same in the arm's base frame (the demonstration JSON's and the planner's frame); the mouth as a point."""
+    poses = {name: world_to_base(scene, pose) for name, pose in object_poses_world(scene, spot_xy_m).items()}
+    if "mouth" in poses:
+        poses["mouth"] = np.array([*poses["mouth"][:3], 0.0, 0.0, 0.0, 1.0])
+    return poses
+
+
+def scene_named(name: str) -> ExperimentScene:
+    scenes = {s.name: s for s in EXPERIMENTS.values()}
+    if name not in scenes:
+        raise ValueError(f"no scene {name!r}; the scenes are {', '.join(sorted(scenes))}")
+    return scenes[name]
+
+
+def arrange_world(world, scene: ExperimentScene, spot_xy_m: tuple[float, float]) -> None:
+    """Put the scene's objects where the demo puts them, the bottle at a spot (a simulated world:
+    `drivers.sim.world.World` or the simulator process's proxy of it)."""
+    names = world.object_names()
+    for name, pose in object_poses_world(scene, spot_xy_m).items():
+        if name in names:
+            world.set_object_pose(name, pose, frame="world")
+
+
+def spot_xy_m(scene: ExperimentScene, spot: int) -> tuple[float, float]:
+    """Spot `spot` of a scene, numbered as the demo names its demonstrations: 1 .. n the demonstrated spots, n + 1
+    the new spot."""
+    spots = (*scene.demo_spots_xy_m, scene.new_spot_xy_m)
+    if not 1 <= spot <= len(spots):
+        raise ValueError(f"scene {scene.name!r} has spots 1..{len(spots)} ({len(spots)}: the new spot), got {spot}")
+    return spots[spot - 1]
 
 
 # ----------------------------------------------------------------------------------------------- checks

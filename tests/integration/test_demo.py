@@ -148,3 +148,29 @@ def test_results_table_puts_this_run_beside_the_paper():
     assert "[5, 5, 5, 5, 5, 5]" in table                 # this run's
     assert "failure (not replayed: no library)" in table
     assert "2 x 3" in table
+
+
+@pytest.mark.parametrize("name,spot", [("drinking", 1), ("drinking", 4), ("pouring", 3), ("pouring", 5)])
+def test_the_simulated_arm_perceives_the_objects_as_the_demo_records_them(name, spot):
+    """One definition of the scenes: arranged as the demo arranges them, the simulated arm's perception (what
+    `wmra serve --scene` plans with) reports the objects as the demonstrations record them."""
+    from drivers.sim.driver import SimDriver
+    from scipy.spatial.transform import Rotation
+
+    scene = scenes.scene_named(name)
+    xy = scenes.spot_xy_m(scene, spot)
+    d = SimDriver(clock="batch", scene=name)
+    d.connect()
+    try:
+        scenes.arrange_world(d.world, scene, xy)
+        d.advance(0.2)
+        perceived = {k: v for k, v in d.object_poses().items() if k in scene.objects}
+    finally:
+        d.disconnect()
+    recorded = scenes.object_poses_base(scene, xy)
+    assert sorted(perceived) == sorted(recorded) == sorted(scene.objects)
+    for k in recorded:
+        assert np.linalg.norm(perceived[k][:3] - recorded[k][:3]) < 0.003, k
+        assert (Rotation.from_quat(perceived[k][3:]).inv() * Rotation.from_quat(recorded[k][3:])).magnitude() < 0.02, k
+    with pytest.raises(ValueError, match=r"spots 1\.\.4 \(4: the new spot\), got 5"):
+        scenes.spot_xy_m(scenes.scene_named("drinking"), 5)

@@ -105,7 +105,7 @@ class NotifyReader:
 
 
 @contextlib.contextmanager
-def served_process(tmp_path, ready_timeout_s: float, env: dict | None = None):
+def served_process(tmp_path, ready_timeout_s: float, env: dict | None = None, args: tuple[str, ...] = ()):
     """`wmra serve` in its own process on a free loopback port, its library and recordings under tmp_path,
     telemetry to tmp_path/telemetry.rrd and its log to tmp_path/serve.log (a pipe nobody reads fills up and blocks
     the service mid-log); READY=1 awaited on a systemd-style notify socket. Yields (process, endpoint, config,
@@ -120,7 +120,7 @@ def served_process(tmp_path, ready_timeout_s: float, env: dict | None = None):
     notify.settimeout(ready_timeout_s)
     log = open(tmp_path / "serve.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "serve", "--config", str(config), "--rrd",
-                             str(tmp_path / "telemetry.rrd")],
+                             str(tmp_path / "telemetry.rrd"), *args],
                             env=dict(os.environ, NOTIFY_SOCKET=str(tmp_path / "notify.sock"), **(env or {})),
                             stderr=log)
     log.close()
@@ -357,3 +357,31 @@ def test_the_joystick_client_records_with_its_key(running):
         joystick.close()
     finally:
         session.close()
+
+
+def test_serve_puts_the_demos_scene_in_the_simulator_and_replays_from_the_library_given(tmp_path):
+    """`wmra serve --scene pouring --spot 5 --library LIB`: the bottle where the demo puts it at the new spot, the
+    pose the service plans with reported as the simulated arm perceives it, the tasks from LIB."""
+    from controller.experiments import scenes
+
+    library = tmp_path / "elsewhere" / "lib.sqlite"
+    build_library(tmp_path / "demos", library)
+    scene = scenes.scene_named("pouring")
+    with served_process(tmp_path, 60.0, args=("--scene", "pouring", "--spot", "5", "--library", str(library))) as \
+            (proc, endpoint, config, notify):
+        client = Client(endpoint)
+        try:
+            status = client.query("status")
+            expected = scenes.object_poses_base(scene, scenes.spot_xy_m(scene, 5))
+            for name in ("bottle", "cup"):
+                assert np.linalg.norm(np.array(status["objects"][name][:3]) - expected[name][:3]) < 0.005, name
+                assert status["object_sources"][name] == "perceived"
+            assert status["object_sources"]["mouth"] == "perceived at start"
+            assert [t["name"] for t in client.query("tasks")["tasks"]] == ["touch marker"]
+        finally:
+            client.close()
+    for args, needle in ((("--scene", "pouring", "--spot", "9"), "scene 'pouring' has spots 1..5"),
+                         (("--spot", "2"), "--spot N places the bottle of a --scene"),
+                         (("--driver", "kinova", "--scene", "drinking"), "the 'kinova' driver has none")):
+        refused = wmra("serve", "--config", str(config), *args, timeout=60)
+        assert refused.returncode != 0 and needle in refused.stderr, (args, refused.stderr)
