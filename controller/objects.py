@@ -41,12 +41,12 @@ class ObjectPoses:
             self._published.update({k: np.asarray(v, float) for k, v in poses.items()})
             self._source.update({k: "published" for k in poses})
 
-    def sources(self) -> dict[str, str]:
-        """Where each known object's pose comes from: published (on wmra/<arm>/objects), perceived (the driver's
-        world, now), perceived at start or configured (the mouth)."""
+    def sources(self, names) -> dict[str, str]:
+        """Where each of `names` (known objects) has its pose from: published (on wmra/<arm>/objects), perceived
+        (the driver's world, now), perceived at start or configured (the mouth)."""
         with self._lock:
             held = dict(self._source)
-        return {name: held.get(name, "perceived") for name in self.known()}
+        return {name: held.get(name, "perceived") for name in names}
 
     def published(self) -> dict[str, np.ndarray]:
         with self._lock:

@@ -366,10 +366,11 @@ class ControllerService:
         msg.parse_empty_request(payload, "srv/status")
         info = self.driver.info
         limits = self.loop.limits
-        objects = {k: [float(x) for x in v] for k, v in self.objects.known().items()}
+        known = self.objects.known()   # one look at the world for both fields
+        objects = {k: [float(x) for x in v] for k, v in known.items()}
         return {"mode": self.loop.mode.value, "arm": self.keys.arm, "model": info.model, "driver": self.driver.name,
                 "loop": self.loop.timing(), "messages": self.counters.as_dict(), "objects": objects,
-                "object_sources": self.objects.sources(),
+                "object_sources": self.objects.sources(known),
                 "owner": self.loop.owner, "run": self.loop.run_id, "task": self.loop.task,
                 "recording": str(self.recorder.path) if self.recorder.active else None,
                 "safety": {"joint_speed_deg_s": np.degrees(limits.speed_rad_s).round(3).tolist(),
