@@ -529,6 +529,14 @@ def moving_samples(demo: Demonstration, rule: StillRule) -> np.ndarray:
     return moving if moving.any() else np.ones(n, dtype=bool)
 
 
+def move_starts(moving: np.ndarray) -> np.ndarray:
+    """Where each move begins among the moving samples alone: the indices, in `moving`'s kept order, of the moving
+    samples that follow a still one (the first moving sample always begins a move)."""
+    moving = np.asarray(moving, dtype=bool)
+    begins = moving & ~np.concatenate([[False], moving[:-1]])
+    return np.flatnonzero(begins[moving]).astype(np.int64)
+
+
 def fill_still_labels(moving_labels: np.ndarray, moving: np.ndarray) -> np.ndarray:
     """Labels for every sample from the labels of the moving ones: a still sample takes the label of the moving
     sample before it (those before the first moving sample take its label), so a pause belongs to the move it

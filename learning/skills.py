@@ -43,7 +43,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
 from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, StillRule, channel_names, check_channels,
-                                     demonstration_csv_text, fill_still_labels, moving_samples, orientation_reference,
+                                     demonstration_csv_text, fill_still_labels, orientation_reference,
                                      parse_demonstration, resample, sample_at, segmentation_channels)
 from learning.frames import (ROBOT_FRAME, FrameChoice, FrameSettings, SegmentEnd, estimate_along_move, goal_in_base,
                              infer_frame)
@@ -98,20 +98,22 @@ class SegmentationOutcome:
     summary: dict                    # n_primitives, log_joint, ... (stored with the learn run)
 
 
-Segmenter = Callable[[list[np.ndarray]], SegmentationOutcome]
+# series -> labels; a segmenter may take, per series, the samples where a behaviour may change (switch points)
+Segmenter = Callable[..., SegmentationOutcome]
 
 
 def bparhmm_segmenter(settings: LearnSettings, progress: Callable | None = None) -> Segmenter:
     """The project's BP-AR-HMM (learning.segmentation): the settings' model and budget."""
 
-    def run(series: list[np.ndarray]) -> SegmentationOutcome:
+    def run(series: list[np.ndarray], switch_points: list[np.ndarray] | None = None) -> SegmentationOutcome:
         from learning.segmentation import segment
         from learning.segmentation.models import model_named
 
-        seg = model_named(settings.model).settings(settings.rate_hz, chains=settings.chains,
+        seg = model_named(settings.model).settings(settings.rate_hz, at_rests=switch_points is not None,
+                                                   chains=settings.chains,
                                                    iterations=settings.iterations, seed=settings.seed,
                                                    workers=settings.workers, **settings.segmentation_overrides)
-        result = segment(series, seg, progress=progress)
+        result = segment(series, seg, progress=progress, switch_points=switch_points)
         # what the library was learned with: the model, every setting it resolved to, the preprocessing
         summary = {"n_primitives": int(result.n_primitives), "log_joint": float(result.log_joint),
                    "model": settings.model, "settings": result.settings, "preprocessing": result.preprocessing}
@@ -126,15 +128,17 @@ def bparhmm_segmenter(settings: LearnSettings, progress: Callable | None = None)
 def _segment_moves(series: list[np.ndarray], resampled: Sequence[Demonstration], settings: LearnSettings,
                    segmenter: Segmenter) -> SegmentationOutcome:
     """Segment the series; where the model leaves still samples out, only the moving ones, each still sample then
-    taking the label of the move before it (learning.demonstrations.fill_still_labels)."""
+    taking the label of the move before it (learning.demonstrations.fill_still_labels), and where it switches at
+    rests, one behaviour per move (the segmenter gets each move's first sample as a switch point)."""
     from learning.segmentation.models import model_named
 
-    rule = model_named(settings.model).still
-    moving = [moving_samples(d, rule) if rule is not None else np.ones(d.n_samples, bool) for d in resampled]
+    model = model_named(settings.model)
+    rule = model.still
+    moving, switch = model.moves_of(resampled)
     kept = [s[m] for s, m in zip(series, moving)]
     log.info("segmenting %d demonstrations (%d of %d rows at %g Hz, %d channels)", len(series),
              sum(k.shape[0] for k in kept), sum(s.shape[0] for s in series), settings.rate_hz, series[0].shape[1])
-    outcome = segmenter(kept)
+    outcome = segmenter(kept) if switch is None else segmenter(kept, switch)
     if len(outcome.labels) != len(series):
         raise ValueError(f"segmentation returned {len(outcome.labels)} label sequences for {len(series)} series")
     if rule is None:
@@ -144,6 +148,8 @@ def _segment_moves(series: list[np.ndarray], resampled: Sequence[Demonstration],
     summary["preprocessing"] = {**summary.get("preprocessing", {}),
                                 "still_left_out": {**rule.to_dict(), "rows": int(sum((~m).sum() for m in moving)),
                                                    "of": int(sum(m.size for m in moving))}}
+    if switch is not None:   # one behaviour per move: how many moves the demonstrations make
+        summary["preprocessing"]["moves"] = int(sum(s.size for s in switch))
     return SegmentationOutcome(labels, summary)
 
 

@@ -40,20 +40,26 @@ def _check_series(series: list[np.ndarray], ar_order: int) -> list[np.ndarray]:
 
 
 def segment(series: list[np.ndarray], settings: SegmentationSettings | None = None,
-            progress: Callable[[str], None] | None = None, resume: dict | None = None) -> SegmentationResult:
+            progress: Callable[[str], None] | None = None, resume: dict | None = None,
+            switch_points: list[np.ndarray | None] | None = None) -> SegmentationResult:
     """Segment raw (unscaled) series (each (T_i, d)) into shared primitives; progress(str) gets per-chain lines.
     resume: a previous result's to_json_dict() for the same series and seed: every chain goes on from its saved
-    final state and generator for settings.iterations more iterations (the traces cover the new ones)."""
+    final state and generator for settings.iterations more iterations (the traces cover the new ones).
+    switch_points: per series the sample indices where its behaviour may change (None: at every sample); between
+    them its label stays put (demonstrations: a move between two rests is one segment)."""
     from learning.segmentation.chains import run_chains, select_chain
     from learning.segmentation.preprocess import fit_preprocessing
 
     settings = settings or SegmentationSettings()
     series = _check_series(series, settings.ar_order)
+    if switch_points is not None and settings.min_duration > 1:
+        raise ValueError("segment: a minimum duration and switch points cannot be combined (a block is one run)")
     pre = fit_preprocessing(series, settings.smooth_radius)
     scaled = pre.apply(series)
     if resume is not None and int(resume.get("seed", settings.seed)) != settings.seed:
         raise ValueError(f"resume: the saved run used seed {resume.get('seed')}, these settings seed {settings.seed}")
-    outputs = run_chains(scaled, settings, progress, resume=resume["chains"] if resume is not None else None)
+    outputs = run_chains(scaled, settings, progress, resume=resume["chains"] if resume is not None else None,
+                         switch_points=switch_points)
     best, which = select_chain(outputs, settings.select)
     out = outputs[best]
     z = out.best_z if which == "best" else out.final_z

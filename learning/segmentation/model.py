@@ -48,19 +48,34 @@ def log_gamma_density(x: float, shape: float, rate: float) -> float:
     return float(shape * math.log(rate) - gammaln(shape) + (shape - 1.0) * math.log(x) - rate * x)
 
 
+def block_starts(switch_points: np.ndarray | None, n_rows: int, ar_order: int) -> np.ndarray | None:
+    """The modelled rows where a block begins, from the samples where a behaviour may change (`switch_points`;
+    row j models sample j + ar_order); None when it may change at every row."""
+    if switch_points is None:
+        return None
+    rows = np.asarray(switch_points, dtype=np.int64) - ar_order
+    return np.unique(np.concatenate([[0], rows[(rows > 0) & (rows < n_rows)]])).astype(np.int64)
+
+
 @dataclass
 class SeriesData:
     """The model's view of the data: per series Y_i (T_i - r, d), X_i (T_i - r, dr), W_i = [X_i, Y_i]; dr = d r, plus
-    one for the constant regressor of an affine model."""
+    one for the constant regressor of an affine model.
+
+    `starts[i]`: where series i's behaviour may change, as the first rows of blocks (None: at every row). Within a
+    block z stays put, so z is a Markov chain over blocks whose emission is the sum of its rows' (the moves go
+    through ChainState's blocked kernels)."""
 
     Y: list[np.ndarray]
     X: list[np.ndarray]
     W: list[np.ndarray]
     W_all: np.ndarray
     offsets: np.ndarray
+    starts: list[np.ndarray | None] | None = None
 
     @classmethod
-    def from_scaled(cls, series: list[np.ndarray], ar_order: int, intercept: bool = False) -> "SeriesData":
+    def from_scaled(cls, series: list[np.ndarray], ar_order: int, intercept: bool = False,
+                    switch_points: list[np.ndarray | None] | None = None) -> "SeriesData":
         Ys, Xs, Ws = [], [], []
         for y in series:
             Y, X = lagged(np.asarray(y, dtype=np.float64), ar_order, intercept)
@@ -69,7 +84,11 @@ class SeriesData:
             Ws.append(np.ascontiguousarray(np.hstack([X, Y])))
         lengths = [w.shape[0] for w in Ws]
         offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-        return cls(Ys, Xs, Ws, np.ascontiguousarray(np.vstack(Ws)), offsets)
+        points = switch_points if switch_points is not None else [None] * len(series)
+        if len(points) != len(series):
+            raise ValueError(f"segment: {len(points)} lists of switch points for {len(series)} series")
+        starts = [block_starts(p, n, ar_order) for p, n in zip(points, lengths)]
+        return cls(Ys, Xs, Ws, np.ascontiguousarray(np.vstack(Ws)), offsets, starts)
 
     @property
     def n_series(self) -> int:
@@ -110,6 +129,51 @@ class ChainState:
     def z(self, i: int) -> np.ndarray:
         o = self.data.offsets
         return self.z_all[o[i]:o[i + 1]]
+
+    # ------------------------------------------------------------------ blocks (SeriesData.starts)
+    def starts(self, i: int) -> np.ndarray | None:
+        return None if self.data.starts is None else self.data.starts[i]
+
+    def block_lengths(self, i: int) -> np.ndarray:
+        s = self.starts(i)
+        return np.diff(np.append(s, self.data.length(i)))
+
+    def blocked_ll(self, i: int, ll: np.ndarray) -> np.ndarray:
+        """Per-row emission log-likelihoods of series i summed over its blocks (unchanged when unblocked)."""
+        s = self.starts(i)
+        return ll if s is None else np.ascontiguousarray(np.add.reduceat(ll, s, axis=0))
+
+    def blocked_z(self, i: int, z_i: np.ndarray) -> np.ndarray | None:
+        """Series i's labels per block; None when they change inside a block (a z of probability 0)."""
+        s = self.starts(i)
+        if s is None:
+            return z_i
+        zb = np.ascontiguousarray(z_i[s])
+        return zb if np.array_equal(np.repeat(zb, self.block_lengths(i)), z_i) else None
+
+    def ffbs(self, i: int, ll: np.ndarray, act: np.ndarray, eta: np.ndarray, u: np.ndarray, z_i: np.ndarray,
+             sample: bool) -> tuple[float, float]:
+        """hmm.ffbs on series i's blocks: z_i (rows) is drawn (sample) or scored as a chain over blocks."""
+        s = self.starts(i)
+        if s is None:
+            return hmm.ffbs(ll, act, eta, u, z_i, sample, self.dmin)
+        llb = self.blocked_ll(i, ll)
+        if sample:
+            zb = np.empty(s.size, dtype=np.int64)
+            out = hmm.ffbs(llb, act, eta, np.ascontiguousarray(u[:s.size]), zb, True, self.dmin)
+            z_i[:] = np.repeat(zb, self.block_lengths(i))
+            return out
+        zb = self.blocked_z(i, z_i)
+        if zb is None:
+            return -math.inf, float(hmm.forward_loglik(llb, act, eta, self.dmin))
+        return hmm.ffbs(llb, act, eta, np.ascontiguousarray(u[:s.size]), zb, False, self.dmin)
+
+    def forward_loglik(self, i: int, ll: np.ndarray, act: np.ndarray, eta: np.ndarray) -> float:
+        """log p(y_i | f_i, eta, theta), z summed out over series i's blocks."""
+        return float(hmm.forward_loglik(self.blocked_ll(i, ll), act, eta, self.dmin))
+
+    def transition_counts(self, i: int) -> np.ndarray:
+        return hmm.transition_counts(self.blocked_z(i, self.z(i)), self.K, self.dmin)
 
     def active(self, i: int) -> np.ndarray:
         return np.flatnonzero(self.F[i]).astype(np.int64)
@@ -165,7 +229,10 @@ class ChainState:
     def log_pz(self, i: int, z_i: np.ndarray | None = None, act: np.ndarray | None = None,
                trans_alpha: float | None = None, sticky_kappa: float | None = None) -> float:
         h = self.hyper
-        return float(hmm.dirichlet_multinomial(self.z(i) if z_i is None else z_i,
+        zb = self.blocked_z(i, self.z(i) if z_i is None else z_i)
+        if zb is None:
+            return -math.inf
+        return float(hmm.dirichlet_multinomial(zb,
                                                self.active(i) if act is None else act,
                                                h.trans_alpha if trans_alpha is None else trans_alpha,
                                                h.sticky_kappa if sticky_kappa is None else sticky_kappa, self.dmin))

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
-from learning.demonstrations import StillRule
+import numpy as np
+
+from learning.demonstrations import Demonstration, StillRule, move_starts, moving_samples
 from learning.segmentation.settings import SegmentationSettings
 
 BUDGET = ("chains", "iterations", "seed", "workers")
@@ -27,14 +29,21 @@ class SegmentationModel:
     values: Mapping[str, Any] = field(default_factory=dict)   # SegmentationSettings fields
     min_duration_s: float = 0.0                               # 0: no minimum (the ordinary HMM)
     still: StillRule | None = None                            # demonstrations: leave still samples out
+    # demonstrations: a behaviour changes only where a move begins after a rest, so a move is one segment, with
+    # `at_rests` (SegmentationSettings fields) applied on top of `values` there
+    switch_at_rests: bool = False
+    at_rests: Mapping[str, Any] = field(default_factory=dict)
 
-    def settings(self, rate_hz: float, **overrides: Any) -> SegmentationSettings:
-        """The model's settings at this data rate, with `overrides` (None values ignored) applied last."""
+    def settings(self, rate_hz: float, at_rests: bool = False, **overrides: Any) -> SegmentationSettings:
+        """The model's settings at this data rate (`at_rests`: for series cut at their rests), with `overrides`
+        (None values ignored) applied last."""
         if not (rate_hz > 0 and math.isfinite(rate_hz)):
             raise ValueError(f"segmentation model {self.name!r}: the data rate must be a positive number of Hz "
                              f"(got {rate_hz!r})")
         values = dict(self.values)
         values["min_duration"] = max(1, int(round(self.min_duration_s * rate_hz)))
+        if at_rests:
+            values.update(self.at_rests)
         values.update({k: v for k, v in overrides.items() if v is not None})
         known = {f.name for f in fields(SegmentationSettings)}
         unknown = sorted(set(values) - known)
@@ -42,9 +51,18 @@ class SegmentationModel:
             raise ValueError(f"segmentation model {self.name!r}: unknown setting {unknown[0]!r}")
         return replace(SegmentationSettings(), **values)
 
+    def moves_of(self, demos: Sequence[Demonstration]) -> tuple[list[np.ndarray], list[np.ndarray] | None]:
+        """Per demonstration the samples this model segments (the moving ones where it leaves still samples out,
+        else all) and, where it switches at rests, the first sample of each move among them (else None)."""
+        if self.still is None:
+            return [np.ones(d.n_samples, dtype=bool) for d in demos], None
+        moving = [moving_samples(d, self.still) for d in demos]
+        return moving, ([move_starts(m) for m in moving] if self.switch_at_rests else None)
+
     def to_dict(self) -> dict:
         return {"name": self.name, "summary": self.summary, "values": dict(self.values),
-                "min_duration_s": self.min_duration_s, "still": self.still.to_dict() if self.still else None}
+                "min_duration_s": self.min_duration_s, "still": self.still.to_dict() if self.still else None,
+                "switch_at_rests": self.switch_at_rests, "at_rests": dict(self.at_rests)}
 
 
 # The seed paper's method as it states it: Fox's preprocessing and parameters, AR order 1, the reversible-jump
@@ -73,7 +91,16 @@ MOVES = SegmentationModel(
     "moves", "affine VAR(2) on the moving samples; a pause belongs to the move it ends",
     dict(ar_order=2, intercept=True), still=StillRule())
 
-MODELS: dict[str, SegmentationModel] = {m.name: m for m in (PAPER, VAR1, AFFINE2, MOVES)}
+# Affine VAR(2) over whole moves: where the series are demonstrations, the hand's behaviour changes only where it
+# starts again after a rest, so a move (from rest to rest) is one segment, never its start from rest alone, and the
+# sampler groups whole moves. Between moves, staying with the same behaviour is no likelier than leaving it (no
+# sticky bonus there). Other series are segmented whole, as by `moves`.
+RESTS = SegmentationModel(
+    "rests", "affine VAR(2) on the moving samples, one behaviour per move from rest to rest",
+    dict(ar_order=2, intercept=True), still=StillRule(), switch_at_rests=True,
+    at_rests=dict(sticky_kappa=0.0, sample_sticky_kappa=False))
+
+MODELS: dict[str, SegmentationModel] = {m.name: m for m in (PAPER, VAR1, AFFINE2, MOVES, RESTS)}
 DEFAULT_MODEL = "var1"
 
 

@@ -50,13 +50,19 @@ def initial_state(data: SeriesData, prior: mniw.MNIWPrior, settings: Segmentatio
         return ChainState(data, prior, np.ones((N, 1), dtype=bool), np.zeros(data.W_all.shape[0], np.int64), hyp,
                           min_duration=dmin)
     # blocks no shorter than the minimum duration (a series too short for two gets one)
+    # (where a series' behaviour may change only at its blocks' starts, the edges are block starts)
     blocks = [max(1, min(settings.init_blocks, data.length(i) // dmin)) for i in range(N)]
+    if data.starts is not None:
+        blocks = [b if s is None else min(b, s.size) for b, s in zip(blocks, data.starts)]
     F = np.zeros((N, sum(blocks)), dtype=bool)
     z_parts = []
     k = 0
     for i in range(N):
         T = data.length(i)
         edges = np.linspace(0, T, blocks[i] + 1).round().astype(int)
+        s = data.starts[i] if data.starts is not None else None
+        if s is not None:
+            edges = np.append(s, T)[np.linspace(0, s.size, blocks[i] + 1).round().astype(int)]
         z = np.empty(T, np.int64)
         for b in range(blocks[i]):
             z[edges[b]:edges[b + 1]] = k
@@ -173,12 +179,13 @@ class ChainOutput:
 
 def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettings, seed_seq: np.random.SeedSequence,
               progress: Callable[[str], None] | None = None, progress_every: int = 100,
-              resume: dict | None = None) -> ChainOutput:
+              resume: dict | None = None, switch_points: list[np.ndarray | None] | None = None) -> ChainOutput:
     """Run one chain for settings.iterations sweeps with its own Generator (from `seed_seq`).
     resume: a chain's saved {"final_state": {"F", "z", "hyperparameters"}, "rng_state", "iterations_done"} to go
-    on from (the generator continues where it stopped; iteration numbers, hence annealing, continue too)."""
+    on from (the generator continues where it stopped; iteration numbers, hence annealing, continue too).
+    switch_points: per series the samples where its behaviour may change (None: everywhere; SeriesData.starts)."""
     rng = np.random.default_rng(seed_seq)
-    data = SeriesData.from_scaled(scaled, settings.ar_order, settings.intercept)
+    data = SeriesData.from_scaled(scaled, settings.ar_order, settings.intercept, switch_points)
     prior = make_prior(scaled, settings)
     first = 0
     if resume is None:

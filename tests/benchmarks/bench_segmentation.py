@@ -67,7 +67,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from controller.experiments.scoring import (boundaries, boundary_agreement, matched_hamming,  # noqa: E402
                                             moving_orders, order_agreement, purity)
 from learning.segmentation import SegmentationSettings, segment  # noqa: E402
-from learning.demonstrations import Demonstration, StillRule, fill_still_labels, moving_samples  # noqa: E402
+from learning.segmentation.models import SegmentationModel  # noqa: E402
+from learning.demonstrations import Demonstration, fill_still_labels  # noqa: E402
 from learning.segmentation.models import DEFAULT_MODEL, MODELS  # noqa: E402
 from learning.segmentation.synthetic import (robot_like, stable_dynamics,  # noqa: E402
                                              switching_affine_var)
@@ -330,16 +331,23 @@ def score(labels: list[np.ndarray], ds: DataSet, group: str) -> dict:
     return out
 
 
-def run_model(ds: DataSet, settings: SegmentationSettings, still: StillRule | None = None) -> tuple[dict, object]:
-    """One timed segmentation (after an untimed warm-up in this process) and its scores per group. With a model's
-    `still` rule and a data set of demonstrations, only the moving samples are segmented, as `wmra learn` does, and
-    every still sample takes the label of the move before it."""
-    moving = ([moving_samples(d, still) for d in ds.demonstrations] if still is not None and ds.demonstrations
-              else [np.ones(len(y), bool) for y in ds.series])
+def run_model(ds: DataSet, settings: SegmentationSettings, model: SegmentationModel | None = None,
+              at_rests: SegmentationSettings | None = None) -> tuple[dict, object]:
+    """One timed segmentation (after an untimed warm-up in this process) and its scores per group. On a data set of
+    demonstrations, a model that leaves still samples out segments only the moving ones, as `wmra learn` does, and
+    every still sample takes the label of the move before it; one that switches at rests runs with its `at_rests`
+    settings and one behaviour per move."""
+    if model is not None and ds.demonstrations:
+        moving, switch = model.moves_of(ds.demonstrations)
+    else:
+        moving, switch = [np.ones(len(y), bool) for y in ds.series], None
+    if switch is not None and at_rests is not None:
+        settings = replace(at_rests, seed=settings.seed)
     series = [y[m] for y, m in zip(ds.series, moving)]
-    segment(series, replace(settings, chains=1, iterations=min(WARMUP_ITERATIONS, settings.iterations), workers=1))
+    segment(series, replace(settings, chains=1, iterations=min(WARMUP_ITERATIONS, settings.iterations), workers=1),
+            switch_points=switch)
     t0, c0 = time.perf_counter(), cpu_seconds()
-    r = segment(series, settings)
+    r = segment(series, settings, switch_points=switch)
     wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     r.labels = [fill_still_labels(lab, m) for lab, m in zip(r.labels, moving)]
     workers = min(settings.workers or os.cpu_count() or 1, settings.chains)
@@ -431,6 +439,9 @@ def main() -> int:
         print("bench_segmentation --tiny: the smallest budget, a check that the benchmark runs; not figures to quote")
     resolved = {m: MODELS[m].settings(RATE_HZ, chains=args.chains, iterations=args.iterations, workers=args.workers,
                                       **overrides) for m in models}
+    resolved_at_rests = {m: MODELS[m].settings(RATE_HZ, at_rests=True, chains=args.chains,
+                                               iterations=args.iterations, workers=args.workers, **overrides)
+                         for m in models}
     any_s = next(iter(resolved.values()))
     budget_text = (f"{any_s.chains} chains x {any_s.iterations} iterations, {args.seeds} seed(s), "
                    f"{min(any_s.workers or 1, any_s.chains)} worker(s)")
@@ -470,7 +481,7 @@ def main() -> int:
                                model)
             runs = []
             for seed in range(args.seeds):
-                run, result = run_model(ds, replace(s, seed=seed), MODELS[model].still)
+                run, result = run_model(ds, replace(s, seed=seed), MODELS[model], resolved_at_rests[model])
                 runs.append(run)
                 figures = "; ".join(f"{g}: Hamming {x['hamming']:.3f}, boundary F1 {x['boundary_f1']:.2f}, "
                                     f"{x['primitives']} primitives" for g, x in run["groups"].items())

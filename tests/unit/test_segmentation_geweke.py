@@ -38,11 +38,12 @@ NAMES = ("K+", "unique features of series 0", "K_0", "duplicate columns", "used 
          "label changes in series 0")
 
 
-def prior_draw(rng: np.random.Generator, mass: float, n_series: int = N_SERIES, dmin: int = 1
-               ) -> tuple[np.ndarray, list[np.ndarray]]:
+def prior_draw(rng: np.random.Generator, mass: float, n_series: int = N_SERIES, dmin: int = 1,
+               blocks: tuple[int, ...] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
     """Two-parameter IBP by the sequential (buffet) construction, rejected until every series owns a feature;
     then z^(i) with a uniform first state and Dirichlet(alpha + kappa [j = k]) rows over the owned features, a
-    run staying put for its first dmin - 1 steps."""
+    run staying put for its first dmin - 1 steps. `blocks`: the chain runs over blocks of these lengths (rows),
+    each block one label."""
     while True:
         cols: list[list[int]] = []
         for n in range(n_series):
@@ -61,16 +62,18 @@ def prior_draw(rng: np.random.Generator, mass: float, n_series: int = N_SERIES, 
         Ka = act.size
         P = rng.gamma(ALPHA + KAPPA * np.eye(Ka))
         C = np.cumsum(P / P.sum(axis=1, keepdims=True), axis=1)
-        u = rng.random(T - 1)
+        steps = T - 1 if blocks is None else len(blocks)
+        u = rng.random(steps)
         s = min(int(u[0] * Ka), Ka - 1)
         zi = [s]
         run = 1
-        for t in range(1, T - 1):
+        for t in range(1, steps):
             if run >= dmin:
                 s = min(int(np.searchsorted(C[s], u[t], side="right")), Ka - 1)
             run = run + 1 if s == zi[-1] else 1
             zi.append(s)
-        z.append(act[np.array(zi)])
+        zi = np.array(zi) if blocks is None else np.repeat(zi, blocks)
+        z.append(act[zi])
     return F, z
 
 
@@ -101,14 +104,16 @@ def batch_means(x: np.ndarray, batches: int = 50) -> tuple[np.ndarray, np.ndarra
 
 
 def run_joint_chain(settings: SegmentationSettings, iterations: int, seed: int, n_series: int = N_SERIES,
-                    prior: mniw.MNIWPrior = PRIOR) -> np.ndarray:
+                    prior: mniw.MNIWPrior = PRIOR, blocks: tuple[int, ...] | None = None) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    F, z = prior_draw(rng, MASS, n_series, settings.min_duration)
+    F, z = prior_draw(rng, MASS, n_series, settings.min_duration, blocks)
     hyper = Hyperparameters(MASS, CONC, ALPHA, KAPPA)
+    # a block of rows starting at row j begins at sample j + 1 (AR order 1)
+    switch = None if blocks is None else [np.cumsum((0,) + blocks[:-1]) + 1] * n_series
     out = []
     for it in range(iterations):
         series = regenerate_data(F, z, rng, prior)
-        data = SeriesData.from_scaled(series, 1, intercept=prior.dr == 2)
+        data = SeriesData.from_scaled(series, 1, intercept=prior.dr == 2, switch_points=switch)
         state = ChainState(data, prior, F, np.concatenate(z), hyper, min_duration=settings.min_duration)
         sweep(state, settings, rng, it)
         state.check()
@@ -118,9 +123,10 @@ def run_joint_chain(settings: SegmentationSettings, iterations: int, seed: int, 
     return np.array(out)
 
 
-def prior_stats(draws: int, seed: int, mass: float = MASS, n_series: int = N_SERIES, dmin: int = 1) -> np.ndarray:
+def prior_stats(draws: int, seed: int, mass: float = MASS, n_series: int = N_SERIES, dmin: int = 1,
+                blocks: tuple[int, ...] | None = None) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return np.array([stats_of(*prior_draw(rng, mass, n_series, dmin)) for _ in range(draws)])
+    return np.array([stats_of(*prior_draw(rng, mass, n_series, dmin, blocks)) for _ in range(draws)])
 
 
 def z_scores(chain: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -181,6 +187,18 @@ def test_every_move_with_a_minimum_duration_leaves_the_prior_invariant():
     reference = prior_stats(20000, seed=97, n_series=3, dmin=2)
     settings = SegmentationSettings(flips=True, births="data", min_duration=2, **{**BASE, "split_merge": 1})
     _assert_matches(run_joint_chain(settings, ITERATIONS, seed=6, n_series=3), reference)
+
+
+def test_every_move_with_switches_only_at_block_starts_leaves_the_prior_invariant():
+    """The 4 modelled steps in blocks of 2, 1 and 1 rows, the label constant within a block (a move between two
+    rests): flips, births, block sampling and split-merge on the chain over blocks; the label changes per series
+    (at most two here, never inside the first block) expose a move that breaks a block or miscounts its
+    transitions."""
+    blocks = (2, 1, 1)
+    reference = prior_stats(20000, seed=96, n_series=3, blocks=blocks)
+    settings = SegmentationSettings(flips=True, births="data", **{**BASE, "split_merge": 1})
+    chain = run_joint_chain(settings, ITERATIONS, seed=7, n_series=3, blocks=blocks)
+    _assert_matches(chain, reference)
 
 
 def test_every_move_with_the_affine_model_leaves_the_prior_invariant(reference_three):

@@ -9,6 +9,7 @@ from scipy import integrate, stats
 from scipy.special import logsumexp
 
 from learning.segmentation import hmm, mniw
+from learning.segmentation.model import ChainState, Hyperparameters, SeriesData
 
 
 def _tiny_hmm(rng, T=5, K=3):
@@ -125,7 +126,6 @@ def _stats(Y, X):
 def test_marginal_likelihood_matches_numerical_integration_d1(power):
     """log m_beta(Y) = log of the integral of prior x likelihood^beta (beta = 1: the model; 0.37: tempering, computed
     by ChainState's rule of beta-scaled statistics with beta n observations)."""
-    from learning.segmentation.model import ChainState, Hyperparameters, SeriesData
 
     rng = np.random.default_rng(4)
     n = 6
@@ -331,3 +331,61 @@ def test_data_no_run_of_the_minimum_duration_can_explain_leave_z_untouched():
     z = np.full(6, 7, dtype=np.int64)
     logq, total = hmm.ffbs(ll, act, eta, np.full(6, 0.5), z, True, 3)
     assert logq == -np.inf and total == -np.inf and (z == 7).all()
+
+
+def _blocked_state(ll_rows: int, starts_samples, K: int = 4) -> ChainState:
+    """A one-series state of ll_rows modelled rows (AR order 1) whose behaviour may change only at the given
+    samples; its data do not matter here (the kernels get their emission matrix directly)."""
+    y = np.linspace(0.0, 1.0, ll_rows + 1)[:, None]
+    prior = mniw.MNIWPrior(nu0=3.0, S0=np.array([[0.5]]), K0=np.array([[1.0]]), M=np.zeros((1, 1)))
+    data = SeriesData.from_scaled([y], 1, switch_points=[np.asarray(starts_samples)])
+    return ChainState(data, prior, np.ones((1, K), bool), np.zeros(ll_rows, np.int64),
+                      Hyperparameters(1.0, 1.0, 1.0, 1.0))
+
+
+def test_blocked_chain_against_enumeration_over_block_constant_paths():
+    """Rows 0-1, 2, 3-5 form three blocks (switches at samples 3 and 4): log p(y), the exact posterior of every
+    block-constant z, and q = -inf for a z that changes inside a block, by enumeration of the row-level chain in
+    which a row inside a block repeats its label with probability 1 and pi applies at a block's first row."""
+    rng = np.random.default_rng(11)
+    ll, eta, act = _tiny_hmm(rng, T=6)
+    state = _blocked_state(6, [3, 4])
+    np.testing.assert_array_equal(state.starts(0), [0, 2, 3])
+    P = eta[np.ix_(act, act)]
+    P = P / P.sum(axis=1, keepdims=True)
+    first = {0, 2, 3}
+    joint = {}
+    for path in itertools.product(range(act.size), repeat=6):
+        if any(path[t] != path[t - 1] for t in range(1, 6) if t not in first):
+            continue
+        lp = -math.log(act.size) + sum(ll[t, act[path[t]]] for t in range(6))
+        lp += sum(math.log(P[path[t - 1], path[t]]) for t in (2, 3))
+        joint[path] = lp
+    assert len(joint) == act.size ** 3
+    logZ = logsumexp(list(joint.values()))
+    assert state.forward_loglik(0, ll, act, eta) == pytest.approx(logZ, abs=1e-10)
+    for path, lp in joint.items():
+        logq, total = state.ffbs(0, ll, act, eta, np.zeros(6), act[np.array(path)], False)
+        assert logq == pytest.approx(lp - logZ, abs=1e-9)
+        assert total == pytest.approx(logZ, abs=1e-10)
+    inside = act[np.array([0, 1, 1, 1, 1, 1])]          # changes between rows 0 and 1, inside the first block
+    assert state.ffbs(0, ll, act, eta, np.zeros(6), inside, False)[0] == -np.inf
+    assert state.log_pz(0, inside, act) == -np.inf
+    # drawn sequences are block-constant, with their exact posterior probability
+    for _ in range(200):
+        z = np.empty(6, dtype=np.int64)
+        logq, _ = state.ffbs(0, ll, act, eta, rng.random(6), z, True)
+        key = tuple(int(np.flatnonzero(act == v)[0]) for v in z)
+        assert key in joint and logq == pytest.approx(joint[key] - logZ, abs=1e-9)
+
+
+def test_blocked_transitions_count_only_between_blocks():
+    state = _blocked_state(6, [3, 4])
+    z = np.array([1, 1, 1, 2, 2, 2], dtype=np.int64)     # blocks 1 | 1 | 2: one stay, one change
+    state.z_all[:] = z
+    counts = state.transition_counts(0)
+    assert counts.sum() == 2 and counts[1, 1] == 1 and counts[1, 2] == 1
+    act = np.arange(4, dtype=np.int64)
+    alpha, kappa = 1.0, 1.0
+    assert state.log_pz(0, z, act) == pytest.approx(
+        hmm.dirichlet_multinomial(np.array([1, 1, 2]), act, alpha, kappa, 1), abs=1e-12)

@@ -110,3 +110,61 @@ def test_the_moves_model_segments_the_moving_samples_and_a_pause_belongs_to_the_
         labels = np.concatenate([[s.primitive_id] * (s.end_row - s.start_row) for s in segs])
         assert len(set(labels[p0:p1])) == 1 and labels[p0] == labels[p0 - 5]   # the pause: the first move's
         assert labels[10] == labels[p1 + 10]                                   # the same move, one behaviour
+
+
+def test_the_rests_model_gives_each_move_from_rest_to_rest_one_behaviour():
+    """Two demonstrations: a move along x, a pause, the same move further on, a pause, the fingers closing. The
+    segmenter gets each move's first sample as its only switch points (with the sticky bonus off there), every
+    move takes one label from its first sample to the next move's, and the same move at two places is one
+    behaviour (the real sampler, a small budget)."""
+    from learning.segmentation.synthetic import minimum_jerk
+    from learning.demonstrations import Demonstration, StillRule, move_starts, moving_samples
+    from learning.skills import LearnSettings, bparhmm_segmenter, learn_library, stored_from_files
+
+    rate = 10.0
+    rng = np.random.default_rng(5)
+    demos = []
+    for k in range(2):
+        a = np.array([0.3, 0.1 * k, 0.2])
+        b, c = a + [0.2, 0.0, 0.0], a + [0.4, 0.0, 0.0]
+        p1, p2 = (int(rng.uniform(1.0, 2.0) * rate) for _ in range(2))
+        pos = np.vstack([np.repeat(a[None], 5, 0), minimum_jerk(a, b, 21)[1:], np.repeat(b[None], p1, 0),
+                         minimum_jerk(b, c, 21)[1:], np.repeat(c[None], p2 + 15, 0)])
+        n = pos.shape[0]
+        fingers = np.zeros(n)
+        close_at = 5 + 20 + p1 + 20 + p2
+        fingers[close_at:close_at + 10] = np.linspace(0.1, 1.0, 10)
+        fingers[close_at + 10:] = 1.0
+        pos = pos + rng.normal(0.0, 2e-4, pos.shape)
+        demos.append(Demonstration(name=f"d{k}", t=np.arange(n) / rate,
+                                   pose=np.hstack([pos, np.tile([0.0, 1.0, 0.0, 0.0], (n, 1))]),
+                                   fingers=fingers, task="push", phrases=("push",), objects={}))
+    settings = LearnSettings(chains=2, iterations=150, seed=0, workers=1, model="rests",
+                             channels=("position", "fingers"))
+    seen = []
+    real = bparhmm_segmenter(settings)
+
+    def segmenter(series, switch_points=None):
+        seen.append(switch_points)
+        return real(series, switch_points)
+
+    content = learn_library([stored_from_files(d) for d in demos], demos, settings, segmenter=segmenter)
+    assert seen[0] is not None and all(len(s) == 3 and s[0] == 0 for s in seen[0])   # three moves each
+    run = content.last_run["segmentation"]
+    assert run["preprocessing"]["moves"] == 6
+    assert run["settings"]["sticky_kappa"] == 0.0 and not run["settings"]["sample_sticky_kappa"]
+    move_labels = []
+    for d in demos:
+        moving = moving_samples(d, StillRule())
+        starts = np.flatnonzero(moving)[move_starts(moving)]
+        assert starts.size == 3
+        segs = [s for s in content.segments if s.demonstration == d.name]
+        labels = np.concatenate([[s.primitive_id] * (s.end_row - s.start_row) for s in segs])
+        edges = [0, *starts[1:], d.n_samples]
+        for m in range(3):   # one label from a move's first sample to the next move's
+            assert len(set(labels[edges[m]:edges[m + 1]])) == 1
+        move_labels.append([labels[s] for s in starts])
+    assert all(x[0] == x[1] for x in move_labels)    # the same move at two places
+    assert move_labels[0] == move_labels[1]
+    # series that are no demonstrations are segmented whole, with the model's own sticky prior
+    assert model_named("rests").settings(10.0).sticky_kappa == SegmentationSettings().sticky_kappa

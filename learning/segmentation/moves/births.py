@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from learning.segmentation import hmm, mniw
+from learning.segmentation import mniw
 from learning.segmentation import model
 from learning.segmentation.model import ChainState
 from learning.segmentation.moves.features import Instantiated
@@ -79,7 +79,7 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         ll_fwd = _aux_loglik(state, i, raw_fwd, cnt_fwd)
         zl_new = np.empty(T, dtype=np.int64)
         local_all = np.arange(Ka + 1, dtype=np.int64)
-        logq_fwd, _ = hmm.ffbs(ll_fwd, local_all, _aux_eta(state, Ka + 1), u, zl_new, True, state.dmin)
+        logq_fwd, _ = state.ffbs(i, ll_fwd, local_all, _aux_eta(state, Ka + 1), u, zl_new, True)
         if logq_fwd == -math.inf:   # no sequence drawn (the data have no probability left under the proposal)
             return 0, 1, birth
         z_new = feats_new[zl_new]
@@ -93,7 +93,7 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         # reverse: death of the newborn from the proposed state, auxiliaries from the proposed statistics
         ll_rev = _aux_loglik(state, i, raw_star[:Ka], cnt_star[:Ka])
         local_old = np.searchsorted(act, z_old).astype(np.int64)
-        logq_rev, _ = hmm.ffbs(ll_rev, np.arange(Ka, dtype=np.int64), _aux_eta(state, Ka), u, local_old, False, state.dmin)
+        logq_rev, _ = state.ffbs(i, ll_rev, np.arange(Ka, dtype=np.int64), _aux_eta(state, Ka), u, local_old, False)
         log_choice_fwd = math.log(0.5) if can_death else 0.0
         log_choice_rev = math.log(0.5) - math.log(unique.size + 1)
         F_star = np.hstack([state.F, np.zeros((N, 1), dtype=bool)])
@@ -107,8 +107,8 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         feats_new = act[act != kill]
         ll_fwd = _aux_loglik(state, i, state.raw[feats_new], state.counts[feats_new])
         zl_new = np.empty(T, dtype=np.int64)
-        logq_fwd, _ = hmm.ffbs(ll_fwd, np.arange(Ka - 1, dtype=np.int64), _aux_eta(state, Ka - 1), u, zl_new, True,
-                               state.dmin)
+        logq_fwd, _ = state.ffbs(i, ll_fwd, np.arange(Ka - 1, dtype=np.int64), _aux_eta(state, Ka - 1), u, zl_new,
+                                 True)
         if logq_fwd == -math.inf:
             return 0, 1, birth
         z_new = feats_new[zl_new]
@@ -124,7 +124,7 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
         cnt_rev[~keep] = w1 - w0
         ll_rev = _aux_loglik(state, i, raw_rev, cnt_rev)
         local_old = np.searchsorted(act, z_old).astype(np.int64)
-        logq_rev, _ = hmm.ffbs(ll_rev, np.arange(Ka, dtype=np.int64), _aux_eta(state, Ka), u, local_old, False, state.dmin)
+        logq_rev, _ = state.ffbs(i, ll_rev, np.arange(Ka, dtype=np.int64), _aux_eta(state, Ka), u, local_old, False)
         can_death_after = unique.size - 1 > 0 and Ka - 1 > 1
         log_choice_fwd = math.log(0.5) - math.log(unique.size)
         log_choice_rev = math.log(0.5) if can_death_after else 0.0
@@ -178,14 +178,14 @@ def prior_birth_death(state: ChainState, inst: Instantiated, i: int, rng: np.ran
     birth = (not can_death) or rng.random() < 0.5
     ll = inst.ll[i]
     eta = inst.eta[i]
-    current = hmm.forward_loglik(ll, act, eta, state.dmin)
+    current = state.forward_loglik(i, ll, act, eta)
     if birth:
         A, Lsig = mniw.draw_prior(1, state.prior, rng)
         col = np.empty((state.data.length(i), 1))
         state.emission_loglik(i, A, Lsig, col)
         ll[:, slot] = col[:, 0]
         cand = np.append(act, slot).astype(np.int64)
-        new = hmm.forward_loglik(ll, cand, eta, state.dmin)
+        new = state.forward_loglik(i, ll, cand, eta)
         F_star = state.F.copy()
         F_star[i, slot] = True
         log_r = (new - current + _log_prior_ratio(state, F_star) - math.log(unique.size + 1) + math.log(0.5)
@@ -193,7 +193,7 @@ def prior_birth_death(state: ChainState, inst: Instantiated, i: int, rng: np.ran
     else:
         kill = int(unique[int(rng.integers(unique.size))])
         cand = act[act != kill]
-        new = hmm.forward_loglik(ll, cand, eta, state.dmin)
+        new = state.forward_loglik(i, ll, cand, eta)
         can_death_after = unique.size - 1 > 0 and Ka - 1 > 1
         F_star = state.F.copy()
         F_star[i, kill] = False

@@ -30,7 +30,7 @@ def draw_eta(state: ChainState, i: int, rng: np.random.Generator, size: int) -> 
     eta = rng.gamma(base)
     act = state.active(i)
     Ka = act.size
-    counts = hmm.transition_counts(state.z(i), state.K, state.dmin)[np.ix_(act, act)]
+    counts = state.transition_counts(i)[np.ix_(act, act)]
     g = rng.gamma(base[:Ka, :Ka] + counts)
     C = rng.gamma(np.full(Ka, Ka * h.trans_alpha + h.sticky_kappa))
     eta[np.ix_(act, act)] = g / g.sum(axis=1, keepdims=True) * C[:, None]
@@ -60,7 +60,7 @@ def flip_shared(state: ChainState, inst: Instantiated, rng: np.random.Generator)
         m_minus = (state.F.sum(axis=0) - state.F[i]).astype(np.int64)
         u = rng.random(state.K)
         row = np.ascontiguousarray(state.F[i])
-        ll = np.ascontiguousarray(inst.ll[i][:, :state.K])
+        ll = state.blocked_ll(i, np.ascontiguousarray(inst.ll[i][:, :state.K]))
         E = np.empty_like(ll)
         rowmax = np.empty(ll.shape[0])
         hmm.scaled_evidence(ll, E, rowmax)
@@ -80,6 +80,6 @@ def sample_states(state: ChainState, inst: Instantiated, rng: np.random.Generato
         act = state.active(i)
         u = rng.random(state.data.length(i))
         z_i = state.z(i)
-        _, loglik = hmm.ffbs(inst.ll[i], act, inst.eta[i], u, z_i, True, state.dmin)
+        _, loglik = state.ffbs(i, inst.ll[i], act, inst.eta[i], u, z_i, True)
         total += loglik
     return total

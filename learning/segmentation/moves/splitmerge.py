@@ -22,7 +22,6 @@ import math
 
 import numpy as np
 
-from learning.segmentation import hmm
 from learning.segmentation.model import ChainState, log_ibp_labelled
 
 PAIRS = ((1, 0), (0, 1), (1, 1))
@@ -150,7 +149,7 @@ def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: 
             for n_, cc in enumerate(cols[base.size:]):
                 llp[on_km, base.size + n_] = ll_ab[on_km, cc - base.size]
             eta = np.full((len(cols), len(cols)), h.trans_alpha) + h.sticky_kappa * np.eye(len(cols))
-            lik = hmm.forward_loglik(llp, np.arange(len(cols), dtype=np.int64), eta, state.dmin)
+            lik = state.forward_loglik(l, llp, np.arange(len(cols), dtype=np.int64), eta)
             # an anchor's own new feature is forced, so only the other one carries a prior term
             prior_a = 0.0 if l == i else bern(m_a, pair[0])
             prior_b = 0.0 if l == j else bern(m_b, pair[1])
@@ -170,7 +169,7 @@ def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: 
         act = np.arange(feats.size, dtype=np.int64)
         if target is None:
             zloc = np.empty(zl.size, dtype=np.int64)
-            lq, _ = hmm.ffbs(llp, act, eta, rng.random(zl.size), zloc, True, state.dmin)
+            lq, _ = state.ffbs(l, llp, act, eta, rng.random(zl.size), zloc, True)
             if lq == -math.inf:   # no sequence drawn: the proposal fails
                 return -np.inf, None, None, None, None, None, None
             zn = feats[zloc]
@@ -181,7 +180,7 @@ def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: 
             zloc = pos[zn]
             if (zloc < 0).any():
                 return -np.inf, None, None, None, None, None, None
-            lq, _ = hmm.ffbs(llp, act, eta, np.zeros(zl.size), zloc, False, state.dmin)
+            lq, _ = state.ffbs(l, llp, act, eta, np.zeros(zl.size), zloc, False)
         log_q += lq
         if not math.isfinite(log_q):
             return -np.inf, None, None, None, None, None, None
