@@ -20,7 +20,8 @@ from controller.config import load_config
 from controller.errors import WmraError
 
 # Subcommands in the order --help lists them; a module that is not (yet) present is simply not offered.
-COMMANDS = ("segment", "learn", "plan", "tasks", "library", "serve", "joystick", "record", "say", "demo", "config")
+COMMANDS = ("segment", "learn", "plan", "tasks", "library", "serve", "joystick", "record", "keypoints", "say", "demo",
+            "config")
 
 log = logging.getLogger("wmra")
 

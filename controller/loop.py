@@ -21,9 +21,10 @@ import numpy as np
 
 from controller import safety
 from controller.api.messages import JoystickCommand, StateMessage
-from controller.modes import (ACCEPTS_JOYSTICK, ACCEPTS_RECORD_START, ACCEPTS_TASK, Event, Mode, ModeMachine,
+from controller.modes import (ACCEPTS_JOYSTICK, ACCEPTS_RECORD_START, ACCEPTS_TASK, RUNS, Event, Mode, ModeMachine,
                               Transition, TransitionError)
 from controller.motions.joystick import JoystickInput, JoystickMotion
+from controller.motions.keypoints import KeypointMotion
 from controller.motions.motion import Motion
 from controller.motions.replay import ReplayMotion
 from controller.inbox import Request, RequestQueue
@@ -135,6 +136,12 @@ class ControlLoop:
 
     def _replay(self) -> ReplayMotion | None:
         return self._motion if isinstance(self._motion, ReplayMotion) else None
+
+    @property
+    def phase(self) -> str | None:
+        """The label of the key point being followed, for the recording."""
+        motion = self._motion
+        return motion.phase if isinstance(motion, KeypointMotion) else None
 
     @property
     def recording(self) -> str | None:
@@ -331,11 +338,11 @@ class ControlLoop:
         if taken is None:
             return
         command, arrived, active = taken
-        if mode in (Mode.IDLE, Mode.REPLAYING) and not active:
-            return  # zeros neither start teaching nor preempt a replay
-        if mode is Mode.REPLAYING:
+        if (mode is Mode.IDLE or mode in RUNS) and not active:
+            return  # zeros neither start teaching nor preempt a replay or a follow
+        if mode in RUNS:
             self._finish_replay("preempted by the joystick", ok=False, done_event=False)
-        if mode in (Mode.IDLE, Mode.REPLAYING):
+        if mode is Mode.IDLE or mode in RUNS:
             self._transition(Event.JOYSTICK, "joystick input")
         if not isinstance(self._motion, JoystickMotion):
             self._motion = JoystickMotion(self.settings.teleop_damping, self.period_s)
@@ -385,7 +392,7 @@ class ControlLoop:
     def _publish(self, state: ArmState) -> None:
         if self.publish_state is None:
             return
-        self.recording_tap.observe(state, self.primitive)
+        self.recording_tap.observe(state, self.primitive, self.phase)
         try:
             self.publish_state(state_message(self, state))
         except Exception:  # noqa: BLE001 - a publishing failure must not stop the control loop
@@ -459,6 +466,26 @@ class ControlLoop:
                            duration_s=float(trajectory.t_s[-1] - trajectory.t_s[0]))
         return {"run": trajectory.run}
 
+    def begin_follow(self, trajectory: JointTrajectory, n_keypoints: int, recording: str | None = None) -> dict:
+        """Enter `following` and stream a key-point trajectory (controller.keypoints), if the arm is where it was
+        planned from; `recording`: a recording the service has opened, which ends with the follow."""
+        if self.mode not in ACCEPTS_TASK:
+            raise RuntimeError(f"cannot follow key points in mode '{self.mode.value}' (possible in idle, teaching)")
+        motion = KeypointMotion(trajectory.run, n_keypoints, recording, self.period_s, self._command_hold_s,
+                                self.settings.tracking_gain_1_s)
+        try:
+            motion.start(trajectory, self.state.q_rad, self.settings.replay_start_tolerance_rad)
+        except ValueError as e:
+            raise RuntimeError(f"{e}: plan the follow again") from None
+        self._drop_joystick(neutral_needed=False)
+        self._transition(Event.FOLLOW, f"following {n_keypoints} key points")
+        self._motion = motion
+        if recording is not None:
+            self.recording_tap.begin(recording)
+        self.publish_event("follow_started", run=trajectory.run, keypoints=n_keypoints,
+                           duration_s=float(trajectory.t_s[-1] - trajectory.t_s[0]))
+        return {"run": trajectory.run, "duration_s": float(trajectory.t_s[-1] - trajectory.t_s[0])}
+
     def fail_task(self, run_id: str, error: str) -> dict:
         if self.run_id == run_id:
             self._finish_replay(error, ok=False)
@@ -468,9 +495,12 @@ class ControlLoop:
         replay = self._replay()
         if replay is not None:
             self._motion = None
-            self.publish_event("task_finished" if ok else "task_failed", **({} if ok else {"error": how}),
+            prefix = replay.event_prefix
+            self.publish_event(f"{prefix}_finished" if ok else f"{prefix}_failed", **({} if ok else {"error": how}),
                                **replay.report())
-        if done_event and self.mode is Mode.REPLAYING:
+            if isinstance(replay, KeypointMotion) and replay.recording is not None:
+                self.recording_tap.close(how)   # the follow's recording ends with it
+        if done_event and self.mode in RUNS:
             self._transition(Event.TASK_DONE, how)
 
     def begin_recording(self, name: str) -> dict:

@@ -4,15 +4,16 @@
     idle --joystick--> teaching --record_start--> recording --record_stop--> teaching
     idle --record_start--> recording
     idle / teaching --task--> replaying --task_done--> idle ; replaying --joystick--> teaching (preempted)
+    idle / teaching --follow--> following --task_done--> idle ; following --joystick--> teaching (preempted)
     teaching --silence / stop--> stopping --stopped--> idle ; recording --stop--> stopping
     any --estop--> estopped (latched) --resume--> idle
     any but estopped --fault--> fault --resume (faults cleared)--> idle
     any --disconnected--> disconnected
 
-Rules that the transitions encode: only `idle`, `teaching`, `recording` and `replaying` can move the arm on a
-user's command; `stopping`, `estopped`, `fault` and `disconnected` never start a motion; the e-stop is left only
-through an explicit resume; a fault is never left by itself; after a start (or restart) the machine is in
-`disconnected` and then `idle`, so the arm never resumes a motion by itself.
+Rules that the transitions encode: only `idle`, `teaching`, `recording`, `replaying` and `following` (key points)
+can move the arm on a user's command; `stopping`, `estopped`, `fault` and `disconnected` never start a motion; the
+e-stop is left only through an explicit resume; a fault is never left by itself; after a start (or restart) the
+machine is in `disconnected` and then `idle`, so the arm never resumes a motion by itself.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ class Mode(str, enum.Enum):
     TEACHING = "teaching"
     RECORDING = "recording"
     REPLAYING = "replaying"
+    FOLLOWING = "following"
     STOPPING = "stopping"
     ESTOPPED = "estopped"
     FAULT = "fault"
@@ -39,6 +41,7 @@ class Event(str, enum.Enum):
     RECORD_START = "record_start"
     RECORD_STOP = "record_stop"
     TASK = "task"                  # a replay was accepted
+    FOLLOW = "follow"              # a key-point follow was accepted
     TASK_DONE = "task_done"        # finished, failed or cancelled
     STOP = "stop"                  # cmd/stop, or the watchdog
     STOPPED = "stopped"            # the arm came to rest
@@ -65,6 +68,11 @@ TRANSITIONS: dict[tuple[Mode, Event], Mode] = {
     (M.REPLAYING, E.JOYSTICK): M.TEACHING,
     (M.REPLAYING, E.TASK_DONE): M.IDLE,
     (M.REPLAYING, E.STOP): M.STOPPING,
+    (M.IDLE, E.FOLLOW): M.FOLLOWING,
+    (M.TEACHING, E.FOLLOW): M.FOLLOWING,
+    (M.FOLLOWING, E.JOYSTICK): M.TEACHING,
+    (M.FOLLOWING, E.TASK_DONE): M.IDLE,
+    (M.FOLLOWING, E.STOP): M.STOPPING,
     (M.IDLE, E.STOP): M.STOPPING,
     (M.STOPPING, E.STOP): M.STOPPING,
     (M.STOPPING, E.STOPPED): M.IDLE,
@@ -78,9 +86,11 @@ for _mode in _ANY:
         TRANSITIONS[(_mode, E.FAULT)] = M.FAULT
     TRANSITIONS[(_mode, E.DISCONNECTED)] = M.DISCONNECTED
 
-MOVING_ON_COMMAND = frozenset({M.TEACHING, M.RECORDING, M.REPLAYING})
-"""Modes in which the arm follows a source (joystick or replay); in every other mode the command is zero."""
-ACCEPTS_JOYSTICK = frozenset({M.IDLE, M.TEACHING, M.RECORDING, M.REPLAYING})
+MOVING_ON_COMMAND = frozenset({M.TEACHING, M.RECORDING, M.REPLAYING, M.FOLLOWING})
+"""Modes in which the arm follows a source (joystick, replay, key points); in every other mode the command is zero."""
+ACCEPTS_JOYSTICK = frozenset({M.IDLE, M.TEACHING, M.RECORDING, M.REPLAYING, M.FOLLOWING})
+RUNS = frozenset({M.REPLAYING, M.FOLLOWING})
+"""Modes of a planned motion that ends by itself (a task's replay, a key-point follow); the joystick preempts it."""
 ACCEPTS_TASK = frozenset({M.IDLE, M.TEACHING})
 ACCEPTS_RECORD_START = frozenset({M.IDLE, M.TEACHING})
 

@@ -79,6 +79,7 @@ class Recorder:
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
         self._writer = None
+        self._phases = False          # whether the recording has a phase column
         self._lock = threading.Lock()
         self.path: Path | None = None
         self.rows = 0
@@ -96,9 +97,10 @@ class Recorder:
             raise WmraError(f"[teleop] recordings_dir {self.directory}: recordings cannot be written ({problem})")
 
     def start(self, task: str, phrases: tuple[str, ...], objects: Mapping[str, np.ndarray],
-              extra_meta: Mapping[str, Any] | None = None, name: str | None = None) -> Path:
+              extra_meta: Mapping[str, Any] | None = None, name: str | None = None, phases: bool = False) -> Path:
         """Open a new demonstration (the JSON side file is written now), named `name` (default the task and the
-        time); raises ValueError if it cannot. Never writes over an earlier recording."""
+        time); `phases`: with a `phase` column (each sample's `phase` extra: a key point's label). Raises
+        ValueError if it cannot. Never writes over an earlier recording."""
         from learning.demonstrations import DemonstrationWriter
 
         with self._lock:
@@ -119,7 +121,8 @@ class Recorder:
                     "objects": {k: [float(v) for v in p] for k, p in objects.items()},
                     "recorded_by": "wmra serve", **(extra_meta or {})}
             try:
-                self._writer = DemonstrationWriter(path, meta, columns=COLUMNS)
+                self._writer = DemonstrationWriter(path, meta, columns=COLUMNS + (("phase",) if phases else ()))
+                self._phases = phases
             except OSError as e:
                 raise ValueError(f"{path}: cannot create the recording: {e.strerror}") from None
             self.path, self.rows, self.skipped, self.error = path, 0, 0, None
@@ -132,7 +135,7 @@ class Recorder:
     def sample(self, state: ArmState, extra: Mapping[str, Any] | None = None) -> None:
         """Queue one state (cheap: called from the control loop)."""
         if self._thread is not None:
-            self._queue.put(state)
+            self._queue.put((state, (extra or {}).get("phase") or "") if self._phases else (state, None))
 
     def stop(self, timeout_s: float = 5.0) -> RecordingInfo | None:
         """Close the recording (flushes what is queued); None if none was running."""
@@ -155,9 +158,12 @@ class Recorder:
                 item = q.get()
                 if item is _STOP:
                     break
+                item, phase = item
                 if t0 is None:
                     t0 = item.stamp_s
                 row = row_from_state(item, t0)
+                if row is not None and phase is not None:
+                    row.append(phase)
                 if row is None or row[0] <= last_t:  # the same state twice (no new reading) is not a sample
                     self.skipped += 1
                     continue

@@ -39,6 +39,6 @@ class RecordingTap:
             except Exception:  # noqa: BLE001 - the recorder's trouble must not stop the loop
                 log.exception("closing the recording failed")
 
-    def observe(self, state: ArmState, primitive: int | None) -> None:
+    def observe(self, state: ArmState, primitive: int | None, phase: str | None = None) -> None:
         if self.name is not None and self.sample is not None:
-            self.sample(state, {"primitive": primitive})
+            self.sample(state, {"primitive": primitive, "phase": phase})

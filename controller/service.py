@@ -30,7 +30,9 @@ from controller import safety
 from controller.api import messages as msg
 from controller.api.keys import ArmKeys
 from controller.api.session import config_dict, open_session, raise_transmit_priority, settings_from_config, subscribe
+from controller.api.keypoints import parse_keypoints_request
 from controller.errors import WmraError
+from controller.keypoint_teacher import KeypointTeacher
 from controller.loop import ControlLoop
 from controller.loop_settings import LoopSettings
 from controller.trajectory import JointTrajectory
@@ -103,6 +105,8 @@ class ControllerService:
                                 record_sample=self.recorder.sample, on_recording_end=self._recording_ended,
                                 on_tick=self.notifier.tick)
         self._update_mouth()
+        self.keypoints = KeypointTeacher(self.loop, self.recorder, self.objects.known,
+                                         {"arm": info.model, "rate_hz": s.control.rate_hz})
         try:
             self.session = open_session(settings)
         except Exception as e:  # zenoh.ZError: the port is taken, a certificate is unreadable, ...
@@ -252,7 +256,7 @@ class ControllerService:
         self._declared.append(subscribe(s, k.objects, self._on_objects))
         self._declared.append(subscribe(s, k.client_tokens, self._on_liveliness, liveliness=True))
         handlers = {"resume": self._srv_resume, "task": self._srv_task, "record": self._srv_record,
-                    "tasks": self._srv_tasks, "status": self._srv_status}
+                    "tasks": self._srv_tasks, "status": self._srv_status, "keypoints": self._srv_keypoints}
         for name, handler in handlers.items():
             self._declared.append(s.declare_queryable(k.srv(name), self._query_handler(name, handler)))
 
@@ -343,24 +347,35 @@ class ControllerService:
         """The driver's reconnect takes up to a second: it runs on a thread of its own, so that neither the loop
         nor zenoh's thread (which may carry the next stop) waits for it."""
         msg.parse_empty_request(payload, "srv/resume")
-        key = f"resume-{uuid.uuid4().hex[:12]}"
+        return self._answer_later("resume", query, self.loop.resume)
+
+    def _answer_later(self, name: str, query, work) -> object:
+        """Run `work` on a thread of its own and answer `query` with its result then (_DEFERRED for now)."""
+        key = f"{name}-{uuid.uuid4().hex[:12]}"
         self._hold_query(key, query)
 
-        def resume() -> None:
+        def run() -> None:
             try:
-                reply = msg.reply_ok(**self.loop.resume())
-            except (RuntimeError, TimeoutError) as e:
-                self.counters.reject("srv/resume", e)
+                reply = msg.reply_ok(**work())
+            except (ValueError, RuntimeError, TimeoutError) as e:
+                self.counters.reject(f"srv/{name}", e)
                 reply = msg.reply_error(str(e))
             except Exception as e:  # noqa: BLE001 - a bug answers with an error, never kills the service
-                self.counters.failed("srv/resume", e)
+                self.counters.failed(f"srv/{name}", e)
                 reply = msg.reply_error(f"internal error: {type(e).__name__}: {e}")
             query_now = self._take_query(key)
             if query_now is not None:  # else answered already: the service is shutting down
                 _reply(query_now, reply)
 
-        threading.Thread(target=resume, name="wmra-resume", daemon=True).start()
+        threading.Thread(target=run, name=f"wmra-{name}", daemon=True).start()
         return _DEFERRED
+
+    def _srv_keypoints(self, query, payload: bytes):
+        """add, list and clear answer at once; a follow is planned (up to a second) on a thread of its own."""
+        request = parse_keypoints_request(payload)
+        if request.action != "follow":
+            return self.keypoints.handle(request)
+        return self._answer_later("keypoints", query, lambda: self.keypoints.follow(request))
 
     def _srv_status(self, query, payload: bytes) -> dict:
         msg.parse_empty_request(payload, "srv/status")

@@ -56,6 +56,7 @@ class JointTrajectory:
     fingers: np.ndarray
     primitive: np.ndarray
     ee_position_m: np.ndarray
+    label: tuple[str, ...] | None = None   # per row, where the rows carry a teacher's labels (key points)
 
 
 class _SegmentFailure(ReplayError):

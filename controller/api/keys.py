@@ -78,4 +78,4 @@ class ArmKeys:
         return token_key[len(head):] if token_key.startswith(head) else None
 
 
-SERVICES = ("resume", "task", "record", "tasks", "status")
+SERVICES = ("resume", "task", "record", "tasks", "status", "keypoints")

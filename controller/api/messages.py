@@ -42,7 +42,7 @@ MAX_EXACT_INT = 2 ** 53
 # Most numbers a list field of `state` holds (fingers, cmd, sent); the JACO has 6 joints and 3 fingers.
 STATE_LIST_MAX = 16
 
-MODES = ("disconnected", "idle", "teaching", "recording", "replaying", "stopping", "estopped", "fault")
+MODES = ("disconnected", "idle", "teaching", "recording", "replaying", "following", "stopping", "estopped", "fault")
 
 
 class MessageError(ValueError):

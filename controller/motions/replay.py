@@ -33,6 +33,7 @@ class ReplayMotion(Motion):
     feed-forward velocity plus `tracking_gain_1_s` times the joint position error."""
 
     modes = frozenset({Mode.REPLAYING})
+    event_prefix = "task"         # its events: task_planning, task_started, task_finished, task_failed
 
     def __init__(self, run: str, task: str, period_s: float, command_hold_s: float,
                  tracking_gain_1_s: float) -> None:
@@ -57,6 +58,11 @@ class ReplayMotion(Motion):
         if offset > tolerance_rad:
             raise ValueError(f"the arm moved {offset:.3f} rad since planning")
         self.trajectory = trajectory
+
+    @property
+    def row(self) -> int:
+        """The plan row the arm is being driven at."""
+        return int(self._time_s / self.period_s + 0.5)
 
     def report(self) -> dict:
         """The fields of the run's task_finished or task_failed event."""

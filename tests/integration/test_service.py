@@ -121,6 +121,17 @@ class Client:
         with self._lock:
             return [e["event"] for e in self.events]
 
+    def wait_event(self, kind: str, timeout_s: float) -> dict:
+        """The latest event of this kind, waiting for one up to `timeout_s`."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                found = [e for e in self.events if e["event"] == kind]
+            if found:
+                return found[-1]
+            time.sleep(0.02)
+        raise AssertionError(f"no {kind} event in {timeout_s} s (events: {self.event_kinds()})")
+
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()

@@ -7,7 +7,7 @@ from controller.modes import (ACCEPTS_JOYSTICK, MOVING_ON_COMMAND, TRANSITIONS, 
 
 def test_mode_strings_are_the_public_ones():
     assert tuple(m.value for m in Mode) == MODES == (
-        "disconnected", "idle", "teaching", "recording", "replaying", "stopping", "estopped", "fault")
+        "disconnected", "idle", "teaching", "recording", "replaying", "following", "stopping", "estopped", "fault")
 
 
 def test_starts_disconnected_and_connecting_gives_idle_not_motion():
@@ -29,12 +29,25 @@ def test_teaching_recording_replay_cycle():
     assert m.handle(Event.JOYSTICK).mode is Mode.TEACHING  # joystick preempts a replay
 
 
+def test_key_points_are_followed_in_their_own_mode_which_the_joystick_and_a_stop_preempt():
+    m = ModeMachine(Mode.IDLE)
+    assert m.handle(Event.FOLLOW).mode is Mode.FOLLOWING
+    assert m.handle(Event.TASK_DONE).mode is Mode.IDLE
+    assert m.handle(Event.FOLLOW).mode is Mode.FOLLOWING
+    assert m.handle(Event.JOYSTICK).mode is Mode.TEACHING
+    assert m.handle(Event.FOLLOW).mode is Mode.FOLLOWING
+    assert m.handle(Event.STOP).mode is Mode.STOPPING
+    for mode in (Mode.RECORDING, Mode.REPLAYING, Mode.FOLLOWING, Mode.STOPPING, Mode.ESTOPPED, Mode.FAULT):
+        assert not ModeMachine(mode).can(Event.FOLLOW), mode
+
+
 @pytest.mark.parametrize("mode", list(Mode))
 def test_estop_from_anywhere_is_latched_until_resume(mode):
     m = ModeMachine(mode)
     t = m.handle(Event.ESTOP, "button")
     assert m.mode is Mode.ESTOPPED and t.previous is mode and t.reason == "button"
-    for event in (Event.JOYSTICK, Event.TASK, Event.RECORD_START, Event.STOPPED, Event.CONNECTED, Event.FAULT):
+    for event in (Event.JOYSTICK, Event.TASK, Event.FOLLOW, Event.RECORD_START, Event.STOPPED, Event.CONNECTED,
+                  Event.FAULT):
         with pytest.raises(TransitionError):
             m.handle(event)
         assert m.mode is Mode.ESTOPPED
@@ -45,7 +58,7 @@ def test_estop_from_anywhere_is_latched_until_resume(mode):
 def test_fault_from_anywhere_is_left_only_by_resume(mode):
     m = ModeMachine(mode)
     assert m.handle(Event.FAULT).mode is Mode.FAULT
-    for event in (Event.JOYSTICK, Event.TASK, Event.STOPPED, Event.CONNECTED, Event.TASK_DONE):
+    for event in (Event.JOYSTICK, Event.TASK, Event.FOLLOW, Event.STOPPED, Event.CONNECTED, Event.TASK_DONE):
         assert not m.can(event)
     assert m.handle(Event.RESUME).mode is Mode.IDLE
 
