@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import logging
 
-from controller.errors import WmraError
-
 log = logging.getLogger("wmra.keypoints")
 
 
@@ -60,20 +58,10 @@ def _request(args):
 
 
 def run(args, config) -> int:
-    from controller.api.keys import ArmKeys
-    from controller.api.session import ask_service, open_session, settings_from_config
+    from controller.api.session import ask_service_once
 
-    request = _request(args)
-    keys = ArmKeys(args.arm or config.settings.zenoh.arm)
-    settings = settings_from_config(config.settings.zenoh, "client", connect=[args.connect] if args.connect else None)
-    session = open_session(settings)
-    try:
-        reply = ask_service(session, keys.srv("keypoints"), request.encode(), 10.0)
-    finally:
-        session.close()
-    if not reply["ok"]:
-        raise WmraError(f"keypoints {args.action}: {reply['error']}")
-    fields = {k: v for k, v in reply.items() if k not in ("ok", "v")}
+    fields = ask_service_once(config.settings.zenoh, args.arm, args.connect, "keypoints", _request(args).encode(),
+                              10.0, f"keypoints {args.action}")
     if args.json:
         print(json.dumps(fields))
     elif args.action == "add":

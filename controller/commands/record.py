@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import logging
 
-from controller.errors import WmraError
-
 log = logging.getLogger("wmra.record")
 
 
@@ -28,8 +26,7 @@ def register(sub, common) -> None:
 
 def run(args, config) -> int:
     from controller.api import messages as msg
-    from controller.api.keys import ArmKeys
-    from controller.api.session import ask_service, open_session, settings_from_config
+    from controller.api.session import ask_service_once
 
     if args.action == "start" and not (args.task and args.task.strip()):
         raise ValueError("wmra record start: --task TASK is required (the task this demonstration shows)")
@@ -37,17 +34,10 @@ def run(args, config) -> int:
         raise ValueError("wmra record stop takes no name, --task or --phrase")
     request = (msg.RecordRequest("start", args.task, tuple(args.phrase), name=args.name) if args.action == "start"
                else msg.RecordRequest("stop"))
-    keys = ArmKeys(args.arm or config.settings.zenoh.arm)
-    settings = settings_from_config(config.settings.zenoh, "client", connect=[args.connect] if args.connect else None)
-    session = open_session(settings)
-    try:
-        reply = ask_service(session, keys.srv("record"), request.encode(), 5.0)
-    finally:
-        session.close()
-    if not reply["ok"]:
-        raise WmraError(f"record {args.action}: {reply['error']}")
+    reply = ask_service_once(config.settings.zenoh, args.arm, args.connect, "record", request.encode(), 5.0,
+                             f"record {args.action}")
     if args.json:
-        print(json.dumps({k: v for k, v in reply.items() if k not in ("ok", "v")}))
+        print(json.dumps(reply))
     elif args.action == "start":
         print(f"recording to {reply['path']}")
     else:
