@@ -325,13 +325,14 @@ class Library:
             raise
         self._conn.execute("COMMIT")
 
-    def replace(self, content: LibraryContent) -> None:
-        """Replace the whole content in one transaction (the previous content survives any crash before commit)."""
+    def replace(self, content: LibraryContent, learned: bool = True) -> None:
+        """Replace the whole content in one transaction (the previous content survives any crash before commit);
+        `learned`: the content comes from a learn, which the history records (an edit is not a learn)."""
         content.check(str(self.path))
         with writing(self.path), self.transaction() as conn:
             for table in ("task_steps", "tasks", "segments", "primitives", "demonstrations"):
                 conn.execute(f"DELETE FROM {table}")
-            _write_content(conn, content)
+            _write_content(conn, content, learned)
 
     # -- reading
 
@@ -517,7 +518,7 @@ def _write_meta(conn: sqlite3.Connection, key: str, value: Any) -> None:
     conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, json.dumps(value)))
 
 
-def _write_content(conn: sqlite3.Connection, content: LibraryContent) -> None:
+def _write_content(conn: sqlite3.Connection, content: LibraryContent, learned: bool = True) -> None:
     now = _now()
     demo_ids = {}
     for d in content.demonstrations:
@@ -549,7 +550,7 @@ def _write_content(conn: sqlite3.Connection, content: LibraryContent) -> None:
     _write_meta(conn, "next_primitive_id", int(content.next_primitive_id))
     _write_meta(conn, "last_run", _plain(content.last_run))
     _write_meta(conn, "updated_at", now)
-    if content.last_run:
+    if content.last_run and learned:
         conn.execute("INSERT INTO learn_runs(at, settings, summary) VALUES (?, ?, ?)",
                      (now, json.dumps(_plain(content.settings)), json.dumps(_plain(content.last_run))))
 

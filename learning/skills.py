@@ -48,6 +48,7 @@ from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, StillRule,
 from learning.frames import (ROBOT_FRAME, FrameChoice, FrameSettings, SegmentEnd, estimate_along_move, goal_in_base,
                              infer_frame)
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
+from learning.library_edit import PHRASE_EDITS, apply_phrase_edits
 from learning.textfiles import read_text
 
 log = logging.getLogger("wmra.learn")
@@ -547,6 +548,8 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
                                      pid_of[s.label]) for s in segments]
     tasks: dict[str, Task] = {}
     ties = []
+    phrase_edits = {k: v for k, v in (previous.settings.get(PHRASE_EDITS, {}) if previous else {}).items()
+                    if any(d.task == k for d in demos)}
     for name in dict.fromkeys(d.task for d in demos):
         members = [i for i, d in enumerate(demos) if d.task == name]
         orders = [tuple(pid_of[s.label] for s in segments if s.demo == i) for i in members]
@@ -562,7 +565,8 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
             if step.frame.tied_with:
                 ties.append({"task": name, "step": k, "primitive": step.primitive, "frame": step.frame.frame,
                              "tied_with": list(step.frame.tied_with)})
-        phrases = tuple(dict.fromkeys(p for i in members for p in demos[i].phrases))
+        phrases = apply_phrase_edits(name, tuple(dict.fromkeys(p for i in members for p in demos[i].phrases)),
+                                     phrase_edits)
         objects = sorted({s.frame.frame for s in steps} - {ROBOT_FRAME})
         info = {"objects": objects, "n_demonstrations": len(members),
                 "demonstrations": [demos[i].name for i in members],
@@ -577,7 +581,8 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
                "tasks": {t.name: list(t.primitives) for t in tasks.values()},
                "steps": {t.name: [{"primitive": s.primitive, "frame": s.frame.frame} for s in t.steps]
                          for t in tasks.values()}}
-    content = LibraryContent(list(stored), stored_segments, primitives, tasks, settings.to_json_dict(), reference,
-                             next_id, summary)
+    kept = {PHRASE_EDITS: phrase_edits} if phrase_edits else {}
+    content = LibraryContent(list(stored), stored_segments, primitives, tasks, {**settings.to_json_dict(), **kept},
+                             reference, next_id, summary)
     content.check("learned library")
     return content

@@ -30,7 +30,8 @@ def run(args, config) -> int:
                           "primitive_frame": content.primitives[step.primitive].frame.frame,
                           "placed": _placement(step.frame)})
         tasks.append({"name": t.name, "phrases": list(t.phrases), "objects": list(t.objects),
-                      "n_demonstrations": t.info.get("n_demonstrations"), "primitives": prims})
+                      "n_demonstrations": t.info.get("n_demonstrations"),
+                      "removed_demonstrations": list(t.info.get("removed_demonstrations", [])), "primitives": prims})
     shared = sorted(pid for pid, p in content.primitives.items() if len(p.stats.get("tasks", [])) > 1)
     if args.json:
         print(json.dumps({"library": str(lib), "tasks": tasks, "n_primitives": len(content.primitives),
@@ -42,6 +43,9 @@ def run(args, config) -> int:
         phrases = "; ".join(t["phrases"]) or "none"
         print(f"{t['name']}  (phrases: {phrases}; {t['n_demonstrations']} demonstrations; "
               f"objects: {', '.join(t['objects']) or 'none'})")
+        if t["removed_demonstrations"]:
+            print(f"  learned with {', '.join(t['removed_demonstrations'])}, removed since: wmra learn re-learns "
+                  f"it from what is stored")
         for p in t["primitives"]:
             tie = f", cannot be told apart from {', '.join(p['tied_with'])}" if p["tied_with"] else ""
             print(f"  step {p['step']:>2}  primitive {p['id']:>3}  frame {p['frame']:<10} {p['duration_s']:6.2f} s  "
