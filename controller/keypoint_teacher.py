@@ -75,7 +75,7 @@ class KeypointTeacher:
             r = request.record
             path = self.recorder.start(r.task, r.phrases, self.known_objects(),
                                        {**self.recording_meta, "recorded_by": "wmra keypoints follow"},
-                                       name=r.name, phases=True)
+                                       name=r.name, phases=True, torques=state.tau_nm is not None)
         try:
             reply = self.loop.call(lambda: self.loop.begin_follow(trajectory, len(points),
                                                                  str(path) if path else None))

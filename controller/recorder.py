@@ -36,15 +36,22 @@ def file_stem(task: str, when: float) -> str:
     return f"{slug[:60]}-{time.strftime('%Y%m%d-%H%M%S', time.localtime(when))}"
 
 
-def row_from_state(state: ArmState, t0_s: float) -> list[float] | None:
-    """One CSV row (COLUMNS) of a state, or None where it cannot be a sample (no fingers, non-finite)."""
+TORQUE_COLUMNS = tuple(f"tau{i}" for i in range(1, 7))
+
+
+def row_from_state(state: ArmState, t0_s: float, torques: bool = False) -> list[float] | None:
+    """One CSV row (COLUMNS, then TORQUE_COLUMNS with `torques`) of a state, or None where it cannot be a sample
+    (no fingers, no torques where they are recorded, non-finite)."""
     pose = np.asarray(state.ee_pose, dtype=float)
     fingers = np.asarray(state.fingers, dtype=float)
     q = np.asarray(state.q_rad, dtype=float)
     if pose.shape != (7,) or q.shape != (6,) or fingers.size == 0:
         return None
+    tau = () if not torques else (None if state.tau_nm is None else np.asarray(state.tau_nm, dtype=float))
+    if tau is None or (torques and tau.shape != (6,)):
+        return None
     f3 = np.resize(np.clip(fingers, 0.0, 1.0), 3)
-    values = [state.stamp_s - t0_s, *pose, float(np.mean(f3)), *f3, *q]
+    values = [state.stamp_s - t0_s, *pose, float(np.mean(f3)), *f3, *q, *tau]
     return values if np.all(np.isfinite(values)) else None
 
 
@@ -80,6 +87,7 @@ class Recorder:
         self._thread: threading.Thread | None = None
         self._writer = None
         self._phases = False          # whether the recording has a phase column
+        self._torques = False         # and the joint torques
         self._lock = threading.Lock()
         self.path: Path | None = None
         self.rows = 0
@@ -97,10 +105,12 @@ class Recorder:
             raise WmraError(f"[teleop] recordings_dir {self.directory}: recordings cannot be written ({problem})")
 
     def start(self, task: str, phrases: tuple[str, ...], objects: Mapping[str, np.ndarray],
-              extra_meta: Mapping[str, Any] | None = None, name: str | None = None, phases: bool = False) -> Path:
+              extra_meta: Mapping[str, Any] | None = None, name: str | None = None, phases: bool = False,
+              torques: bool = False) -> Path:
         """Open a new demonstration (the JSON side file is written now), named `name` (default the task and the
-        time); `phases`: with a `phase` column (each sample's `phase` extra: a key point's label). Raises
-        ValueError if it cannot. Never writes over an earlier recording."""
+        time); `phases`: with a `phase` column (each sample's `phase` extra: a key point's label); `torques`: with
+        the joint torques tau1..tau6 (N m; the arm must report them). Raises ValueError if it cannot. Never writes
+        over an earlier recording."""
         from learning.demonstrations import DemonstrationWriter
 
         with self._lock:
@@ -121,8 +131,9 @@ class Recorder:
                     "objects": {k: [float(v) for v in p] for k, p in objects.items()},
                     "recorded_by": "wmra serve", **(extra_meta or {})}
             try:
-                self._writer = DemonstrationWriter(path, meta, columns=COLUMNS + (("phase",) if phases else ()))
-                self._phases = phases
+                columns = COLUMNS + (TORQUE_COLUMNS if torques else ()) + (("phase",) if phases else ())
+                self._writer = DemonstrationWriter(path, meta, columns=columns)
+                self._phases, self._torques = phases, torques
             except OSError as e:
                 raise ValueError(f"{path}: cannot create the recording: {e.strerror}") from None
             self.path, self.rows, self.skipped, self.error = path, 0, 0, None
@@ -161,7 +172,7 @@ class Recorder:
                 item, phase = item
                 if t0 is None:
                     t0 = item.stamp_s
-                row = row_from_state(item, t0)
+                row = row_from_state(item, t0, self._torques)
                 if row is not None and phase is not None:
                     row.append(phase)
                 if row is None or row[0] <= last_t:  # the same state twice (no new reading) is not a sample

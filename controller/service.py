@@ -416,7 +416,7 @@ class ControllerService:
         objects = dict(request.objects) or self.objects.known()
         path = self.recorder.start(request.task, request.phrases, objects,
                                    {"arm": self.driver.info.model, "rate_hz": self.config.settings.control.rate_hz},
-                                   name=request.name)
+                                   name=request.name, torques=self.loop.state.tau_nm is not None)
         try:
             self.loop.call(lambda: self.loop.begin_recording(str(path)))
         except Exception:

@@ -42,7 +42,8 @@ def state_message(loop: LoopView, state: ArmState) -> StateMessage:
         pose=_floats(state.ee_pose), fingers=_floats(state.fingers), task=loop.task, primitive=loop.primitive,
         run=loop.run_id, recording=loop.recording, faults=list(state.faults), cmd=_floats(loop.output.command),
         sent=_floats(loop.output.sent), limits=list(loop.output.limited),
-        loop=loop_timing(loop) if once_a_second else None)
+        loop=loop_timing(loop) if once_a_second else None,
+        tau=None if state.tau_nm is None else _floats(state.tau_nm))
     return StateMessage(t=time.time(), **fields)
 
 

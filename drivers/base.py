@@ -89,6 +89,7 @@ class ArmState:
     fingers: np.ndarray              # 0 open .. 1 closed, one per finger
     mode: ControlMode
     faults: tuple[str, ...] = field(default=())
+    tau_nm: np.ndarray | None = None  # measured joint torques (N m), where the arm reports them
 
     @property
     def faulted(self) -> bool:

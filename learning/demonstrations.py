@@ -40,7 +40,7 @@ OPTIONAL_NUMERIC_COLUMNS = (("finger1", "finger2", "finger3") + tuple(f"q{i}" fo
 LABEL_COLUMN = "phase"
 KNOWN_COLUMNS = REQUIRED_COLUMNS + OPTIONAL_NUMERIC_COLUMNS + (LABEL_COLUMN,)
 CHANNEL_GROUPS = {"position": ("x", "y", "z"), "velocity": ("vx", "vy", "vz"), "orientation": ("rx", "ry", "rz"),
-                  "fingers": ("fingers",)}
+                  "fingers": ("fingers",), "torque": tuple(f"tau{i}" for i in range(1, 7))}
 RELATIVE_PREFIX = "relative:"       # "relative:OBJECT": x y z of the hand minus the object's position (m)
 DEFAULT_CHANNELS = ("position", "orientation", "fingers")
 
@@ -479,7 +479,8 @@ def channel_names(channels: Sequence[str] = DEFAULT_CHANNELS) -> tuple[str, ...]
 def segmentation_channels(demo: Demonstration, reference: np.ndarray,
                           channels: Sequence[str] = DEFAULT_CHANNELS) -> np.ndarray:
     """The (N, d) array the segmenter sees, the groups in the order given: x y z (m), vx vy vz (m/s, central
-    differences in time), rx ry rz (rad, `orientation_vector`), fingers, dx dy dz of the hand from an object (m)."""
+    differences in time), rx ry rz (rad, `orientation_vector`), fingers, tau1..tau6 (N m, the recorded joint
+    torques), dx dy dz of the hand from an object (m)."""
     columns = []
     for g in check_channels(channels):
         if g == "position":
@@ -491,6 +492,12 @@ def segmentation_channels(demo: Demonstration, reference: np.ndarray,
             columns.append(orientation_vector(demo.pose[:, 3:7], reference))
         elif g == "fingers":
             columns.append(demo.fingers[:, None])
+        elif g == "torque":
+            missing = [c for c in CHANNEL_GROUPS["torque"] if c not in demo.extra]
+            if missing:
+                raise ValueError(f"{demo.name}: channel group 'torque' needs the columns tau1..tau6, which the "
+                                 f"demonstration does not have ({missing[0]} is missing)")
+            columns.append(np.column_stack([demo.extra[c] for c in CHANNEL_GROUPS["torque"]]))
         else:
             obj = g[len(RELATIVE_PREFIX):]
             if obj not in demo.objects:

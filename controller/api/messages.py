@@ -346,12 +346,15 @@ class StateMessage:
     sent: list[float] = field(default_factory=list)
     limits: list[str] = field(default_factory=list)
     loop: dict[str, Any] | None = None  # once a second: the loop's timing statistics (else absent)
+    tau: list[float] | None = None      # measured joint torques (N m), where the arm reports them (else absent)
 
     def encode(self) -> bytes:
         data = {"t": self.t, "seq": self.seq, "mode": self.mode, "q": self.q, "dq": self.dq, "pose": self.pose,
                 "fingers": self.fingers, "task": self.task, "primitive": self.primitive, "run": self.run,
                 "recording": self.recording, "faults": self.faults, "cmd": self.cmd, "sent": self.sent,
                 "limits": self.limits}
+        if self.tau is not None:
+            data["tau"] = self.tau
         if self.loop is not None:
             data["loop"] = self.loop
         return encode(data)
@@ -376,7 +379,8 @@ def parse_state(payload: bytes) -> StateMessage:
         task=data.get("task"), primitive=_integer(data, "primitive", what, required=False), run=data.get("run"),
         recording=data.get("recording"), faults=list(data.get("faults", [])),
         cmd=numbers("cmd"), sent=numbers("sent"),
-        limits=list(data.get("limits", [])), loop=data.get("loop") if isinstance(data.get("loop"), dict) else None)
+        limits=list(data.get("limits", [])), loop=data.get("loop") if isinstance(data.get("loop"), dict) else None,
+        tau=_floats(_vector(data, "tau", 6, what)) if data.get("tau") is not None else None)
 
 
 def event(kind: str, t: float, **fields: Any) -> bytes:

@@ -52,6 +52,7 @@ SETTLE_SPEED_RAD_S = math.radians(0.5)
 FINGER_GAIN_PER_S = 10.0
 FINGER_SPEED_UNITS_S = 6800.0
 FINGER_TOLERANCE = 0.005  # of the 0..1 range
+TORQUE_EVERY = 10   # polls between torque readings (10 Hz at the 100 Hz link)
 
 
 @dataclass
@@ -93,6 +94,8 @@ class KinovaDriver(ArmDriver):
         nan6 = np.full(6, np.nan)
         self._q_rad, self._dq_rad_s, self._pose = nan6, nan6.copy(), np.full(7, np.nan)
         self._fingers = np.full(3, np.nan)
+        self._tau_nm: np.ndarray | None = None   # the actuators' latest torque reading (N m)
+        self._polls = 0
         self._stamp_s = 0.0
         self._seq = 0
         self._thread: threading.Thread | None = None
@@ -201,7 +204,8 @@ class KinovaDriver(ArmDriver):
                 faults = ("disconnected", *faults)
             return ArmState(stamp_s=self._stamp_s, seq=self._seq, q_rad=self._q_rad.copy(),
                             dq_rad_s=self._dq_rad_s.copy(), ee_pose=self._pose.copy(),
-                            fingers=self._fingers.copy(), mode=self._mode, faults=faults)
+                            fingers=self._fingers.copy(), mode=self._mode, faults=faults,
+                            tau_nm=None if self._tau_nm is None else self._tau_nm.copy())
 
     # --- ArmDriver: commands --------------------------------------------------------------------------------
     def _command_lock(self):
@@ -361,6 +365,11 @@ class KinovaDriver(ArmDriver):
     def _poll(self) -> None:
         position = cmd.decode_angular(self._link.query(cmd.CommandId.GET_ANGULAR_POSITION))
         velocity = cmd.decode_angular(self._link.query(cmd.CommandId.GET_ANGULAR_VELOCITY))
+        # the actuators' torque readings (N m), every TORQUE_EVERY polls: one more round trip, not every period
+        self._polls += 1
+        tau = None
+        if self._polls % TORQUE_EVERY == 1:
+            tau = np.array(cmd.decode_angular(self._link.query(cmd.CommandId.ANGULAR_FORCE)).joints, dtype=float)
         q = units.kinova_deg_to_rad(position.joints)
         dq = units.reported_velocity_to_rad_s(velocity.joints)
         fingers = units.finger_units_to_fraction(position.fingers, self.finger_closed_units)
@@ -368,6 +377,8 @@ class KinovaDriver(ArmDriver):
         with self._lock:
             self._q_rad, self._dq_rad_s, self._fingers, self._pose = q, dq, fingers, pose
             self._stamp_s = time.time()
+            if tau is not None:
+                self._tau_nm = tau
 
     def _send_stop(self, kind: StopKind) -> None:
         link = self._link

@@ -43,6 +43,7 @@ import can
 _GET_CLIENT_INFO = 1
 _GET_ANGULAR_POSITION = 15
 _SET_ANGULAR_CONTROL = 47
+_GET_ANGULAR_FORCE = 109
 _GET_ANGULAR_VELOCITY = 114
 _GET_ARM_INFO = 200
 _ERASE_TRAJECTORIES = 301
@@ -103,6 +104,7 @@ class EmulatedArm:
         self.q = list(q_deg)
         self.dq = [0.0] * 6
         self.fingers = list(fingers_units)
+        self.tau = [0.0] * 6           # the actuators' torque readings (N m): what a test sets (no dynamics here)
         self.finger_velocity = [0.0] * 3
         self.finger_target: list[float] | None = None
         self.api_control = False
@@ -310,6 +312,11 @@ class KinovaEmulator:
         with self._lock:
             return self.arm.snapshot()
 
+    def set_torques(self, tau_nm) -> None:
+        """What the actuators' torque sensors read from now on (N m; the emulated arm has no dynamics)."""
+        with self._lock:
+            self.arm.tau = [float(v) for v in tau_nm]
+
     # --- the command layer ----------------------------------------------------------------------------------
     def _serve(self) -> None:
         last = time.monotonic()
@@ -338,10 +345,12 @@ class KinovaEmulator:
         packet_id, _count, command, size = struct.unpack_from("<4H", data, 0)
         body = data[8:]
         self.requests[command] += 1
-        if command in (_GET_ANGULAR_POSITION, _GET_ANGULAR_VELOCITY):
+        if command in (_GET_ANGULAR_POSITION, _GET_ANGULAR_VELOCITY, _GET_ANGULAR_FORCE):
             arm = self.arm
             if command == _GET_ANGULAR_POSITION:
                 values = arm.q + arm.fingers
+            elif command == _GET_ANGULAR_FORCE:
+                values = arm.tau + [0.0] * 3
             else:  # the firmware reports joint velocity at half its value
                 values = [v / 2.0 for v in arm.dq] + arm.finger_velocity
             reply = self._packet(1, 1, command, 36, struct.pack("<9f", *values))

@@ -416,6 +416,8 @@ class SimDriver(ArmDriver):
 
     def _measure(self, mode: ControlMode, faults: tuple[str, ...]) -> ArmState:
         q, dq, fingers = self._measure_raw()
+        # the joint motors' torques of the last physics step (N m): what the arm's joint torque sensors report
+        tau = np.array([s[3] for s in self._p.getJointStates(self._arm, self._arm_joints)])
         link = self._p.getLinkState(self._arm, self._ee_link, computeForwardKinematics=True)
         ee_world = np.array([*link[4], *link[5]])
         ee = self._world.from_world(ee_world, "base")
@@ -423,7 +425,7 @@ class SimDriver(ArmDriver):
             ee[3:] = -ee[3:]
         self._seq += 1
         return ArmState(stamp_s=self._stamp(), seq=self._seq, q_rad=q, dq_rad_s=dq, ee_pose=ee, fingers=fingers,
-                        mode=mode, faults=faults)
+                        mode=mode, faults=faults, tau_nm=tau)
 
     def _stamp(self) -> float:
         if self.clock == "realtime":

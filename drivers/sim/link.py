@@ -96,13 +96,14 @@ def in_order(latest_velocity: tuple[int, float, np.ndarray] | None, messages: li
 class StateBlock:
     """One `ArmState` in shared memory (a `SharedRecord`), written by the simulator, read by the driver.
 
-    Values: [stamp_s, published_s, mode, q (dof), dq (dof), ee_pose (7), fingers (n), faults' length in bytes,
-    the faults (NUL-separated UTF-8, FAULTS_BYTES at most)]. `published_s` is when it was written, on
+    Values: [stamp_s, published_s, mode, q (dof), dq (dof), ee_pose (7), fingers (n), whether torques follow,
+    tau (dof), faults' length in bytes, the faults (NUL-separated UTF-8, FAULTS_BYTES at most)]. `published_s` is when it was written, on
     CLOCK_MONOTONIC (one clock for every process), so that a reader can tell a simulator that stopped publishing."""
 
     def __init__(self, dof: int, n_fingers: int, record: SharedRecord | None = None) -> None:
         self.dof, self.n_fingers = dof, n_fingers
-        self._text_at = 3 + 2 * dof + 7 + n_fingers
+        self._tau_at = 3 + 2 * dof + 7 + n_fingers
+        self._text_at = self._tau_at + 1 + dof
         self.record = record or SharedRecord(self._text_at + 1 + FAULTS_BYTES // 8)
 
     def __reduce__(self):
@@ -117,6 +118,9 @@ class StateBlock:
         values[3 + d:3 + 2 * d] = state.dq_rad_s
         values[3 + 2 * d:10 + 2 * d] = state.ee_pose
         values[10 + 2 * d:10 + 2 * d + n] = state.fingers
+        if state.tau_nm is not None:
+            values[self._tau_at] = 1.0
+            values[self._tau_at + 1:self._tau_at + 1 + d] = state.tau_nm
         values[self._text_at] = len(text)
         values[self._text_at + 1:].view(np.uint8)[:len(text)] = np.frombuffer(text, dtype=np.uint8)
         self.record.write(values)
@@ -130,9 +134,10 @@ class StateBlock:
         length = int(values[self._text_at])
         text = values[self._text_at + 1:].view(np.uint8)[:length].tobytes()
         faults = tuple(text.decode("utf-8", "replace").split("\0")) if text else ()
+        tau = values[self._tau_at + 1:self._tau_at + 1 + d] if values[self._tau_at] else None
         state = ArmState(stamp_s=float(values[0]), seq=0, q_rad=values[3:3 + d], dq_rad_s=values[3 + d:3 + 2 * d],
                          ee_pose=values[3 + 2 * d:10 + 2 * d], fingers=values[10 + 2 * d:10 + 2 * d + n],
-                         mode=MODES[int(values[2])], faults=faults)
+                         mode=MODES[int(values[2])], faults=faults, tau_nm=tau)
         return state, float(values[1])
 
 

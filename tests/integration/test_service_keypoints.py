@@ -53,6 +53,7 @@ def test_key_points_are_followed_within_the_safety_profile_and_recorded(running,
 
     demo = read_demonstration(stopped["path"])
     assert demo.task == "lift" and demo.phrases == ("lift it",)
+    assert all(np.all(np.isfinite(demo.extra[f"tau{i}"])) for i in range(1, 7))   # the simulated arm's torques
     phases = [p for p in dict.fromkeys(demo.phase) if p]
     assert phases == ["lift", "close", "carry"]
     # the arm kept within the safety profile the service reports (measured from the recorded joint angles)

@@ -8,6 +8,8 @@ import subprocess
 import sys
 import textwrap
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -203,6 +205,21 @@ def test_unknown_channel_groups_are_refused(groups, message):
 
     with pytest.raises(ValueError, match=message):
         check_channels(groups)
+
+
+def test_the_torque_channels_are_the_recorded_joint_torques_and_need_them():
+    from learning.demonstrations import channel_names
+
+    t = np.linspace(0.0, 1.0, 11)
+    tau = {f"tau{i}": np.sin(t * i) for i in range(1, 7)}
+    demo = Demonstration("d", t, np.column_stack([0.3 * t, np.zeros(11), np.zeros(11),
+                                                  np.tile([0.0, 0.0, 0.0, 1.0], (11, 1))]), np.zeros(11), "task",
+                         extra=tau)
+    ch = segmentation_channels(demo, np.array([0, 0, 0, 1.0]), ("position", "torque"))
+    assert channel_names(("torque",)) == tuple(tau) and ch.shape == (11, 9)
+    np.testing.assert_allclose(ch[:, 3:], np.column_stack(list(tau.values())))
+    with pytest.raises(ValueError, match="d: channel group 'torque' needs the columns tau1..tau6"):
+        segmentation_channels(replace(demo, extra={}), np.array([0, 0, 0, 1.0]), ("torque",))
 
 
 def test_a_relative_channel_needs_its_object():

@@ -225,3 +225,16 @@ def test_disconnect_releases_control_and_is_idempotent():
         assert state.mode == ControlMode.IDLE and state.faults == ()
     finally:
         d.disconnect()
+
+
+def test_the_actuators_torque_readings_are_in_the_state(driver):
+    """Command 109 (angular force), polled every TORQUE_EVERY periods, in N m."""
+    from drivers.kinova.driver import TORQUE_EVERY
+
+    first = driver.read_state()
+    assert first.tau_nm is not None and np.allclose(first.tau_nm, 0.0)
+    driver.emulator.set_torques([1.5, -3.0, 6.5, -1.25, 0.5, 0.0])
+    assert wait_until(lambda: np.allclose(driver.read_state().tau_nm, [1.5, -3.0, 6.5, -1.25, 0.5, 0.0]),
+                      2.0 + TORQUE_EVERY / 100.0)
+    polls = driver.emulator.requests[109], driver.emulator.requests[15]
+    assert 0 < polls[0] <= polls[1] / TORQUE_EVERY + 1   # one torque query per TORQUE_EVERY state polls

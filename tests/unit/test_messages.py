@@ -91,7 +91,11 @@ def test_state_round_trip_and_nan_never_encoded():
     s = msg.StateMessage(t=NOW, seq=3, mode="idle", q=[0.0] * 6, dq=[0.0] * 6, pose=[0, 0, 0, 0, 0, 0, 1.0],
                          fingers=[0.0] * 3, faults=["x"], cmd=[0.0] * 6, sent=[0.0] * 6, limits=["ee_speed"])
     back = msg.parse_state(s.encode())
-    assert back == s
+    assert back == s and "tau" not in json.loads(s.encode())   # an arm without torque readings: no field
+    with_tau = msg.StateMessage(**{**s.__dict__, "tau": [0.5, -3.5, 6.5, -1.5, -0.25, 0.0]})
+    assert msg.parse_state(with_tau.encode()).tau == [0.5, -3.5, 6.5, -1.5, -0.25, 0.0]
+    with pytest.raises(msg.MessageError, match="field 'tau'"):
+        msg.parse_state(json.dumps({**json.loads(with_tau.encode()), "tau": [1.0, 2.0]}).encode())
     data = json.loads(s.encode())
     for key in ("v", "t", "seq", "mode", "q", "dq", "pose", "fingers", "task", "primitive", "faults"):
         assert key in data

@@ -34,6 +34,20 @@ def test_row_has_the_demonstration_columns():
     assert row_from_state(nan_state, 100.0) is None
 
 
+def test_joint_torques_are_recorded_where_the_arm_reports_them(tmp_path):
+    recorder = Recorder(tmp_path / "rec")
+    path = recorder.start("wave", (), {}, torques=True)
+    tau = np.array([0.5, -3.5, 6.5, -1.5, -0.25, 0.0])
+    for k in range(20):
+        s = state(1000.0 + k * 0.01, k, x=0.3 + k * 0.001)
+        recorder.sample(ArmState(**{**s.__dict__, "tau_nm": tau + k * 0.01}) if k != 7 else s)  # one without
+    info = recorder.stop()
+    assert info.rows == 19 and info.dropped == 1
+    demo = read_demonstration(path)
+    np.testing.assert_allclose(demo.extra["tau3"], 6.5 + np.delete(np.arange(20), 7) * 0.01)
+    assert row_from_state(state(101.0), 100.0, torques=False) is not None
+
+
 def test_file_names_are_slugs_with_the_start_time():
     stem = file_stem("Drink water, please!", time.mktime((2026, 12, 13, 1, 2, 3, 0, 0, -1)))
     assert stem == "drink-water-please-20261213-010203"

@@ -172,6 +172,19 @@ def test_the_measured_arm_tracks_the_firmware_reference(batch):
     np.testing.assert_allclose(batch.read_state().q_rad, batch.reference_q_rad, atol=1e-4)
 
 
+def test_the_state_carries_the_joint_motors_torques(batch):
+    """The torques of the last physics step (N m): gravity's at rest, held by the shoulder and elbow; others
+    when the arm is driven."""
+    batch.advance(0.5)
+    rest = batch.read_state().tau_nm
+    assert rest is not None and rest.shape == (6,) and np.all(np.isfinite(rest))
+    assert abs(rest[1]) > 1.0 and abs(rest[2]) > 1.0 and abs(rest[0]) < 0.1   # the base joint carries no load
+    for _ in range(30):
+        batch.send_joint_velocity(np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0]))
+        batch.advance(0.01)
+    assert abs(batch.read_state().tau_nm[1] - rest[1]) > 0.01
+
+
 def test_the_world_is_there_only_while_connected():
     d = SimDriver(clock="batch")
     with pytest.raises(RuntimeError, match="not connected"):
