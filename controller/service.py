@@ -84,6 +84,7 @@ class ControllerService:
         self._stopped = threading.Event()
         self._pending: dict[str, tuple] = {}  # deferred queries (srv/task waiting on its plan, srv/resume), by key
         self._pending_lock = threading.Lock()
+        self._scores = None                    # SceneScores where the arm is simulated in one of the demo's scenes
 
     # ----- life cycle ---------------------------------------------------------------------------------------
 
@@ -107,6 +108,10 @@ class ControllerService:
         self._update_mouth()
         self.keypoints = KeypointTeacher(self.loop, self.recorder, self.objects.known,
                                          {"arm": info.model, "rate_hz": s.control.rate_hz})
+        if "world" in info.capabilities:   # a simulated arm in one of the demo's scenes: scored as the demo does
+            from controller.scene_score import SceneScores
+
+            self._scores = SceneScores(self.driver, s.sim.scene)
         try:
             self.session = open_session(settings)
         except Exception as e:  # zenoh.ZError: the port is taken, a certificate is unreadable, ...
@@ -267,6 +272,12 @@ class ControllerService:
     def _publish_event(self, kind: str, **fields: Any) -> None:
         if self._events is None:
             return
+        if kind in ("task_finished", "task_failed") and self._scores is not None:
+            score = self._scores.end(fields.get("run"))
+            if score is not None:   # the world is read off the loop's thread, then the event goes out
+                threading.Thread(target=lambda: self._publish_event(kind, **fields, scene=score.finish()),
+                                 name="wmra-scene-score-end", daemon=True).start()
+                return
         try:
             self._events.put(msg.event(kind, time.time(), **fields))
         except Exception:  # noqa: BLE001 - an event that cannot be sent must not stop whoever sent it
@@ -451,6 +462,8 @@ class ControllerService:
                     _reply(query, msg.reply_error(error, run=run_id))
                     return
                 self.loop.call(lambda: self.loop.start_trajectory(trajectory))
+                if self._scores is not None:
+                    self._scores.begin(run_id, lambda: self.loop.run_id == run_id)
                 _reply(query, msg.reply_ok(run=run_id, task=trajectory.task,
                                            duration_s=float(trajectory.t_s[-1])))
             except Exception as e:  # noqa: BLE001 - the reply carries it

@@ -121,9 +121,15 @@ def test_task_replay_on_new_object_poses_follows_the_plan(running):
     assert reply["task"] == "touch marker"
     client.wait_for(lambda s: s.mode == "replaying" and s.run == run, 2.0)
     state = client.wait_for(lambda s: s.mode == "idle", reply["duration_s"] + 10.0)
+    client.wait_event("task_finished", 3.0)   # the scene's figures follow the replay's end by a few samples
     finished = events(client, "task_finished")
     assert finished and finished[-1]["run"] == run, client.event_kinds()
     assert finished[-1]["max_path_error_m"] < 0.005  # the executed path stays within 5 mm of the plan
+    # in the simulated drinking scene the replay is scored as the demo scores it (this task drinks nothing)
+    scene = finished[-1]["scene"]
+    assert scene["scene"] == "drinking" and scene["success"] is False and scene["drank"] is False
+    assert scene["bottle_upright_on_table"] and scene["min_straw_to_mouth_m"] > 0.1
+    assert scene["duration_s"] >= reply["duration_s"] - 1.0   # sampled through the whole run
     # it went above the new marker, then to the retreat point
     path = np.array([s.pose[:3] for s in client.states if s.run == run])
     goal = NEW_MARKER[:3] + ABOVE_MARKER
@@ -296,6 +302,7 @@ def test_instruction_alone_replays_on_where_the_simulated_cup_now_stands(tmp_pat
         reply = client.query("task", msg.TaskRequest("tap the cup").encode(), timeout_s=60)  # no objects given
         assert reply["ok"], reply
         client.wait_for(lambda s: s.mode == "idle" and s.run is None, reply["duration_s"] + 10.0)
+        client.wait_event("task_finished", 3.0)
         finished = events(client, "task_finished")
         assert finished and finished[-1]["run"] == reply["run"] and finished[-1]["max_path_error_m"] < 0.005
         path = np.array([s.pose[:3] for s in client.states if s.run == reply["run"]])
