@@ -198,24 +198,6 @@ def raise_transmit_priority(priority: int, stop: threading.Event) -> None:
             return  # zenoh's transmit runtime has a fixed number of threads, started together
 
 
-def ask_service_once(zenoh, arm: str | None, connect: str | None, service: str, payload: bytes, timeout_s: float,
-                     what: str) -> dict:
-    """One question to the service from a command: a client session to `connect` (default the configured
-    endpoint), the reply's fields, or WmraError "`what`: the service's error"."""
-    from controller.api.keys import ArmKeys
-    from controller.errors import WmraError
-
-    keys = ArmKeys(arm or zenoh.arm)
-    session = open_session(settings_from_config(zenoh, "client", connect=[connect] if connect else None))
-    try:
-        reply = ask_service(session, keys.srv(service), payload, timeout_s)
-    finally:
-        session.close()
-    if not reply["ok"]:
-        raise WmraError(f"{what}: {reply['error']}")
-    return {k: v for k, v in reply.items() if k not in ("ok", "v")}
-
-
 def ask_service(session, key: str, payload: bytes, timeout_s: float) -> dict:
     """Query one of the service's queryables and return its parsed reply (`ok`, and `error` or the fields);
     WmraError when none answers within `timeout_s`."""

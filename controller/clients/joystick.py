@@ -22,6 +22,7 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -125,64 +126,56 @@ class Gamepad:
 
 
 class JoystickClient:
-    """The zenoh side: a client session, the liveliness token, streaming and the one-shot commands."""
+    """The zenoh side (an ArmClient, whose liveliness token the service watches) and the status line's words."""
 
     def __init__(self, session, keys, client_id: str | None = None) -> None:
-        from controller.api import messages as msg
-        from controller.api.session import subscribe
+        from controller.api.client import ArmClient
 
-        self.msg = msg
-        self.session = session
-        self.keys = keys
-        self.client_id = client_id or f"joystick-{os.getpid()}-{uuid.uuid4().hex[:6]}"
-        self.token = session.liveliness().declare_token(keys.client_token(self.client_id))
-        self.mode = "?"
-        self.recording: str | None = None   # the recording in progress, as the service's state says
-        self._sub = subscribe(session, keys.state, self._on_state)
+        self.arm = ArmClient(session, keys.arm, client_id or f"joystick-{os.getpid()}-{uuid.uuid4().hex[:6]}")
+        self.client_id = self.arm.client_id
 
-    def _on_state(self, sample) -> None:
-        try:
-            state = self.msg.parse_state(sample.payload.to_bytes())
-        except self.msg.MessageError:
-            return
-        self.mode, self.recording = state.mode, state.recording
+    @property
+    def mode(self) -> str:
+        state = self.arm.state
+        return state.mode if state is not None else "?"
+
+    @property
+    def recording(self) -> str | None:
+        """The recording in progress, as the service's state says."""
+        state = self.arm.state
+        return state.recording if state is not None else None
 
     def send(self, linear: np.ndarray, angular: np.ndarray, fingers: float) -> None:
-        cmd = self.msg.JoystickCommand(linear, angular, fingers, time.time(), self.client_id)
-        self.session.put(self.keys.joystick, cmd.encode())
+        self.arm.jog(linear, angular, fingers)
 
     def stop(self) -> None:
-        self.session.put(self.keys.stop, self.msg.encode({}))
+        self.arm.stop()
 
     def estop(self) -> None:
-        self.session.put(self.keys.estop, self.msg.encode({}))
+        self.arm.estop()
 
     def resume(self) -> str:
-        data = self._ask("resume", self.msg.encode({}))
-        return data.get("mode", "") if data["ok"] else data["error"]
+        return self._said(self.arm.resume)
 
     def toggle_recording(self, task: str | None, phrases: tuple[str, ...] = ()) -> str:
         """Stop the recording in progress, else start one of `task`; returns what happened, for the status line."""
         if self.recording is not None:
-            data = self._ask("record", self.msg.RecordRequest("stop").encode())
-            return f"recorded {data['rows']} rows to {data['path']}" if data["ok"] else data["error"]
+            return self._said(lambda: "recorded {rows} rows to {path}".format(**self.arm.record_stop()))
         if not task:
             return "to record, start wmra joystick with --record-task TASK"
-        data = self._ask("record", self.msg.RecordRequest("start", task, phrases).encode())
-        return f"recording to {data['path']}" if data["ok"] else data["error"]
+        return self._said(lambda: f"recording to {self.arm.record_start(task, phrases)}")
 
-    def _ask(self, name: str, payload: bytes) -> dict:
-        from controller.api.session import ask_service
+    @staticmethod
+    def _said(ask: Callable[[], str]) -> str:
         from controller.errors import WmraError
 
         try:
-            return ask_service(self.session, self.keys.srv(name), payload, 3.0)
-        except WmraError as e:
-            return {"ok": False, "error": str(e)}
+            return ask()
+        except WmraError as e:   # the service's refusal, or no answer: the status line shows it
+            return str(e)
 
     def close(self) -> None:
-        self._sub.undeclare()
-        self.token.undeclare()
+        self.arm.close()
 
 
 def run_terminal(client: JoystickClient, linear_m_s: float, angular_rad_s: float, finger_rate_1_s: float,

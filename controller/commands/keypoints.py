@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import logging
 
+from controller.errors import WmraError
+
 log = logging.getLogger("wmra.keypoints")
 
 
@@ -58,10 +60,14 @@ def _request(args):
 
 
 def run(args, config) -> int:
-    from controller.api.session import ask_service_once
+    from controller.api.client import ArmClient
 
-    fields = ask_service_once(config.settings.zenoh, args.arm, args.connect, "keypoints", _request(args).encode(),
-                              10.0, f"keypoints {args.action}")
+    request = _request(args)
+    with ArmClient.connect(args.connect, args.arm, config) as arm:
+        try:
+            fields = arm.ask("keypoints", request.encode(), 15.0)
+        except WmraError as e:
+            raise WmraError(f"keypoints {args.action}: {e}") from None
     if args.json:
         print(json.dumps(fields))
     elif args.action == "add":

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import logging
 
+from controller.errors import WmraError
+
 log = logging.getLogger("wmra.record")
 
 
@@ -25,17 +27,18 @@ def register(sub, common) -> None:
 
 
 def run(args, config) -> int:
-    from controller.api import messages as msg
-    from controller.api.session import ask_service_once
+    from controller.api.client import ArmClient
 
     if args.action == "start" and not (args.task and args.task.strip()):
         raise ValueError("wmra record start: --task TASK is required (the task this demonstration shows)")
     if args.action == "stop" and (args.name or args.task or args.phrase):
         raise ValueError("wmra record stop takes no name, --task or --phrase")
-    request = (msg.RecordRequest("start", args.task, tuple(args.phrase), name=args.name) if args.action == "start"
-               else msg.RecordRequest("stop"))
-    reply = ask_service_once(config.settings.zenoh, args.arm, args.connect, "record", request.encode(), 5.0,
-                             f"record {args.action}")
+    with ArmClient.connect(args.connect, args.arm, config) as arm:
+        try:
+            reply = ({"path": arm.record_start(args.task, args.phrase, args.name)} if args.action == "start"
+                     else arm.record_stop())
+        except WmraError as e:
+            raise WmraError(f"record {args.action}: {e}") from None
     if args.json:
         print(json.dumps(reply))
     elif args.action == "start":

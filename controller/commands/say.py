@@ -28,27 +28,23 @@ def _ask(prompt: str) -> str | None:
 
 
 def run(args, config) -> int:
-    from controller.api import messages as msg
-    from controller.api.keys import ArmKeys
-    from controller.api.session import ask_service, open_session, settings_from_config
+    from controller.api.client import ArmClient, ServiceError
     from controller.clients.say import match_instruction
 
-    keys = ArmKeys(args.arm or config.settings.zenoh.arm)
-    settings = settings_from_config(config.settings.zenoh, "client", connect=[args.connect] if args.connect else None)
-    session = open_session(settings)
-    try:
+    with ArmClient.connect(args.connect, args.arm, config) as arm:
         text = args.text
         if match_instruction(text, []).stop:  # "stop" needs neither the task list nor a confirmation
-            session.put(keys.stop, msg.encode({}))
+            arm.stop()
             log.info("stop sent")
             if args.json:
                 print(json.dumps({"stopped": True}))
             return 0
-        listing = ask_service(session, keys.srv("tasks"), msg.encode({}), 5.0)
-        if not listing["ok"]:
-            raise WmraError(f"srv/tasks: {listing['error']}")
+        try:
+            tasks = arm.tasks()
+        except ServiceError as e:
+            raise WmraError(f"srv/tasks: {e}") from None
         for attempt in range(3):
-            match = match_instruction(text, listing["tasks"])
+            match = match_instruction(text, tasks)
             if match.task is not None:
                 break
             options = ", ".join(repr(c) for c in match.candidates) or "none learned yet"
@@ -59,20 +55,18 @@ def run(args, config) -> int:
                 return 1
             text = answer
             if match_instruction(text, []).stop:
-                session.put(keys.stop, msg.encode({}))
+                arm.stop()
                 return 0
         if not args.yes:
             answer = _ask(f"Start {match.task!r}? [y/N]")
             if answer is None or answer.strip().lower() not in ("y", "yes"):
                 log.info("not started")
                 return 1
-        reply = ask_service(session, keys.srv("task"), msg.TaskRequest(match.task).encode(),
-                       config.settings.replay.plan_timeout_s + 5.0)
-        if not reply["ok"]:
-            raise WmraError(f"task {match.task!r} refused: {reply['error']}")
+        try:
+            reply = arm.task(match.task, timeout_s=config.settings.replay.plan_timeout_s + 5.0)
+        except ServiceError as e:
+            raise WmraError(f"task {match.task!r} refused: {e}") from None
         log.info("task %r started (run %s, %.1f s)", match.task, reply.get("run"), reply.get("duration_s", 0.0))
         if args.json:
             print(json.dumps({"task": match.task, "run": reply.get("run"), "duration_s": reply.get("duration_s")}))
         return 0
-    finally:
-        session.close()
