@@ -361,7 +361,8 @@ def test_the_joystick_client_records_with_its_key(running):
 
 def test_serve_puts_the_demos_scene_in_the_simulator_and_replays_from_the_library_given(tmp_path):
     """`wmra serve --scene pouring --spot 5 --library LIB`: the bottle where the demo puts it at the new spot, the
-    pose the service plans with reported as the simulated arm perceives it, the tasks from LIB."""
+    pose the service plans with reported as the simulated arm perceives it, the tasks from LIB; `wmra say` replays
+    one to its end and task_finished carries the pouring scene's figures (this task pours nothing)."""
     from controller.experiments import scenes
 
     library = tmp_path / "elsewhere" / "lib.sqlite"
@@ -378,6 +379,15 @@ def test_serve_puts_the_demos_scene_in_the_simulator_and_replays_from_the_librar
                 assert status["object_sources"][name] == "perceived"
             assert status["object_sources"]["mouth"] == "perceived at start"
             assert [t["name"] for t in client.query("tasks")["tasks"]] == ["touch marker"]
+            client.session.put(ArmKeys().objects, json.dumps({"v": 1, "objects": {"marker": NEW_MARKER.tolist()}}))
+            time.sleep(0.2)
+            said = wmra("say", "touch the marker", "--yes", "--connect", endpoint, "--json")
+            assert said.returncode == 0, said.stderr
+            run = json.loads(said.stdout)["run"]
+            finished = client.wait_event("task_finished", json.loads(said.stdout)["duration_s"] + 15.0)
+            assert finished["run"] == run and finished["scene"]["scene"] == "pouring"
+            assert finished["scene"]["success"] is False and finished["scene"]["poured"] is False
+            assert finished["scene"]["bottle_upright_on_table"]
         finally:
             client.close()
     for args, needle in ((("--scene", "pouring", "--spot", "9"), "scene 'pouring' has spots 1..5"),
