@@ -12,7 +12,8 @@ from controller.commands.segmentation_options import add_segmentation_options, s
 def register(sub, common) -> None:
     p = sub.add_parser("learn", parents=[common], help="learn primitives and tasks from demonstrations",
                        description=__doc__.splitlines()[0])
-    p.add_argument("demo_dirs", nargs="+", metavar="DEMO_DIR", help="folder of demonstrations (*.csv + *.json)")
+    p.add_argument("demo_dirs", nargs="*", metavar="DEMO_DIR",
+                   help="folder of demonstrations (*.csv + *.json); none: re-learn what the library stores")
     p.add_argument("--library", metavar="LIB", help="library file (created if missing; default [replay] library)")
     add_segmentation_options(p)
     p.add_argument("--rate-hz", type=float, help="segmentation rate (default [learning] rate_hz, 10 Hz)")
@@ -33,7 +34,10 @@ def run(args, config) -> int:
 
     settings = learn_settings(config, rate_hz=args.rate_hz, cluster_distance_m=args.cluster_distance_m,
                               dmp_basis=args.dmp_basis, **segmentation_flags(args))
-    summary = learn(library_path(args, config), args.demo_dirs, settings)
+    library = library_path(args, config)
+    if not args.demo_dirs and not library.exists():
+        raise ValueError(f"wmra learn: give a DEMO_DIR (the library {library} does not exist yet)")
+    summary = learn(library, args.demo_dirs, settings)
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -126,5 +126,9 @@ def test_a_phrase_edit_is_kept_by_a_real_learn(tmp_path):
         lib.replace(content, learned=False)
     learn(path, [demos], settings)
     assert "put it there" in read_library(path).tasks[task].phrases
+    # with no folder, wmra learn re-learns what the library stores (and a missing library is refused)
+    assert main(["learn", "--library", str(path), "--chains", "1", "--iterations", "20"]) == 0
+    assert "put it there" in read_library(path).tasks[task].phrases
+    assert main(["learn", "--library", str(tmp_path / "none.sqlite")]) != 0
     content, _ = remove_task(read_library(path), task, str(path))
     assert not content.tasks and PHRASE_EDITS in content.settings and task not in content.settings[PHRASE_EDITS]
