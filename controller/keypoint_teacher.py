@@ -14,6 +14,7 @@ import numpy as np
 
 from controller.api.keypoints import DEFAULT_SPEED, KeypointsRequest
 from controller.keypoints import KeyPoint, follow_trajectory
+from controller.modes import ACCEPTS_TASK
 from controller.trajectory import ReplayError
 
 log = logging.getLogger("wmra.keypoints")
@@ -57,7 +58,7 @@ class KeypointTeacher:
             points = list(request.keypoints) or list(self._points)
         if not points:
             raise RuntimeError("no key points to follow: add some (wmra keypoints add) or give a file")
-        if self.loop.mode.value not in ("idle", "teaching"):
+        if self.loop.mode not in ACCEPTS_TASK:   # before planning; the loop checks again when it starts
             raise RuntimeError(f"cannot follow key points in mode '{self.loop.mode.value}' (possible in idle, "
                                f"teaching)")
         if request.record is not None and self.recorder.active:

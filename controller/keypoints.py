@@ -150,6 +150,7 @@ def follow_trajectory(keypoints: Sequence[KeyPoint], q_start_rad: np.ndarray, fi
     q_prev = np.asarray(q_start_rad, dtype=float).copy()
     f_prev = float(np.clip(fingers_start, 0.0, 1.0))
     qs, dqs, fs, labels = [q_prev[None]], [np.zeros((1, q_prev.size))], [np.array([f_prev])], [""]
+    hand = [np.asarray(ee_pose(q_prev)[:3])[None]]
     for i, kp in enumerate(keypoints):
         where = f"key point {i + 1}" + (f" ({kp.label})" if kp.label else "")
         scale = limit_fraction * (kp.speed if kp.speed is not None else speed)
@@ -164,9 +165,9 @@ def follow_trajectory(keypoints: Sequence[KeyPoint], q_start_rad: np.ndarray, fi
                 raise ReplayError(f"{where}: the move there leaves the joint limits")
             q, dq = _sample(trajectory, dt)
             positions = np.array([ee_pose(row)[:3] for row in np.vstack([q_prev[None], q])])
-            hand = np.linalg.norm(np.diff(positions, axis=0), axis=1) / dt
+            hand_speed = np.linalg.norm(np.diff(positions, axis=0), axis=1) / dt
             allowed = limit_fraction * ee_speed_allowed(limits, positions[1:], mouth_m)
-            ratio = float(np.max(hand / np.maximum(allowed, 1e-9))) if hand.size else 0.0
+            ratio = float(np.max(hand_speed / np.maximum(allowed, 1e-9))) if hand_speed.size else 0.0
             if ratio <= 1.0:
                 break
             minimum = trajectory.duration * ratio * 1.05
@@ -176,16 +177,18 @@ def follow_trajectory(keypoints: Sequence[KeyPoint], q_start_rad: np.ndarray, fi
         qs.append(q)
         dqs.append(dq)
         fs.append(f_prev + (kp.fingers - f_prev) * share)
+        hand.append(positions[1:])
         labels += [kp.label] * q.shape[0]
         hold = int(round(kp.hold_s / dt))
         if hold:
             qs.append(np.repeat(q_goal[None], hold, axis=0))
             dqs.append(np.zeros((hold, q_goal.size)))
             fs.append(np.full(hold, kp.fingers))
+            hand.append(np.repeat(positions[-1:], hold, axis=0))
             labels += [kp.label] * hold
         q_prev, f_prev = q_goal, kp.fingers
     q_all = np.vstack(qs)
-    ee = np.array([ee_pose(row)[:3] for row in q_all])
+    ee = np.vstack(hand)
     n = q_all.shape[0]
     return JointTrajectory(run=run, task="", t_s=np.arange(n) * dt, q_rad=q_all, dq_rad_s=np.vstack(dqs),
                            fingers=np.concatenate(fs), primitive=np.full(n, -1, dtype=int), ee_position_m=ee,

@@ -82,6 +82,10 @@ class SceneScore:
                 return
             self._stop.wait(1.0 / RATE_HZ)
 
+    def cancel(self) -> None:
+        """Stop sampling, without a verdict."""
+        self._stop.set()
+
     def finish(self) -> dict[str, Any]:
         """Stop sampling; the scene's verdict and figures (the world as it is now is the final state)."""
         self._stop.set()

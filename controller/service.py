@@ -274,7 +274,9 @@ class ControllerService:
             return
         if kind in ("task_finished", "task_failed") and self._scores is not None:
             score = self._scores.end(fields.get("run"))
-            if score is not None:   # the world is read off the loop's thread, then the event goes out
+            if score is not None and self._stopped.is_set():
+                score.cancel()       # shutting down: the event goes out now, without the figures
+            elif score is not None:  # the world is read off the loop's thread, then the event goes out
                 threading.Thread(target=lambda: self._publish_event(kind, **fields, scene=score.finish()),
                                  name="wmra-scene-score-end", daemon=True).start()
                 return

@@ -21,6 +21,7 @@ class KeypointMotion(ReplayMotion):
     def __init__(self, run: str, n_keypoints: int, recording: str | None, period_s: float, command_hold_s: float,
                  tracking_gain_1_s: float) -> None:
         super().__init__(run, "", period_s, command_hold_s, tracking_gain_1_s)
+        self.task = None                 # no task: the state says none (its run is the follow's)
         self.n_keypoints = n_keypoints
         self.recording = recording
         self.phase: str | None = None

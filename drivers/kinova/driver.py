@@ -37,7 +37,7 @@ from drivers.jaco.limits import MODEL, arm_info
 from drivers.kinova import commands as cmd
 from drivers.kinova import units
 from drivers.kinova.config import KinovaConfig
-from drivers.kinova.errors import KinovaLinkError, LinkClosed
+from drivers.kinova.errors import KinovaLinkError, LinkClosed, MalformedPacket
 from drivers.kinova.link import KinovaLink
 from drivers.kinova.transports.base import Transport
 
@@ -95,6 +95,7 @@ class KinovaDriver(ArmDriver):
         self._q_rad, self._dq_rad_s, self._pose = nan6, nan6.copy(), np.full(7, np.nan)
         self._fingers = np.full(3, np.nan)
         self._tau_nm: np.ndarray | None = None   # the actuators' latest torque reading (N m)
+        self._torques = True                     # whether the arm answers the torque query (A6)
         self._polls = 0
         self._stamp_s = 0.0
         self._seq = 0
@@ -368,8 +369,13 @@ class KinovaDriver(ArmDriver):
         # the actuators' torque readings (N m), every TORQUE_EVERY polls: one more round trip, not every period
         self._polls += 1
         tau = None
-        if self._polls % TORQUE_EVERY == 1:
-            tau = np.array(cmd.decode_angular(self._link.query(cmd.CommandId.ANGULAR_FORCE)).joints, dtype=float)
+        if self._torques and self._polls % TORQUE_EVERY == 1:
+            reply = self._link.query(cmd.CommandId.ANGULAR_FORCE)   # a broken link faults, as for any query
+            try:
+                tau = np.array(cmd.decode_angular(reply).joints, dtype=float)
+            except MalformedPacket as e:   # an arm that answers 109 otherwise (assumption A6): no torques, once
+                log.warning("kinova: no joint torques from this arm (%s); the state goes without them", e)
+                self._torques = False
         q = units.kinova_deg_to_rad(position.joints)
         dq = units.reported_velocity_to_rad_s(velocity.joints)
         fingers = units.finger_units_to_fraction(position.fingers, self.finger_closed_units)
@@ -377,7 +383,7 @@ class KinovaDriver(ArmDriver):
         with self._lock:
             self._q_rad, self._dq_rad_s, self._fingers, self._pose = q, dq, fingers, pose
             self._stamp_s = time.time()
-            if tau is not None:
+            if tau is not None or not self._torques:
                 self._tau_nm = tau
 
     def _send_stop(self, kind: StopKind) -> None:

@@ -313,9 +313,10 @@ class KinovaEmulator:
             return self.arm.snapshot()
 
     def set_torques(self, tau_nm) -> None:
-        """What the actuators' torque sensors read from now on (N m; the emulated arm has no dynamics)."""
+        """What the actuators' torque sensors read from now on (N m; the emulated arm has no dynamics); None: the
+        arm answers the torque query with no data."""
         with self._lock:
-            self.arm.tau = [float(v) for v in tau_nm]
+            self.arm.tau = None if tau_nm is None else [float(v) for v in tau_nm]
 
     # --- the command layer ----------------------------------------------------------------------------------
     def _serve(self) -> None:
@@ -350,6 +351,8 @@ class KinovaEmulator:
             if command == _GET_ANGULAR_POSITION:
                 values = arm.q + arm.fingers
             elif command == _GET_ANGULAR_FORCE:
+                if arm.tau is None:   # an arm without torque readings: an empty answer
+                    return self._corrupt(self._packet(1, 1, command, 0, b""))
                 values = arm.tau + [0.0] * 3
             else:  # the firmware reports joint velocity at half its value
                 values = [v / 2.0 for v in arm.dq] + arm.finger_velocity

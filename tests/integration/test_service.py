@@ -121,12 +121,12 @@ class Client:
         with self._lock:
             return [e["event"] for e in self.events]
 
-    def wait_event(self, kind: str, timeout_s: float) -> dict:
-        """The latest event of this kind, waiting for one up to `timeout_s`."""
+    def wait_event(self, kind: str, timeout_s: float, run: str | None = None) -> dict:
+        """The latest event of this kind (of this run, if given), waiting for one up to `timeout_s`."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:
-                found = [e for e in self.events if e["event"] == kind]
+                found = [e for e in self.events if e["event"] == kind and run in (None, e.get("run"))]
             if found:
                 return found[-1]
             time.sleep(0.02)

@@ -43,7 +43,8 @@ def test_key_points_are_followed_within_the_safety_profile_and_recorded(running,
     assert follow.returncode == 0, follow.stderr
     reply = json.loads(follow.stdout)
     assert reply["keypoints"] == 3 and reply["recording"].endswith("/kp-1.csv") and reply["duration_s"] > 1.0
-    client.wait_for(lambda s: s.mode == "following", 2.0)
+    following = client.wait_for(lambda s: s.mode == "following", 2.0)
+    assert following.run == reply["run"] and following.task is None and following.primitive is None
     done = client.wait_event("follow_finished", reply["duration_s"] * 3 + 10.0)
     assert done["keypoints"] == 3 and done["max_path_error_m"] < 0.02
     client.wait_for(lambda s: s.mode == "idle" and s.recording is None, 3.0)

@@ -151,7 +151,7 @@ def test_instruction_alone_uses_the_latest_published_poses_and_unknown_objects_a
     client.wait_for(lambda s: s.mode == "replaying" and s.primitive is not None, 3.0)
     client.session.put(KEYS.stop, b"")
     client.wait_for(lambda s: s.mode == "idle", 3.0)
-    assert events(client, "task_failed")[-1]["run"] == reply["run"]
+    assert "stopped" in client.wait_event("task_failed", 3.0, run=reply["run"])["error"]
 
 
 def test_joystick_preempts_a_replay_but_streaming_zeros_does_not(running):
@@ -163,8 +163,7 @@ def test_joystick_preempts_a_replay_but_streaming_zeros_does_not(running):
     assert client.state.mode == "replaying"
     client.stream(0.3, linear=(0.0, 0.0, 0.03))
     assert client.state.mode == "teaching"
-    failed = events(client, "task_failed")
-    assert failed and "joystick" in failed[-1]["error"]
+    assert "joystick" in client.wait_event("task_failed", 3.0, run=reply["run"])["error"]
     client.wait_for(lambda s: s.mode == "idle", 3.0)  # released joystick: watchdog, soft stop
 
 

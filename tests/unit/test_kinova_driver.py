@@ -238,3 +238,17 @@ def test_the_actuators_torque_readings_are_in_the_state(driver):
                       2.0 + TORQUE_EVERY / 100.0)
     polls = driver.emulator.requests[109], driver.emulator.requests[15]
     assert 0 < polls[0] <= polls[1] / TORQUE_EVERY + 1   # one torque query per TORQUE_EVERY state polls
+
+
+def test_an_arm_without_torque_readings_is_driven_without_them(driver):
+    """An arm that answers the torque query with no data (assumption A6 wrong for it): no torques from then
+    on, no fault, and no further torque queries."""
+    driver.emulator.set_torques(None)
+    asked = driver.emulator.requests[109]
+    assert wait_until(lambda: driver.read_state().tau_nm is None, 2.0)
+    assert driver.emulator.requests[109] > asked
+    state = driver.read_state()
+    assert not state.faulted and state.mode == ControlMode.IDLE
+    settled = driver.emulator.requests[109]
+    time.sleep(0.3)
+    assert driver.emulator.requests[109] == settled   # asked no more
