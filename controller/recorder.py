@@ -47,9 +47,11 @@ def row_from_state(state: ArmState, t0_s: float, torques: bool = False) -> list[
     q = np.asarray(state.q_rad, dtype=float)
     if pose.shape != (7,) or q.shape != (6,) or fingers.size == 0:
         return None
-    tau = () if not torques else (None if state.tau_nm is None else np.asarray(state.tau_nm, dtype=float))
-    if tau is None or (torques and tau.shape != (6,)):
-        return None
+    tau: tuple | np.ndarray = ()
+    if torques:
+        if state.tau_nm is None or np.shape(state.tau_nm) != (6,):
+            return None
+        tau = np.asarray(state.tau_nm, dtype=float)
     f3 = np.resize(np.clip(fingers, 0.0, 1.0), 3)
     values = [state.stamp_s - t0_s, *pose, float(np.mean(f3)), *f3, *q, *tau]
     return values if np.all(np.isfinite(values)) else None
