@@ -197,7 +197,7 @@ def test_every_move_with_switches_only_at_block_starts_leaves_the_prior_invarian
     blocks = (2, 1, 1)
     reference = prior_stats(20000, seed=96, n_series=3, blocks=blocks)
     settings = SegmentationSettings(flips=True, births="data", **{**BASE, "split_merge": 1})
-    chain = run_joint_chain(settings, ITERATIONS, seed=7, n_series=3, blocks=blocks)
+    chain = run_joint_chain(settings, 2500, seed=7, n_series=3, blocks=blocks)
     _assert_matches(chain, reference)
 
 
