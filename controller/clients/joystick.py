@@ -10,6 +10,7 @@ Keys (shown on screen):
     (in wrist mode the same keys turn about x, y, z; in fingers mode w / s close / open)
     tab or m   next mode     space   release all      x   stop      !   e-stop      u   resume      q   quit
     c   start / stop recording a demonstration (of the task given as --record-task)
+    k   store the hand's pose and fingers as a key point (wmra keypoints follow replays them)
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ class Keys:
         if key == " ":
             self.axes[:] = 0.0
             return None
-        return {"x": "stop", "!": "estop", "u": "resume", "c": "record", "q": "quit", "\x03": "quit",
+        return {"x": "stop", "!": "estop", "u": "resume", "c": "record", "k": "keypoint", "q": "quit", "\x03": "quit",
                 "\x04": "quit"}.get(key)
 
 
@@ -165,6 +166,10 @@ class JoystickClient:
             return "to record, start wmra joystick with --record-task TASK"
         return self._said(lambda: f"recording to {self.arm.record_start(task, phrases)}")
 
+    def add_keypoint(self) -> str:
+        """Store the arm's pose and fingers now as a key point; what happened, for the status line."""
+        return self._said(lambda: "key point {index} stored".format(**self.arm.keypoints_add()))
+
     @staticmethod
     def _said(ask: Callable[[], str]) -> str:
         from controller.errors import WmraError
@@ -213,6 +218,8 @@ def run_terminal(client: JoystickClient, linear_m_s: float, angular_rad_s: float
                     note = f"resume: {client.resume()}"
                 elif action == "record":
                     note = client.toggle_recording(record_task, record_phrases)
+                elif action == "keypoint":
+                    note = client.add_keypoint()
             if gamepad is not None:
                 while gamepad.buttons:
                     button = gamepad.buttons.pop(0)

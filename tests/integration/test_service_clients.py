@@ -18,6 +18,7 @@ import time
 import numpy as np
 import pytest
 
+from controller.api.keypoints import KeypointsRequest
 from controller.api.keys import ArmKeys
 from controller.api.session import SessionSettings, open_session
 from controller.clients.joystick import JS_EVENT, JoystickClient, Keys, decode_js_event
@@ -354,6 +355,9 @@ def test_the_joystick_client_records_with_its_key(running):
             time.sleep(0.02)
         stopped = joystick.toggle_recording("wave")
         assert stopped.startswith("recorded ") and started.removeprefix("recording to ") in stopped, stopped
+        assert joystick.add_keypoint() == "key point 1 stored"      # key k
+        assert Keys().press("k") == "keypoint"
+        assert service.keypoints.handle(KeypointsRequest("list"))["keypoints"][0]["label"] == ""
         joystick.close()
     finally:
         session.close()
