@@ -50,7 +50,7 @@ class SceneScores:
             self._runs[run_id] = score
         if not running():   # over already, its event perhaps gone out without the figures
             if self.end(run_id) is not None:
-                score.finish()
+                score.cancel()
 
     def end(self, run_id: str | None) -> "SceneScore | None":
         with self._lock:

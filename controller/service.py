@@ -339,20 +339,24 @@ class ControllerService:
 
         def on_query(query) -> None:
             self.counters.got(key)
-            try:
-                deferred = handler(query, self._payload(query))
-                if deferred is _DEFERRED:
-                    return  # the handler replies later (and drops the query then)
-                reply = msg.reply_ok(**deferred)
-            except (msg.MessageError, ValueError, RuntimeError, TimeoutError) as e:
-                self.counters.reject(key, e)
-                reply = msg.reply_error(str(e))
-            except Exception as e:  # noqa: BLE001 - a bug answers with an error, never kills the service
-                self.counters.failed(key, e)
-                reply = msg.reply_error(f"internal error: {type(e).__name__}: {e}")
-            _reply(query, reply)
+            reply = self._reply_of(key, lambda: handler(query, self._payload(query)))
+            if reply is not _DEFERRED:   # else the handler replies later (and drops the query then)
+                _reply(query, reply)
 
         return on_query
+
+    def _reply_of(self, key: str, work):
+        """The reply to a query: its fields as reply_ok, or the refusal or bug `work` raised as reply_error, counted
+        under `key`; _DEFERRED passes through."""
+        try:
+            fields = work()
+            return fields if fields is _DEFERRED else msg.reply_ok(**fields)
+        except (msg.MessageError, ValueError, RuntimeError, TimeoutError) as e:
+            self.counters.reject(key, e)
+            return msg.reply_error(str(e))
+        except Exception as e:  # noqa: BLE001 - a bug answers with an error, never kills the service
+            self.counters.failed(key, e)
+            return msg.reply_error(f"internal error: {type(e).__name__}: {e}")
 
     # ----- queryables ---------------------------------------------------------------------------------------
 
@@ -368,14 +372,7 @@ class ControllerService:
         self._hold_query(key, query)
 
         def run() -> None:
-            try:
-                reply = msg.reply_ok(**work())
-            except (ValueError, RuntimeError, TimeoutError) as e:
-                self.counters.reject(f"srv/{name}", e)
-                reply = msg.reply_error(str(e))
-            except Exception as e:  # noqa: BLE001 - a bug answers with an error, never kills the service
-                self.counters.failed(f"srv/{name}", e)
-                reply = msg.reply_error(f"internal error: {type(e).__name__}: {e}")
+            reply = self._reply_of(f"srv/{name}", work)
             query_now = self._take_query(key)
             if query_now is not None:  # else answered already: the service is shutting down
                 _reply(query_now, reply)
