@@ -39,31 +39,102 @@ def _check_series(series: list[np.ndarray], ar_order: int) -> list[np.ndarray]:
     return out
 
 
+def _held_rows(held: list[np.ndarray | None] | None, series: list[np.ndarray], ar_order: int,
+               switch_points: list | None) -> tuple[np.ndarray, list[np.ndarray | None] | None]:
+    """The held labels' distinct values (sorted) and, per held series, its modelled rows' labels as features
+    0 .. H - 1 (where it switches only at block starts, each block takes its first row's label)."""
+    from learning.segmentation.model import block_starts
+
+    if held is None:
+        return np.zeros(0, dtype=np.int64), None
+    if len(held) != len(series):
+        raise ValueError(f"segment: {len(held)} held label sequences for {len(series)} series")
+    if all(h is not None for h in held):
+        raise ValueError("segment: every series is held; nothing to segment")
+    checked = []
+    for i, (h, y) in enumerate(zip(held, series)):
+        if h is None:
+            checked.append(None)
+            continue
+        h = np.asarray(h)
+        if h.shape != (y.shape[0],) or not np.issubdtype(h.dtype, np.integer) or (h < 0).any():
+            raise ValueError(f"segment: held series {i}: labels must be {y.shape[0]} integers >= 0, one per row")
+        checked.append(h.astype(np.int64))
+    values = np.unique(np.concatenate([h for h in checked if h is not None]))
+    rows: list[np.ndarray | None] = []
+    for i, h in enumerate(checked):
+        if h is None:
+            rows.append(None)
+            continue
+        z = np.searchsorted(values, h[ar_order:]).astype(np.int64)
+        starts = block_starts(None if switch_points is None else switch_points[i], z.size, ar_order)
+        if starts is not None:
+            z = np.repeat(z[starts], np.diff(np.append(starts, z.size)))
+        rows.append(z)
+    # a value used only where a block's first row overrides it is no longer a held behaviour
+    used = np.unique(np.concatenate([r for r in rows if r is not None]))
+    remap = np.full(values.size, -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    return values[used], [None if r is None else remap[r] for r in rows]
+
+
+def _labels_keeping_held(z: list[np.ndarray], values: np.ndarray, held: list[np.ndarray | None],
+                         ar_order: int) -> list[np.ndarray]:
+    """Per-row labels: a held series' own, held feature f as values[f] everywhere, every other feature a new label
+    above all held ones (in order of first appearance); the first ar_order rows of a segmented series take its
+    first estimated label."""
+    H = values.size
+    top = int(max(int(np.concatenate([h for h in held if h is not None]).max()), int(values.max()))) + 1
+    mapping: dict[int, int] = {f: int(values[f]) for f in range(H)}
+    out = []
+    for zi, h in zip(z, held):
+        if h is not None:
+            out.append(np.asarray(h, dtype=np.int64).copy())
+            continue
+        for v in zi:
+            if int(v) not in mapping:
+                mapping[int(v)] = top
+                top += 1
+        rel = np.array([mapping[int(v)] for v in zi], dtype=np.int64)
+        out.append(np.concatenate([np.full(ar_order, rel[0], dtype=np.int64), rel]))
+    return out
+
+
 def segment(series: list[np.ndarray], settings: SegmentationSettings | None = None,
             progress: Callable[[str], None] | None = None, resume: dict | None = None,
-            switch_points: list[np.ndarray | None] | None = None) -> SegmentationResult:
+            switch_points: list[np.ndarray | None] | None = None, held: list[np.ndarray | None] | None = None,
+            preprocessing: dict | None = None) -> SegmentationResult:
     """Segment raw (unscaled) series (each (T_i, d)) into shared primitives; progress(str) gets per-chain lines.
     resume: a previous result's to_json_dict() for the same series and seed: every chain goes on from its saved
     final state and generator for settings.iterations more iterations (the traces cover the new ones).
     switch_points: per series the sample indices where its behaviour may change (None: at every sample); between
-    them its label stays put (demonstrations: a move between two rests is one segment)."""
+    them its label stays put (demonstrations: a move between two rests is one segment).
+    held: per series its labels (one integer >= 0 per row) held as given, or None where it is segmented: the others
+    are segmented conditioned on them, free to use the held behaviours (which keep their labels in the result) or
+    new ones (labelled above every held label). preprocessing: a previous result's, applied instead of fitting one
+    (a library grown with the scaling its behaviours were learned in)."""
     from learning.segmentation.chains import run_chains, select_chain
-    from learning.segmentation.preprocess import fit_preprocessing
+    from learning.segmentation.preprocess import fit_preprocessing, preprocessing_from_dict
 
     settings = settings or SegmentationSettings()
     series = _check_series(series, settings.ar_order)
     if switch_points is not None and settings.min_duration > 1:
         raise ValueError("segment: a minimum duration and switch points cannot be combined (a block is one run)")
-    pre = fit_preprocessing(series, settings.smooth_radius)
+    if preprocessing is None:
+        pre = fit_preprocessing(series, settings.smooth_radius)
+    else:
+        pre = preprocessing_from_dict(preprocessing, series[0].shape[1], "segment: the preprocessing given")
     scaled = pre.apply(series)
     if resume is not None and int(resume.get("seed", settings.seed)) != settings.seed:
         raise ValueError(f"resume: the saved run used seed {resume.get('seed')}, these settings seed {settings.seed}")
+    values, held_z = _held_rows(held, series, settings.ar_order, switch_points)
     outputs = run_chains(scaled, settings, progress, resume=resume["chains"] if resume is not None else None,
-                         switch_points=switch_points)
+                         switch_points=switch_points, held_z=held_z)
     best, which = select_chain(outputs, settings.select)
     out = outputs[best]
     z = out.best_z if which == "best" else out.final_z
-    labels = compact_labels(z, settings.ar_order)
+    labels = (compact_labels(z, settings.ar_order) if held_z is None
+              else _labels_keeping_held(z, values, held, settings.ar_order))
     segs = [segments_of(lab) for lab in labels]
     n_primitives = len({int(v) for lab in labels for v in lab})
     log_joint = out.best_log_joint if which == "best" else out.final_log_joint

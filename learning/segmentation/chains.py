@@ -24,16 +24,18 @@ def _init_worker(queue) -> None:
 
 def _run_in_worker(chain: int, scaled: list[np.ndarray], settings: SegmentationSettings,
                    seed_seq: np.random.SeedSequence, progress_every: int, resume: dict | None,
-                   switch_points: list | None) -> ChainOutput:
+                   switch_points: list | None, held_z: list | None) -> ChainOutput:
     report = _queue.put if _queue is not None else None
-    return run_chain(chain, scaled, settings, seed_seq, report, progress_every, resume, switch_points)
+    return run_chain(chain, scaled, settings, seed_seq, report, progress_every, resume, switch_points, held_z)
 
 
 def run_chains(scaled: list[np.ndarray], settings: SegmentationSettings,
                progress: Callable[[str], None] | None = None, progress_every: int | None = None,
-               resume: list[dict] | None = None, switch_points: list | None = None) -> list[ChainOutput]:
+               resume: list[dict] | None = None, switch_points: list | None = None,
+               held_z: list | None = None) -> list[ChainOutput]:
     """resume: per chain the saved entries of a previous result's "chains" (same seed and chain count);
-    switch_points: per series the samples where its behaviour may change (None: everywhere)."""
+    switch_points: per series the samples where its behaviour may change (None: everywhere);
+    held_z: per series its modelled rows' labels held as given, or None (sampler.run_chain)."""
     seeds = np.random.SeedSequence(settings.seed).spawn(settings.chains)
     if resume is not None and len(resume) != settings.chains:
         raise ValueError(f"resume: the saved run has {len(resume)} chains, these settings ask for {settings.chains}")
@@ -42,7 +44,7 @@ def run_chains(scaled: list[np.ndarray], settings: SegmentationSettings,
     workers = max(1, min(workers, settings.chains))
     every = progress_every or max(1, settings.iterations // 10)
     if workers == 1:
-        return [run_chain(c, scaled, settings, seeds[c], progress, every, starts[c], switch_points)
+        return [run_chain(c, scaled, settings, seeds[c], progress, every, starts[c], switch_points, held_z)
                 for c in range(settings.chains)]
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
     queue = ctx.Queue()
@@ -61,8 +63,8 @@ def run_chains(scaled: list[np.ndarray], settings: SegmentationSettings,
     try:
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                  initargs=(queue,)) as pool:
-            futures = [pool.submit(_run_in_worker, c, scaled, settings, seeds[c], every, starts[c], switch_points)
-                       for c in range(settings.chains)]
+            futures = [pool.submit(_run_in_worker, c, scaled, settings, seeds[c], every, starts[c], switch_points,
+                                   held_z) for c in range(settings.chains)]
             outputs = [f.result() for f in futures]
     finally:
         queue.put(None)

@@ -64,7 +64,9 @@ class SeriesData:
 
     `starts[i]`: where series i's behaviour may change, as the first rows of blocks (None: at every row). Within a
     block z stays put, so z is a Markov chain over blocks whose emission is the sum of its rows' (the moves go
-    through ChainState's blocked kernels)."""
+    through ChainState's blocked kernels).
+    `held[i]`: series i's features and labels are given and stay as they are (a library's stored demonstrations):
+    the chain samples the other series conditioned on them, and the behaviours they use stay theirs."""
 
     Y: list[np.ndarray]
     X: list[np.ndarray]
@@ -72,10 +74,12 @@ class SeriesData:
     W_all: np.ndarray
     offsets: np.ndarray
     starts: list[np.ndarray | None] | None = None
+    held: np.ndarray | None = None
 
     @classmethod
     def from_scaled(cls, series: list[np.ndarray], ar_order: int, intercept: bool = False,
-                    switch_points: list[np.ndarray | None] | None = None) -> "SeriesData":
+                    switch_points: list[np.ndarray | None] | None = None,
+                    held: list[bool] | None = None) -> "SeriesData":
         Ys, Xs, Ws = [], [], []
         for y in series:
             Y, X = lagged(np.asarray(y, dtype=np.float64), ar_order, intercept)
@@ -88,11 +92,23 @@ class SeriesData:
         if len(points) != len(series):
             raise ValueError(f"segment: {len(points)} lists of switch points for {len(series)} series")
         starts = [block_starts(p, n, ar_order) for p, n in zip(points, lengths)]
-        return cls(Ys, Xs, Ws, np.ascontiguousarray(np.vstack(Ws)), offsets, starts)
+        held_rows = np.zeros(len(series), dtype=bool) if held is None else np.asarray(held, dtype=bool)
+        if held_rows.shape != (len(series),):
+            raise ValueError(f"segment: {held_rows.size} held flags for {len(series)} series")
+        return cls(Ys, Xs, Ws, np.ascontiguousarray(np.vstack(Ws)), offsets, starts, held_rows)
 
     @property
     def n_series(self) -> int:
         return len(self.Y)
+
+    def is_held(self, i: int) -> bool:
+        return self.held is not None and bool(self.held[i])
+
+    @property
+    def free_series(self) -> np.ndarray:
+        """The series the chain samples (all but the held ones)."""
+        n = self.n_series
+        return np.arange(n) if self.held is None else np.flatnonzero(~self.held)
 
     def length(self, i: int) -> int:
         return self.Y[i].shape[0]
@@ -180,6 +196,13 @@ class ChainState:
 
     def owners(self) -> np.ndarray:
         return self.F.sum(axis=0).astype(np.int64)
+
+    def free_features(self) -> np.ndarray:
+        """Per feature, whether no held series owns it (a held series' features are its own as given; only the
+        others can be split, merged, born or die)."""
+        if self.data.held is None or not self.data.held.any():
+            return np.ones(self.K, dtype=bool)
+        return ~self.F[self.data.held].any(axis=0)
 
     def recompute_stats(self) -> None:
         """Statistics from scratch (also stops the drift of running sums) and the cached log m(Y_k)."""

@@ -48,6 +48,25 @@ class Preprocessing:
                 "kept_channels": [int(c) for c in self.kept_channels]}
 
 
+def preprocessing_from_dict(d: dict, n_channels: int, where: str = "preprocessing") -> Preprocessing:
+    """A stored Preprocessing.to_dict() back, for series of `n_channels` channels (errors name `where`)."""
+    try:
+        dropped = tuple(int(c) for c in d["dropped_channels"])
+        offset = np.asarray(d["offset"], dtype=np.float64)
+        scale = np.asarray(d["scale"], dtype=np.float64)
+        radius = int(d["smooth_radius"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{where}: not a stored preprocessing ({type(e).__name__}: {e})") from None
+    kept = n_channels - len(set(dropped))
+    if not all(0 <= c < n_channels for c in dropped) or offset.shape != (kept,) or scale.shape != (kept,):
+        raise ValueError(f"{where}: made for other channels (it keeps {offset.size}, dropping {list(dropped)}; "
+                         f"the series have {n_channels})")
+    if not (np.all(np.isfinite(offset)) and np.all(np.isfinite(scale)) and np.all(scale > 0) and radius >= 0):
+        raise ValueError(f"{where}: offset and scale must be finite, scale > 0, smooth_radius >= 0")
+    return Preprocessing(offset=offset, scale=scale, smooth_radius=radius, dropped_channels=tuple(sorted(set(dropped))),
+                         n_channels=int(n_channels))
+
+
 def moving_average(y: np.ndarray, radius: int) -> np.ndarray:
     """Centred moving average over 2 radius + 1 steps; near the ends the window shrinks to the steps available."""
     if radius <= 0:

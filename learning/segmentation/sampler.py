@@ -3,6 +3,7 @@
 A sweep (one iteration) = instantiate theta, eta -> shared-feature flips -> [prior births] -> block-sample z ->
 drop eta, theta -> hyperparameters -> data-driven birth/death per series -> split-merge. Everything after the
 block-sampling step works on the collapsed state (F, z), and eta, theta are redrawn at the next sweep's step 1.
+Held series (SeriesData.held) keep their features and labels: every move samples the others given them.
 """
 
 from __future__ import annotations
@@ -40,25 +41,38 @@ def make_prior(scaled: list[np.ndarray], settings: SegmentationSettings) -> mniw
 
 
 def initial_state(data: SeriesData, prior: mniw.MNIWPrior, settings: SegmentationSettings,
-                  rng: np.random.Generator) -> ChainState:
+                  rng: np.random.Generator, held_z: list[np.ndarray | None] | None = None) -> ChainState:
     """'shared': one feature owned by every series; 'blocks': init_blocks contiguous blocks per series of about
-    equal length, each with its own unique feature (Fox uses 5, Niekum 2)."""
+    equal length, each with its own unique feature (Fox uses 5, Niekum 2). `held_z`: per held series its labels
+    (features 0 .. H - 1, which it owns as used); the free series start as above on features H, H + 1, ..."""
     N = data.n_series
     hyp = Hyperparameters(settings.ibp_mass, settings.ibp_conc, settings.trans_alpha, settings.sticky_kappa)
     dmin = settings.min_duration
-    if settings.init == "shared":
-        return ChainState(data, prior, np.ones((N, 1), dtype=bool), np.zeros(data.W_all.shape[0], np.int64), hyp,
-                          min_duration=dmin)
+    held_z = held_z or [None] * N
+    H = max((int(z.max()) + 1 for z in held_z if z is not None), default=0)
+    free = [i for i in range(N) if held_z[i] is None]
     # blocks no shorter than the minimum duration (a series too short for two gets one)
     # (where a series' behaviour may change only at its blocks' starts, the edges are block starts)
-    blocks = [max(1, min(settings.init_blocks, data.length(i) // dmin)) for i in range(N)]
-    if data.starts is not None:
-        blocks = [b if s is None else min(b, s.size) for b, s in zip(blocks, data.starts)]
-    F = np.zeros((N, sum(blocks)), dtype=bool)
+    if settings.init == "shared":
+        blocks = {i: 1 for i in free}
+    else:
+        blocks = {i: max(1, min(settings.init_blocks, data.length(i) // dmin)) for i in free}
+        if data.starts is not None:
+            blocks = {i: b if data.starts[i] is None else min(b, data.starts[i].size) for i, b in blocks.items()}
+    K = H + (1 if settings.init == "shared" else sum(blocks.values()))
+    F = np.zeros((N, K), dtype=bool)
     z_parts = []
-    k = 0
+    k = H
     for i in range(N):
         T = data.length(i)
+        if held_z[i] is not None:
+            F[i, np.unique(held_z[i])] = True
+            z_parts.append(np.asarray(held_z[i], dtype=np.int64))
+            continue
+        if settings.init == "shared":
+            F[i, H] = True
+            z_parts.append(np.full(T, H, np.int64))
+            continue
         edges = np.linspace(0, T, blocks[i] + 1).round().astype(int)
         s = data.starts[i] if data.starts is not None else None
         if s is not None:
@@ -69,7 +83,12 @@ def initial_state(data: SeriesData, prior: mniw.MNIWPrior, settings: Segmentatio
             F[i, k] = True
             k += 1
         z_parts.append(z)
-    return ChainState(data, prior, F, np.concatenate(z_parts), hyp, min_duration=dmin)
+    state = ChainState(data, prior, F, np.concatenate(z_parts), hyp, min_duration=dmin)
+    for i in range(N):
+        if held_z[i] is not None and not math.isfinite(state.log_pz(i)):
+            raise ValueError(f"segment: held series {i}: its labels are impossible under these settings (a run "
+                             f"shorter than the minimum duration, or a change inside a block)")
+    return state
 
 
 def annealing_power(iteration: int, settings: SegmentationSettings) -> float:
@@ -122,7 +141,7 @@ def sweep(state: ChainState, settings: SegmentationSettings, rng: np.random.Gene
     if prior_births:
         K0 = state.K
         state.F = np.ascontiguousarray(np.hstack([state.F, np.zeros((N, extra), dtype=bool)]))
-        for i in range(N):
+        for i in state.data.free_series:
             for b in range(settings.births_per_series):
                 a, p, was_birth = births.prior_birth_death(state, inst, i, rng, K0 + i * settings.births_per_series
                                                            + b)
@@ -142,13 +161,13 @@ def sweep(state: ChainState, settings: SegmentationSettings, rng: np.random.Gene
             traces.count(name, a, p)
     power = annealing_power(iteration, settings)
     if settings.births == "data":
-        for i in range(N):
+        for i in state.data.free_series:
             for _ in range(settings.births_per_series):
                 a, p, was_birth = births.data_birth_death(state, i, rng, power, settings.window_min,
                                                           settings.window_max)
                 if traces is not None:
                     traces.count("birth" if was_birth else "death", a, p)
-    if settings.split_merge > 0 and N >= 2:
+    if settings.split_merge > 0 and state.data.free_series.size >= 2:
         from learning.segmentation.moves import splitmerge
         for _ in range(settings.split_merge):
             a, p, was_split = splitmerge.split_merge(state, rng, power)
@@ -179,17 +198,22 @@ class ChainOutput:
 
 def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettings, seed_seq: np.random.SeedSequence,
               progress: Callable[[str], None] | None = None, progress_every: int = 100,
-              resume: dict | None = None, switch_points: list[np.ndarray | None] | None = None) -> ChainOutput:
+              resume: dict | None = None, switch_points: list[np.ndarray | None] | None = None,
+              held_z: list[np.ndarray | None] | None = None) -> ChainOutput:
     """Run one chain for settings.iterations sweeps with its own Generator (from `seed_seq`).
     resume: a chain's saved {"final_state": {"F", "z", "hyperparameters"}, "rng_state", "iterations_done"} to go
     on from (the generator continues where it stopped; iteration numbers, hence annealing, continue too).
-    switch_points: per series the samples where its behaviour may change (None: everywhere; SeriesData.starts)."""
+    switch_points: per series the samples where its behaviour may change (None: everywhere; SeriesData.starts).
+    held_z: per series its modelled rows' labels held as given (features 0 .. H - 1), or None where it is sampled."""
     rng = np.random.default_rng(seed_seq)
-    data = SeriesData.from_scaled(scaled, settings.ar_order, settings.intercept, switch_points)
+    held = None if held_z is None else [z is not None for z in held_z]
+    data = SeriesData.from_scaled(scaled, settings.ar_order, settings.intercept, switch_points, held)
     prior = make_prior(scaled, settings)
     first = 0
+    if resume is not None and held_z is not None:
+        raise ValueError("resume: a run with held series cannot be resumed")
     if resume is None:
-        state = initial_state(data, prior, settings, rng)
+        state = initial_state(data, prior, settings, rng, held_z)
     else:
         saved = resume["final_state"]
         F = np.array(saved["F"], dtype=bool).reshape(data.n_series, -1)

@@ -185,3 +185,37 @@ def test_a_resumed_run_is_never_tempered_again(monkeypatch):
     assert rest.to_json_dict()["selected"]["warmup_ended_at_iteration"] == 0
     with pytest.raises(ValueError, match="would temper all"):
         SegmentationSettings(iterations=1, temper_fraction=0.6)
+
+
+def test_held_series_keep_their_labels_and_a_new_series_reuses_their_behaviour():
+    """Two series held with their true labels (behaviours 0 and 1, labelled 4 and 7), in the scaling fitted to
+    them; a new series making behaviours 0 and 2 is segmented given them: its 0 rows take label 4, its 2 rows one
+    new label above every held one."""
+    rng = np.random.default_rng(4)
+    dyn = stable_dynamics(3, 3, rng)
+    series, truth = switching_var([200, 200, 200], dyn, 0.3, 40, [[0, 1], [0, 1], [0, 2]], rng)
+    names = np.array([4, 7, 99])
+    held = [names[t] for t in truth[:2]] + [None]
+    pre = fit_preprocessing(series[:2]).to_dict()
+    result = segment(series, SegmentationSettings(chains=2, iterations=80, seed=0, workers=1), held=held,
+                     preprocessing=pre)
+    assert result.preprocessing == pre
+    for i in (0, 1):
+        assert np.array_equal(result.labels[i], held[i])
+    new, t = result.labels[2][1:], truth[2][1:]
+    assert np.mean(new[t == 0] == 4) >= 0.9
+    grown = new[t == 2]
+    label = np.bincount(grown).argmax()
+    assert label > 7 and np.mean(grown == label) >= 0.9
+
+
+def test_held_labels_and_a_given_preprocessing_are_checked():
+    rng = np.random.default_rng(5)
+    series, _ = switching_var([40, 40], stable_dynamics(2, 2, rng), 0.2, 10, [[0, 1]] * 2, rng)
+    settings = SegmentationSettings(chains=1, iterations=2, seed=0, workers=1)
+    with pytest.raises(ValueError, match="held series 0: labels must be 40 integers"):
+        segment(series, settings, held=[np.zeros(39, dtype=int), None])
+    with pytest.raises(ValueError, match="every series is held"):
+        segment(series, settings, held=[np.zeros(40, dtype=int)] * 2)
+    with pytest.raises(ValueError, match="the preprocessing given: made for other channels"):
+        segment(series, settings, preprocessing=fit_preprocessing([s[:, :1] for s in series]).to_dict())

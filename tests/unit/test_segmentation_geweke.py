@@ -25,13 +25,14 @@ N_SERIES, T, MASS, CONC, ALPHA, KAPPA = 3, 5, 1.5, 1.0, 1.0, 2.0
 PRIOR = mniw.MNIWPrior(nu0=3.0, S0=np.array([[0.5]]), K0=np.array([[1.0]]), M=np.zeros((1, 1)))
 
 
-def stats_of(F: np.ndarray, z: list[np.ndarray]) -> np.ndarray:
+def stats_of(F: np.ndarray, z: list[np.ndarray], series: int = 0) -> np.ndarray:
     F = F[:, F.any(axis=0)]
     m = F.sum(axis=0)
     cols = {tuple(c) for c in F.T.astype(int)}
     used = len({int(v) for zz in z for v in zz})
-    return np.array([F.shape[1], int(((m == 1) & F[0]).sum()), int(F[0].sum()), F.shape[1] - len(cols), used,
-                     int((np.diff(z[0]) != 0).sum())], dtype=float)
+    s = series
+    return np.array([F.shape[1], int(((m == 1) & F[s]).sum()), int(F[s].sum()), F.shape[1] - len(cols), used,
+                     int((np.diff(z[s]) != 0).sum())], dtype=float)
 
 
 NAMES = ("K+", "unique features of series 0", "K_0", "duplicate columns", "used features",
@@ -267,3 +268,53 @@ def test_tempered_moves_all_target_the_same_tempered_posterior(monkeypatch):
 
     monkeypatch.setattr(ChainState, "emission_loglik", untempered)
     assert np.max(np.abs(disagreement())) > THRESHOLD
+
+
+# A held series (a library's stored demonstration): features 0 and 1, its four modelled rows 0 0 1 1.
+HELD_F, HELD_Z = np.array([True, True]), np.array([0, 0, 1, 1])
+
+
+def given_held_draw(rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(F, z) of series 1 and 2 from the prior given series 0 as held: the buffet goes on from series 0's two
+    dishes (rows are exchangeable), rejected until both own a feature; their z as in `prior_draw`."""
+    while True:
+        cols = [[1], [1]]
+        for n in (1, 2):
+            for c in cols:
+                c.append(1 if rng.random() < sum(c) / (CONC + n) else 0)
+            for _ in range(rng.poisson(MASS * CONC / (CONC + n))):
+                cols.append([0] * n + [1])
+        F = np.array(cols, dtype=bool).T
+        if F[1:].any(axis=1).all():
+            break
+    z = [HELD_Z.copy()]
+    for i in (1, 2):
+        act = np.flatnonzero(F[i])
+        P = rng.gamma(ALPHA + KAPPA * np.eye(act.size))
+        C = np.cumsum(P / P.sum(axis=1, keepdims=True), axis=1)
+        u = rng.random(T - 1)
+        s = [min(int(u[0] * act.size), act.size - 1)]
+        for t in range(1, T - 1):
+            s.append(min(int(np.searchsorted(C[s[-1]], u[t], side="right")), act.size - 1))
+        z.append(act[np.array(s)])
+    return F, z
+
+
+def test_every_move_with_a_held_series_leaves_the_prior_given_it_invariant():
+    """Series 0 held (its features and labels given, as a library's stored demonstration when it grows): flips,
+    births and split-merge on series 1 and 2 must leave p(F, z | series 0's) invariant, series 0 untouched."""
+    rng = np.random.default_rng(11)
+    reference = np.array([stats_of(*given_held_draw(rng), series=1) for _ in range(20000)])
+    settings = SegmentationSettings(flips=True, births="data", **{**BASE, "split_merge": 1})
+    F, z = given_held_draw(rng)
+    hyper = Hyperparameters(MASS, CONC, ALPHA, KAPPA)
+    out = []
+    for it in range(3000):
+        data = SeriesData.from_scaled(regenerate_data(F, z, rng), 1, held=[True, False, False])
+        state = ChainState(data, PRIOR, F, np.concatenate(z), hyper)
+        sweep(state, settings, rng, it)
+        state.check()
+        F, z = state.F.copy(), [state.z(i).copy() for i in range(3)]
+        assert np.array_equal(F[0, :2], HELD_F) and not F[0, 2:].any() and np.array_equal(z[0], HELD_Z)
+        out.append(stats_of(F, z, series=1))
+    _assert_matches(np.array(out), reference)

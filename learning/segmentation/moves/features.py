@@ -51,12 +51,13 @@ def instantiate(state: ChainState, rng: np.random.Generator, extra: int = 0) -> 
 
 
 def flip_shared(state: ChainState, inst: Instantiated, rng: np.random.Generator) -> tuple[int, int]:
-    """Step 2: MH flips of f_ik for features owned by other series, series in order, accepted flips kept."""
+    """Step 2: MH flips of f_ik for features owned by other series, series in order (held ones left as they are),
+    accepted flips kept."""
     accepted = proposed = 0
     N = state.data.n_series
     if N < 2:
         return 0, 0
-    for i in range(N):
+    for i in state.data.free_series:
         m_minus = (state.F.sum(axis=0) - state.F[i]).astype(np.int64)
         u = rng.random(state.K)
         row = np.ascontiguousarray(state.F[i])
@@ -73,11 +74,14 @@ def flip_shared(state: ChainState, inst: Instantiated, rng: np.random.Generator)
 
 
 def sample_states(state: ChainState, inst: Instantiated, rng: np.random.Generator) -> float:
-    """Step 3: block-sample z^(i) for every series; returns the seed paper's score
+    """Step 3: block-sample z^(i) for every series but the held ones; returns the seed paper's score
     sum_i log p(y_i | f_i, eta, theta) (z summed out) under the instantiated parameters."""
     total = 0.0
     for i in range(state.data.n_series):
         act = state.active(i)
+        if state.data.is_held(i):
+            total += state.forward_loglik(i, inst.ll[i], act, inst.eta[i])
+            continue
         u = rng.random(state.data.length(i))
         z_i = state.z(i)
         _, loglik = state.ffbs(i, inst.ll[i], act, inst.eta[i], u, z_i, True)

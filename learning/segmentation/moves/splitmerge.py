@@ -14,6 +14,8 @@ proposed about that often, mixed with 1% uniform so no reverse probability vanis
 - ki != kj: merge them (F* = OR of the columns, z* relabelled: deterministic); the reverse probability is the
   allocation above run in "target" mode on the merged state, recreating F and z.
 Accepted by the collapsed joint ratio times the annealed Hastings factor.
+With held series (SeriesData.held) the move lives on the others: anchors among the free series, ki and kj among
+their free features (ChainState.free_features), whose owners are all free; a held behaviour is never split or merged.
 """
 
 from __future__ import annotations
@@ -56,10 +58,19 @@ def _log_choice(state: ChainState, F: np.ndarray, i: int, j: int, ki: int, kj: i
                 counts: np.ndarray, logm: np.ndarray) -> float:
     """log q of choosing ki (uniform among anchor i's features) then kj (`_kj_log_probs` over anchor j's) on the
     state (F, statistics): the choice part of a reverse move, scored on the proposed state."""
-    act_i = np.flatnonzero(F[i]).astype(np.int64)
-    act_j = np.flatnonzero(F[j]).astype(np.int64)
+    free = _free_of(state, F)
+    act_i = np.flatnonzero(F[i] & free).astype(np.int64)
+    act_j = np.flatnonzero(F[j] & free).astype(np.int64)
     lq = _kj_log_probs(state, ki, act_j, raw, counts, logm)
     return -math.log(act_i.size) + float(lq[int(np.flatnonzero(act_j == kj)[0])])
+
+
+def _free_of(state: ChainState, F: np.ndarray) -> np.ndarray:
+    """Features of F that no held series owns (held rows never change, so neither does this for their columns)."""
+    held = state.data.held
+    if held is None or not held.any():
+        return np.ones(F.shape[1], dtype=bool)
+    return ~F[held].any(axis=0)
 
 
 def _accept(state: ChainState, F: np.ndarray, raw: np.ndarray, counts: np.ndarray, logm: np.ndarray,
@@ -194,8 +205,12 @@ def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: 
 def split_merge(state: ChainState, rng: np.random.Generator, anneal: float) -> tuple[int, int, bool]:
     """One split or merge proposal. Returns (accepted, proposed, was_split)."""
     N = state.data.n_series
-    i, j = (int(v) for v in rng.choice(N, size=2, replace=False))
+    i, j = (int(v) for v in rng.choice(state.data.free_series, size=2, replace=False))
+    free = state.free_features()
     act_i, act_j = state.active(i), state.active(j)
+    act_i, act_j = act_i[free[act_i]], act_j[free[act_j]]
+    if act_i.size == 0 or act_j.size == 0:   # an anchor that uses held behaviours only: nothing to propose
+        return 0, 0, True
     ki = int(act_i[int(rng.integers(act_i.size))])
     lq_kj = _kj_log_probs(state, ki, act_j, state.raw, state.counts, state.logm)
     pick = int(rng.choice(act_j.size, p=np.exp(lq_kj) / np.exp(lq_kj).sum()))
