@@ -1,8 +1,12 @@
 """`learn`: the one entry point from demonstration folders to a stored library (what `wmra learn`, the demo and
-the tests call). Every demonstration in the folders is added to the library (identical files are stored once) and
-the whole library is re-learned jointly (`learning.skills.learn_library`), keeping primitive ids stable where a
-primitive persists. Nothing is written until everything is learned; the write is one transaction. One learn writes
-a library at a time (a second is refused), and it first removes what a killed learn left next to the library.
+the tests call). Every demonstration in the folders is added to the library (identical files are stored once).
+The library grows (the seed paper's first piece of future work): only the tasks with new demonstrations (or with
+one removed since they were learned) are learned again, segmented with every other task's demonstrations held as
+stored, so those tasks' rows stay identical and a stored primitive the new demonstrations make keeps its id
+(`learning.skills.learn_library`'s `hold`). `relearn` (and a learn with no folder) re-learns everything jointly,
+keeping primitive ids stable where a primitive persists. Nothing is written until everything is learned; the
+write is one transaction. One learn writes a library at a time (a second is refused), and it first removes what
+a killed learn left next to the library.
 """
 
 from __future__ import annotations
@@ -11,8 +15,8 @@ import logging
 from pathlib import Path
 from typing import Callable, Sequence
 
-from learning.demonstrations import read_demonstration_dir
-from learning.library import read_library, write_library, writing
+from learning.demonstrations import Demonstration, read_demonstration_dir
+from learning.library import LibraryContent, read_library, write_library, writing
 from learning.skills import LearnSettings, bparhmm_segmenter, learn_library, merge_demonstrations, parse_stored, \
     stored_from_files
 
@@ -20,9 +24,10 @@ log = logging.getLogger("wmra.learn")
 
 
 def learn(library: str | Path, demo_dirs: Sequence[str | Path], settings: LearnSettings,
-          progress: Callable | None = None) -> dict:
+          progress: Callable | None = None, relearn: bool = False) -> dict:
     """Learn `library` from the demonstrations in `demo_dirs` and what it already stores; returns the summary
-    (library, demonstrations added and already stored, primitives, tasks, frames, steps, the segmentation)."""
+    (library, demonstrations added and already stored, the tasks held and learned, primitives, tasks, frames,
+    steps, the segmentation). Folders that add nothing leave the library as it is (`unchanged`)."""
     lib = Path(library)
     progress = progress or _log_progress
     # The writer's lock from before the library is read until the new one is written: two learns would each
@@ -36,11 +41,21 @@ def learn(library: str | Path, demo_dirs: Sequence[str | Path], settings: LearnS
         stored, _, added, skipped = merge_demonstrations(previous.demonstrations if previous else [], new)
         log.info("%s: %d demonstrations (%d new, %d already stored)", lib, len(stored), len(added), len(skipped))
         demos = parse_stored(stored)
+        changed = _tasks_to_learn(previous, demos, added) if previous else None
+        if changed is not None and not changed and demo_dirs and not relearn:
+            log.info("%s: nothing new to learn; left as it is", lib)
+            return {"library": str(lib), "n_demonstrations": len(stored), "added": [], "already_stored": skipped,
+                    "unchanged": True, "held": sorted(previous.tasks), "learned": []}
+        hold = [] if relearn or not demo_dirs or previous is None else \
+            [t for t in previous.tasks if t not in changed]
+        if hold:
+            log.info("%s: learning %s; holding %s as stored", lib, ", ".join(sorted(changed)), ", ".join(hold))
         content = learn_library(stored, demos, settings, previous,
-                                segmenter=bparhmm_segmenter(settings, progress=progress))
+                                segmenter=bparhmm_segmenter(settings, progress=progress), hold=hold)
         write_library(lib, content)
     summary = {
         "library": str(lib), "n_demonstrations": len(stored), "added": added, "already_stored": skipped,
+        "unchanged": False, "held": hold, "learned": [t for t in content.tasks if t not in hold],
         "n_primitives": len(content.primitives),
         "tasks": {t.name: list(t.primitives) for t in content.tasks.values()},
         "frames": {str(p.id): p.frame.frame for p in content.primitives.values()},
@@ -56,6 +71,18 @@ def learn(library: str | Path, demo_dirs: Sequence[str | Path], settings: LearnS
         log.info("task %r: steps %s", name, " ".join(f"{s['primitive']}@{s['frame']}" for s in steps))
     log.info("wrote %s: %d primitives", lib, summary["n_primitives"])
     return summary
+
+
+def _tasks_to_learn(previous: LibraryContent, demos: Sequence[Demonstration], added: Sequence[str]) -> set[str]:
+    """The tasks a learn must learn again: those with an added demonstration, those stored without steps, and
+    those whose stored demonstrations are no longer the ones their steps were learned from (one was removed)."""
+    added_names = set(added)
+    changed = {d.task for d in demos if d.name in added_names or d.task not in previous.tasks}
+    for name, task in previous.tasks.items():
+        now = sorted(d.name for d in demos if d.task == name)
+        if now != sorted(task.info.get("demonstrations", now)):
+            changed.add(name)
+    return changed
 
 
 def _log_progress(*args, **kwargs) -> None:

@@ -18,9 +18,12 @@ Safety of the store:
   with its last descriptor; a second writer is refused. The writer that takes the lock removes what a killed one
   left: `.LIB.tmpPID` and its -journal/-wal/-shm (never `LIB-journal`: SQLite rolls that hot journal back).
 
-Schema (version 2; version 1 stored a task as primitive ids only and is refused with a request to re-learn):
+Schema (version 3; version 2 is read and migrated by the next write, version 1 stored a task as primitive ids only
+and is refused with a request to re-learn):
   meta(key, value)                       JSON values: format, schema_version, created_at, updated_at, settings,
-                                         orientation_reference, next_primitive_id
+                                         orientation_reference, next_primitive_id; from version 3 settings carry
+                                         segmentation.preprocessing, the scaling the stored behaviours were learned
+                                         in (what a library grows with; version 2 kept it in last_run only)
   demonstrations(id, name, task, csv, metadata, sha256, added_at)   the raw files, verbatim
   segments(demonstration_id, position, start_row, end_row, t_start, t_end, primitive_id)
   primitives(id, frame, frame_choice, dmp_format, dmp, stats)       the DMP as its serialized file (JSON text)
@@ -51,7 +54,8 @@ from learning.phrases import matching_tasks, normalise_phrase
 from learning.frames import ROBOT_FRAME, FrameChoice
 from learning.textfiles import read_json, read_text
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+MIGRATED_VERSIONS = (2,)   # read as they are; the next write makes them SCHEMA_VERSION
 APPLICATION_ID = 0x574D5241  # "WMRA"
 FORMAT_NAME = "wmra-library"
 EXPORT_FORMAT = "wmra-library-export"
@@ -252,9 +256,10 @@ def _check_file(path: Path) -> None:
 class Library:
     """An open library file. `Library.open` for an existing one, `Library.create` for a new one."""
 
-    def __init__(self, path: Path, conn: sqlite3.Connection) -> None:
+    def __init__(self, path: Path, conn: sqlite3.Connection, version: int = SCHEMA_VERSION) -> None:
         self.path = path
         self._conn = conn
+        self.version = version
 
     # -- opening
 
@@ -272,7 +277,7 @@ class Library:
             conn.execute("PRAGMA journal_mode = DELETE")
             conn.execute("PRAGMA synchronous = FULL")
             version = conn.execute("PRAGMA user_version").fetchone()[0]
-            if version != SCHEMA_VERSION:
+            if version != SCHEMA_VERSION and version not in MIGRATED_VERSIONS:
                 raise LibraryError(f"{path}: library schema version {version} {_version_advice(version)}; left "
                                    f"untouched")
             result = conn.execute("PRAGMA quick_check").fetchone()[0]
@@ -288,7 +293,7 @@ class Library:
         except LibraryError:
             conn.close()
             raise
-        return cls(path, conn)
+        return cls(path, conn, version)
 
     @classmethod
     def create(cls, path: str | os.PathLike, content: LibraryContent, *,
@@ -333,6 +338,10 @@ class Library:
             for table in ("task_steps", "tasks", "segments", "primitives", "demonstrations"):
                 conn.execute(f"DELETE FROM {table}")
             _write_content(conn, content, learned)
+            if self.version != SCHEMA_VERSION:   # the content read from an older schema is this one's
+                conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                _write_meta(conn, "schema_version", SCHEMA_VERSION)
+        self.version = SCHEMA_VERSION
 
     # -- reading
 
@@ -383,11 +392,24 @@ class Library:
                                         json.loads(stats))
         tasks = self._read_tasks()
         ref = meta.get("orientation_reference")
-        content = LibraryContent(demos, segments, primitives, tasks, dict(meta.get("settings", {})),
+        last_run = dict(meta.get("last_run", {}))
+        content = LibraryContent(demos, segments, primitives, tasks,
+                                 _migrated_settings(dict(meta.get("settings", {})), last_run),
                                  None if ref is None else np.asarray(ref, dtype=float),
-                                 int(meta.get("next_primitive_id", 0)), dict(meta.get("last_run", {})))
+                                 int(meta.get("next_primitive_id", 0)), last_run)
         content.check(str(self.path))
         return content
+
+
+def _migrated_settings(settings: dict, last_run: Mapping) -> dict:
+    """Settings as version 3 keeps them: a version 2 library's segmentation preprocessing is taken from the
+    summary of the learn that wrote it (where that learn recorded one)."""
+    seg = settings.get("segmentation")
+    if isinstance(seg, dict) and "preprocessing" not in seg:
+        pre = (last_run.get("segmentation") or {}).get("preprocessing")
+        if isinstance(pre, dict) and "scale" in pre:
+            settings = {**settings, "segmentation": {**seg, "preprocessing": pre}}
+    return settings
 
 
 def _version_advice(version: Any) -> str:
@@ -647,7 +669,7 @@ def import_library(directory: str | os.PathLike) -> LibraryContent:
         raise LibraryError(f"{mpath}: cannot read: {e.strerror}") from None
     if not isinstance(manifest, dict) or manifest.get("format") != EXPORT_FORMAT:
         raise LibraryError(f"{mpath}: key 'format' must be '{EXPORT_FORMAT}'")
-    if manifest.get("schema_version") != SCHEMA_VERSION:
+    if manifest.get("schema_version") != SCHEMA_VERSION and manifest.get("schema_version") not in MIGRATED_VERSIONS:
         raise LibraryError(f"{mpath}: schema_version {manifest.get('schema_version')!r} "
                            f"{_version_advice(manifest.get('schema_version'))}")
 
@@ -684,9 +706,11 @@ def import_library(directory: str | os.PathLike) -> LibraryContent:
                                  np.asarray(t["start"], dtype=float), dict(t.get("info", {})))
                  for t in manifest["tasks"]}
         ref = manifest.get("orientation_reference")
-        content = LibraryContent(demos, segments, prims, tasks, dict(manifest.get("settings", {})),
+        last_run = dict(manifest.get("last_run", {}))
+        content = LibraryContent(demos, segments, prims, tasks,
+                                 _migrated_settings(dict(manifest.get("settings", {})), last_run),
                                  None if ref is None else np.asarray(ref, dtype=float),
-                                 int(manifest["next_primitive_id"]), dict(manifest.get("last_run", {})))
+                                 int(manifest["next_primitive_id"]), last_run)
     except (KeyError, TypeError, ValueError) as e:
         if isinstance(e, LibraryError):
             raise

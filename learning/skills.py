@@ -106,7 +106,8 @@ Segmenter = Callable[..., SegmentationOutcome]
 def bparhmm_segmenter(settings: LearnSettings, progress: Callable | None = None) -> Segmenter:
     """The project's BP-AR-HMM (learning.segmentation): the settings' model and budget."""
 
-    def run(series: list[np.ndarray], switch_points: list[np.ndarray] | None = None) -> SegmentationOutcome:
+    def run(series: list[np.ndarray], switch_points: list[np.ndarray] | None = None,
+            held: list[np.ndarray | None] | None = None, preprocessing: dict | None = None) -> SegmentationOutcome:
         from learning.segmentation import segment
         from learning.segmentation.models import model_named
 
@@ -114,7 +115,8 @@ def bparhmm_segmenter(settings: LearnSettings, progress: Callable | None = None)
                                                    chains=settings.chains,
                                                    iterations=settings.iterations, seed=settings.seed,
                                                    workers=settings.workers, **settings.segmentation_overrides)
-        result = segment(series, seg, progress=progress, switch_points=switch_points)
+        result = segment(series, seg, progress=progress, switch_points=switch_points, held=held,
+                         preprocessing=preprocessing)
         # what the library was learned with: the model, every setting it resolved to, the preprocessing
         summary = {"n_primitives": int(result.n_primitives), "log_joint": float(result.log_joint),
                    "model": settings.model, "settings": result.settings, "preprocessing": result.preprocessing}
@@ -127,19 +129,24 @@ def bparhmm_segmenter(settings: LearnSettings, progress: Callable | None = None)
 
 
 def _segment_moves(series: list[np.ndarray], resampled: Sequence[Demonstration], settings: LearnSettings,
-                   segmenter: Segmenter) -> SegmentationOutcome:
+                   segmenter: Segmenter, held: list[np.ndarray | None] | None = None,
+                   preprocessing: dict | None = None) -> SegmentationOutcome:
     """Segment the series; where the model leaves still samples out, only the moving ones, each still sample then
     taking the label of the move before it (learning.demonstrations.fill_still_labels), and where it switches at
-    rests, one behaviour per move (the segmenter gets each move's first sample as a switch point)."""
+    rests, one behaviour per move (the segmenter gets each move's first sample as a switch point). `held`: per
+    series its rows' labels held as stored (a growing library), with the stored `preprocessing`."""
     from learning.segmentation.models import model_named
 
     model = model_named(settings.model)
     rule = model.still
     moving, switch = model.moves_of(resampled)
     kept = [s[m] for s, m in zip(series, moving)]
-    log.info("segmenting %d demonstrations (%d of %d rows at %g Hz, %d channels)", len(series),
-             sum(k.shape[0] for k in kept), sum(s.shape[0] for s in series), settings.rate_hz, series[0].shape[1])
-    outcome = segmenter(kept) if switch is None else segmenter(kept, switch)
+    log.info("segmenting %d demonstrations (%d of %d rows at %g Hz, %d channels%s)", len(series),
+             sum(k.shape[0] for k in kept), sum(s.shape[0] for s in series), settings.rate_hz, series[0].shape[1],
+             "" if held is None else f"; {sum(h is not None for h in held)} held as stored")
+    given = {} if held is None else {"held": [None if h is None else h[m] for h, m in zip(held, moving)],
+                                     "preprocessing": preprocessing}
+    outcome = segmenter(kept, **given) if switch is None else segmenter(kept, switch, **given)
     if len(outcome.labels) != len(series):
         raise ValueError(f"segmentation returned {len(outcome.labels)} label sequences for {len(series)} series")
     if rule is None:
@@ -254,16 +261,17 @@ def _label_at(segments: Sequence[StoredSegment], times: np.ndarray) -> np.ndarra
 
 
 def match_primitive_ids(new_labels: Mapping[str, tuple[np.ndarray, np.ndarray]], previous: LibraryContent | None,
-                        n_new: int) -> tuple[dict[int, int], int, dict]:
-    """Stable ids: new label -> id. `new_labels` maps a demonstration name to (grid times, new labels).
+                        n_new: int, held: frozenset[int] = frozenset()) -> tuple[dict[int, int], int, dict]:
+    """Stable ids: new label -> id. `new_labels` maps a demonstration name to (grid times, new labels; -1 for a
+    row of a held primitive, which keeps its id and takes part in no match).
 
     Overlap counts rows of demonstrations that the previous library also segmented where new label k and old
     id j coincide; the Hungarian method maximises the total overlap; a pair with no overlap is no match."""
     next_id = previous.next_primitive_id if previous else 0
     mapping: dict[int, int] = {}
     report = {"matched": {}, "new": [], "retired": []}
-    if previous and previous.primitives:
-        old_ids = sorted(previous.primitives)
+    if previous and set(previous.primitives) - held:
+        old_ids = sorted(set(previous.primitives) - held)
         col = {pid: j for j, pid in enumerate(old_ids)}
         overlap = np.zeros((n_new, len(old_ids)))
         for name, (times, labels) in new_labels.items():
@@ -272,7 +280,7 @@ def match_primitive_ids(new_labels: Mapping[str, tuple[np.ndarray, np.ndarray]],
                 continue
             old = _label_at(segs, times)
             for k, j in zip(labels, old):
-                if j in col:
+                if k >= 0 and j in col:
                     overlap[k, col[j]] += 1
         rows, cols = linear_sum_assignment(-overlap)
         for r, c in zip(rows, cols):
@@ -492,42 +500,58 @@ def _mean_start(demos: Sequence[Demonstration]) -> np.ndarray:
 
 
 def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonstration], settings: LearnSettings,
-                  previous: LibraryContent | None = None, segmenter: Segmenter | None = None) -> LibraryContent:
+                  previous: LibraryContent | None = None, segmenter: Segmenter | None = None,
+                  hold: Sequence[str] = ()) -> LibraryContent:
     """Learn primitives, frames, DMPs and tasks jointly from every demonstration (see the module docstring).
-    `stored[i]` and `demos[i]` are the same demonstration; `previous` supplies ids to keep stable."""
+    `stored[i]` and `demos[i]` are the same demonstration; `previous` supplies ids to keep stable.
+
+    `hold`: tasks of `previous` kept as stored (a growing library): their demonstrations keep their segments, their
+    rows stay identical, and the primitives they use keep their DMPs; the other demonstrations are segmented with
+    those held as stored (learning.segmentation.segment's `held`), in the stored scaling and orientation reference,
+    so a held primitive they make keeps its id."""
     if not demos:
         raise ValueError("learn: no demonstrations")
     if len(stored) != len(demos):
         raise ValueError("learn: stored and parsed demonstrations differ in number")
     segmenter = segmenter or bparhmm_segmenter(settings)
-    reference = orientation_reference(demos)
+    held_tasks = set(hold)
+    growth = _Growth.of(previous, held_tasks, demos, settings) if held_tasks else None
+    reference = growth.previous.orientation_reference if growth else orientation_reference(demos)
     resampled = [resample(d, settings.rate_hz) for d in demos]
     short = [d.name for d in resampled if d.n_samples < 10]
     if short:
         raise ValueError(f"learn: demonstration(s) {', '.join(short)} have fewer than 10 samples at "
                          f"{settings.rate_hz:g} Hz (need at least 1 s of motion)")
     series = [segmentation_channels(d, reference, settings.channels) for d in resampled]
-    outcome = _segment_moves(series, resampled, settings, segmenter)
+    if growth:
+        outcome = _segment_moves(series, resampled, settings, segmenter, growth.held_rows(demos, resampled),
+                                 growth.preprocessing)
+    else:
+        outcome = _segment_moves(series, resampled, settings, segmenter)
+    free = [i for i, d in enumerate(demos) if d.task not in held_tasks]
+    held_ids = growth.primitive_ids if growth else frozenset()
 
     segments: list[_Segment] = []
-    for i, (d, r) in enumerate(zip(demos, resampled)):
-        segments += segments_from_labels(outcome.labels[i], r.t, float(d.t[-1]), i,
+    for i in free:
+        segments += segments_from_labels(outcome.labels[i], resampled[i].t, float(demos[i].t[-1]), i,
                                          min_duration_s=0.999 / settings.rate_hz)
+    # a held primitive's label is its id (the segmenter keeps held labels); every other label is a new behaviour
     labels_used = sorted({s.label for s in segments})
-    compact = {lab: k for k, lab in enumerate(labels_used)}
+    fresh = [lab for lab in labels_used if lab not in held_ids]
+    compact = {lab: k for k, lab in enumerate(fresh)}
     new_labels = {}
-    for i, r in enumerate(resampled):
-        rows = np.empty(r.n_samples, dtype=int)
+    for i in free:
+        rows = np.empty(resampled[i].n_samples, dtype=int)
         for s in segments:
             if s.demo == i:
-                rows[s.start_row:s.end_row] = compact[s.label]
-        new_labels[demos[i].name] = (r.t, rows)
-    ids, next_id, id_report = match_primitive_ids(new_labels, previous, len(labels_used))
-    pid_of = {lab: ids[compact[lab]] for lab in labels_used}
+                rows[s.start_row:s.end_row] = compact.get(s.label, -1)
+        new_labels[demos[i].name] = (resampled[i].t, rows)
+    ids, next_id, id_report = match_primitive_ids(new_labels, previous, len(fresh), held_ids)
+    pid_of = {lab: ids[compact[lab]] if lab in compact else lab for lab in labels_used}
 
     samples = [_segment_samples(demos[s.demo], s.t_start, s.t_end, settings.dmp_rate_hz) for s in segments]
     primitives: dict[int, Primitive] = {}
-    for lab in labels_used:
+    for lab in fresh:
         pid = pid_of[lab]
         ks = [k for k, s in enumerate(segments) if s.label == lab]
         mine = [segments[k] for k in ks]
@@ -543,14 +567,23 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
         primitives[pid] = Primitive(pid, choice, DMP_FORMAT, dmp_data, stats)
         log.info("primitive %d: %d segments, %.2f s, frame %s (%s)", pid, len(mine), stats["duration_s"],
                  choice.frame, choice.method)
+    for pid in held_ids:   # its DMP and frame as stored; the tasks that use it now
+        p = growth.previous.primitives[pid]
+        tasks_using = set(p.stats.get("tasks", [])) | {demos[s.demo].task for s in segments if pid_of[s.label] == pid}
+        primitives[pid] = replace(p, stats={**p.stats, "tasks": sorted(tasks_using)})
 
     stored_segments = [StoredSegment(demos[s.demo].name, s.start_row, s.end_row, s.t_start, s.t_end,
                                      pid_of[s.label]) for s in segments]
+    if growth:
+        stored_segments = growth.held_segments(demos) + stored_segments
     tasks: dict[str, Task] = {}
     ties = []
     phrase_edits = {k: v for k, v in (previous.settings.get(PHRASE_EDITS, {}) if previous else {}).items()
                     if any(d.task == k for d in demos)}
     for name in dict.fromkeys(d.task for d in demos):
+        if name in held_tasks:
+            tasks[name] = growth.previous.tasks[name]
+            continue
         members = [i for i, d in enumerate(demos) if d.task == name]
         orders = [tuple(pid_of[s.label] for s in segments if s.demo == i) for i in members]
         counts = Counter(orders)
@@ -581,8 +614,73 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
                "tasks": {t.name: list(t.primitives) for t in tasks.values()},
                "steps": {t.name: [{"primitive": s.primitive, "frame": s.frame.frame} for s in t.steps]
                          for t in tasks.values()}}
+    if growth:
+        summary["held"] = {"tasks": sorted(held_tasks), "primitives": sorted(held_ids),
+                           "learned": [t for t in tasks if t not in held_tasks]}
     kept = {PHRASE_EDITS: phrase_edits} if phrase_edits else {}
-    content = LibraryContent(list(stored), stored_segments, primitives, tasks, {**settings.to_json_dict(), **kept},
-                             reference, next_id, summary)
+    learned_with = settings.to_json_dict()
+    scaling = growth.preprocessing if growth else outcome.summary.get("preprocessing")
+    if scaling is not None:
+        learned_with["segmentation"]["preprocessing"] = scaling
+    content = LibraryContent(list(stored), stored_segments, primitives, tasks, {**learned_with, **kept},
+                             reference, max(next_id, previous.next_primitive_id if previous else 0), summary)
     content.check("learned library")
     return content
+
+
+# What a growing library must share with the library it grows: the rows (rate), the channels and the model.
+GROW_KEYS = (("rate_hz", lambda s: s.get("rate_hz")), ("channels", lambda s: list(s.get("channel_groups", []))),
+             ("model", lambda s: (s.get("segmentation") or {}).get("model")))
+
+
+@dataclass(frozen=True)
+class _Growth:
+    """A library grown around tasks held as stored: what the held demonstrations and primitives are."""
+
+    previous: LibraryContent
+    held_tasks: frozenset[str]
+    preprocessing: dict
+    primitive_ids: frozenset[int]
+
+    @classmethod
+    def of(cls, previous: LibraryContent | None, held_tasks: set[str], demos: Sequence[Demonstration],
+           settings: LearnSettings) -> "_Growth":
+        if previous is None:
+            raise ValueError("learn: tasks to hold need the library that stores them")
+        missing = sorted(held_tasks - set(previous.tasks))
+        if missing:
+            raise ValueError(f"learn: the library stores no task {', '.join(map(repr, missing))} to hold")
+        mine, theirs = settings.to_json_dict(), previous.settings
+        for key, value in GROW_KEYS:
+            if value(mine) != value(theirs):
+                raise ValueError(f"learn: the library was learned with {key} {value(theirs)!r}, these settings "
+                                 f"ask for {value(mine)!r}; re-learn every task with them (wmra learn --relearn)")
+        pre = (theirs.get("segmentation") or {}).get("preprocessing")
+        if not isinstance(pre, dict) or previous.orientation_reference is None:
+            raise ValueError("learn: the library does not keep the scaling its behaviours were learned in (learned "
+                             "by an older wmra); re-learn every task once (wmra learn --relearn)")
+        names = {d.name for d in demos if d.task in held_tasks}
+        ids = {s.primitive_id for s in previous.segments if s.demonstration in names}
+        ids |= {p for t in held_tasks for p in previous.tasks[t].primitives}
+        return cls(previous, frozenset(held_tasks), pre, frozenset(ids))
+
+    def held_rows(self, demos: Sequence[Demonstration], resampled: Sequence[Demonstration]
+                  ) -> list[np.ndarray | None]:
+        """Per demonstration of a held task its rows' primitive ids as stored; None for the others."""
+        out: list[np.ndarray | None] = []
+        for d, r in zip(demos, resampled):
+            if d.task not in self.held_tasks:
+                out.append(None)
+                continue
+            rows = np.full(r.n_samples, -1, dtype=np.int64)
+            for s in self.previous.segments_of(d.name):
+                rows[s.start_row:s.end_row] = s.primitive_id
+            if (rows < 0).any():
+                raise ValueError(f"learn: the stored segments of demonstration '{d.name}' do not cover its "
+                                 f"{r.n_samples} rows; re-learn every task (wmra learn --relearn)")
+            out.append(rows)
+        return out
+
+    def held_segments(self, demos: Sequence[Demonstration]) -> list[StoredSegment]:
+        names = [d.name for d in demos if d.task in self.held_tasks]
+        return [s for name in names for s in self.previous.segments_of(name)]

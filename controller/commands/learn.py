@@ -1,5 +1,5 @@
-"""`wmra learn`: demonstrations -> the motion-primitive and task library (segment jointly, DMPs, frames;
-`learning.learn.learn`)."""
+"""`wmra learn`: demonstrations -> the motion-primitive and task library (segment, DMPs, frames;
+`learning.learn.learn`): a library grows by the tasks given, the others held as stored."""
 
 from __future__ import annotations
 
@@ -15,6 +15,9 @@ def register(sub, common) -> None:
     p.add_argument("demo_dirs", nargs="*", metavar="DEMO_DIR",
                    help="folder of demonstrations (*.csv + *.json); none: re-learn what the library stores")
     p.add_argument("--library", metavar="LIB", help="library file (created if missing; default [replay] library)")
+    p.add_argument("--relearn", action="store_true",
+                   help="re-segment every stored demonstration with the new ones (default: learn only the tasks "
+                        "with new demonstrations, the others held as stored)")
     add_segmentation_options(p)
     p.add_argument("--rate-hz", type=float, help="segmentation rate (default [learning] rate_hz, 10 Hz)")
     p.add_argument("--cluster-distance-m", type=float, default=0.03,
@@ -37,7 +40,7 @@ def run(args, config) -> int:
     library = library_path(args, config)
     if not args.demo_dirs and not library.exists():
         raise ValueError(f"wmra learn: give a DEMO_DIR (the library {library} does not exist yet)")
-    summary = learn(library, args.demo_dirs, settings)
+    summary = learn(library, args.demo_dirs, settings, relearn=args.relearn)
     if args.json:
         print(json.dumps(summary))
     return 0

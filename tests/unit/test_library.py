@@ -66,7 +66,7 @@ def test_create_read_replace_roundtrip(tmp_path):
     got = read_library(path)
     assert sorted(got.primitives) == [0, 1, 2] and got.settings["tag"] == "v2"
     with sqlite3.connect(path) as conn:
-        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 2
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
         assert conn.execute("SELECT COUNT(*) FROM learn_runs").fetchone()[0] == 2
     with pytest.raises(LibraryError, match="exists"):
         Library.create(path, content())
@@ -148,7 +148,7 @@ def _corrupt_pages(path):
     (lambda p: p.write_bytes(b""), "empty file"),
     (_sqlite_of_another_app, "another application"),
     (_newer_schema, "schema version 99 (newer)"),
-    (_older_schema, "schema version 1 (older); this wmra reads version 2 (tasks as steps"),
+    (_older_schema, "schema version 1 (older); this wmra reads version 3 (tasks as steps"),
     (_corrupt_pages, "corrupt"),
 ])
 def test_foreign_or_corrupt_files_are_reported_and_never_overwritten(tmp_path, make, needle):

@@ -124,7 +124,7 @@ def test_a_phrase_edit_is_kept_by_a_real_learn(tmp_path):
     content, _ = add_phrases(read_library(path), task, ["put it there"], str(path))
     with Library.open(path) as lib:
         lib.replace(content, learned=False)
-    learn(path, [demos], settings)
+    learn(path, [demos], settings, relearn=True)
     assert "put it there" in read_library(path).tasks[task].phrases
     # with no folder, wmra learn re-learns what the library stores (and a missing library is refused)
     assert main(["learn", "--library", str(path), "--chains", "1", "--iterations", "20"]) == 0

@@ -58,7 +58,6 @@ def data_birth_death(state: ChainState, i: int, rng: np.random.Generator, anneal
     """One collapsed data-driven birth or death proposal for series i. Returns (accepted, proposed, was_birth)."""
     N = state.data.n_series
     T = state.data.length(i)
-    h = state.hyper
     act = state.active(i)
     Ka = act.size
     unique = _unique_features(state, i)
@@ -169,8 +168,6 @@ def prior_birth_death(state: ChainState, inst: Instantiated, i: int, rng: np.ran
     birth of a feature whose theta and eta entries are drawn from their priors (their densities cancel against
     the proposal), or death of a unique feature chosen uniformly; z summed out by a forward pass.
     `slot` is the spare column (>= state.K) the newborn takes. Returns (accepted, proposed, was_birth)."""
-    N = state.data.n_series
-    h = state.hyper
     act = state.active(i)
     Ka = act.size
     unique = _unique_features(state, i)
