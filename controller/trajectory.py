@@ -8,9 +8,9 @@ Steps of `plan_trajectory`:
    solution (the first from the arm's configuration), so the arm follows one continuous branch; a sample the
    IK cannot reach fails the plan with its time.
 3. `retime`: the path is slowed down where it would exceed the joint speeds of the safety profile or the
-   end-effector speed limit (slower near the face), then where its joint accelerations or jerks would exceed
-   theirs, each scaled by `limit_fraction` to leave the safety filter headroom for position feedback; the path
-   itself is unchanged.
+   end-effector speed limit (slower near the face), then where its joint accelerations or jerks, over the
+   keypoint interval, would exceed theirs, each scaled by `limit_fraction` to leave the safety filter headroom for
+   position feedback; the path itself is unchanged.
 4. `ruckig_trajectory`: ruckig state-to-state segments between keypoints of the retimed joint path (position and
    velocity at each keypoint, a minimum duration equal to the plan's), within the joint speed, acceleration and
    jerk limits. Never ruckig waypoints (in the community build they call a cloud service). ruckig ignores
@@ -165,11 +165,16 @@ def joint_path(poses: np.ndarray, q_seed: np.ndarray, t_s: np.ndarray, limits) -
 
 
 def retime(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, limits: SafetyLimits,
-           mouth_m: np.ndarray | None, fraction: float, passes: int = 12) -> np.ndarray:
+           mouth_m: np.ndarray | None, fraction: float, passes: int = 12, window: int = 1) -> np.ndarray:
     """New sample times: each interval stretched (never shortened) so that joint and end-effector speeds stay
     within `fraction` of the limits, then, over a few passes, so that the joint accelerations and jerks of the
     retimed path do too (stretching time by s divides acceleration by s^2 and jerk by s^3: a cheap stand-in for
-    time-optimal path parameterisation, with the path itself unchanged)."""
+    time-optimal path parameterisation, with the path itself unchanged). Accelerations and jerks are those of the
+    path averaged over `window` samples: the ruckig segments join keypoints that far apart and meet the limits
+    themselves, and the sample-to-sample ripple of the IK path (0.1 mrad is 6000 deg/s^3 of jerk at 100 Hz) is no
+    motion they make."""
+    from learning.segmentation.preprocess import moving_average
+
     dt = np.diff(t_s)
     joint_dt = np.max(np.abs(np.diff(q, axis=0)) / (fraction * limits.speed_rad_s), axis=1)
     v_max = fraction * np.minimum(ee_speed_allowed(limits, positions_m[:-1], mouth_m),
@@ -177,9 +182,10 @@ def retime(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, limits: Safe
     ee_dt = np.linalg.norm(np.diff(positions_m, axis=0), axis=1) / v_max
     dt = _smooth_profile(np.maximum.reduce([dt, joint_dt, ee_dt]), np.maximum.reduce([dt, joint_dt, ee_dt]))
     a_max, j_max = fraction * limits.accel_rad_s2, fraction * limits.jerk_rad_s3
+    q_mean = moving_average(np.asarray(q, dtype=float), window // 2)
     for _ in range(passes):
         t = np.concatenate([[t_s[0]], t_s[0] + np.cumsum(dt)])
-        v = _velocities(t, q)
+        v = _velocities(t, q_mean)
         a = np.gradient(v, t, axis=0)
         jerk = np.gradient(a, t, axis=0)
         stretch = np.maximum.reduce([np.ones(len(t)), np.sqrt(np.max(np.abs(a) / a_max, axis=1)),
@@ -400,7 +406,8 @@ def plan_trajectory(job: PlanJob) -> JointTrajectory:
     positions = plan.pose[:, :3]
     mouth = job.objects.get("mouth")
     mouth_m = None if mouth is None else np.asarray(mouth, float)[:3]
-    t = retime(plan.t, q, positions, job.limits, mouth_m, job.settings.limit_fraction)
+    t = retime(plan.t, q, positions, job.limits, mouth_m, job.settings.limit_fraction,
+               window=_stride(plan.t, job.settings.keypoint_interval_s))
     return ruckig_trajectory(t, q, plan.fingers, plan.primitive, job.limits, job.settings.keypoint_interval_s,
                              job.settings.path_tolerance_m, job.settings.limit_fraction, run=job.run,
                              task=plan.task)

@@ -208,6 +208,28 @@ def test_retimed_ruckig_trajectory_stays_within_the_limits_and_on_the_path():
     assert np.max(distance_to_polyline(ee, poses[:, :3])) < 0.003
 
 
+def test_the_ripple_of_an_ik_path_does_not_slow_the_replay_and_the_limits_still_hold():
+    """0.1 mrad of sample-to-sample ripple (as IK leaves it) is thousands of deg/s^3 of jerk at 100 Hz: measured
+    sample by sample it would stretch the replay; over the keypoint interval it does not, and ruckig's
+    trajectory meets the limits either way."""
+    from controller.trajectory import joint_path, retime, ruckig_trajectory
+
+    limits = _limits()
+    t, poses = _plan_arc(4.0)
+    q = joint_path(poses, np.array(HOME_RAD), t, limits)
+    rippled = q + np.random.default_rng(0).uniform(-1e-4, 1e-4, q.shape)
+    smooth = retime(t, q, poses[:, :3], limits, None, 0.9, window=20)
+    by_sample = retime(t, rippled, poses[:, :3], limits, None, 0.9)
+    over_keypoints = retime(t, rippled, poses[:, :3], limits, None, 0.9, window=20)
+    assert by_sample[-1] > 1.3 * smooth[-1]
+    assert over_keypoints[-1] < 1.05 * smooth[-1]
+    traj = ruckig_trajectory(over_keypoints, rippled, np.zeros(t.size), np.zeros(t.size, int), limits, 0.2, 0.003,
+                             0.9)
+    accel = np.diff(traj.dq_rad_s, axis=0) / limits.dt_s
+    assert np.all(np.abs(traj.dq_rad_s) <= 0.9 * limits.speed_rad_s + 1e-9)
+    assert np.all(np.abs(accel) <= 0.9 * limits.accel_rad_s2 * 1.02)
+
+
 def test_position_extrema_beyond_the_limits_are_caught():
     from ruckig import InputParameter, Ruckig, Trajectory
 
