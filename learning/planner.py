@@ -27,14 +27,11 @@ from learning.textfiles import write_atomic
 PLAN_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw", "fingers", "primitive")
 PLAN_RATE_HZ = 100.0
 # After tau the DMP is a plain spring-damper; integration continues until the pose is this close to the goal
-# (or for at most `SETTLE_MAX_TAU` tau in all), so that each primitive hands the next one a settled state. It
-# settles at the time scale of a SETTLE_TAU_S move (shorter steps at their own): at a long step's, a spring of
-# natural frequency sqrt(K) / tau creeps the last centimetre in for seconds that no demonstration spent.
+# (or for at most `SETTLE_MAX_TAU` tau in all), so that each primitive hands the next one a settled state.
 SETTLE_POSITION_M = 0.0005
 SETTLE_ANGLE_RAD = 0.005
 SETTLE_FINGERS = 0.005
 SETTLE_MAX_TAU = 3.0
-SETTLE_TAU_S = 1.0
 
 
 class ArmModel(Protocol):
@@ -94,8 +91,7 @@ def _angle_between(q1: np.ndarray, q2: np.ndarray) -> float:
 
 
 def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) -> np.ndarray:
-    """Integrate a primitive's DMP step by step from `start` to `goal` over `tau`, then let it settle (at the time
-    scale of SETTLE_TAU_S at most): returns
+    """Integrate a primitive's DMP step by step from `start` to `goal` over `tau`, then let it settle: returns
     (M, 8) samples at dt, the first being `start`. The fingers stay between their start and goal values: a
     gripper moves one way within a step, and a DMP replaying a shape (Pastor's forcing term is not scaled by
     g - y0) would otherwise loosen a closed hand mid-step when a primitive learned from closing moves is replayed
@@ -105,8 +101,6 @@ def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) ->
     n_tau = int(round(tau / dt))
     n_max = int(math.ceil(SETTLE_MAX_TAU * tau / dt))
     for k in range(1, n_max + 1):
-        if k == n_tau + 1 and tau > SETTLE_TAU_S:
-            dmp.tau = SETTLE_TAU_S
         y, _ = dmp.step(dt)
         y = np.asarray(y, dtype=float)
         out.append(y)

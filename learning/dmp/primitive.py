@@ -312,24 +312,6 @@ class MovementPrimitive:
         """The current execution's duration (reset's; before any reset, the demonstration's)."""
         return self._tau if self._state is not None else self.demo_duration
 
-    @tau.setter
-    def tau(self, new_tau) -> None:
-        """Change the running execution's duration from its next step on, position and velocity continuous (the
-        scaled velocities v = tau x' and eta = tau omega are rescaled with it). After tau, where the forcing term
-        is off, it sets the time scale at which the spring-damper settles onto the goal (natural frequency
-        sqrt(K) / tau)."""
-        tau = arguments.positive(new_tau, "tau")
-        if self._state is None:
-            self.reset()
-        ratio = tau / self._tau
-        v = transformation.S_VECTORS + self._n_lin
-        self._state[v:v + self._n_lin] *= ratio
-        if self._quat_col >= 0:
-            eta = v + self._n_lin + 4
-            self._state[eta:eta + 3] *= ratio
-        self._params[transformation.P_TAU] = tau
-        self._tau = tau
-
     @property
     def goal(self) -> np.ndarray:
         """The current execution's goal (reset's or the last one set; before any reset, the demonstration's)."""

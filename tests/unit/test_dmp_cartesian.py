@@ -151,32 +151,3 @@ def test_fit_many_on_poses():
     residual = dmp.fit_many(demos)
     assert residual.rmse.shape == (2, 6)
     assert residual.rmse[:, :3].max() < 1e-3 and residual.rmse[:, 3].max() < 5e-3
-
-
-def test_a_new_duration_keeps_position_and_velocity_continuous_and_sets_how_fast_it_settles(fitted):
-    """Stepped past tau towards a goal the demonstration did not reach, the spring still lags; a shorter tau from
-    there on keeps the pose and its velocity and settles sooner (its natural frequency is sqrt(K) / tau)."""
-    dmp, t, Y = fitted
-    goal = Y[-1].copy()
-    goal[:3] += [0.05, -0.04, 0.03]
-    dt, tau = 0.01, 10.0
-
-    def settle_time(new_tau):
-        dmp.reset(start=Y[0], goal=goal, tau=tau)
-        for _ in range(int(round(tau / dt))):
-            y, yd = dmp.step(dt)
-        dmp.tau = new_tau
-        assert dmp.tau == new_tau
-        y1, yd1 = dmp.step(dt)
-        assert np.allclose(y1[:3], y[:3] + yd[:3] * dt, atol=2e-5)       # no jump in position or velocity
-        assert np.allclose(yd1[:3], yd[:3], atol=5e-3)
-        for k in range(2, 2000):
-            y1, _ = dmp.step(dt)
-            if np.linalg.norm(y1[:3] - goal[:3]) < 5e-4:
-                return k * dt
-        return math.inf
-
-    fast, slow = settle_time(1.0), settle_time(10.0)   # 0.25 s and 1.7 s
-    assert fast < 0.5 and fast < slow / 4
-    with pytest.raises(ValueError, match="tau"):
-        dmp.tau = -1.0

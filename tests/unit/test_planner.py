@@ -193,31 +193,3 @@ def test_learning_survives_a_one_row_blip_at_the_end(tmp_path):
         return out
     content = learn_library([stored_from_files(d) for d in demos], demos, SETTINGS, segmenter=blip)
     assert sorted(content.primitives) == [0, 1, 2, 3, 4]
-
-
-def test_a_long_step_settles_onto_its_goal_at_the_time_scale_of_a_short_move(monkeypatch):
-    """After tau the DMP is a spring-damper at its step's time scale: a 12 s step that lags its goal at tau would
-    creep the rest in for seconds. roll_out settles at SETTLE_TAU_S's instead, and still ends on the goal."""
-    from learning import planner
-    from learning.dmp import CartesianDMP
-
-    t = np.linspace(0.0, 2.0, 201)
-    u = t / 2.0
-    u = u ** 3 * (10 - 15 * u + 6 * u ** 2)
-    Y = np.column_stack([0.3 * u, 0.1 * np.sin(np.pi * u), 0.0 * u, np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1)),
-                         0.5 * u])
-    dmp = CartesianDMP(n_basis=20, n_extra=1)
-    dmp.fit(t, Y)
-    goal = Y[-1].copy()
-    goal[:3] += [0.08, -0.06, 0.05]
-    tau, dt = 12.0, 0.01
-
-    def settle_s() -> float:
-        out = planner.roll_out(dmp, Y[0], goal, tau, dt)
-        assert np.linalg.norm(out[-1, :3] - goal[:3]) <= planner.SETTLE_POSITION_M
-        return (out.shape[0] - 1) * dt - tau
-
-    quick = settle_s()
-    monkeypatch.setattr(planner, "SETTLE_TAU_S", 1e9)   # settling at the step's own time scale
-    slow = settle_s()                                   # 0.31 s and 2.7 s
-    assert quick < 1.0 and 4 * quick < slow
