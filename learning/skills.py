@@ -48,6 +48,7 @@ from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, StillRule,
 from learning.frames import (ROBOT_FRAME, FrameChoice, FrameSettings, SegmentEnd, estimate_along_move, goal_in_base,
                              infer_frame)
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
+from learning.growth import HeldTasks
 from learning.library_edit import PHRASE_EDITS, apply_phrase_edits
 from learning.textfiles import read_text
 
@@ -515,7 +516,7 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
         raise ValueError("learn: stored and parsed demonstrations differ in number")
     segmenter = segmenter or bparhmm_segmenter(settings)
     held_tasks = set(hold)
-    growth = _Growth.of(previous, held_tasks, demos, settings) if held_tasks else None
+    growth = HeldTasks.of(previous, held_tasks, demos, settings) if held_tasks else None
     reference = growth.previous.orientation_reference if growth else orientation_reference(demos)
     resampled = [resample(d, settings.rate_hz) for d in demos]
     short = [d.name for d in resampled if d.n_samples < 10]
@@ -626,61 +627,3 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
                              reference, max(next_id, previous.next_primitive_id if previous else 0), summary)
     content.check("learned library")
     return content
-
-
-# What a growing library must share with the library it grows: the rows (rate), the channels and the model.
-GROW_KEYS = (("rate_hz", lambda s: s.get("rate_hz")), ("channels", lambda s: list(s.get("channel_groups", []))),
-             ("model", lambda s: (s.get("segmentation") or {}).get("model")))
-
-
-@dataclass(frozen=True)
-class _Growth:
-    """A library grown around tasks held as stored: what the held demonstrations and primitives are."""
-
-    previous: LibraryContent
-    held_tasks: frozenset[str]
-    preprocessing: dict
-    primitive_ids: frozenset[int]
-
-    @classmethod
-    def of(cls, previous: LibraryContent | None, held_tasks: set[str], demos: Sequence[Demonstration],
-           settings: LearnSettings) -> "_Growth":
-        if previous is None:
-            raise ValueError("learn: tasks to hold need the library that stores them")
-        missing = sorted(held_tasks - set(previous.tasks))
-        if missing:
-            raise ValueError(f"learn: the library stores no task {', '.join(map(repr, missing))} to hold")
-        mine, theirs = settings.to_json_dict(), previous.settings
-        for key, value in GROW_KEYS:
-            if value(mine) != value(theirs):
-                raise ValueError(f"learn: the library was learned with {key} {value(theirs)!r}, these settings "
-                                 f"ask for {value(mine)!r}; re-learn every task with them (wmra learn --relearn)")
-        pre = (theirs.get("segmentation") or {}).get("preprocessing")
-        if not isinstance(pre, dict) or previous.orientation_reference is None:
-            raise ValueError("learn: the library does not keep the scaling its behaviours were learned in (learned "
-                             "by an older wmra); re-learn every task once (wmra learn --relearn)")
-        names = {d.name for d in demos if d.task in held_tasks}
-        ids = {s.primitive_id for s in previous.segments if s.demonstration in names}
-        ids |= {p for t in held_tasks for p in previous.tasks[t].primitives}
-        return cls(previous, frozenset(held_tasks), pre, frozenset(ids))
-
-    def held_rows(self, demos: Sequence[Demonstration], resampled: Sequence[Demonstration]
-                  ) -> list[np.ndarray | None]:
-        """Per demonstration of a held task its rows' primitive ids as stored; None for the others."""
-        out: list[np.ndarray | None] = []
-        for d, r in zip(demos, resampled):
-            if d.task not in self.held_tasks:
-                out.append(None)
-                continue
-            rows = np.full(r.n_samples, -1, dtype=np.int64)
-            for s in self.previous.segments_of(d.name):
-                rows[s.start_row:s.end_row] = s.primitive_id
-            if (rows < 0).any():
-                raise ValueError(f"learn: the stored segments of demonstration '{d.name}' do not cover its "
-                                 f"{r.n_samples} rows; re-learn every task (wmra learn --relearn)")
-            out.append(rows)
-        return out
-
-    def held_segments(self, demos: Sequence[Demonstration]) -> list[StoredSegment]:
-        names = [d.name for d in demos if d.task in self.held_tasks]
-        return [s for name in names for s in self.previous.segments_of(name)]
