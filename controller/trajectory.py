@@ -170,9 +170,9 @@ def retime(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, limits: Safe
     within `fraction` of the limits, then, over a few passes, so that the joint accelerations and jerks of the
     retimed path do too (stretching time by s divides acceleration by s^2 and jerk by s^3: a cheap stand-in for
     time-optimal path parameterisation, with the path itself unchanged). Accelerations and jerks are those of the
-    path averaged over `window` samples: the ruckig segments join keypoints that far apart and meet the limits
-    themselves, and the sample-to-sample ripple of the IK path (0.1 mrad is 6000 deg/s^3 of jerk at 100 Hz) is no
-    motion they make."""
+    path averaged over `window` samples (the keypoint interval on the plan's clock; the ruckig segments join
+    keypoints about that far apart and meet the limits themselves): the sample-to-sample ripple of the IK path
+    (0.1 mrad is 6000 deg/s^3 of jerk at 100 Hz) is no motion they make."""
     from learning.segmentation.preprocess import moving_average
 
     dt = np.diff(t_s)

@@ -22,6 +22,15 @@ GROW_KEYS = (("rate_hz", lambda s: s.get("rate_hz")), ("channels", lambda s: lis
              ("model", lambda s: (s.get("segmentation") or {}).get("model")))
 
 
+def check_growable(previous: LibraryContent, settings: LearnSettings) -> None:
+    """Raises ValueError where `settings` differ from the library's in what GROW_KEYS names."""
+    mine, theirs = settings.to_json_dict(), previous.settings
+    for key, value in GROW_KEYS:
+        if value(mine) != value(theirs):
+            raise ValueError(f"learn: the library was learned with {key} {value(theirs)!r}, these settings ask for "
+                             f"{value(mine)!r}; re-learn every task with them (wmra learn --relearn)")
+
+
 @dataclass(frozen=True)
 class HeldTasks:
     """The tasks a growing library holds as stored: their demonstrations' labels, the primitives they use, and the
@@ -40,12 +49,8 @@ class HeldTasks:
         missing = sorted(held_tasks - set(previous.tasks))
         if missing:
             raise ValueError(f"learn: the library stores no task {', '.join(map(repr, missing))} to hold")
-        mine, theirs = settings.to_json_dict(), previous.settings
-        for key, value in GROW_KEYS:
-            if value(mine) != value(theirs):
-                raise ValueError(f"learn: the library was learned with {key} {value(theirs)!r}, these settings "
-                                 f"ask for {value(mine)!r}; re-learn every task with them (wmra learn --relearn)")
-        pre = (theirs.get("segmentation") or {}).get("preprocessing")
+        check_growable(previous, settings)
+        pre = (previous.settings.get("segmentation") or {}).get("preprocessing")
         if not isinstance(pre, dict) or previous.orientation_reference is None:
             raise ValueError("learn: the library does not keep the scaling its behaviours were learned in (learned "
                              "by an older wmra); re-learn every task once (wmra learn --relearn)")

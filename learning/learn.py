@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from learning.demonstrations import Demonstration, read_demonstration_dir
+from learning.growth import check_growable
 from learning.library import LibraryContent, read_library, write_library, writing
 from learning.skills import LearnSettings, bparhmm_segmenter, learn_library, merge_demonstrations, parse_stored, \
     stored_from_files
@@ -43,6 +44,7 @@ def learn(library: str | Path, demo_dirs: Sequence[str | Path], settings: LearnS
         demos = parse_stored(stored)
         changed = _tasks_to_learn(previous, demos, added) if previous else None
         if changed is not None and not changed and demo_dirs and not relearn:
+            check_growable(previous, settings)   # other settings than the library's want --relearn, said so
             log.info("%s: nothing new to learn; left as it is", lib)
             return {"library": str(lib), "n_demonstrations": len(stored), "added": [], "already_stored": skipped,
                     "unchanged": True, "held": sorted(previous.tasks), "learned": []}
@@ -74,8 +76,8 @@ def learn(library: str | Path, demo_dirs: Sequence[str | Path], settings: LearnS
 
 
 def _tasks_to_learn(previous: LibraryContent, demos: Sequence[Demonstration], added: Sequence[str]) -> set[str]:
-    """The tasks a learn must learn again: those with an added demonstration, those stored without steps, and
-    those whose stored demonstrations are no longer the ones their steps were learned from (one was removed)."""
+    """The tasks a learn must learn again: those with an added demonstration, those the library has no task of,
+    and those whose stored demonstrations are no longer the ones their steps were learned from (one was removed)."""
     added_names = set(added)
     changed = {d.task for d in demos if d.name in added_names or d.task not in previous.tasks}
     for name, task in previous.tasks.items():

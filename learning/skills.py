@@ -568,15 +568,15 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
         primitives[pid] = Primitive(pid, choice, DMP_FORMAT, dmp_data, stats)
         log.info("primitive %d: %d segments, %.2f s, frame %s (%s)", pid, len(mine), stats["duration_s"],
                  choice.frame, choice.method)
-    for pid in held_ids:   # its DMP and frame as stored; the tasks that use it now
-        p = growth.previous.primitives[pid]
-        tasks_using = set(p.stats.get("tasks", [])) | {demos[s.demo].task for s in segments if pid_of[s.label] == pid}
-        primitives[pid] = replace(p, stats={**p.stats, "tasks": sorted(tasks_using)})
-
     stored_segments = [StoredSegment(demos[s.demo].name, s.start_row, s.end_row, s.t_start, s.t_end,
                                      pid_of[s.label]) for s in segments]
     if growth:
         stored_segments = growth.held_segments(demos) + stored_segments
+        task_of = {d.name: d.task for d in demos}
+        for pid in held_ids:   # its DMP and frame as stored; the tasks whose segments it fills now
+            p = growth.previous.primitives[pid]
+            using = sorted({task_of[s.demonstration] for s in stored_segments if s.primitive_id == pid})
+            primitives[pid] = replace(p, stats={**p.stats, "tasks": using})
     tasks: dict[str, Task] = {}
     ties = []
     phrase_edits = {k: v for k, v in (previous.settings.get(PHRASE_EDITS, {}) if previous else {}).items()
@@ -624,6 +624,6 @@ def learn_library(stored: Sequence[StoredDemonstration], demos: Sequence[Demonst
     if scaling is not None:
         learned_with["segmentation"]["preprocessing"] = scaling
     content = LibraryContent(list(stored), stored_segments, primitives, tasks, {**learned_with, **kept},
-                             reference, max(next_id, previous.next_primitive_id if previous else 0), summary)
+                             reference, next_id, summary)
     content.check("learned library")
     return content

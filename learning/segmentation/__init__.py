@@ -84,7 +84,7 @@ def _labels_keeping_held(z: list[np.ndarray], values: np.ndarray, held: list[np.
     above all held ones (in order of first appearance); the first ar_order rows of a segmented series take its
     first estimated label."""
     H = values.size
-    top = int(max(int(np.concatenate([h for h in held if h is not None]).max()), int(values.max()))) + 1
+    top = int(np.concatenate([h for h in held if h is not None]).max()) + 1
     mapping: dict[int, int] = {f: int(values[f]) for f in range(H)}
     out = []
     for zi, h in zip(z, held):
@@ -127,6 +127,8 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
     scaled = pre.apply(series)
     if resume is not None and int(resume.get("seed", settings.seed)) != settings.seed:
         raise ValueError(f"resume: the saved run used seed {resume.get('seed')}, these settings seed {settings.seed}")
+    if resume is not None and held is not None:
+        raise ValueError("resume: a run with held series cannot be resumed")
     values, held_z = _held_rows(held, series, settings.ar_order, switch_points)
     outputs = run_chains(scaled, settings, progress, resume=resume["chains"] if resume is not None else None,
                          switch_points=switch_points, held_z=held_z)

@@ -197,12 +197,13 @@ class ChainState:
     def owners(self) -> np.ndarray:
         return self.F.sum(axis=0).astype(np.int64)
 
-    def free_features(self) -> np.ndarray:
-        """Per feature, whether no held series owns it (a held series' features are its own as given; only the
-        others can be split, merged, born or die)."""
+    def free_features(self, F: np.ndarray | None = None) -> np.ndarray:
+        """Per feature of F (default the state's), whether no held series owns it (a held series' features are its
+        own as given; only the others can be split, merged, born or die; held rows never change)."""
+        F = self.F if F is None else F
         if self.data.held is None or not self.data.held.any():
-            return np.ones(self.K, dtype=bool)
-        return ~self.F[self.data.held].any(axis=0)
+            return np.ones(F.shape[1], dtype=bool)
+        return ~F[self.data.held].any(axis=0)
 
     def recompute_stats(self) -> None:
         """Statistics from scratch (also stops the drift of running sums) and the cached log m(Y_k)."""

@@ -53,12 +53,9 @@ def initial_state(data: SeriesData, prior: mniw.MNIWPrior, settings: Segmentatio
     free = [i for i in range(N) if held_z[i] is None]
     # blocks no shorter than the minimum duration (a series too short for two gets one)
     # (where a series' behaviour may change only at its blocks' starts, the edges are block starts)
-    if settings.init == "shared":
-        blocks = {i: 1 for i in free}
-    else:
-        blocks = {i: max(1, min(settings.init_blocks, data.length(i) // dmin)) for i in free}
-        if data.starts is not None:
-            blocks = {i: b if data.starts[i] is None else min(b, data.starts[i].size) for i, b in blocks.items()}
+    blocks = {i: max(1, min(settings.init_blocks, data.length(i) // dmin)) for i in free}
+    if data.starts is not None:
+        blocks = {i: b if data.starts[i] is None else min(b, data.starts[i].size) for i, b in blocks.items()}
     K = H + (1 if settings.init == "shared" else sum(blocks.values()))
     F = np.zeros((N, K), dtype=bool)
     z_parts = []
@@ -210,8 +207,6 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
     data = SeriesData.from_scaled(scaled, settings.ar_order, settings.intercept, switch_points, held)
     prior = make_prior(scaled, settings)
     first = 0
-    if resume is not None and held_z is not None:
-        raise ValueError("resume: a run with held series cannot be resumed")
     if resume is None:
         state = initial_state(data, prior, settings, rng, held_z)
     else:

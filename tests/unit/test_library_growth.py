@@ -71,7 +71,7 @@ def test_the_new_task_reuses_the_stored_grasp_and_its_own_primitives_are_new(gro
     assert place.steps[1].fingers_goal > 0.9 and place.steps[1].frame.frame == "bottle"
     closing = [s for s in move.steps if s.primitive == grasp]
     assert {s.frame.frame for s in closing} >= {"bottle", "cup"}, [(s.primitive, s.frame.frame) for s in move.steps]
-    assert "move bottle" in content.primitives[grasp].stats["tasks"]
+    assert content.primitives[grasp].stats["tasks"] == ["move bottle", "place bottle"]
     new = set(move.primitives) - set(place.primitives) - set(before["dmps"])
     assert new and min(new) >= before["content"].next_primitive_id
 
@@ -113,6 +113,8 @@ def test_a_library_grows_only_with_the_settings_it_was_learned_with(grown, tmp_p
     err = capsys.readouterr().err.strip().splitlines()[-1]    # the error's one line, after the learn's log
     assert code != 0 and "learned with model 'var1', these settings ask for 'moves'" in err and "--relearn" in err
     assert copy.read_bytes() == data
+    with pytest.raises(ValueError, match="learned with model 'var1'"):     # folders that add nothing: said too
+        learn(copy, [root / "move"], LearnSettings(chains=1, iterations=5, seed=0, workers=1, model="moves"))
 
 
 def test_an_older_library_is_read_migrated_by_its_next_write_or_asked_to_re_learn(grown, tmp_path):

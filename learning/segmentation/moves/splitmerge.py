@@ -58,19 +58,11 @@ def _log_choice(state: ChainState, F: np.ndarray, i: int, j: int, ki: int, kj: i
                 counts: np.ndarray, logm: np.ndarray) -> float:
     """log q of choosing ki (uniform among anchor i's features) then kj (`_kj_log_probs` over anchor j's) on the
     state (F, statistics): the choice part of a reverse move, scored on the proposed state."""
-    free = _free_of(state, F)
+    free = state.free_features(F)
     act_i = np.flatnonzero(F[i] & free).astype(np.int64)
     act_j = np.flatnonzero(F[j] & free).astype(np.int64)
     lq = _kj_log_probs(state, ki, act_j, raw, counts, logm)
     return -math.log(act_i.size) + float(lq[int(np.flatnonzero(act_j == kj)[0])])
-
-
-def _free_of(state: ChainState, F: np.ndarray) -> np.ndarray:
-    """Features of F that no held series owns (held rows never change, so neither does this for their columns)."""
-    held = state.data.held
-    if held is None or not held.any():
-        return np.ones(F.shape[1], dtype=bool)
-    return ~F[held].any(axis=0)
 
 
 def _accept(state: ChainState, F: np.ndarray, raw: np.ndarray, counts: np.ndarray, logm: np.ndarray,
