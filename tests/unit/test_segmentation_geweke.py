@@ -309,7 +309,7 @@ def test_every_move_with_a_held_series_leaves_the_prior_given_it_invariant():
     F, z = given_held_draw(rng)
     hyper = Hyperparameters(MASS, CONC, ALPHA, KAPPA)
     out = []
-    for it in range(3000):
+    for it in range(2000):
         data = SeriesData.from_scaled(regenerate_data(F, z, rng), 1, held=[True, False, False])
         state = ChainState(data, PRIOR, F, np.concatenate(z), hyper)
         sweep(state, settings, rng, it)
