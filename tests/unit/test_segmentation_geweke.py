@@ -154,9 +154,9 @@ def reference_three():
     return prior_stats(20000, seed=98, n_series=3)
 
 
-def _assert_matches(chain, reference):
+def _assert_matches(chain, reference, names=NAMES):
     z = z_scores(chain, reference)
-    msg = ", ".join(f"{n}: z={v:+.1f}" for n, v in zip(NAMES, z))
+    msg = ", ".join(f"{n}: z={v:+.1f}" for n, v in zip(names, z))
     assert np.all(np.abs(z) < THRESHOLD), msg
 
 
@@ -317,4 +317,4 @@ def test_every_move_with_a_held_series_leaves_the_prior_given_it_invariant():
         F, z = state.F.copy(), [state.z(i).copy() for i in range(3)]
         assert np.array_equal(F[0, :2], HELD_F) and not F[0, 2:].any() and np.array_equal(z[0], HELD_Z)
         out.append(stats_of(F, z, series=1))
-    _assert_matches(np.array(out), reference)
+    _assert_matches(np.array(out), reference, tuple(n.replace("series 0", "series 1") for n in NAMES))
