@@ -197,7 +197,7 @@ def retime(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, limits: Safe
     return np.concatenate([[t_s[0]], t_s[0] + np.cumsum(dt)])
 
 
-SMOOTHING_SAMPLES = 10
+SMOOTHING_SAMPLES = 5
 
 
 def _smooth_profile(dt: np.ndarray, floor: np.ndarray) -> np.ndarray:
