@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import sys
 
+from controller.commands.client_options import add_client_options
 from controller.errors import WmraError
 
 log = logging.getLogger("wmra.joystick")
@@ -13,8 +14,7 @@ log = logging.getLogger("wmra.joystick")
 def register(sub, common) -> None:
     p = sub.add_parser("joystick", parents=[common], help="teleoperate the arm from the terminal (or a gamepad)",
                        description=__doc__.splitlines()[0])
-    p.add_argument("--connect", metavar="ENDPOINT", help="the service's zenoh endpoint (default tcp/127.0.0.1:7447)")
-    p.add_argument("--arm", metavar="NAME", help="arm name (default jaco)")
+    add_client_options(p)
     p.add_argument("--speed", type=float, default=0.05, metavar="M_S", help="hand speed in m/s (default 0.05)")
     p.add_argument("--turn", type=float, default=0.3, metavar="RAD_S", help="wrist speed in rad/s (default 0.3)")
     p.add_argument("--no-gamepad", action="store_true", help="ignore /dev/input/js0")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 
+from controller.commands.client_options import add_client_options
 from controller.errors import WmraError
 
 log = logging.getLogger("wmra.keypoints")
@@ -30,8 +31,7 @@ def register(sub, common) -> None:
     p.add_argument("--task", help="follow --record: the task demonstrated (required with --record)")
     p.add_argument("--phrase", action="append", default=[], metavar="P",
                    help="follow --record: a phrase that asks for the task (repeatable)")
-    p.add_argument("--connect", metavar="ENDPOINT", help="the service's zenoh endpoint (default tcp/127.0.0.1:7447)")
-    p.add_argument("--arm", metavar="NAME", help="arm name (default jaco)")
+    add_client_options(p)
     p.set_defaults(func=run)
 
 

@@ -6,6 +6,7 @@ import json
 import logging
 import sys
 
+from controller.commands.client_options import add_client_options
 from controller.errors import WmraError
 
 log = logging.getLogger("wmra.say")
@@ -15,8 +16,7 @@ def register(sub, common) -> None:
     p = sub.add_parser("say", parents=[common], help="ask for a task in words (\"drink water\", \"stop\")",
                        description=__doc__.splitlines()[0])
     p.add_argument("text", help="what the user said (a transcript)")
-    p.add_argument("--connect", metavar="ENDPOINT", help="the service's zenoh endpoint (default tcp/127.0.0.1:7447)")
-    p.add_argument("--arm", metavar="NAME", help="arm name (default jaco)")
+    add_client_options(p)
     p.add_argument("--yes", action="store_true", help="do not ask for confirmation")
     p.set_defaults(func=run)
 
