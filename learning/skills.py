@@ -50,6 +50,7 @@ from learning.frames import (ROBOT_FRAME, FrameChoice, FrameSettings, SegmentEnd
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
 from learning.growth import HeldTasks
 from learning.library_edit import PHRASE_EDITS, apply_phrase_edits
+from learning.strokes import DESCRIPTOR_NAMES, StrokeRule, sample_labels, stroke_descriptors, stroke_labels, strokes_of
 from learning.textfiles import read_text
 
 log = logging.getLogger("wmra.learn")
@@ -108,11 +109,12 @@ def bparhmm_segmenter(settings: LearnSettings, progress: Callable | None = None)
     """The project's BP-AR-HMM (learning.segmentation): the settings' model and budget."""
 
     def run(series: list[np.ndarray], switch_points: list[np.ndarray] | None = None,
-            held: list[np.ndarray | None] | None = None, preprocessing: dict | None = None) -> SegmentationOutcome:
+            held: list[np.ndarray | None] | None = None, preprocessing: dict | None = None,
+            strokes: bool = False) -> SegmentationOutcome:
         from learning.segmentation import segment
         from learning.segmentation.models import model_named
 
-        seg = model_named(settings.model).settings(settings.rate_hz, at_rests=switch_points is not None,
+        seg = model_named(settings.model).settings(settings.rate_hz, at_rests=strokes or switch_points is not None,
                                                    chains=settings.chains,
                                                    iterations=settings.iterations, seed=settings.seed,
                                                    workers=settings.workers, **settings.segmentation_overrides)
@@ -139,6 +141,8 @@ def _segment_moves(series: list[np.ndarray], resampled: Sequence[Demonstration],
     from learning.segmentation.models import model_named
 
     model = model_named(settings.model)
+    if model.strokes is not None:
+        return _segment_strokes(resampled, settings, model.strokes, segmenter, held, preprocessing)
     rule = model.still
     moving, switch = model.moves_of(resampled)
     kept = [s[m] for s, m in zip(series, moving)]
@@ -159,6 +163,35 @@ def _segment_moves(series: list[np.ndarray], resampled: Sequence[Demonstration],
                                                    "of": int(sum(m.size for m in moving))}}
     if switch is not None:   # one behaviour per move: how many moves the demonstrations make
         summary["preprocessing"]["moves"] = int(sum(s.size for s in switch))
+    return SegmentationOutcome(labels, summary)
+
+
+def _segment_strokes(resampled: Sequence[Demonstration], settings: LearnSettings, rule: StrokeRule,
+                     segmenter: Segmenter, held: list[np.ndarray | None] | None = None,
+                     preprocessing: dict | None = None) -> SegmentationOutcome:
+    """Segment the demonstrations' strokes (learning.strokes): the segmenter sees one row per stroke, its
+    description, and every sample takes its stroke's label. `held`: per demonstration its samples' stored labels
+    (read back stroke by stroke), with the stored `preprocessing`."""
+    if tuple(settings.channels) != DEFAULT_CHANNELS:
+        raise ValueError(f"learn: the strokes model describes the hand's pose and fingers itself; [learning] "
+                         f"channels must be left at {', '.join(DEFAULT_CHANNELS)} (got {', '.join(settings.channels)}) "
+                         f"or another model chosen")
+    strokes = [strokes_of(d, rule, settings.rate_hz) for d in resampled]
+    series = [stroke_descriptors(d, s, rule) for d, s in zip(resampled, strokes)]
+    log.info("segmenting %d demonstrations as %d strokes (%d holds)%s", len(series), sum(len(s) for s in strokes),
+             sum(st.hold for s in strokes for st in s),
+             "" if held is None else f"; {sum(h is not None for h in held)} held as stored")
+    given = {} if held is None else {"held": [None if h is None else stroke_labels(h, s) for h, s in zip(held, strokes)],
+                                     "preprocessing": preprocessing}
+    outcome = segmenter(series, strokes=True, **given)
+    if len(outcome.labels) != len(series):
+        raise ValueError(f"segmentation returned {len(outcome.labels)} label sequences for {len(series)} series")
+    labels = [sample_labels(lab, s, d.n_samples) for lab, s, d in zip(outcome.labels, strokes, resampled)]
+    summary = dict(outcome.summary)
+    summary["preprocessing"] = {**summary.get("preprocessing", {}),
+                                "strokes": {**rule.to_dict(), "descriptors": list(DESCRIPTOR_NAMES),
+                                            "moves": int(sum(not st.hold for s in strokes for st in s)),
+                                            "holds": int(sum(st.hold for s in strokes for st in s))}}
     return SegmentationOutcome(labels, summary)
 
 

@@ -30,8 +30,9 @@ def _check_series(series: list[np.ndarray], ar_order: int) -> list[np.ndarray]:
             d = y.shape[1]
         if y.shape[1] != d:
             raise ValueError(f"segment: series {i} has {y.shape[1]} channels, series 0 has {d}")
-        if y.shape[0] < ar_order + 2:
-            raise ValueError(f"segment: series {i} has {y.shape[0]} rows; at least {ar_order + 2} are needed")
+        need = ar_order + 2 if ar_order else 1   # a row to condition on and two to model; a mixture needs one
+        if y.shape[0] < need:
+            raise ValueError(f"segment: series {i} has {y.shape[0]} rows; at least {need} are needed")
         if not np.isfinite(y).all():
             r, c = np.argwhere(~np.isfinite(y))[0]
             raise ValueError(f"segment: series {i}, row {r}, channel {c}: not a finite number")

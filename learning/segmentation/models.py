@@ -5,7 +5,9 @@ model's; the budget (chains, iterations, seed, workers) is never part of a model
 A model's minimum duration is given in seconds and turned into steps at the data's rate, so the same model means
 the same thing at 10 Hz and at 30 Hz. A model may leave still samples out (`still`): where the series are
 demonstrations, `wmra learn` segments only the samples where the hand or the fingers move and gives every still
-sample the label of the move it ends (other series are segmented whole).
+sample the label of the move it ends (other series are segmented whole). A model may instead segment strokes
+(`strokes`, learning.strokes): where the series are demonstrations, the sampler sees one row per move or hold, its
+description, and every sample takes its stroke's label.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 
 from learning.demonstrations import Demonstration, StillRule, move_starts, moving_samples
 from learning.segmentation.settings import SegmentationSettings
+from learning.strokes import StrokeRule
 
 BUDGET = ("chains", "iterations", "seed", "workers")
 
@@ -32,6 +35,8 @@ class SegmentationModel:
     # demonstrations: a behaviour changes only where a move begins after a rest, so a move is one segment, with
     # `at_rests` (SegmentationSettings fields) applied on top of `values` there
     switch_at_rests: bool = False
+    # demonstrations: one row per stroke (a move or a hold) instead of one per sample, with `at_rests` applied
+    strokes: StrokeRule | None = None
     at_rests: Mapping[str, Any] = field(default_factory=dict)
 
     def settings(self, rate_hz: float, at_rests: bool = False, **overrides: Any) -> SegmentationSettings:
@@ -62,7 +67,8 @@ class SegmentationModel:
     def to_dict(self) -> dict:
         return {"name": self.name, "summary": self.summary, "values": dict(self.values),
                 "min_duration_s": self.min_duration_s, "still": self.still.to_dict() if self.still else None,
-                "switch_at_rests": self.switch_at_rests, "at_rests": dict(self.at_rests)}
+                "switch_at_rests": self.switch_at_rests,
+                "strokes": self.strokes.to_dict() if self.strokes else None, "at_rests": dict(self.at_rests)}
 
 
 # The seed paper's method as it states it: Fox's preprocessing and parameters, AR order 1, the reversible-jump
@@ -100,7 +106,17 @@ RESTS = SegmentationModel(
     dict(ar_order=2, intercept=True), still=StillRule(), switch_at_rests=True,
     at_rests=dict(sticky_kappa=0.0, sample_sticky_kappa=False))
 
-MODELS: dict[str, SegmentationModel] = {m.name: m for m in (PAPER, VAR1, AFFINE2, MOVES, RESTS)}
+# Strokes: where the series are demonstrations, each move from rest to rest and each hold of at least 1 s is one
+# observation, described by how far the hand travels along and turns about each base axis and how much the
+# fingers change (learning.strokes); the behaviours are Gaussian clusters of those descriptions (AR order 0 with
+# the intercept: y = b + e), with no sticky bonus (two strokes in a row are not the same behaviour by default).
+# Other series are segmented as by `var1`.
+STROKES = SegmentationModel(
+    "strokes", "one observation per move or hold, what it does wherever it happens; var1 on other series",
+    {}, strokes=StrokeRule(),
+    at_rests=dict(ar_order=0, intercept=True, sticky_kappa=0.0, sample_sticky_kappa=False))
+
+MODELS: dict[str, SegmentationModel] = {m.name: m for m in (PAPER, VAR1, AFFINE2, MOVES, RESTS, STROKES)}
 DEFAULT_MODEL = "var1"
 
 

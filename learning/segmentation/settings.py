@@ -84,7 +84,8 @@ class SegmentationSettings:
         need(self.init in INIT_RULES, f"init must be one of {', '.join(INIT_RULES)} (got {self.init!r})")
         need(isinstance(self.smooth_radius, int) and self.smooth_radius >= 0,
              f"smooth radius must be an integer >= 0 (got {self.smooth_radius})")
-        need(isinstance(self.ar_order, int) and self.ar_order >= 1, f"ar_order must be >= 1 (got {self.ar_order})")
+        need(isinstance(self.ar_order, int) and self.ar_order >= 0, f"ar_order must be >= 0 (got {self.ar_order})")
+        need(self.ar_order >= 1 or self.intercept, "ar_order 0 needs the intercept (a mixture: y_t = b + e_t)")
         need(isinstance(self.min_duration, int) and self.min_duration >= 1,
              f"min_duration must be an integer >= 1 (got {self.min_duration})")
         for name in ("ibp_mass", "ibp_conc", "trans_alpha", "s0_scale", "k0_scale", "k0_intercept", "hyper_step"):

@@ -1,0 +1,165 @@
+"""A demonstration as strokes: its moves from rest to rest and the holds between them (the `strokes` model,
+docs/segmentation.md, "Strokes").
+
+A sample is still under a StillRule. A move is a run of moving samples that gets somewhere: the hand travels at
+least `min_span_m` or turns at least `min_turn_rad`, or the fingers change by at least `min_fingers`; a shorter run
+(a sensor blip, a settling twitch) belongs to the rest around it. A move has one peak of speed: where the hand
+slows almost to rest between two peaks (under `dip_fraction` of both), it is two moves. A rest of at least `hold_s` between two moves is a
+hold, a stroke of its own (the user drinks, the water runs); a shorter pause belongs to the move before it, the rest
+before the first move to that move, and the rest after the last stroke to it. So the strokes tile the
+demonstration.
+
+Each stroke is described by what it does, not where: how far the hand travels along each axis of the base frame,
+how far it turns about each, how much the fingers change, every magnitude saturating (x / (x + scale)), so that
+the same move at another place, a little longer or shorter, or in the other direction along the same axes (a
+lift and a put-down, the way to the mouth and back) has nearly the same description. A hold is all zeros.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from learning.demonstrations import Demonstration, StillRule, moving_samples
+
+DESCRIPTOR_NAMES = ("travel_x", "travel_y", "travel_z", "turn_x", "turn_y", "turn_z", "fingers")
+
+
+@dataclass(frozen=True)
+class StrokeRule:
+    still: StillRule = field(default_factory=StillRule)
+    min_span_m: float = 0.01        # a move spans at least this (the diagonal of its positions' bounding box) ...
+    min_turn_rad: float = 0.05      # ... or turns at least this from its first sample ...
+    min_fingers: float = 0.05       # ... or changes the fingers by at least this
+    hold_s: float = 1.0             # a rest at least this long between two moves is a hold
+    # a move whose hand slows to under this share of its peak speeds before and after is two moves (one speed
+    # peak per move); the hand's speed counts its turning as that of a point `turn_radius_m` away
+    dip_fraction: float = 0.1
+    turn_radius_m: float = 0.1
+    travel_scale_m: float = 0.02    # the saturation scales of the description
+    turn_scale_rad: float = 0.09
+    fingers_scale: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("min_span_m", "min_turn_rad", "min_fingers", "hold_s", "dip_fraction", "turn_radius_m",
+                     "travel_scale_m", "turn_scale_rad", "fingers_scale"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"stroke rule: {name} must be a positive number (got {value!r})")
+
+    def to_dict(self) -> dict:
+        return {"still": self.still.to_dict(), "min_span_m": self.min_span_m, "min_turn_rad": self.min_turn_rad,
+                "min_fingers": self.min_fingers, "hold_s": self.hold_s, "dip_fraction": self.dip_fraction,
+                "turn_radius_m": self.turn_radius_m, "travel_scale_m": self.travel_scale_m,
+                "turn_scale_rad": self.turn_scale_rad, "fingers_scale": self.fingers_scale}
+
+
+@dataclass(frozen=True)
+class Stroke:
+    start: int          # first sample
+    end: int            # one past the last sample
+    hold: bool          # a hold (the hand and fingers still) rather than a move
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) of every run of True."""
+    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
+
+
+def _gets_somewhere(demo: Demonstration, a: int, b: int, rule: StrokeRule) -> bool:
+    lo = max(a - 1, 0)   # from the rest before the run
+    span = float(np.linalg.norm(np.ptp(demo.pose[lo:b, :3], axis=0)))
+    q = demo.pose[lo:b, 3:7]
+    turn = float(2.0 * np.arccos(np.clip(np.abs(q @ q[0]), 0.0, 1.0)).max())
+    return span >= rule.min_span_m or turn >= rule.min_turn_rad or float(np.ptp(demo.fingers[lo:b])) >= rule.min_fingers
+
+
+def hand_speed(demo: Demonstration, rule: StrokeRule) -> np.ndarray:
+    """(N,) per sample the hand's speed over the step to it (m/s; the first sample as its successor), its turning
+    counted as the speed of a point `turn_radius_m` from the tool centre point."""
+    if demo.n_samples < 2:
+        return np.zeros(demo.n_samples)
+    dt = np.diff(demo.t)
+    q = demo.pose[:, 3:7]
+    turn = 2.0 * np.arccos(np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=1)), 0.0, 1.0))
+    step = (np.linalg.norm(np.diff(demo.pose[:, :3], axis=0), axis=1) + rule.turn_radius_m * turn) / dt
+    return np.concatenate([step[:1], step])
+
+
+def _split_at_dips(speed: np.ndarray, a: int, b: int, fraction: float) -> list[tuple[int, int]]:
+    """[a, b) cut at every sample where the speed has a local minimum under `fraction` of the highest speed on
+    each side of it (within the run)."""
+    cuts = []
+    lo = a
+    for k in range(a + 1, b - 1):
+        if speed[k] <= speed[k - 1] and speed[k] < speed[k + 1]:
+            before, after = float(speed[lo:k].max()), float(speed[k + 1:b].max())
+            if speed[k] < fraction * min(before, after):
+                cuts.append(k)
+                lo = k
+    edges = [a] + cuts + [b]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def strokes_of(demo: Demonstration, rule: StrokeRule, rate_hz: float) -> list[Stroke]:
+    """The demonstration's strokes in order, tiling samples 0 .. N (see the module docstring); `rate_hz` is the
+    demonstration's sample rate (it has been resampled to it). A demonstration without a move is one hold."""
+    n = demo.n_samples
+    moving = moving_samples(demo, rule.still)
+    speed = hand_speed(demo, rule)
+    moves = [(c, d) for a, b in _runs(moving) for c, d in _split_at_dips(speed, a, b, rule.dip_fraction)
+             if _gets_somewhere(demo, c, d, rule)]
+    if not moves:
+        return [Stroke(0, n, True)]
+    strokes: list[Stroke] = []
+    hold_samples = rule.hold_s * rate_hz
+    for k, (a, b) in enumerate(moves):
+        start = 0 if k == 0 else a
+        if strokes and not strokes[-1].hold and strokes[-1].end < start:
+            prev = strokes[-1]
+            if start - prev.end >= hold_samples:
+                strokes.append(Stroke(prev.end, start, True))
+            else:   # a pause: the end of the move before it
+                strokes[-1] = Stroke(prev.start, start, False)
+        strokes.append(Stroke(start, b, False))
+    last = strokes[-1]
+    strokes[-1] = Stroke(last.start, n, last.hold)
+    return strokes
+
+
+def stroke_descriptors(demo: Demonstration, strokes: list[Stroke], rule: StrokeRule) -> np.ndarray:
+    """(len(strokes), 7): per stroke, from the sample before it to its last sample, the hand's travel along x, y, z and its
+    turn about x, y, z of the base frame (the rotation vector of q_end q_start^-1) and the fingers' change, each as
+    |v| / (|v| + scale) split over the axes in proportion to |v|'s components (DESCRIPTOR_NAMES)."""
+    out = np.zeros((len(strokes), len(DESCRIPTOR_NAMES)))
+    for k, s in enumerate(strokes):
+        if s.hold:
+            continue
+        a, b = max(s.start - 1, 0), s.end - 1     # from the rest before it
+        travel = demo.pose[b, :3] - demo.pose[a, :3]
+        turn = (Rotation.from_quat(demo.pose[b, 3:7]) * Rotation.from_quat(demo.pose[a, 3:7]).inv()).as_rotvec()
+        fingers = abs(float(demo.fingers[b] - demo.fingers[a]))
+        out[k, 0:3] = np.abs(travel) / (np.linalg.norm(travel) + rule.travel_scale_m)
+        out[k, 3:6] = np.abs(turn) / (np.linalg.norm(turn) + rule.turn_scale_rad)
+        out[k, 6] = fingers / (fingers + rule.fingers_scale)
+    return out
+
+
+def sample_labels(stroke_labels: np.ndarray, strokes: list[Stroke], n_samples: int) -> np.ndarray:
+    """Per sample the label of the stroke it lies in."""
+    stroke_labels = np.asarray(stroke_labels, dtype=np.int64)
+    if stroke_labels.shape != (len(strokes),):
+        raise ValueError(f"{stroke_labels.shape[0]} labels for {len(strokes)} strokes")
+    out = np.empty(n_samples, dtype=np.int64)
+    for lab, s in zip(stroke_labels, strokes):
+        out[s.start:s.end] = lab
+    return out
+
+
+def stroke_labels(labels: np.ndarray, strokes: list[Stroke]) -> np.ndarray:
+    """Per stroke the label of its first sample (a stored segmentation read back stroke by stroke)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    return np.array([labels[s.start] for s in strokes], dtype=np.int64)
