@@ -82,9 +82,15 @@ def prior_draw(rng: np.random.Generator, mass: float, n_series: int = N_SERIES, 
 AFFINE_PRIOR = mniw.MNIWPrior(nu0=3.0, S0=np.array([[0.5]]), K0=np.diag([1.0, 0.4]), M=np.zeros((1, 2)))
 
 
-def regenerate_data(F: np.ndarray, z: list[np.ndarray], rng: np.random.Generator, prior: mniw.MNIWPrior = PRIOR
-                    ) -> list[np.ndarray]:
+# The mixture (AR order 0 with the intercept, the strokes model's emission): y_t = b + e_t, every row modelled.
+MIXTURE_PRIOR = mniw.MNIWPrior(nu0=3.0, S0=np.array([[0.5]]), K0=np.array([[0.4]]), M=np.zeros((1, 1)))
+
+
+def regenerate_data(F: np.ndarray, z: list[np.ndarray], rng: np.random.Generator, prior: mniw.MNIWPrior = PRIOR,
+                    ar_order: int = 1) -> list[np.ndarray]:
     A, L = mniw.draw_prior(F.shape[1], prior, rng)
+    if ar_order == 0:   # one row per label
+        return [np.array([A[k] @ [1.0] + L[k] @ rng.standard_normal(1) for k in zi]) for zi in z]
     affine = prior.dr == 2
     series = []
     for zi in z:
@@ -113,8 +119,8 @@ def run_joint_chain(settings: SegmentationSettings, iterations: int, seed: int, 
     switch = None if blocks is None else [np.cumsum((0,) + blocks[:-1]) + 1] * n_series
     out = []
     for it in range(iterations):
-        series = regenerate_data(F, z, rng, prior)
-        data = SeriesData.from_scaled(series, 1, intercept=prior.dr == 2, switch_points=switch)
+        series = regenerate_data(F, z, rng, prior, settings.ar_order)
+        data = SeriesData.from_scaled(series, settings.ar_order, intercept=settings.intercept, switch_points=switch)
         state = ChainState(data, prior, F, np.concatenate(z), hyper, min_duration=settings.min_duration)
         sweep(state, settings, rng, it)
         state.check()
@@ -205,6 +211,14 @@ def test_every_move_with_switches_only_at_block_starts_leaves_the_prior_invarian
 def test_every_move_with_the_affine_model_leaves_the_prior_invariant(reference_three):
     settings = SegmentationSettings(flips=True, births="data", intercept=True, **{**BASE, "split_merge": 1})
     _assert_matches(run_joint_chain(settings, ITERATIONS, seed=5, n_series=3, prior=AFFINE_PRIOR), reference_three)
+
+
+def test_every_move_with_the_mixture_emission_leaves_the_prior_invariant(reference_three):
+    """AR order 0 with the intercept (the strokes model): the same four labels per series, now every row its own
+    observation."""
+    settings = SegmentationSettings(flips=True, births="data", ar_order=0, intercept=True,
+                                    **{**BASE, "split_merge": 1})
+    _assert_matches(run_joint_chain(settings, 3000, seed=6, n_series=3, prior=MIXTURE_PRIOR), reference_three)
 
 
 def test_the_joint_test_detects_the_class_form_double_count(reference_one, monkeypatch):

@@ -319,6 +319,41 @@ def test_affine_model_marginal_and_conditional_against_brute_force():
     assert A[0, 1] / (1 - A[0, 0]) == pytest.approx(2.0, abs=0.5)   # the attractor is found
 
 
+def test_mixture_marginal_and_conditional_against_brute_force():
+    """The mixture y_t = b + e_t (AR order 0 with the intercept, as the strokes model builds it): every row is
+    modelled, X is the constant alone; log m(Y) against a quadrature over sigma^2 with b integrated in closed form,
+    and the posterior mean of b against the shrunk sample mean."""
+    from learning.segmentation.model import SeriesData
+    from learning.segmentation.sampler import make_prior
+    from learning.segmentation.settings import SegmentationSettings
+
+    rng = np.random.default_rng(9)
+    series = [(1.2 + 0.4 * rng.normal(size=9))[:, None]]
+    settings = SegmentationSettings(ar_order=0, intercept=True, k0_intercept=0.3)
+    prior = make_prior(series, settings)
+    data = SeriesData.from_scaled(series, 0, intercept=True)
+    assert data.Y[0].shape == (9, 1) and np.all(data.X[0] == 1.0)
+    np.testing.assert_allclose(prior.K0, [[0.3]])
+    raw, cnt = _stats(data.Y[0], data.X[0])
+    lm = mniw.log_marginal(raw, cnt, prior.block(), prior.constants())
+
+    Y = data.Y[0][:, 0]
+    n, nu0, s0, k0 = Y.size, prior.nu0, float(prior.S0[0, 0]), 0.3
+    G = np.eye(n) + np.ones((n, n)) / k0                       # Cov(y | sigma^2) / sigma^2, b integrated out
+    sign, logdet_G = np.linalg.slogdet(G)
+    quad = Y @ np.linalg.solve(G, Y)
+    u = np.linspace(-12.0, 6.0, 20001)
+    sig2 = np.exp(u)
+    log_f = ((nu0 / 2) * math.log(s0 / 2) - math.lgamma(nu0 / 2) - (nu0 / 2 + 1) * u - s0 / (2 * sig2)
+             - 0.5 * (n * np.log(2 * math.pi * sig2) + logdet_G) - quad / (2 * sig2) + u)
+    assert sign > 0
+    assert math.log(integrate.trapezoid(np.exp(log_f - lm), u)) == pytest.approx(0.0, abs=1e-6)
+    A = np.empty((1, 1))
+    L = np.empty((1, 1))
+    assert mniw.posterior_mean(raw, cnt, prior.block(), prior.constants(), A, L)
+    assert A[0, 0] == pytest.approx(Y.sum() / (n + k0), abs=1e-12)
+
+
 def test_data_no_run_of_the_minimum_duration_can_explain_leave_z_untouched():
     """Feature 0 can explain only the first two steps, feature 1 only the rest: no z with runs of 3 or more."""
     ll = np.full((6, 2), -np.inf)
