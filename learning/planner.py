@@ -20,9 +20,7 @@ from typing import Mapping, Protocol, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from learning.demonstrations import make_sign_continuous
 from learning.frames import ROBOT_FRAME, goal_along, goal_in_base
-from learning.heading import SHAPE_FRAME, heading, turned
 from learning.library import LibraryContent, Task, find_task
 from learning.textfiles import write_atomic
 
@@ -92,21 +90,12 @@ def _angle_between(q1: np.ndarray, q2: np.ndarray) -> float:
     return float((Rotation.from_quat(q1).inv() * Rotation.from_quat(q2)).magnitude())
 
 
-def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float, in_heading: bool = False
-             ) -> np.ndarray:
+def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) -> np.ndarray:
     """Integrate a primitive's DMP step by step from `start` to `goal` over `tau`, then let it settle: returns
-    (M, 8) samples at dt, the first being `start`. `in_heading`: the DMP was fitted in its moves' headings
-    (learning.heading), so it runs in the heading from `start` to `goal` and is turned back. The fingers stay
-    between their start and goal values: a gripper moves one way within a step, and a DMP replaying a shape
-    (Pastor's forcing term is not scaled by g - y0) would otherwise loosen a closed hand mid-step when a primitive
-    learned from closing moves is replayed from closed to closed, dropping what it holds."""
-    if in_heading:
-        yaw = heading(start, goal)
-        Y = roll_out(dmp, turned(start, -yaw), turned(goal, -yaw), tau, dt)
-        Y[:, :7] = turned(Y[:, :7], yaw)
-        Y[0] = start
-        Y[:, 3:7] = make_sign_continuous(Y[:, 3:7])
-        return Y
+    (M, 8) samples at dt, the first being `start`. The fingers stay between their start and goal values: a
+    gripper moves one way within a step, and a DMP replaying a shape (Pastor's forcing term is not scaled by
+    g - y0) would otherwise loosen a closed hand mid-step when a primitive learned from closing moves is replayed
+    from closed to closed, dropping what it holds."""
     dmp.reset(start=start, goal=goal, tau=tau)
     out = [np.asarray(start, dtype=float)]
     n_tau = int(round(tau / dt))
@@ -196,8 +185,7 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
     for k, (step, goal) in enumerate(zip(task.steps, goals)):
         if step.primitive not in loaded:
             loaded[step.primitive] = load_dmp(content.primitives[step.primitive])
-        in_heading = content.primitives[step.primitive].stats.get("shape_frame") == SHAPE_FRAME
-        Y = roll_out(loaded[step.primitive], state, goal, float(step.duration_s), dt, in_heading)
+        Y = roll_out(loaded[step.primitive], state, goal, float(step.duration_s), dt)
         if step.frame.holds:   # the hand stays exactly still (a DMP between equal poses still traces its shape)
             Y[:, :7] = state[:7]
         first = 0 if not chunks else 1   # the previous step's last sample is this one's start

@@ -49,7 +49,6 @@ from learning.frames import (ROBOT_FRAME, FrameChoice, FrameSettings, SegmentEnd
                              infer_frame)
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
 from learning.growth import HeldTasks
-from learning.heading import SHAPE_FRAME, heading, turned
 from learning.library_edit import PHRASE_EDITS, apply_phrase_edits
 from learning.strokes import DESCRIPTOR_NAMES, StrokeRule, sample_labels, stroke_descriptors, stroke_labels, strokes_of
 from learning.textfiles import read_text
@@ -342,18 +341,16 @@ def _segment_samples(demo: Demonstration, t_start: float, t_end: float, rate_hz:
 
 
 def fit_primitive_dmp(samples: Sequence[tuple[np.ndarray, np.ndarray]], n_basis: int) -> tuple[bytes, dict]:
-    """One pose + fingers DMP from all of a primitive's segments, each turned into its own heading
-    (learning.heading); returns its serialized file and fit figures (with `shape_frame`, which the planner reads)."""
+    """One pose + fingers DMP from all of a primitive's segments; returns its serialized file and fit figures."""
     from learning.dmp import CartesianDMP
 
     shortest = min(t.shape[0] for t, _ in samples)
     n = int(max(2, min(n_basis, shortest - 1)))
     dmp = CartesianDMP(n_basis=n, n_extra=1)
-    residual = dmp.fit_many([(t, turned(Y, -heading(Y[0], Y[-1]))) for t, Y in samples])
+    residual = dmp.fit_many(list(samples))
     # Reproduction RMSE per channel, averaged over the segments (m for x y z, rad for orientation, fingers 0..1).
     rmse = np.asarray(residual.rmse, dtype=float).mean(axis=0)
-    info = {"n_basis": n, "fit_rmse": {name: float(v) for name, v in zip(residual.channels, rmse)},
-            "shape_frame": SHAPE_FRAME}
+    info = {"n_basis": n, "fit_rmse": {name: float(v) for name, v in zip(residual.channels, rmse)}}
     return dmp.to_bytes(), info
 
 
