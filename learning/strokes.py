@@ -1,7 +1,8 @@
 """A demonstration as strokes: its moves from rest to rest and the holds between them (the `strokes` model,
 docs/segmentation.md, "Strokes").
 
-A sample is still under a StillRule. A move is a run of moving samples that gets somewhere: the hand travels at
+A sample is still under a StillRule applied to speeds measured over a short window (sensor noise sample to sample
+is not motion). A move is a run of moving samples that gets somewhere: the hand travels at
 least `min_span_m` or turns at least `min_turn_rad`, or the fingers change by at least `min_fingers`; a shorter run
 (a sensor blip, a settling twitch) belongs to the rest around it. A move has one peak of speed: where the hand
 slows almost to rest between two peaks (under `dip_fraction` of both), it is two moves. A rest of at least `hold_s` between two moves is a
@@ -22,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from learning.demonstrations import Demonstration, StillRule, moving_samples
+from learning.demonstrations import Demonstration, StillRule
 
 DESCRIPTOR_NAMES = ("travel_x", "travel_y", "travel_z", "turn_x", "turn_y", "turn_z", "fingers")
 
@@ -30,6 +31,7 @@ DESCRIPTOR_NAMES = ("travel_x", "travel_y", "travel_z", "turn_x", "turn_y", "tur
 @dataclass(frozen=True)
 class StrokeRule:
     still: StillRule = field(default_factory=StillRule)
+    window_s: float = 0.2           # the speeds `still` is applied to are measured over this window
     min_span_m: float = 0.01        # a move spans at least this (the diagonal of its positions' bounding box) ...
     min_turn_rad: float = 0.05      # ... or turns at least this from its first sample ...
     min_fingers: float = 0.05       # ... or changes the fingers by at least this
@@ -43,14 +45,14 @@ class StrokeRule:
     fingers_scale: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("min_span_m", "min_turn_rad", "min_fingers", "hold_s", "dip_fraction", "turn_radius_m",
+        for name in ("window_s", "min_span_m", "min_turn_rad", "min_fingers", "hold_s", "dip_fraction", "turn_radius_m",
                      "travel_scale_m", "turn_scale_rad", "fingers_scale"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"stroke rule: {name} must be a positive number (got {value!r})")
 
     def to_dict(self) -> dict:
-        return {"still": self.still.to_dict(), "min_span_m": self.min_span_m, "min_turn_rad": self.min_turn_rad,
+        return {"still": self.still.to_dict(), "window_s": self.window_s, "min_span_m": self.min_span_m, "min_turn_rad": self.min_turn_rad,
                 "min_fingers": self.min_fingers, "hold_s": self.hold_s, "dip_fraction": self.dip_fraction,
                 "turn_radius_m": self.turn_radius_m, "travel_scale_m": self.travel_scale_m,
                 "turn_scale_rad": self.turn_scale_rad, "fingers_scale": self.fingers_scale}
@@ -104,11 +106,29 @@ def _split_at_dips(speed: np.ndarray, a: int, b: int, fraction: float) -> list[t
     return list(zip(edges[:-1], edges[1:]))
 
 
+def moving_over_window(demo: Demonstration, rule: StrokeRule) -> np.ndarray:
+    """(N,) bool: the samples around which the hand moves or turns, or the fingers change, at least as fast as
+    `rule.still` says, measured from `window_s` / 2 before the sample to `window_s` / 2 after it (the ends
+    clipped), so that sensor noise sample to sample does not read as motion."""
+    n = demo.n_samples
+    if n < 2:
+        return np.ones(n, dtype=bool)
+    dt = float(np.median(np.diff(demo.t)))
+    k = max(1, int(round(rule.window_s / 2 / dt)))
+    lo, hi = np.maximum(np.arange(n) - k, 0), np.minimum(np.arange(n) + k, n - 1)
+    span = demo.t[hi] - demo.t[lo]
+    speed = np.linalg.norm(demo.pose[hi, :3] - demo.pose[lo, :3], axis=1) / span
+    turn = 2.0 * np.arccos(np.clip(np.abs(np.sum(demo.pose[hi, 3:7] * demo.pose[lo, 3:7], axis=1)), 0.0, 1.0)) / span
+    fingers = np.abs(demo.fingers[hi] - demo.fingers[lo]) / span
+    still = rule.still
+    return (speed >= still.speed_m_s) | (turn >= still.turn_rad_s) | (fingers >= still.fingers_1_s)
+
+
 def strokes_of(demo: Demonstration, rule: StrokeRule, rate_hz: float) -> list[Stroke]:
     """The demonstration's strokes in order, tiling samples 0 .. N (see the module docstring); `rate_hz` is the
     demonstration's sample rate (it has been resampled to it). A demonstration without a move is one hold."""
     n = demo.n_samples
-    moving = moving_samples(demo, rule.still)
+    moving = moving_over_window(demo, rule)
     speed = hand_speed(demo, rule)
     moves = [(c, d) for a, b in _runs(moving) for c, d in _split_at_dips(speed, a, b, rule.dip_fraction)
              if _gets_somewhere(demo, c, d, rule)]

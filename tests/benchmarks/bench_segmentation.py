@@ -14,7 +14,8 @@ per task instead of the demo's 6 + 8, and 1 x 3 for the JACO-like speed check; o
 Every model of learning.segmentation.models.MODELS (or --models) is built with model.settings(10 Hz, chains,
 iterations, seed, workers, then the --set overrides) and run on each data set (or --datasets), once per run seed
 0 .. seeds - 1. A model that leaves still samples out (`moves`) does so on the demo and robot sets, as `wmra learn`
-does on demonstrations, and segments mocap6 and the affine set whole. Before each timed run, one untimed chain of at most 3 iterations runs in this process on the same
+does on demonstrations, and segments mocap6 and the affine set whole; `strokes` segments the demo and robot sets
+stroke by stroke and the others as `var1`. Before each timed run, one untimed chain of at most 3 iterations runs in this process on the same
 data, so that loading the compiled kernels is not timed (the chain workers are forked from this process).
 
 Data sets (all at 10 Hz):
@@ -336,7 +337,10 @@ def run_model(ds: DataSet, settings: SegmentationSettings, model: SegmentationMo
     """One timed segmentation (after an untimed warm-up in this process) and its scores per group. On a data set of
     demonstrations, a model that leaves still samples out segments only the moving ones, as `wmra learn` does, and
     every still sample takes the label of the move before it; one that switches at rests runs with its `at_rests`
-    settings and one behaviour per move."""
+    settings and one behaviour per move; one that segments strokes (`strokes`) runs with its `at_rests` settings
+    on one row per stroke, every sample taking its stroke's label."""
+    if model is not None and model.strokes is not None and ds.demonstrations:
+        return _run_strokes(ds, replace(at_rests, seed=settings.seed), model.strokes)
     if model is not None and ds.demonstrations:
         moving, switch = model.moves_of(ds.demonstrations)
     else:
@@ -344,18 +348,37 @@ def run_model(ds: DataSet, settings: SegmentationSettings, model: SegmentationMo
     if switch is not None and at_rests is not None:
         settings = replace(at_rests, seed=settings.seed)
     series = [y[m] for y, m in zip(ds.series, moving)]
+    r, wall, cpu = _timed(series, settings, switch)
+    r.labels = [fill_still_labels(lab, m) for lab, m in zip(r.labels, moving)]
+    return _run_record(ds, settings, r, wall, cpu), r
+
+
+def _timed(series: list[np.ndarray], settings: SegmentationSettings, switch: list | None = None):
+    """segment() after an untimed warm-up in this process: the result, wall and CPU seconds."""
     segment(series, replace(settings, chains=1, iterations=min(WARMUP_ITERATIONS, settings.iterations), workers=1),
             switch_points=switch)
     t0, c0 = time.perf_counter(), cpu_seconds()
     r = segment(series, settings, switch_points=switch)
-    wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
-    r.labels = [fill_still_labels(lab, m) for lab, m in zip(r.labels, moving)]
+    return r, time.perf_counter() - t0, cpu_seconds() - c0
+
+
+def _run_record(ds: DataSet, settings: SegmentationSettings, r, wall: float, cpu: float) -> dict:
     workers = min(settings.workers or os.cpu_count() or 1, settings.chains)
     runs = settings.chains * settings.iterations
-    return ({"seed": settings.seed, "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
-             "cpu_s_per_iteration_chain": cpu / runs, "wall_s_per_iteration_chain": wall * workers / runs,
-             "workers": workers, "n_primitives": int(r.n_primitives), "log_joint": float(r.log_joint),
-             "groups": {g: score(r.labels, ds, g) for g in ds.groups}}, r)
+    return {"seed": settings.seed, "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+            "cpu_s_per_iteration_chain": cpu / runs, "wall_s_per_iteration_chain": wall * workers / runs,
+            "workers": workers, "n_primitives": int(r.n_primitives), "log_joint": float(r.log_joint),
+            "groups": {g: score(r.labels, ds, g) for g in ds.groups}}
+
+
+def _run_strokes(ds: DataSet, settings: SegmentationSettings, rule) -> tuple[dict, object]:
+    from learning.strokes import sample_labels, stroke_descriptors, strokes_of
+
+    strokes = [strokes_of(d, rule, RATE_HZ) for d in ds.demonstrations]
+    series = [stroke_descriptors(d, s, rule) for d, s in zip(ds.demonstrations, strokes)]
+    r, wall, cpu = _timed(series, settings)
+    r.labels = [sample_labels(lab, s, d.n_samples) for lab, s, d in zip(r.labels, strokes, ds.demonstrations)]
+    return _run_record(ds, settings, r, wall, cpu), r
 
 
 def summarise(runs: list[dict], group: str) -> dict:
