@@ -276,6 +276,21 @@ def test_scaled_forward_matches_log_space_even_when_evidence_underflows():
     assert hmm.forward_loglik_scaled(ll, E, rowmax, act, eta, 1) == pytest.approx(ref, abs=1e-10)
 
 
+def _quadrature_log_marginal_ratio(Y: np.ndarray, X: np.ndarray, prior, lm: float) -> float:
+    """log of the integral over log sigma^2 of p(sigma^2) N(Y; 0, sigma^2 G) / exp(lm), the regression
+    coefficients integrated in closed form (G = I + X K0^-1 X^T, M = 0; d = 1): 0 when lm is log m(Y)."""
+    n, nu0, s0 = Y.size, prior.nu0, float(prior.S0[0, 0])
+    G = np.eye(n) + X @ np.linalg.inv(prior.K0) @ X.T
+    sign, logdet_G = np.linalg.slogdet(G)
+    assert sign > 0
+    quad = Y @ np.linalg.solve(G, Y)
+    u = np.linspace(-12.0, 6.0, 20001)                          # u = log sigma^2
+    sig2 = np.exp(u)
+    log_f = ((nu0 / 2) * math.log(s0 / 2) - math.lgamma(nu0 / 2) - (nu0 / 2 + 1) * u - s0 / (2 * sig2)
+             - 0.5 * (n * np.log(2 * math.pi * sig2) + logdet_G) - quad / (2 * sig2) + u)
+    return math.log(integrate.trapezoid(np.exp(log_f - lm), u))
+
+
 def test_affine_model_marginal_and_conditional_against_brute_force():
     """The affine model y_t = a y_{t-1} + b + e_t as the sampler builds it (SeriesData with the constant regressor,
     make_prior's K0 with k0_intercept): its log m(Y) against a one-dimensional quadrature of the Gaussian marginal
@@ -300,16 +315,7 @@ def test_affine_model_marginal_and_conditional_against_brute_force():
     lm = mniw.log_marginal(raw, cnt, prior.block(), prior.constants())
 
     X, Y = data.X[0], data.Y[0][:, 0]
-    n, nu0, s0 = Y.size, prior.nu0, float(prior.S0[0, 0])
-    G = np.eye(n) + X @ np.linalg.inv(prior.K0) @ X.T          # Cov(y | sigma^2) / sigma^2, with M = 0
-    sign, logdet_G = np.linalg.slogdet(G)
-    quad = Y @ np.linalg.solve(G, Y)
-    u = np.linspace(-12.0, 6.0, 20001)                          # u = log sigma^2
-    sig2 = np.exp(u)
-    log_f = ((nu0 / 2) * math.log(s0 / 2) - math.lgamma(nu0 / 2) - (nu0 / 2 + 1) * u - s0 / (2 * sig2)
-             - 0.5 * (n * np.log(2 * math.pi * sig2) + logdet_G) - quad / (2 * sig2) + u)
-    assert sign > 0
-    assert math.log(integrate.trapezoid(np.exp(log_f - lm), u)) == pytest.approx(0.0, abs=1e-6)
+    assert _quadrature_log_marginal_ratio(Y, X, prior, lm) == pytest.approx(0.0, abs=1e-6)
 
     A = np.empty((1, 2))
     L = np.empty((1, 1))
@@ -337,17 +343,8 @@ def test_mixture_marginal_and_conditional_against_brute_force():
     raw, cnt = _stats(data.Y[0], data.X[0])
     lm = mniw.log_marginal(raw, cnt, prior.block(), prior.constants())
 
-    Y = data.Y[0][:, 0]
-    n, nu0, s0, k0 = Y.size, prior.nu0, float(prior.S0[0, 0]), 0.3
-    G = np.eye(n) + np.ones((n, n)) / k0                       # Cov(y | sigma^2) / sigma^2, b integrated out
-    sign, logdet_G = np.linalg.slogdet(G)
-    quad = Y @ np.linalg.solve(G, Y)
-    u = np.linspace(-12.0, 6.0, 20001)
-    sig2 = np.exp(u)
-    log_f = ((nu0 / 2) * math.log(s0 / 2) - math.lgamma(nu0 / 2) - (nu0 / 2 + 1) * u - s0 / (2 * sig2)
-             - 0.5 * (n * np.log(2 * math.pi * sig2) + logdet_G) - quad / (2 * sig2) + u)
-    assert sign > 0
-    assert math.log(integrate.trapezoid(np.exp(log_f - lm), u)) == pytest.approx(0.0, abs=1e-6)
+    Y, n, k0 = data.Y[0][:, 0], 9, 0.3
+    assert _quadrature_log_marginal_ratio(Y, np.ones((n, 1)), prior, lm) == pytest.approx(0.0, abs=1e-6)
     A = np.empty((1, 1))
     L = np.empty((1, 1))
     assert mniw.posterior_mean(raw, cnt, prior.block(), prior.constants(), A, L)
