@@ -3,8 +3,9 @@ out its primitive's DMP from where the previous step ended, the first from the a
 goal from the step's own frame and the new object poses (a step in the robot frame keeps its demonstrated goal;
 a step whose hand hardly moves holds it where the step before left it; a step that ends mid-move has its goal
 placed along that move, between the goals of the steps around it) with
-the step's finger goal and duration, and sample the plan at 100 Hz in the demonstration columns plus the
-primitive id.
+the step's duration and a finger command (a step that closes the fingers closes the hand, one that opens them
+opens it to its goal, a smaller change keeps the command: `finger_commands`), and sample the plan at 100 Hz in
+the demonstration columns plus the primitive id.
 
 Learning never imports the arm's drivers: reachability is asked of an `ArmModel` the caller passes in.
 """
@@ -115,6 +116,30 @@ def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) ->
     return Y
 
 
+# The finger goals a library stores are where the demonstrations' fingers were, which on an object is where they
+# stopped on it (the simulated hand's 0.27 round the bottle; a step later 0.28). A gripper commanded to that
+# position presses with whatever force is left, and one commanded 0.01 less is opening. So a step whose fingers
+# close by at least FINGER_DEADBAND closes the hand (commands 1: it stops on what it holds, pressing), one whose
+# fingers open by as much opens to its goal, and a smaller change keeps the command.
+FINGER_DEADBAND = 0.05
+
+
+def finger_commands(demonstrated_start: float, demonstrated_goals: Sequence[float], command: float) -> list[float]:
+    """Per step the fingers' command (0 open .. 1 closed) from the demonstrated finger goals, starting from the
+    demonstrated start and the current `command` (see FINGER_DEADBAND)."""
+    out = []
+    before = float(demonstrated_start)
+    for goal in demonstrated_goals:
+        goal = float(goal)
+        if goal - before >= FINGER_DEADBAND:
+            command = 1.0
+        elif before - goal >= FINGER_DEADBAND:
+            command = goal
+        out.append(command)
+        before = goal
+    return out
+
+
 def needed_objects(content: LibraryContent, task: Task) -> list[str]:
     """The objects whose poses a plan of `task` needs: those its steps' frames are."""
     return sorted({s.frame.frame for s in task.steps} - {ROBOT_FRAME})
@@ -173,8 +198,9 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
             start = state[:7] if along.from_step < 0 else poses[along.from_step]
             poses[k] = goal_along(along, start, poses[along.to_step])
     goals = []
+    fingers = finger_commands(task.start[7], [step.fingers_goal for step in task.steps], state[7])
     for k, step in enumerate(task.steps):
-        goal = np.concatenate([poses[k], [step.fingers_goal]])
+        goal = np.concatenate([poses[k], [fingers[k]]])
         if arm is not None and not arm.reachable(goal[:7]):
             raise PlanningError(f"the goal of primitive {step.primitive} (step {k} of {len(task.steps)}, frame "
                                 f"{step.frame.frame}) at {np.round(goal[:3], 4).tolist()} m is out of the arm's "

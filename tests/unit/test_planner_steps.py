@@ -241,3 +241,13 @@ def test_a_step_whose_hand_does_not_move_holds_it_where_the_step_before_left_it(
         rows = plan.step == k
         np.testing.assert_array_equal(plan.pose[rows], np.tile(plan.pose[np.flatnonzero(rows)[0] - 1], (rows.sum(), 1)))
         assert np.ptp(plan.fingers[rows]) > 0.9
+
+
+def test_finger_commands_close_the_hand_on_what_it_holds_and_ignore_the_recorded_jitter():
+    """Recorded goals of a grasp on a bottle: open, closed on it at 0.27, 0.28 while lifting, 0.27 carrying, open.
+    The command closes fully at the grasp, keeps it through 0.28 and 0.27, and opens at the release."""
+    from learning.planner import finger_commands
+
+    assert finger_commands(0.0, [0.0, 0.27, 0.28, 0.27, 0.0], 0.0) == [0.0, 1.0, 1.0, 1.0, 0.0]
+    assert finger_commands(0.0, [0.03, 0.5], 0.0) == [0.0, 1.0]          # under the deadband: no motion
+    assert finger_commands(1.0, [0.6, 0.62, 0.0], 1.0) == [0.6, 0.6, 0.0]  # opening goes to the goal
