@@ -142,7 +142,7 @@ def _segment_moves(series: list[np.ndarray], resampled: Sequence[Demonstration],
 
     model = model_named(settings.model)
     if model.strokes is not None:
-        return _segment_strokes(resampled, settings, model.strokes, segmenter, held, preprocessing)
+        return segment_strokes(resampled, settings, model.strokes, segmenter, held, preprocessing)
     rule = model.still
     moving, switch = model.moves_of(resampled)
     kept = [s[m] for s, m in zip(series, moving)]
@@ -166,7 +166,7 @@ def _segment_moves(series: list[np.ndarray], resampled: Sequence[Demonstration],
     return SegmentationOutcome(labels, summary)
 
 
-def _segment_strokes(resampled: Sequence[Demonstration], settings: LearnSettings, rule: StrokeRule,
+def segment_strokes(resampled: Sequence[Demonstration], settings: LearnSettings, rule: StrokeRule,
                      segmenter: Segmenter, held: list[np.ndarray | None] | None = None,
                      preprocessing: dict | None = None) -> SegmentationOutcome:
     """Segment the demonstrations' strokes (learning.strokes): the segmenter sees one row per stroke, its

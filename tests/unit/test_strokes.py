@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from learning.demonstrations import Demonstration, moving_samples
 from learning.segmentation import SegmentationSettings, segment
-from learning.skills import LearnSettings, bparhmm_segmenter, _segment_strokes
+from learning.skills import LearnSettings, bparhmm_segmenter, segment_strokes
 from learning.strokes import (StrokeRule, Stroke, hand_speed, sample_labels, stroke_descriptors, stroke_labels,
                               strokes_of)
 
@@ -149,7 +149,7 @@ def test_the_strokes_model_gives_a_repeated_move_one_behaviour_wherever_it_happe
     fourteen tell them apart.)"""
     demos = _task_demos(3, 6)
     settings = LearnSettings(model="strokes", chains=2, iterations=150, seed=0, workers=1)
-    out = _segment_strokes(demos, settings, StrokeRule(), bparhmm_segmenter(settings))
+    out = segment_strokes(demos, settings, StrokeRule(), bparhmm_segmenter(settings))
     rule = StrokeRule()
     sequences = [tuple(stroke_labels(lab, strokes_of(d, rule, RATE))) for lab, d in zip(out.labels, demos)]
     assert len(set(sequences)) == 1, sequences
@@ -184,4 +184,4 @@ def test_a_mixture_needs_its_intercept_and_a_single_stroke_series_is_segmented()
 def test_the_strokes_model_refuses_channels_it_does_not_read():
     settings = LearnSettings(model="strokes", channels=("position", "velocity"))
     with pytest.raises(ValueError, match="strokes model describes the hand's pose and fingers itself"):
-        _segment_strokes(_task_demos(1, 2), settings, StrokeRule(), bparhmm_segmenter(settings))
+        segment_strokes(_task_demos(1, 2), settings, StrokeRule(), bparhmm_segmenter(settings))
