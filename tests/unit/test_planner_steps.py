@@ -245,9 +245,9 @@ def test_a_step_whose_hand_does_not_move_holds_it_where_the_step_before_left_it(
 
 def test_finger_commands_close_the_hand_on_what_it_holds_and_ignore_the_recorded_jitter():
     """Recorded goals of a grasp on a bottle: open, closed on it at 0.27, 0.28 while lifting, 0.27 carrying, open.
-    The command closes fully at the grasp, keeps it through 0.28 and 0.27, and opens at the release."""
+    The grasp closes as demonstrated, the steps after it close the hand on the bottle, the release opens it."""
     from learning.planner import finger_commands
 
-    assert finger_commands(0.0, [0.0, 0.27, 0.28, 0.27, 0.0], 0.0) == [0.0, 1.0, 1.0, 1.0, 0.0]
-    assert finger_commands(0.0, [0.03, 0.5], 0.0) == [0.0, 1.0]          # under the deadband: no motion
+    assert finger_commands(0.0, [0.0, 0.27, 0.28, 0.27, 0.0], 0.0) == [0.0, 0.27, 1.0, 1.0, 0.0]
+    assert finger_commands(0.0, [0.03, 0.5], 0.0) == [0.0, 0.5]          # under the deadband: no motion
     assert finger_commands(1.0, [0.6, 0.62, 0.0], 1.0) == [0.6, 0.6, 0.0]  # opening goes to the goal
