@@ -3,8 +3,8 @@ out its primitive's DMP from where the previous step ended, the first from the a
 goal from the step's own frame and the new object poses (a step in the robot frame keeps its demonstrated goal;
 a step whose hand hardly moves holds it where the step before left it; a step that ends mid-move has its goal
 placed along that move, between the goals of the steps around it) with
-the step's duration and a finger goal (a step that closes the fingers closes them as demonstrated and the steps
-after it close the hand on what it holds, one that opens them opens them to its goal: `finger_commands`), and sample the plan at 100 Hz in
+the step's duration and a finger goal (the demonstrated one, except that while the hand holds what a step closed
+it on the goal never falls, until a step opens the fingers: `finger_commands`), and sample the plan at 100 Hz in
 the demonstration columns plus the primitive id.
 
 Learning never imports the arm's drivers: reachability is asked of an `ArmModel` the caller passes in.
@@ -117,11 +117,10 @@ def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) ->
 
 
 # The finger goals a library stores are where the demonstrations' fingers were, which on an object is where they
-# stopped on it (the simulated hand's 0.27 round the bottle; a step later 0.28, then 0.27). A gripper commanded to
-# that position presses with whatever force is left, and one commanded 0.01 less is opening. So a step whose
-# fingers close by at least FINGER_DEADBAND closes them as demonstrated, the steps after it close the hand (command
-# 1: the fingers stay on what they hold and press), a step whose fingers open by as much opens them to its goal,
-# and a smaller change keeps the command.
+# stopped on it (the simulated hand's 0.27 round the bottle; a step later 0.28, then 0.27). A gripper commanded from
+# 0.28 back to 0.27 is opening, and lets go of what it holds. So while the hand holds what a step closed it on, its
+# command never falls: a step whose fingers close by at least FINGER_DEADBAND starts a hold, the steps after it
+# command the highest goal since, and a step whose fingers open by as much ends it and opens them to its goal.
 FINGER_DEADBAND = 0.05
 
 
@@ -138,7 +137,9 @@ def finger_commands(demonstrated_start: float, demonstrated_goals: Sequence[floa
         elif before - goal >= FINGER_DEADBAND:
             command, holding = goal, False
         elif holding:
-            command = 1.0
+            command = max(command, goal)
+        else:
+            command = goal
         out.append(command)
         before = goal
     return out

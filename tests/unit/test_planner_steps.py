@@ -243,11 +243,12 @@ def test_a_step_whose_hand_does_not_move_holds_it_where_the_step_before_left_it(
         assert np.ptp(plan.fingers[rows]) > 0.9
 
 
-def test_finger_commands_close_the_hand_on_what_it_holds_and_ignore_the_recorded_jitter():
+def test_finger_commands_never_loosen_a_hold_on_the_recorded_jitter():
     """Recorded goals of a grasp on a bottle: open, closed on it at 0.27, 0.28 while lifting, 0.27 carrying, open.
-    The grasp closes as demonstrated, the steps after it close the hand on the bottle, the release opens it."""
+    The grasp closes as demonstrated; while the bottle is held the command never falls (0.28 to 0.27 would be
+    opening the hand); the release opens it."""
     from learning.planner import finger_commands
 
-    assert finger_commands(0.0, [0.0, 0.27, 0.28, 0.27, 0.0], 0.0) == [0.0, 0.27, 1.0, 1.0, 0.0]
-    assert finger_commands(0.0, [0.03, 0.5], 0.0) == [0.0, 0.5]          # under the deadband: no motion
-    assert finger_commands(1.0, [0.6, 0.62, 0.0], 1.0) == [0.6, 0.6, 0.0]  # opening goes to the goal
+    assert finger_commands(0.0, [0.0, 0.27, 0.28, 0.27, 0.0], 0.0) == [0.0, 0.27, 0.28, 0.28, 0.0]
+    assert finger_commands(0.0, [0.03, 0.01, 0.5], 0.0) == [0.03, 0.01, 0.5]   # not holding: as demonstrated
+    assert finger_commands(1.0, [0.6, 0.62, 0.0], 1.0) == [0.6, 0.62, 0.0]     # opening goes to the goal
