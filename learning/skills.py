@@ -178,11 +178,11 @@ def segment_strokes(resampled: Sequence[Demonstration], settings: LearnSettings,
                          f"or another model chosen")
     strokes = [strokes_of(d, rule, settings.rate_hz) for d in resampled]
     series = [stroke_descriptors(d, s, rule) for d, s in zip(resampled, strokes)]
-    log.info("segmenting %d demonstrations as %d strokes (%d holds)%s", len(series), sum(len(s) for s in strokes),
-             sum(st.hold for s in strokes for st in s),
+    n_strokes, n_holds = sum(len(s) for s in strokes), sum(st.hold for s in strokes for st in s)
+    log.info("segmenting %d demonstrations as %d strokes (%d holds)%s", len(series), n_strokes, n_holds,
              "" if held is None else f"; {sum(h is not None for h in held)} held as stored")
-    given = {} if held is None else {"held": [None if h is None else stroke_labels(h, s) for h, s in zip(held, strokes)],
-                                     "preprocessing": preprocessing}
+    given = {} if held is None else {"held": [None if h is None else stroke_labels(h, s)
+                                              for h, s in zip(held, strokes)], "preprocessing": preprocessing}
     outcome = segmenter(series, strokes=True, **given)
     if len(outcome.labels) != len(series):
         raise ValueError(f"segmentation returned {len(outcome.labels)} label sequences for {len(series)} series")
@@ -190,8 +190,7 @@ def segment_strokes(resampled: Sequence[Demonstration], settings: LearnSettings,
     summary = dict(outcome.summary)
     summary["preprocessing"] = {**summary.get("preprocessing", {}),
                                 "strokes": {**rule.to_dict(), "descriptors": list(DESCRIPTOR_NAMES),
-                                            "moves": int(sum(not st.hold for s in strokes for st in s)),
-                                            "holds": int(sum(st.hold for s in strokes for st in s))}}
+                                            "moves": int(n_strokes - n_holds), "holds": int(n_holds)}}
     return SegmentationOutcome(labels, summary)
 
 

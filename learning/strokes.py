@@ -2,12 +2,12 @@
 docs/segmentation.md, "Strokes").
 
 A sample is still under a StillRule applied to speeds measured over a short window (sensor noise sample to sample
-is not motion). A move is a run of moving samples that gets somewhere: the hand travels at
-least `min_span_m` or turns at least `min_turn_rad`, or the fingers change by at least `min_fingers`; a shorter run
-(a sensor blip, a settling twitch) belongs to the rest around it. A move has one peak of speed: where the hand
-slows almost to rest between two peaks (under `dip_fraction` of both), it is two moves. A rest of at least `hold_s` between two moves is a
-hold, a stroke of its own (the user drinks, the water runs); a shorter pause belongs to the move before it, the rest
-before the first move to that move, and the rest after the last stroke to it. So the strokes tile the
+is not motion). A move is a run of moving samples that gets somewhere: the hand travels at least `min_span_m` or
+turns at least `min_turn_rad`, or the fingers change by at least `min_fingers`; a shorter run (a sensor blip, a
+settling twitch) belongs to the rest around it. A move has one peak of speed: where the hand slows almost to rest
+between two peaks (under `dip_fraction` of both), it is two moves. A rest of at least `hold_s` between two moves is
+a hold, a stroke of its own (the user drinks, the water runs); a shorter pause belongs to the move before it, the
+rest before the first move to that move, and the rest after the last stroke to it. So the strokes tile the
 demonstration.
 
 Each stroke is described by what it does, not where: how far the hand travels along each axis of the base frame,
@@ -18,7 +18,7 @@ lift and a put-down, the way to the mouth and back) has nearly the same descript
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -52,10 +52,7 @@ class StrokeRule:
                 raise ValueError(f"stroke rule: {name} must be a positive number (got {value!r})")
 
     def to_dict(self) -> dict:
-        return {"still": self.still.to_dict(), "window_s": self.window_s, "min_span_m": self.min_span_m, "min_turn_rad": self.min_turn_rad,
-                "min_fingers": self.min_fingers, "hold_s": self.hold_s, "dip_fraction": self.dip_fraction,
-                "turn_radius_m": self.turn_radius_m, "travel_scale_m": self.travel_scale_m,
-                "turn_scale_rad": self.turn_scale_rad, "fingers_scale": self.fingers_scale}
+        return asdict(self)   # every field, the still rule's as its own dict
 
 
 @dataclass(frozen=True)
@@ -71,11 +68,16 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
 
 
+def _turn_angle(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """The rotation angle (rad) between unit quaternions, row by row (q and -q are one orientation)."""
+    return 2.0 * np.arccos(np.clip(np.abs(np.sum(qa * qb, axis=-1)), 0.0, 1.0))
+
+
 def _gets_somewhere(demo: Demonstration, a: int, b: int, rule: StrokeRule) -> bool:
     lo = max(a - 1, 0)   # from the rest before the run
     span = float(np.linalg.norm(np.ptp(demo.pose[lo:b, :3], axis=0)))
     q = demo.pose[lo:b, 3:7]
-    turn = float(2.0 * np.arccos(np.clip(np.abs(q @ q[0]), 0.0, 1.0)).max())
+    turn = float(_turn_angle(q, q[0]).max())
     return span >= rule.min_span_m or turn >= rule.min_turn_rad or float(np.ptp(demo.fingers[lo:b])) >= rule.min_fingers
 
 
@@ -86,7 +88,7 @@ def hand_speed(demo: Demonstration, rule: StrokeRule) -> np.ndarray:
         return np.zeros(demo.n_samples)
     dt = np.diff(demo.t)
     q = demo.pose[:, 3:7]
-    turn = 2.0 * np.arccos(np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=1)), 0.0, 1.0))
+    turn = _turn_angle(q[1:], q[:-1])
     step = (np.linalg.norm(np.diff(demo.pose[:, :3], axis=0), axis=1) + rule.turn_radius_m * turn) / dt
     return np.concatenate([step[:1], step])
 
@@ -118,7 +120,7 @@ def moving_over_window(demo: Demonstration, rule: StrokeRule) -> np.ndarray:
     lo, hi = np.maximum(np.arange(n) - k, 0), np.minimum(np.arange(n) + k, n - 1)
     span = demo.t[hi] - demo.t[lo]
     speed = np.linalg.norm(demo.pose[hi, :3] - demo.pose[lo, :3], axis=1) / span
-    turn = 2.0 * np.arccos(np.clip(np.abs(np.sum(demo.pose[hi, 3:7] * demo.pose[lo, 3:7], axis=1)), 0.0, 1.0)) / span
+    turn = _turn_angle(demo.pose[hi, 3:7], demo.pose[lo, 3:7]) / span
     fingers = np.abs(demo.fingers[hi] - demo.fingers[lo]) / span
     still = rule.still
     return (speed >= still.speed_m_s) | (turn >= still.turn_rad_s) | (fingers >= still.fingers_1_s)
@@ -138,7 +140,7 @@ def strokes_of(demo: Demonstration, rule: StrokeRule, rate_hz: float) -> list[St
     hold_samples = rule.hold_s * rate_hz
     for k, (a, b) in enumerate(moves):
         start = 0 if k == 0 else a
-        if strokes and not strokes[-1].hold and strokes[-1].end < start:
+        if strokes and strokes[-1].end < start:   # strokes[-1] is the move before (a hold is followed by a move)
             prev = strokes[-1]
             if start - prev.end >= hold_samples:
                 strokes.append(Stroke(prev.end, start, True))
@@ -151,9 +153,9 @@ def strokes_of(demo: Demonstration, rule: StrokeRule, rate_hz: float) -> list[St
 
 
 def stroke_descriptors(demo: Demonstration, strokes: list[Stroke], rule: StrokeRule) -> np.ndarray:
-    """(len(strokes), 7): per stroke, from the sample before it to its last sample, the hand's travel along x, y, z and its
-    turn about x, y, z of the base frame (the rotation vector of q_end q_start^-1) and the fingers' change, each as
-    |v| / (|v| + scale) split over the axes in proportion to |v|'s components (DESCRIPTOR_NAMES)."""
+    """(len(strokes), 7): per stroke, from the sample before it to its last sample, the hand's travel along x, y,
+    z and its turn about x, y, z of the base frame (the rotation vector of q_end q_start^-1) and the fingers'
+    change, each as |v| / (|v| + scale) split over the axes in proportion to |v|'s components (DESCRIPTOR_NAMES)."""
     out = np.zeros((len(strokes), len(DESCRIPTOR_NAMES)))
     for k, s in enumerate(strokes):
         if s.hold:

@@ -15,8 +15,9 @@ Every model of learning.segmentation.models.MODELS (or --models) is built with m
 iterations, seed, workers, then the --set overrides) and run on each data set (or --datasets), once per run seed
 0 .. seeds - 1. A model that leaves still samples out (`moves`) does so on the demo and robot sets, as `wmra learn`
 does on demonstrations, and segments mocap6 and the affine set whole; `strokes` segments the demo and robot sets
-stroke by stroke and the others as `var1`. Before each timed run, one untimed chain of at most 3 iterations runs in this process on the same
-data, so that loading the compiled kernels is not timed (the chain workers are forked from this process).
+stroke by stroke and the others as `var1`. Before each timed run, one untimed chain of at most 3 iterations runs
+in this process on the same data, so that loading the compiled kernels is not timed (the chain workers are forked
+from this process).
 
 Data sets (all at 10 Hz):
 1. mocap6 (Fox et al.; by default ../shared/data/mocap6 beside the repository, skipped, saying so, when it is not
