@@ -117,11 +117,13 @@ def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) ->
 
 
 # The finger goals a library stores are where the demonstrations' fingers were, which on an object is where they
-# stopped on it (the simulated hand's 0.27 round the bottle; a step later 0.28, then 0.27). A gripper commanded from
-# 0.28 back to 0.27 is opening, and lets go of what it holds. So while the hand holds what a step closed it on, its
-# command never falls: a step whose fingers close by at least FINGER_DEADBAND starts a hold, the steps after it
-# command the highest goal since, and a step whose fingers open by as much ends it and opens them to its goal.
+# stopped on it (the simulated hand's 0.27 round the bottle; a step later 0.28, then 0.27). A position-controlled
+# gripper commanded to where it stopped pushes with no force, and one commanded from 0.28 back to 0.27 is opening:
+# either lets go. So a step whose fingers close by at least FINGER_DEADBAND starts a hold and commands GRIP_SQUEEZE
+# past its goal, so that the fingers press; the steps after it command the highest goal since, and a step whose
+# fingers open by as much ends the hold and opens them to its goal.
 FINGER_DEADBAND = 0.05
+GRIP_SQUEEZE = 0.1
 
 
 def finger_commands(demonstrated_start: float, demonstrated_goals: Sequence[float], command: float) -> list[float]:
@@ -133,11 +135,11 @@ def finger_commands(demonstrated_start: float, demonstrated_goals: Sequence[floa
     for goal in demonstrated_goals:
         goal = float(goal)
         if goal - before >= FINGER_DEADBAND:
-            command, holding = goal, True
+            command, holding = min(1.0, goal + GRIP_SQUEEZE), True
         elif before - goal >= FINGER_DEADBAND:
             command, holding = goal, False
         elif holding:
-            command = max(command, goal)
+            command = max(command, min(1.0, goal + GRIP_SQUEEZE))
         else:
             command = goal
         out.append(command)
