@@ -1,7 +1,8 @@
 """The seed paper's DMP figure: the demonstrated trajectories and the trajectory replayed for a new configuration
 (PNG). Left, the end-effector path in 3-D with the object poses of the request and every primitive's goal;
 right, x, y, z and fingers over time, the plan coloured by primitive (drawn step by step) and the
-demonstrations in grey."""
+demonstrations in grey. Optionally the executed hand path (thin black) and a reference path to judge it by (dashed
+black; the demo's teacher at the new spot, recorded for scoring only)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,9 @@ from learning.planner import Plan
 
 
 def plot_plan(path: str | os.PathLike, plan: Plan, demonstrations: Sequence[Demonstration],
-              objects: Mapping[str, np.ndarray] | None = None, title: str | None = None) -> Path:
+              objects: Mapping[str, np.ndarray] | None = None, title: str | None = None,
+              executed: np.ndarray | None = None, reference: Demonstration | None = None) -> Path:
+    """executed: rows t x y z [.. fingers in column 8] of the executed replay; reference: a path to judge it by."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -40,6 +43,11 @@ def plot_plan(path: str | os.PathLike, plan: Plan, demonstrations: Sequence[Demo
         ax3.plot(plan.pose[idx, 0], plan.pose[idx, 1], plan.pose[idx, 2], color=colour_of[pid], lw=2.2,
                  label=None if pid in labelled else f"replayed: primitive {pid}")
         labelled.add(pid)
+    if executed is not None:
+        ax3.plot(executed[:, 1], executed[:, 2], executed[:, 3], color="k", lw=0.9, label="executed")
+    if reference is not None:
+        ax3.plot(reference.pose[:, 0], reference.pose[:, 1], reference.pose[:, 2], color="k", lw=1.2, ls="--",
+                 label="reference")
     for step in plan.steps:
         ax3.scatter(*step.goal[:3], color=colour_of[step.primitive], marker="x", s=60)
     for name, pose in (objects or {}).items():
@@ -60,6 +68,13 @@ def plot_plan(path: str | os.PathLike, plan: Plan, demonstrations: Sequence[Demo
         for k, step in enumerate(plan.steps):
             idx = np.flatnonzero(plan.step == k)
             ax.plot(plan.t[idx], values[idx], color=colour_of[step.primitive], lw=1.8)
+        if executed is not None:
+            P = executed[:, 1:4]
+            F = executed[:, 8] if executed.shape[1] > 8 else np.full(len(P), np.nan)
+            ax.plot(executed[:, 0] - executed[0, 0], get(P, F), color="k", lw=0.8)
+        if reference is not None:
+            ax.plot(reference.t - reference.t[0], get(reference.pose, reference.fingers), color="k", lw=1.0,
+                    ls="--")
         ax.set_ylabel(label)
         if row == len(channels) - 1:
             ax.set_xlabel("t (s)")

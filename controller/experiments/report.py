@@ -86,7 +86,7 @@ def write_rrd(path: Path, replays: dict[str, Any]) -> Path:
 
 def write_outputs(out: Path, summary: dict[str, Any], seg: dict[str, Any] | None,
                   replays: dict[str, Any]) -> dict[str, Any]:
-    from learning.demonstrations import read_demonstration_dir
+    from learning.demonstrations import read_demonstration, read_demonstration_dir
     from learning.plan_plot import plot_plan
 
     outputs: dict[str, Any] = {"figures": [], "errors": []}
@@ -100,9 +100,13 @@ def write_outputs(out: Path, summary: dict[str, Any], seg: dict[str, Any] | None
                 outputs["errors"].append(f"segmentation figure {task}: {e}")
         if task in replays:
             try:
+                nominal = out / "scoring" / f"{scene.name}_nominal_at_new_spot.csv"
                 p = plot_plan(out / f"replay_{scene.name}.png", replays[task]["plan"],
                               read_demonstration_dir(demo_dir), replays[task]["objects"],
-                              title=f"{task}: demonstrated (grey) and replayed at the new spot")
+                              title=f"{task}: demonstrated (grey), planned (colour) and executed (black) at the new "
+                                    f"spot; dashed: the teacher there (scoring only)",
+                              executed=replays[task]["executed"],
+                              reference=read_demonstration(nominal) if nominal.exists() else None)
                 outputs["figures"].append(str(p))
             except Exception as e:  # noqa: BLE001
                 outputs["errors"].append(f"replay figure {task}: {e}")

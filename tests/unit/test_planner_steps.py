@@ -254,3 +254,12 @@ def test_finger_commands_squeeze_a_grasp_and_never_loosen_it_on_the_recorded_jit
     assert finger_commands(0.0, [0.03, 0.01, 0.5], 0.0) == pytest.approx([0.03, 0.01, 0.5 + GRIP_SQUEEZE])
     assert finger_commands(0.0, [0.95, 0.96], 0.0) == [1.0, 1.0]                 # never past closed
     assert finger_commands(1.0, [0.6, 0.62, 0.0], 1.0) == [0.6, 0.62, 0.0]     # opening goes to the goal
+
+
+def test_the_plan_figure_draws_the_executed_path_and_a_reference(library, demos, tmp_path):
+    from learning.plan_plot import plot_plan
+
+    plan = plan_task(library, "move the bottle to the cup", OBJECTS)
+    executed = np.column_stack([plan.t, plan.pose[:, :3] + 0.01, plan.pose[:, 3:7], plan.fingers])
+    path = plot_plan(tmp_path / "replay.png", plan, demos, OBJECTS, executed=executed, reference=demos[0])
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
