@@ -120,10 +120,11 @@ def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) ->
 # stopped on it (the simulated hand's 0.27 round the bottle; a step later 0.28, then 0.27). A position-controlled
 # gripper commanded to where it stopped pushes with no force, and one commanded from 0.28 back to 0.27 is opening:
 # either lets go. So a step whose fingers close by at least FINGER_DEADBAND starts a hold and commands GRIP_SQUEEZE
-# past its goal, so that the fingers press; the steps after it command the highest goal since, and a step whose
-# fingers open by as much ends the hold and opens them to its goal.
+# past its goal, so that the fingers press (a little: pressed harder, the simulated fingers drive on into the object;
+# docs/learning.md); the steps after it command the highest goal since, and a step whose fingers open by as much ends
+# the hold and opens them to its goal.
 FINGER_DEADBAND = 0.05
-GRIP_SQUEEZE = 0.1
+GRIP_SQUEEZE = 0.03
 
 
 def finger_commands(demonstrated_start: float, demonstrated_goals: Sequence[float], command: float) -> list[float]:

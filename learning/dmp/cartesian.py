@@ -1,7 +1,10 @@
 """CartesianDMP: a pose (position + unit-quaternion orientation) plus n_extra channels (e.g. the fingers), all
 on one phase so that hand and fingers stay in step.
 
-Position and extra channels follow Pastor et al. (2009) exactly as `DMP`; the orientation follows Ude, Nemec,
+Position and extra channels follow Pastor et al. (2009) as `DMP`, with one addition on the position: a travel
+profile, the part of its forcing term that scales with the travel goal - start (primitive.py `_fit_travel_profile`),
+learned from demonstrations that travel at least TRAVEL_FLOOR_M, so that a reach learned over 40 cm replays as the
+same reach over 13 cm or in another heading. The orientation follows Ude, Nemec,
 Petric, Morimoto (2014), "Orientation in Cartesian space dynamic movement primitives", ICRA, Eq. 17-18, with the
 goal error 2 log(g * conj(q)) (quaternion.py), the same start term and gate as the linear channels, and the
 exponential-map integration of transformation.py.
@@ -18,6 +21,8 @@ from __future__ import annotations
 from learning.dmp import arguments
 from learning.dmp.primitive import MovementPrimitive
 
+TRAVEL_FLOOR_M = 0.02   # shorter moves are the sensor's jitter and small corrections: no travel profile from them
+
 
 class CartesianDMP(MovementPrimitive):
     """A pose DMP with n_extra extra channels; see the module docstring for the columns.
@@ -30,7 +35,7 @@ class CartesianDMP(MovementPrimitive):
 
     def __init__(self, n_basis=50, n_extra=0, K=100.0, D=20.0, *, phase_stop_gain=2500.0):
         n_extra = arguments.count(n_extra, "n_extra", 0)
-        super().__init__(3 + n_extra, True, n_basis, K, D, phase_stop_gain)
+        super().__init__(3 + n_extra, True, n_basis, K, D, phase_stop_gain, travel_floor=TRAVEL_FLOOR_M)
 
     @property
     def n_extra(self) -> int:

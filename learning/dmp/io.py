@@ -7,7 +7,8 @@ bit-identical weights, start, goal, duration and time grid, and its rollouts equ
 The basis functions are not stored: they follow from n_basis, the phase constants and the format version, and any
 change to those constants must bump FORMAT_VERSION. Version 1 (weights fitted by LWR on narrower basis functions,
 forcing.py) is still read, with its own basis, and a primitive loaded from it is saved as version 1 until it is
-fitted again. A file of another format, version or kind is refused with a ValueError naming the file and what was
+fitted again. Version 3 adds a CartesianDMP's "travel_profile" (primitive.py); a version-2 CartesianDMP has none
+(Pastor's forcing term alone) and is saved as version 2 until it is fitted again. A file of another format, version or kind is refused with a ValueError naming the file and what was
 found.
 """
 
@@ -19,9 +20,9 @@ from pathlib import Path
 from learning.textfiles import write_atomic
 
 FORMAT = "wmra.dmp"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 #: The versions `decode` accepts.
-READABLE_VERSIONS = (1, 2)
+READABLE_VERSIONS = (1, 2, 3)
 
 
 def encode(kind: str, fields: dict, version: int = FORMAT_VERSION) -> bytes:
@@ -45,7 +46,7 @@ def decode(data: bytes, kind: str, where: str) -> dict:
         raise ValueError(f"{where}: not a {FORMAT} file (format {found!r})")
     version = document.get("format_version")
     if isinstance(version, bool) or version not in READABLE_VERSIONS:
-        readable = " and ".join(str(v) for v in READABLE_VERSIONS)
+        readable = ", ".join(str(v) for v in READABLE_VERSIONS)
         raise ValueError(f"{where}: format_version {version!r}, this wmra reads {readable}")
     if document.get("kind") != kind:
         raise ValueError(f"{where}: holds a {document.get('kind')!r}, expected a {kind!r}")

@@ -15,6 +15,10 @@ import numpy as np
 from learning.dmp import arguments, canonical, forcing, io, quaternion, transformation
 
 
+#: A demonstration teaches the travel profile only if its travel is at least this share of its path's length.
+TRAVEL_STRAIGHTNESS = 0.5
+
+
 class NotFittedError(RuntimeError):
     """A primitive was used before `fit` or `fit_many` gave it a demonstration."""
 
@@ -43,7 +47,8 @@ class MovementPrimitive:
     _kind: str = ""
     _size_field: str = ""   # the constructor argument that sets the number of channels (n_dims, n_extra)
 
-    def __init__(self, n_lin: int, with_orientation: bool, n_basis, K, D, phase_stop_gain):
+    def __init__(self, n_lin: int, with_orientation: bool, n_basis, K, D, phase_stop_gain,
+                 travel_floor: float | None = None):
         self._n_basis = arguments.count(n_basis, "n_basis", 2)
         self.K = arguments.positive(K, "K")
         self.D = arguments.positive(D, "D")
@@ -64,6 +69,12 @@ class MovementPrimitive:
             self._lin_columns = columns
         self._use_format(io.FORMAT_VERSION)
         self._weights: np.ndarray | None = None
+        # The travel profile (see _fit) is learned on the position (the first three columns) of a CartesianDMP,
+        # from demonstrations travelling at least travel_floor; None: not learned (DMP, Pastor's term alone).
+        self._travel_floor = travel_floor
+        self._travel_dims = 3 if travel_floor is not None else 0
+        self._travel_profile = np.zeros(self._n_basis)
+        self._run_weights: np.ndarray | None = None
         self._demo_start: np.ndarray | None = None
         self._demo_goal: np.ndarray | None = None
         self._demo_duration: float | None = None
@@ -94,6 +105,13 @@ class MovementPrimitive:
         """Forcing-term weights (n_forcing, n_basis): a copy."""
         self._require_fitted()
         return self._weights.copy()
+
+    @property
+    def travel_profile(self) -> np.ndarray:
+        """The travel profile's weights (n_basis,): the part of the position's forcing term that scales with the
+        travel, goal - start (zeros for a DMP and a primitive loaded from a file before format version 3)."""
+        self._require_fitted()
+        return self._travel_profile.copy()
 
     @property
     def demo_start(self) -> np.ndarray:
@@ -153,10 +171,13 @@ class MovementPrimitive:
             s, F = self._forcing_targets(t, Y)
             phases.append(s)
             targets.append(F)
+        self._use_format(io.FORMAT_VERSION)  # a primitive loaded from a version-1 file moves to today's basis
+        self._travel_profile = self._fit_travel_profile(phases, targets, [Y for _, Y in checked])
         s = np.concatenate(phases)
         F = np.concatenate(targets)
-        weights, fitted = forcing.fit_weights(s, F, *forcing.basis(self._n_basis))
-        self._use_format(io.FORMAT_VERSION)  # a primitive loaded from a version-1 file moves to today's basis
+        along = self._along_travel(phases, [Y for _, Y in checked])
+        weights, fitted = forcing.fit_weights(s, F - along, self._centres, self._widths)
+        fitted += along
         self._weights = weights
         durations = np.array([t[-1] for t, _ in checked])
         self._demo_duration = float(durations.mean())
@@ -171,6 +192,51 @@ class MovementPrimitive:
         )
         self._state = None
         return self.fit_residual
+
+    def _fit_travel_profile(self, phases, targets, Ys) -> np.ndarray:
+        """The travel profile a(s): where a primitive moves by d = goal - start, its position's forcing term is
+        d a(s) + b(s). Fitted first, on the component of each target along its own travel divided by the travel's
+        length (demonstrations travelling at least the floor); the weights then fit b on what is left. A straight
+        move of any length in any direction is then a alone, and replays straight towards any goal; Pastor's
+        forcing term alone, fitted on moves of other lengths or headings, bends it. Only moves that mostly go where
+        they end (travel at least TRAVEL_STRAIGHTNESS of the path's length) teach it: an out-and-back motion's shape
+        does not grow with its small net travel."""
+        n = self._travel_dims
+        picked = []
+        for s, F, Y in zip(phases, targets, Ys):
+            travel = Y[-1, :n] - Y[0, :n]
+            length = float(np.sum(np.linalg.norm(np.diff(Y[:, :n], axis=0), axis=1)))
+            distance = float(np.linalg.norm(travel))
+            if n and distance >= self._travel_floor and distance >= TRAVEL_STRAIGHTNESS * length:
+                picked.append((s, F[:, :n] @ travel / distance**2))
+        if not picked:
+            return np.zeros(self._n_basis)
+        s = np.concatenate([p[0] for p in picked])
+        along = np.concatenate([p[1] for p in picked])
+        weights, _ = forcing.fit_weights(s, along[:, None], self._centres, self._widths)
+        return weights[0].copy()
+
+    def _along_travel(self, phases, Ys) -> np.ndarray:
+        """d a(s) at every sample of the demonstrations (N, n_forcing), zero outside the position columns."""
+        rows = []
+        for s, Y in zip(phases, Ys):
+            out = np.zeros((s.shape[0], self._n_forcing))
+            n = self._travel_dims
+            if n and np.any(self._travel_profile):
+                profile = forcing.design_matrix(s, self._centres, self._widths) @ self._travel_profile
+                out[:, :n] = profile[:, None] * (Y[-1, :n] - Y[0, :n])
+            rows.append(out)
+        return np.concatenate(rows)
+
+    def _forcing_weights(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The forcing term's weights for a motion from start to goal: b, plus the travel times a on the
+        position."""
+        n = self._travel_dims
+        if not n or not np.any(self._travel_profile):
+            return self._weights
+        weights = self._weights.copy()
+        weights[:n] += np.outer(goal[:n] - start[:n], self._travel_profile)
+        return weights
 
     def _forcing_targets(self, t: np.ndarray, Y: np.ndarray):
         """Phase and target forcing term at every sample of one demonstration (t from 0), Pastor Eq. 6:
@@ -230,7 +296,7 @@ class MovementPrimitive:
         state, params = self._initial_state(start, goal, tau, velocity)
         Y = np.empty((grid.shape[0], self._n_columns))
         transformation.rollout(
-            grid, state, params, self._weights, self._centres, self._widths, self._quat_col, Y
+            grid, state, params, self._forcing_weights(start, goal), self._centres, self._widths, self._quat_col, Y
         )
         return Y
 
@@ -269,6 +335,7 @@ class MovementPrimitive:
         self._goal = goal
         self._tau = tau
         self._state, self._params = self._initial_state(start, goal, tau, velocity)
+        self._run_weights = self._forcing_weights(start, goal)
 
     def step(self, dt, y_measured=None) -> tuple[np.ndarray, np.ndarray]:
         """Integrate one dt (s) from the current state; returns (y (n_columns,), yd (n_velocity_columns,)).
@@ -292,7 +359,7 @@ class MovementPrimitive:
         y = np.empty(self._n_columns)
         yd = np.empty(self._n_velocity_columns)
         code = transformation.step(
-            self._state, self._params, self._weights, self._centres, self._widths, dt, measured, has_measured,
+            self._state, self._params, self._run_weights, self._centres, self._widths, dt, measured, has_measured,
             self._quat_col, y, yd,
         )
         if code == transformation.MEASURED_NOT_FINITE:
@@ -325,6 +392,7 @@ class MovementPrimitive:
         if self._state is None:
             self.reset()
         self._goal = goal
+        self._run_weights = self._forcing_weights(self._start, goal)
         self._params[transformation.P_VECTORS : transformation.P_VECTORS + self._n_lin] = goal[self._lin_columns]
         if self._quat_col >= 0:
             i = transformation.P_VECTORS + 2 * self._n_lin
@@ -370,6 +438,8 @@ class MovementPrimitive:
             "D": self.D,
             "phase_stop_gain": self.phase_stop_gain,
             "weights": self._weights.tolist(),
+            **({"travel_profile": self._travel_profile.tolist()}
+               if self._travel_dims and self._format_version >= 3 else {}),
             "demo_start": self._demo_start.tolist(),
             "demo_goal": self._demo_goal.tolist(),
             "demo_duration": self._demo_duration,
@@ -386,6 +456,11 @@ class MovementPrimitive:
         self._weights = arguments.finite_array(
             field(record, "weights", where), f"{where}: weights", (self._n_forcing, self._n_basis)
         )
+        self._travel_profile = np.zeros(self._n_basis)
+        if self._travel_dims and self._format_version >= 3:
+            self._travel_profile = arguments.finite_array(
+                field(record, "travel_profile", where), f"{where}: travel_profile", (self._n_basis,)
+            )
         self._demo_start = self._position(field(record, "demo_start", where), f"{where}: demo_start")
         self._demo_goal = self._position(field(record, "demo_goal", where), f"{where}: demo_goal")
         self._demo_duration = arguments.positive(field(record, "demo_duration", where), f"{where}: demo_duration")

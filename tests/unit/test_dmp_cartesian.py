@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from learning.dmp import CartesianDMP
+from learning.dmp import DMP, CartesianDMP
 from learning.dmp import quaternion
 
 
@@ -151,3 +151,59 @@ def test_fit_many_on_poses():
     residual = dmp.fit_many(demos)
     assert residual.rmse.shape == (2, 6)
     assert residual.rmse[:, :3].max() < 1e-3 and residual.rmse[:, 3].max() < 5e-3
+
+
+def straight_reach(start, goal, n=300, duration=3.0):
+    t = np.linspace(0.0, duration, n)
+    u = progress(t, duration)[:, None]
+    P = np.asarray(start) + u * (np.asarray(goal) - np.asarray(start))
+    Q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+    return t, np.concatenate([P, Q, np.zeros((n, 1))], axis=1)
+
+
+def off_line_m(Y, start, goal):
+    """The largest distance of the path from the segment start -> goal, and how far it goes back behind start."""
+    d = np.asarray(goal) - np.asarray(start)
+    rel = Y[:, :3] - start
+    along = rel @ d / np.dot(d, d)
+    perpendicular = rel - along[:, None] * d
+    return float(np.linalg.norm(perpendicular, axis=1).max()), float(-along.min() * np.linalg.norm(d))
+
+
+def test_a_reach_learned_over_other_lengths_and_headings_replays_straight():
+    # Reaches of 38-54 cm towards three headings; the replay goes 15 cm towards a fourth.
+    starts = [[-0.27, -0.23, 0.62]] * 3
+    goals = [[0.10, -0.40, 0.32], [0.25, -0.50, 0.30], [0.0, -0.55, 0.35]]
+    dmp = CartesianDMP(n_basis=30, n_extra=1)
+    dmp.fit_many([straight_reach(s, g) for s, g in zip(starts, goals)])
+    start, goal = np.array([-0.27, -0.23, 0.62]), np.array([-0.14, -0.30, 0.55])
+    pose = lambda p: np.concatenate([p, [0.0, 0.0, 0.0, 1.0, 0.0]])  # noqa: E731
+    _, Y = dmp.rollout(pose(start), pose(goal), tau=3.0, dt=0.01)
+    wide, behind = off_line_m(Y, start, goal)
+    assert wide < 2e-3 and behind < 1e-3
+    assert np.linalg.norm(Y[-1, :3] - goal) < 1e-3
+    # Pastor's forcing term alone (DMP, no travel profile) learned from the same reaches swings out.
+    pastor = DMP(3, n_basis=30)
+    pastor.fit_many([(t, Y0[:, :3]) for t, Y0 in (straight_reach(s, g) for s, g in zip(starts, goals))])
+    _, P = pastor.rollout(start, goal, tau=3.0, dt=0.01)
+    wide, behind = off_line_m(P, start, goal)
+    assert wide > 0.01 and behind > 0.01
+
+
+def test_moves_shorter_than_the_floor_learn_no_travel_profile():
+    dmp = CartesianDMP(n_basis=20, n_extra=1)
+    dmp.fit(*straight_reach([0.0, 0.0, 0.3], [0.01, 0.005, 0.3]))
+    assert not np.any(dmp.travel_profile)
+    dmp.fit(*straight_reach([0.0, 0.0, 0.3], [0.2, 0.0, 0.3]))
+    assert np.any(dmp.travel_profile)
+
+
+def test_an_out_and_back_motion_learns_no_travel_profile():
+    # 20 cm out and 17 cm back: its shape must not grow with its 3 cm of net travel.
+    t = np.linspace(0.0, 3.0, 300)
+    x = 0.2 * np.sin(np.pi * progress(t, 3.0)) + 0.03 * progress(t, 3.0)
+    Y = np.concatenate([np.stack([x, 0 * x, 0 * x + 0.3], axis=1), np.tile([0.0, 0.0, 0.0, 1.0, 0.0], (300, 1))],
+                       axis=1)
+    dmp = CartesianDMP(n_basis=30, n_extra=1)
+    dmp.fit(t, Y)
+    assert not np.any(dmp.travel_profile)

@@ -52,7 +52,7 @@ def test_file_states_its_format_and_version(tmp_path):
     dmp.fit(*demo())
     dmp.save(tmp_path / "a.json")
     document = json.loads((tmp_path / "a.json").read_text())
-    assert document["format"] == "wmra.dmp" and document["format_version"] == io.FORMAT_VERSION == 2
+    assert document["format"] == "wmra.dmp" and document["format_version"] == io.FORMAT_VERSION == 3
     assert document["kind"] == "DMP" and document["n_dims"] == 4
     assert not list(tmp_path.glob(".*tmp"))
 
@@ -66,7 +66,7 @@ def edit(path, change):
 @pytest.mark.parametrize(
     "change, message",
     [
-        (lambda d: d.update(format_version=3), "format_version 3, this wmra reads 1 and 2"),
+        (lambda d: d.update(format_version=4), "format_version 4, this wmra reads 1, 2, 3"),
         (lambda d: d.update(format_version=True), "format_version True"),
         (lambda d: d.update(format="other"), "not a wmra.dmp file"),
         (lambda d: d.update(kind="CartesianDMP"), "holds a 'CartesianDMP'"),
@@ -113,7 +113,7 @@ def test_a_version_1_file_replays_exactly_as_before_and_is_saved_as_version_1(tm
     # Refitted, it moves to today's basis and format.
     t = np.linspace(0.0, 0.7, 8)
     old.fit(t, 0.2 * (t / 0.7)[:, None] ** 2)
-    assert json.loads(old.to_bytes())["format_version"] == io.FORMAT_VERSION == 2
+    assert json.loads(old.to_bytes())["format_version"] == io.FORMAT_VERSION == 3
     fresh = DMP(1, n_basis=5)
     fresh.fit(t, 0.2 * (t / 0.7)[:, None] ** 2)
     assert np.array_equal(old.rollout(dt=0.01)[1], fresh.rollout(dt=0.01)[1])
@@ -158,3 +158,45 @@ def test_bytes_are_the_file_and_bad_bytes_name_where_they_came_from(tmp_path):
     from learning.dmp.primitive import NotFittedError
     with pytest.raises(NotFittedError, match="no demonstration yet"):
         CartesianDMP(n_extra=1).to_bytes()
+
+
+# Written by format version 2's code (no travel profile): a CartesianDMP fitted on 6 samples over 0.5 s with
+# n_basis=4; V2_ROLLOUT is that code's rollout(goal=V2_GOAL, tau=0.8, dt=0.2), its positions.
+V2_FILE = {
+    "format": "wmra.dmp", "format_version": 2, "kind": "CartesianDMP", "n_extra": 1, "n_basis": 4, "K": 100.0,
+    "D": 20.0, "phase_stop_gain": 2500.0,
+    "weights": [[0.00642239326632239, -0.36768060047803325, -1.574138092793827, 1.4177777588550513],
+                [-0.003211196633161195, 0.18384030023901662, 0.7870690463969136, -0.7088888794275257],
+                [0.0, 0.0, 0.0, 0.0],
+                [0.019267179798967176, -1.1030418014340997, -4.722414278381485, 4.253333276565172],
+                [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0],
+                [0.025689573065289566, -1.470722401912133, -6.296552371175312, 5.6711110354202185]],
+    "demo_start": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+    "demo_goal": [0.1, -0.05, 0.0, 0.0, 0.0, 0.19866933079506122, 0.9800665778412416, 0.3], "demo_duration": 0.5,
+    "demo_time": [0.0, 0.1, 0.2, 0.30000000000000004, 0.4, 0.5],
+    "fit_residual": {"channels": ["x", "y", "z", "orientation", "extra0"],
+                     "rmse": [[0.0066142810921505785, 0.0033071405460752892, 0.0, 0.02645712436860224,
+                               0.019842843276451708]],
+                     "forcing_rms": [0.01657733181517279, 0.008288665907586396, 0.0, 0.04973199544551837, 0.0, 0.0,
+                                     0.06630932726069116]},
+}
+V2_GOAL = [0.2, 0.05, 0.1, 0.0, 0.0, 0.0, 1.0, 0.5]
+V2_ROLLOUT = [[0.0, 0.0, 0.0], [0.044752660635771, 0.021349629046546, 0.029150639576288],
+              [0.101665940704681, 0.055466799453692, 0.070866513204021],
+              [0.151059402260342, 0.060263410530199, 0.090528741106913],
+              [0.188918263968924, 0.05192553794628, 0.097589779953828]]
+
+
+def test_a_version_2_pose_primitive_replays_as_before_without_a_travel_profile(tmp_path):
+    old = CartesianDMP.from_bytes(json.dumps(V2_FILE).encode(), "v2")
+    assert not np.any(old.travel_profile)
+    np.testing.assert_allclose(old.rollout(goal=V2_GOAL, tau=0.8, dt=0.2)[1][:, :3], V2_ROLLOUT, atol=1e-14)
+    assert json.loads(old.to_bytes()) == V2_FILE
+    # Today's files carry the profile, and one without it is refused naming the field.
+    fresh = CartesianDMP(n_extra=1)
+    fresh.fit(*pose_demo())
+    document = json.loads(fresh.to_bytes())
+    assert document["format_version"] == 3 and len(document["travel_profile"]) == fresh.n_basis
+    document.pop("travel_profile")
+    with pytest.raises(ValueError, match="here: missing field 'travel_profile'"):
+        CartesianDMP.from_bytes(json.dumps(document).encode(), "here")
