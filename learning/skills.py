@@ -50,6 +50,7 @@ from learning.frames import (ROBOT_FRAME, FrameChoice, FrameSettings, SegmentEnd
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
 from learning.growth import HeldTasks
 from learning.library_edit import PHRASE_EDITS, apply_phrase_edits
+from learning.segmentation.models import DEFAULT_MODEL
 from learning.strokes import DESCRIPTOR_NAMES, StrokeRule, sample_labels, stroke_descriptors, stroke_labels, strokes_of
 from learning.textfiles import read_text
 
@@ -65,7 +66,7 @@ class LearnSettings:
     iterations: int = 1500
     seed: int = 0
     workers: int | None = None       # None: one per CPU core
-    model: str = "var1"              # the segmentation model (learning.segmentation.models)
+    model: str = DEFAULT_MODEL       # the segmentation model (learning.segmentation.models)
     channels: tuple[str, ...] = DEFAULT_CHANNELS   # the channel groups the segmenter sees (learning.demonstrations)
     segmentation_overrides: Mapping[str, Any] = field(default_factory=dict)   # settings that override the model's
     dmp_n_basis: int = 50

@@ -8,8 +8,8 @@ The basis functions are not stored: they follow from n_basis, the phase constant
 change to those constants must bump FORMAT_VERSION. Version 1 (weights fitted by LWR on narrower basis functions,
 forcing.py) is still read, with its own basis, and a primitive loaded from it is saved as version 1 until it is
 fitted again. Version 3 adds a CartesianDMP's "travel_profile" (primitive.py); a version-2 CartesianDMP has none
-(Pastor's forcing term alone) and is saved as version 2 until it is fitted again. A file of another format, version or kind is refused with a ValueError naming the file and what was
-found.
+(Pastor's forcing term alone) and is saved as version 2 until it is fitted again. A file of another format,
+version or kind is refused with a ValueError naming the file and what was found.
 """
 
 from __future__ import annotations

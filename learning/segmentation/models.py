@@ -117,7 +117,7 @@ STROKES = SegmentationModel(
     at_rests=dict(ar_order=0, intercept=True, sticky_kappa=0.0, sample_sticky_kappa=False))
 
 MODELS: dict[str, SegmentationModel] = {m.name: m for m in (PAPER, VAR1, AFFINE2, MOVES, RESTS, STROKES)}
-DEFAULT_MODEL = "var1"
+DEFAULT_MODEL = "strokes"
 
 
 def model_named(name: str) -> SegmentationModel:

@@ -80,7 +80,7 @@ def main(argv: list[str]) -> int:
     files = [d for s in experiments.values() for d in read_demonstration_dir(root / "demonstrations" / s.name)]
     stored = [stored_from_files(d) for d in files]
     demos = parse_stored(stored)
-    settings = LearnSettings()
+    settings = LearnSettings(model="var1")   # the teacher's labels are per sample, and var1 segments every sample
     names = sorted({f"{d.task}: {p}" for d in demos for p in d.phase})
 
     def teacher_labels(series):

@@ -51,7 +51,7 @@ def tiny_library(root: Path) -> Path:
     files = read_demonstration_dir(directory)
     stored = [stored_from_files(d) for d in files]
     demos = parse_stored(stored)
-    settings = LearnSettings()
+    settings = LearnSettings(model="var1")   # the teacher's labels are per sample, and var1 segments every sample
     names = sorted({p for d in demos for p in d.phase})
 
     def teacher_labels(series):

@@ -77,7 +77,7 @@ def test_learn_stores_demonstrations_primitives_and_tasks(learned):
     assert stored.settings["channel_groups"] == ["position", "orientation", "fingers"]
     assert stored.settings["channels"] == ["x", "y", "z", "rx", "ry", "rz", "fingers"]
     run = stored.last_run["segmentation"]
-    assert run["model"] == "var1" and summary["segmentation"]["model"] == "var1"
+    assert run["model"] == "strokes" and summary["segmentation"]["model"] == "strokes"
     assert run["settings"]["chains"] == 1 and run["settings"]["seed"] == 3
     assert run["preprocessing"]["kept_channels"] and "dropped_channels" in run["preprocessing"]
 

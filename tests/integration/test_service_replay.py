@@ -27,6 +27,7 @@ from test_service import KEYS, Client, free_port, service_config  # noqa: E402
 HOME = ee_pose(np.array(HOME_RAD))
 ABOVE_MARKER = np.array([0.0, 0.0, 0.05])              # primitive 0 ends 5 cm above the marker (marker frame)
 RETREAT = HOME[:3] + np.array([0.0, 0.06, 0.04])       # primitive 1 ends here (robot frame)
+GIVEN_LABELS_MODEL = "var1"   # the libraries here are learned from labels given per sample; var1 takes every sample
 REACH_S, RETREAT_S = 2.0, 2.0
 DEMO_MARKERS = [HOME[:3] + np.array(d) for d in ([0.08, -0.05, -0.12], [-0.06, -0.08, -0.10], [0.02, 0.08, -0.14])]
 NEW_MARKER = np.array([*(HOME[:3] + np.array([0.05, 0.04, -0.11])), 0.0, 0.0, 0.0, 1.0])
@@ -66,7 +67,8 @@ def build_library(directory, path):
         return SegmentationOutcome([(np.arange(s.shape[0]) / 10.0 >= REACH_S).astype(int) for s in series],
                                    {"given": True})
 
-    content = learn_library([stored_from_files(d) for d in demos], demos, LearnSettings(chains=1, iterations=1),
+    content = learn_library([stored_from_files(d) for d in demos], demos,
+                            LearnSettings(chains=1, iterations=1, model=GIVEN_LABELS_MODEL),
                             segmenter=known_segments)
     assert {p.frame.frame for p in content.primitives.values()} == {"marker", "robot"}
     write_library(path, content)
@@ -296,7 +298,8 @@ def build_cup_library(directory, path, cup_pose):
             for k in range(1, n1 + 1):
                 writer.append([2.0 + k / 50, *(goal + _min_jerk(k / n1) * (retreat - goal)), *start[3:], 0.0])
     demos = read_demonstration_dir(directory)
-    content = learn_library([stored_from_files(d) for d in demos], demos, LearnSettings(chains=1, iterations=1),
+    content = learn_library([stored_from_files(d) for d in demos], demos,
+                            LearnSettings(chains=1, iterations=1, model=GIVEN_LABELS_MODEL),
                             segmenter=lambda series: SegmentationOutcome(
                                 [(np.arange(s.shape[0]) / 10.0 >= 2.0).astype(int) for s in series], {}))
     assert {p.frame.frame for p in content.primitives.values()} == {"cup", "robot"}

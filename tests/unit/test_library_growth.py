@@ -15,7 +15,9 @@ from learning.learn import learn
 from learning.library import SCHEMA_VERSION, read_library
 from learning.skills import LearnSettings
 
-SETTINGS = LearnSettings(chains=2, iterations=100, seed=0, workers=1)
+# var1, whose behaviours are pieces of moves, so that the new task makes behaviours of its own beside the stored
+# ones; a strokes library grows too (the last test).
+SETTINGS = LearnSettings(chains=2, iterations=100, seed=0, workers=1, model="var1")
 
 
 def rows(path, table: str) -> list[tuple]:
@@ -96,8 +98,8 @@ def test_relearn_segments_every_task_again(grown, tmp_path):
     root, lib, _, _ = grown
     copy = tmp_path / "lib.sqlite"
     copy.write_bytes(lib.read_bytes())
-    assert main(["learn", str(root / "move"), "--library", str(copy), "--relearn", "--chains", "2", "--iterations",
-                 "100", "--json"]) == 0
+    assert main(["learn", str(root / "move"), "--library", str(copy), "--relearn", "--model", "var1", "--chains", "2",
+                 "--iterations", "100", "--json"]) == 0
     last = read_library(copy).last_run
     assert "held" not in last and set(last["tasks"]) == {"place bottle", "move bottle"}
 
@@ -142,3 +144,22 @@ def test_an_older_library_is_read_migrated_by_its_next_write_or_asked_to_re_lear
         conn.execute("PRAGMA user_version = 2")
     with pytest.raises(ValueError, match=r"does not keep the scaling .* \(wmra learn --relearn\)"):
         learn(older, [tmp_path / "more"], SETTINGS)
+
+
+def test_a_strokes_library_grows_keeping_the_stored_task_and_reusing_its_behaviours(tmp_path):
+    """The default model: the new task's strokes are segmented with the stored ones held, so the stored task's rows
+    and primitives stay as they were and the new task's grasp at the bottle is a stored behaviour."""
+    settings = LearnSettings(chains=2, iterations=100, seed=0, workers=1, model="strokes")
+    write_demos(tmp_path / "place", per_location=1)
+    write_move_demos(tmp_path / "move", per_location=1)
+    lib = tmp_path / "lib.sqlite"
+    learn(lib, [tmp_path / "place"], settings)
+    place, stored = task_rows(lib, "place bottle"), dmps(lib)
+    summary = learn(lib, [tmp_path / "move"], settings)
+    assert summary["held"] == ["place bottle"] and task_rows(lib, "place bottle") == place
+    assert all(dmps(lib)[pid] == data for pid, data in stored.items())
+    content = read_library(lib)
+    assert content.last_run["segmentation"]["preprocessing"]["strokes"]["moves"] > 0
+    move = content.tasks["move bottle"]
+    closes = [s for s in move.steps if s.frame.frame == "bottle" and s.fingers_goal > 0.9]
+    assert closes and closes[0].primitive in stored, [(s.primitive, s.frame.frame) for s in move.steps]

@@ -14,7 +14,7 @@ from learning.skills import (LearnSettings, SegmentationOutcome, learn_library, 
                              stored_from_files)
 from synthetic_tasks import EXPECTED_FRAMES, goals, object_pose, true_labels, write_demos
 
-SETTINGS = LearnSettings(chains=1, iterations=1)
+SETTINGS = LearnSettings(chains=1, iterations=1, model="var1")   # labels given per sample: var1 takes every sample
 NEW_BOTTLE = object_pose([0.50, 0.02, 0.05], 0.3)    # at least 10 cm from every demonstrated location
 NEW_CUP = object_pose([0.35, 0.45, 0.05], -0.6)
 

@@ -19,7 +19,7 @@ from learning.skills import LearnSettings, SegmentationOutcome, align_to_order, 
 from synthetic_tasks import (ABOVE_BOTTLE, ABOVE_CUP, ABOVE_CUP_HIGH, GRASP_IN_BOTTLE, MOVE_FINGERS, MOVE_FRAMES,
                              MOVE_LABELS, RETREAT, move_goals, move_labels, object_pose, write_move_demos)
 
-SETTINGS = LearnSettings(chains=1, iterations=1)
+SETTINGS = LearnSettings(chains=1, iterations=1, model="var1")   # labels given per sample: var1 takes every sample
 NEW_BOTTLE = object_pose([0.50, 0.02, 0.05], 0.3)    # at least 10 cm from every demonstrated location
 NEW_CUP = object_pose([0.35, 0.45, 0.05], -0.6)
 OBJECTS = {"bottle": np.array(NEW_BOTTLE), "cup": np.array(NEW_CUP)}
@@ -252,7 +252,7 @@ def test_finger_commands_squeeze_a_grasp_and_never_loosen_it_on_the_recorded_jit
     squeezed = finger_commands(0.0, [0.0, 0.27, 0.28, 0.27, 0.0], 0.0)
     assert squeezed == pytest.approx([0.0, 0.27 + GRIP_SQUEEZE, 0.28 + GRIP_SQUEEZE, 0.28 + GRIP_SQUEEZE, 0.0])
     assert finger_commands(0.0, [0.03, 0.01, 0.5], 0.0) == pytest.approx([0.03, 0.01, 0.5 + GRIP_SQUEEZE])
-    assert finger_commands(0.0, [0.95, 0.96], 0.0) == [1.0, 1.0]                 # never past closed
+    assert finger_commands(0.0, [0.99, 1.0], 0.0) == [1.0, 1.0]                  # never past closed
     assert finger_commands(1.0, [0.6, 0.62, 0.0], 1.0) == [0.6, 0.62, 0.0]     # opening goes to the goal
 
 

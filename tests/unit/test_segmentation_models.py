@@ -50,7 +50,7 @@ def test_every_model_builds_valid_settings():
         model.settings(10.0)   # SegmentationSettings checks every value
 
 
-@pytest.mark.parametrize("flags,model,select", [([], "var1", "joint"), (["--model", "paper"], "paper", "loglik"),
+@pytest.mark.parametrize("flags,model,select", [([], "strokes", "joint"), (["--model", "paper"], "paper", "loglik"),
                                                 (["--model", "paper", "--select", "joint"], "paper", "joint")])
 def test_wmra_segment_takes_the_model_and_flags_override_it(demos, tmp_path, flags, model, select):
     out = tmp_path / "r.json"
