@@ -119,10 +119,11 @@ def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) ->
 # The finger goals a library stores are where the demonstrations' fingers were, which on an object is where they
 # stopped on it (the simulated hand's 0.27 round the bottle; a step later 0.28, then 0.27). A position-controlled
 # gripper commanded to where it stopped pushes with no force, and one commanded from 0.28 back to 0.27 is opening:
-# either lets go. So a step whose fingers close by at least FINGER_DEADBAND starts a hold and commands GRIP_SQUEEZE
-# past its goal, so that the fingers press (a little: pressed harder, the simulated fingers drive on into the object;
-# docs/learning.md); the steps after it command the highest goal since, and a step whose fingers open by as much ends
-# the hold and opens them to its goal.
+# either lets go. So a step whose fingers close by at least FINGER_DEADBAND starts a hold; it closes them to its goal
+# as demonstrated (touching the object only as the step ends, where the hand has arrived), and the steps after it
+# command GRIP_SQUEEZE past the highest goal since, so that the fingers press (a little: pressed harder, the
+# simulated fingers drive on into the object; docs/learning.md). A step whose fingers open by as much ends the hold
+# and opens them to its goal.
 FINGER_DEADBAND = 0.05
 GRIP_SQUEEZE = 0.03
 
@@ -136,7 +137,7 @@ def finger_commands(demonstrated_start: float, demonstrated_goals: Sequence[floa
     for goal in demonstrated_goals:
         goal = float(goal)
         if goal - before >= FINGER_DEADBAND:
-            command, holding = min(1.0, goal + GRIP_SQUEEZE), True
+            command, holding = goal, True
         elif before - goal >= FINGER_DEADBAND:
             command, holding = goal, False
         elif holding:

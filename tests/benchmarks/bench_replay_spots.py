@@ -6,7 +6,8 @@ demonstrated spot), through the same replay path (the controller's loop and safe
 arm on the batch clock), and scores each replay as the demo does: the simulator's success test, and the executed
 hand path against the teacher's nominal demonstration at that spot (recorded for scoring only, never learned from),
 aligned by dynamic time warping at 10 Hz (mean and max distance), with the replay's duration over the mean
-demonstration's.
+demonstration's. A replay that fails says why; each one's figure (the plan, the executed path and the teacher's) is
+written to FOLDER/scoring/spot_SCENE_K/replay.png.
 
     .venv/bin/python tests/benchmarks/bench_replay_spots.py [out/demo]
     .venv/bin/python tests/benchmarks/bench_replay_spots.py --tiny
@@ -105,6 +106,7 @@ def main(argv: list[str]) -> int:
                 nominal = pipeline.nominal_path(scene, spot, root / "scoring" / f"spot_{scene.name}_{k}")
                 fidelity = pipeline.replay_fidelity(r["executed"], nominal, durations)
                 ok = bool(r["verdict"]["success"])
+                figure = _figure(root / "scoring" / f"spot_{scene.name}_{k}", scene.name, r, content, task)
             except Exception as e:  # noqa: BLE001 - printed, as the demo reports it
                 print(f"{task} at {spot} (nearest demonstrated spot {min(distances):.2f} m): not replayed: {e}",
                       flush=True)
@@ -114,8 +116,8 @@ def main(argv: list[str]) -> int:
             print(f"{task} at {spot} (nearest demonstrated spot {min(distances):.2f} m): "
                   f"{'SUCCESS' if ok else 'failure'}, replay vs teacher mean {fidelity['mean_m'] * 100:.1f} cm, "
                   f"max {fidelity['max_m'] * 100:.1f} cm, duration {fidelity['duration_s']:.1f} s "
-                  f"({fidelity['duration_ratio']}x the demonstrations) in {time.perf_counter() - t:.0f} s wall",
-                  flush=True)
+                  f"({fidelity['duration_ratio']}x the demonstrations) in {time.perf_counter() - t:.0f} s wall"
+                  f"{'' if ok else ': ' + _why(r['verdict'])}; {figure}", flush=True)
     scored = [f for _, _, f in rows if f is not None]
     if scored:
         print(f"over {len(scored)} of {len(rows)} replays: mean of means {np.mean([f['mean_m'] for f in scored]) * 100:.1f} "
@@ -125,6 +127,24 @@ def main(argv: list[str]) -> int:
     if temporary is not None:
         temporary.cleanup()
     return 0
+
+
+def _why(verdict: dict) -> str:
+    """What stopped a failed replay: its last failure or fault event, else the success test's checks that failed."""
+    for event in reversed(verdict.get("events", [])):
+        if event.get("event") in ("task_failed", "fault"):
+            return str(event.get("error") or event.get("faults"))
+    return "false: " + ", ".join(k for k, v in verdict.items() if v is False and k != "success")
+
+
+def _figure(directory: Path, scene: str, replay: dict, content, task: str) -> Path:
+    from learning.demonstrations import read_demonstration
+    from learning.plan_plot import plot_plan
+
+    nominal = directory / f"{scene}_nominal_at_new_spot.csv"
+    return plot_plan(directory / "replay.png", replay["plan"], _demonstrations(content, task), replay["objects"],
+                     title=f"{task}: planned (colour), executed (black), the teacher (dashed)",
+                     executed=replay["executed"], reference=read_demonstration(nominal) if nominal.exists() else None)
 
 
 def _demonstrations(content, task: str):

@@ -245,14 +245,14 @@ def test_a_step_whose_hand_does_not_move_holds_it_where_the_step_before_left_it(
 
 def test_finger_commands_squeeze_a_grasp_and_never_loosen_it_on_the_recorded_jitter():
     """Recorded goals of a grasp on a bottle: open, closed on it at 0.27, 0.28 while lifting, 0.27 carrying, open.
-    The grasp closes GRIP_SQUEEZE past where the fingers stopped (so they press); while the bottle is held the
-    command never falls (0.28 to 0.27 would be opening the hand); the release opens it."""
+    The grasp closes as demonstrated, and the steps after it command GRIP_SQUEEZE past the highest goal since (so
+    the fingers press, and 0.28 to 0.27 never opens the hand); the release opens it."""
     from learning.planner import GRIP_SQUEEZE, finger_commands
 
     squeezed = finger_commands(0.0, [0.0, 0.27, 0.28, 0.27, 0.0], 0.0)
-    assert squeezed == pytest.approx([0.0, 0.27 + GRIP_SQUEEZE, 0.28 + GRIP_SQUEEZE, 0.28 + GRIP_SQUEEZE, 0.0])
-    assert finger_commands(0.0, [0.03, 0.01, 0.5], 0.0) == pytest.approx([0.03, 0.01, 0.5 + GRIP_SQUEEZE])
-    assert finger_commands(0.0, [0.99, 1.0], 0.0) == [1.0, 1.0]                  # never past closed
+    assert squeezed == pytest.approx([0.0, 0.27, 0.28 + GRIP_SQUEEZE, 0.28 + GRIP_SQUEEZE, 0.0])
+    assert finger_commands(0.0, [0.03, 0.01, 0.5, 0.5], 0.0) == pytest.approx([0.03, 0.01, 0.5, 0.5 + GRIP_SQUEEZE])
+    assert finger_commands(0.0, [0.99, 1.0], 0.0) == [0.99, 1.0]                  # never past closed
     assert finger_commands(1.0, [0.6, 0.62, 0.0], 1.0) == [0.6, 0.62, 0.0]     # opening goes to the goal
 
 
