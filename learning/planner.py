@@ -120,12 +120,20 @@ def roll_out(dmp, start: np.ndarray, goal: np.ndarray, tau: float, dt: float) ->
 # stopped on it (the simulated hand's 0.27 round the bottle; a step later 0.28, then 0.27). A position-controlled
 # gripper commanded to where it stopped pushes with no force, and one commanded from 0.28 back to 0.27 is opening:
 # either lets go. So a step whose fingers close by at least FINGER_DEADBAND starts a hold; it closes them to its goal
-# as demonstrated (touching the object only as the step ends, where the hand has arrived), and the steps after it
-# command GRIP_SQUEEZE past the highest goal since, so that the fingers press (a little: pressed harder, the
-# simulated fingers drive on into the object; docs/learning.md). A step whose fingers open by as much ends the hold
-# and opens them to its goal.
+# as demonstrated (touching the object only as the step ends, where the hand has arrived), the hand then stays for
+# GRIP_PRESS_S while the fingers go GRIP_SQUEEZE further, so that they press before anything moves (a little:
+# pressed harder, the simulated fingers drive on into the object; docs/learning.md), and the steps after it command
+# that much past the highest goal since. A step whose fingers open by as much ends the hold and opens them to its
+# goal.
 FINGER_DEADBAND = 0.05
 GRIP_SQUEEZE = 0.03
+GRIP_PRESS_S = 0.3
+
+
+def grip_starts(demonstrated_start: float, demonstrated_goals: Sequence[float]) -> list[bool]:
+    """Per step whether it closes the fingers on something (by at least FINGER_DEADBAND): a hold starts there."""
+    before = [float(demonstrated_start)] + [float(g) for g in demonstrated_goals[:-1]]
+    return [float(g) - b >= FINGER_DEADBAND for b, g in zip(before, demonstrated_goals)]
 
 
 def finger_commands(demonstrated_start: float, demonstrated_goals: Sequence[float], command: float) -> list[float]:
@@ -134,9 +142,9 @@ def finger_commands(demonstrated_start: float, demonstrated_goals: Sequence[floa
     out = []
     before = float(demonstrated_start)
     holding = False
-    for goal in demonstrated_goals:
+    for goal, closes in zip(demonstrated_goals, grip_starts(demonstrated_start, demonstrated_goals)):
         goal = float(goal)
-        if goal - before >= FINGER_DEADBAND:
+        if closes:
             command, holding = goal, True
         elif before - goal >= FINGER_DEADBAND:
             command, holding = goal, False
@@ -207,7 +215,9 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
             start = state[:7] if along.from_step < 0 else poses[along.from_step]
             poses[k] = goal_along(along, start, poses[along.to_step])
     goals = []
-    fingers = finger_commands(task.start[7], [step.fingers_goal for step in task.steps], state[7])
+    demonstrated = [step.fingers_goal for step in task.steps]
+    fingers = finger_commands(task.start[7], demonstrated, state[7])
+    presses = grip_starts(task.start[7], demonstrated)
     for k, step in enumerate(task.steps):
         goal = np.concatenate([poses[k], [fingers[k]]])
         if arm is not None and not arm.reachable(goal[:7]):
@@ -223,6 +233,11 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
         Y = roll_out(loaded[step.primitive], state, goal, float(step.duration_s), dt)
         if step.frame.holds:   # the hand stays exactly still (a DMP between equal poses still traces its shape)
             Y[:, :7] = state[:7]
+        if presses[k] and k + 1 < len(goals) and goals[k + 1][7] > Y[-1, 7]:   # press before the next step moves
+            n = max(1, int(round(GRIP_PRESS_S / dt)))
+            press = np.tile(Y[-1], (n, 1))
+            press[:, 7] = np.linspace(Y[-1, 7], goals[k + 1][7], n + 1)[1:]
+            Y = np.vstack([Y, press])
         first = 0 if not chunks else 1   # the previous step's last sample is this one's start
         chunks.append(Y[first:])
         labels.append(np.full(Y.shape[0] - first, step.primitive, dtype=int))

@@ -256,6 +256,24 @@ def test_finger_commands_squeeze_a_grasp_and_never_loosen_it_on_the_recorded_jit
     assert finger_commands(1.0, [0.6, 0.62, 0.0], 1.0) == [0.6, 0.62, 0.0]     # opening goes to the goal
 
 
+def test_a_grasp_presses_with_the_hand_still_before_the_next_step_moves(library):
+    """Fingers that stopped on an object at 0.6: the closing step closes them to 0.6, then the hand stays for
+    GRIP_PRESS_S while they go GRIP_SQUEEZE further, and the lift starts with the hand pressing."""
+    from learning.planner import GRIP_PRESS_S, GRIP_SQUEEZE
+
+    task = library.tasks["move bottle"]
+    stopped = replace(task, steps=tuple(replace(s, fingers_goal=0.6 * s.fingers_goal) for s in task.steps))
+    content = replace(library, tasks={**library.tasks, "move bottle": stopped})
+    plan = plan_task(content, "move bottle", OBJECTS)
+    closing = np.flatnonzero(plan.step == 2)
+    n = int(round(GRIP_PRESS_S * plan.rate_hz))
+    press, before = closing[-n:], closing[-n - 1]
+    np.testing.assert_array_equal(plan.pose[press], np.tile(plan.pose[before], (n, 1)))
+    assert plan.fingers[before] == pytest.approx(0.6, abs=0.01)
+    assert plan.fingers[press[-1]] == pytest.approx(0.6 + GRIP_SQUEEZE) and np.all(np.diff(plan.fingers[press]) > 0)
+    assert np.all(plan.fingers[plan.step == 3] == pytest.approx(0.6 + GRIP_SQUEEZE))
+
+
 def test_the_plan_figure_draws_the_executed_path_and_a_reference(library, demos, tmp_path):
     from learning.plan_plot import plot_plan
 
