@@ -172,10 +172,11 @@ class MovementPrimitive:
             phases.append(s)
             targets.append(F)
         self._use_format(io.FORMAT_VERSION)  # a primitive loaded from a version-1 file moves to today's basis
-        self._travel_profile = self._fit_travel_profile(phases, targets, [Y for _, Y in checked])
+        Ys = [Y for _, Y in checked]
+        self._travel_profile = self._fit_travel_profile(phases, targets, Ys)
         s = np.concatenate(phases)
         F = np.concatenate(targets)
-        along = self._along_travel(phases, [Y for _, Y in checked])
+        along = self._along_travel(phases, Ys)
         weights, fitted = forcing.fit_weights(s, F - along, self._centres, self._widths)
         fitted += along
         self._weights = weights
@@ -202,12 +203,14 @@ class MovementPrimitive:
         they end (travel at least TRAVEL_STRAIGHTNESS of the path's length) teach it: an out-and-back motion's shape
         does not grow with its small net travel."""
         n = self._travel_dims
+        if not n:
+            return np.zeros(self._n_basis)
         picked = []
         for s, F, Y in zip(phases, targets, Ys):
             travel = Y[-1, :n] - Y[0, :n]
             length = float(np.sum(np.linalg.norm(np.diff(Y[:, :n], axis=0), axis=1)))
             distance = float(np.linalg.norm(travel))
-            if n and distance >= self._travel_floor and distance >= TRAVEL_STRAIGHTNESS * length:
+            if distance >= self._travel_floor and distance >= TRAVEL_STRAIGHTNESS * length:
                 picked.append((s, F[:, :n] @ travel / distance**2))
         if not picked:
             return np.zeros(self._n_basis)
@@ -218,15 +221,16 @@ class MovementPrimitive:
 
     def _along_travel(self, phases, Ys) -> np.ndarray:
         """d a(s) at every sample of the demonstrations (N, n_forcing), zero outside the position columns."""
-        rows = []
+        out = np.zeros((sum(s.shape[0] for s in phases), self._n_forcing))
+        n = self._travel_dims
+        if not n or not np.any(self._travel_profile):
+            return out
+        row = 0
         for s, Y in zip(phases, Ys):
-            out = np.zeros((s.shape[0], self._n_forcing))
-            n = self._travel_dims
-            if n and np.any(self._travel_profile):
-                profile = forcing.design_matrix(s, self._centres, self._widths) @ self._travel_profile
-                out[:, :n] = profile[:, None] * (Y[-1, :n] - Y[0, :n])
-            rows.append(out)
-        return np.concatenate(rows)
+            profile = forcing.design_matrix(s, self._centres, self._widths) @ self._travel_profile
+            out[row:row + s.shape[0], :n] = profile[:, None] * (Y[-1, :n] - Y[0, :n])
+            row += s.shape[0]
+        return out
 
     def _forcing_weights(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """The forcing term's weights for a motion from start to goal: b, plus the travel times a on the
