@@ -164,9 +164,15 @@ def segmentation_report(library: Path) -> dict[str, dict[str, Any]]:
     return report
 
 
+def nominal_file(scene_name: str, directory: Path) -> Path:
+    """Where nominal_path records the teacher's nominal demonstration of a scene in `directory`."""
+    return directory / f"{scene_name}_nominal_at_new_spot.csv"
+
+
 def nominal_path(scene: ExperimentScene, spot_xy_m: tuple[float, float], directory: Path) -> np.ndarray:
     """The teacher's nominal demonstration at a spot (no scatter, nominal speeds, no random pauses), recorded on the
-    simulated arm into `directory` for scoring only (never learned from); its hand positions at SCORING_RATE_HZ."""
+    simulated arm into `directory` (nominal_file) for scoring only (never learned from); its hand positions at
+    SCORING_RATE_HZ."""
     from drivers.jaco.kinematics import ee_pose
     from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
     from learning.demonstrations import read_demonstration, resample
@@ -177,7 +183,7 @@ def nominal_path(scene: ExperimentScene, spot_xy_m: tuple[float, float], directo
     phases = teacher.teacher_phases(scene, spot_xy_m, ee_pose(HOME_RAD), nominal)
     reference = following.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s)
     directory.mkdir(parents=True, exist_ok=True)
-    path = directory / f"{scene.name}_nominal_at_new_spot.csv"
+    path = nominal_file(scene.name, directory)
     following.record_demonstration(scene, spot_xy_m, reference, path, "nominal")
     return resample(read_demonstration(path), SCORING_RATE_HZ).pose[:, :3]
 

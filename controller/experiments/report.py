@@ -89,6 +89,8 @@ def write_outputs(out: Path, summary: dict[str, Any], seg: dict[str, Any] | None
     from learning.demonstrations import read_demonstration, read_demonstration_dir
     from learning.plan_plot import plot_plan
 
+    from controller.experiments.pipeline import nominal_file
+
     outputs: dict[str, Any] = {"figures": [], "errors": []}
     for task, scene in EXPERIMENTS.items():
         demo_dir = out / "demonstrations" / scene.name
@@ -100,7 +102,7 @@ def write_outputs(out: Path, summary: dict[str, Any], seg: dict[str, Any] | None
                 outputs["errors"].append(f"segmentation figure {task}: {e}")
         if task in replays:
             try:
-                nominal = out / "scoring" / f"{scene.name}_nominal_at_new_spot.csv"
+                nominal = nominal_file(scene.name, out / "scoring")
                 p = plot_plan(out / f"replay_{scene.name}.png", replays[task]["plan"],
                               read_demonstration_dir(demo_dir), replays[task]["objects"],
                               title=f"{task}: demonstrated (grey), planned (colour) and executed (black) at the new "

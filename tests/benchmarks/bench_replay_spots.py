@@ -141,7 +141,9 @@ def _figure(directory: Path, scene: str, replay: dict, content, task: str) -> Pa
     from learning.demonstrations import read_demonstration
     from learning.plan_plot import plot_plan
 
-    nominal = directory / f"{scene}_nominal_at_new_spot.csv"
+    from controller.experiments.pipeline import nominal_file
+
+    nominal = nominal_file(scene, directory)
     return plot_plan(directory / "replay.png", replay["plan"], _demonstrations(content, task), replay["objects"],
                      title=f"{task}: planned (colour), executed (black), the teacher (dashed)",
                      executed=replay["executed"], reference=read_demonstration(nominal) if nominal.exists() else None)
