@@ -47,7 +47,7 @@ class KeypointTeacher:
         if state is None or len(state.fingers) == 0:
             raise RuntimeError("no arm state yet: the arm is not connected")
         point = KeyPoint(np.asarray(state.ee_pose, float).copy(), float(np.clip(np.mean(state.fingers), 0.0, 1.0)),
-                         request.hold_s, request.speed, request.label)
+                         request.hold_s, request.speed, request.label, request.through, request.straight)
         with self._lock:
             self._points.append(point)
             n = len(self._points)

@@ -390,9 +390,9 @@ class ControlLoop:
                 self._transition(Event.STOPPED, "arm at rest")
 
     def _publish(self, state: ArmState) -> None:
+        self.recording_tap.observe(state, self.primitive, self.phase)
         if self.publish_state is None:
             return
-        self.recording_tap.observe(state, self.primitive, self.phase)
         try:
             self.publish_state(state_message(self, state))
         except Exception:  # noqa: BLE001 - a publishing failure must not stop the control loop

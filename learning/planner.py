@@ -30,7 +30,7 @@ PLAN_RATE_HZ = 100.0
 # After tau the DMP is a plain spring-damper; integration continues until the pose is this close to the goal
 # (or for at most `SETTLE_MAX_TAU` tau in all), so that each primitive hands the next one a settled state.
 SETTLE_POSITION_M = 0.0005
-SETTLE_ANGLE_RAD = 0.005
+SETTLE_ANGLE_RAD = 0.02
 SETTLE_FINGERS = 0.005
 SETTLE_MAX_TAU = 3.0
 

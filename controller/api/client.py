@@ -172,11 +172,14 @@ class ArmClient:
         """Stop the recording: its path and rows."""
         return self.ask("record", msg.RecordRequest("stop").encode())
 
-    def keypoints_add(self, label: str = "", hold_s: float = 0.0, speed: float | None = None) -> dict:
-        """Store the arm's current hand pose and fingers as a key point: its index and the point."""
+    def keypoints_add(self, label: str = "", hold_s: float = 0.0, speed: float | None = None, through: bool = False,
+                      straight: bool = False) -> dict:
+        """Store the arm's current hand pose and fingers as a key point (`through`: a via point the follow passes
+        without stopping; `straight`: reached along a straight line): its index and the point."""
         from controller.api.keypoints import KeypointsRequest
 
-        return self.ask("keypoints", KeypointsRequest("add", label, hold_s, speed).encode())
+        request = KeypointsRequest("add", label, hold_s, speed, through=through, straight=straight)
+        return self.ask("keypoints", request.encode())
 
     def keypoints(self) -> list[dict]:
         from controller.api.keypoints import KeypointsRequest

@@ -22,8 +22,8 @@ class FollowRecording:
 
 @dataclass(frozen=True)
 class KeypointsRequest:
-    """`add` (with `label`, `hold_s`, `speed` for the new point), `list`, `clear`, or `follow` (at `speed`, the
-    stored key points unless `keypoints` are given, recorded when `record` is)."""
+    """`add` (with `label`, `hold_s`, `speed`, `through`, `straight` for the new point), `list`, `clear`, or
+    `follow` (at `speed`, the stored key points unless `keypoints` are given, recorded when `record` is)."""
 
     action: str
     label: str = ""
@@ -31,11 +31,13 @@ class KeypointsRequest:
     speed: float | None = None
     keypoints: tuple[KeyPoint, ...] = ()
     record: FollowRecording | None = None
+    through: bool = False
+    straight: bool = False
 
     def encode(self) -> bytes:
         data: dict[str, Any] = {"action": self.action}
         if self.action == "add":
-            data.update(label=self.label, hold_s=self.hold_s)
+            data.update(label=self.label, hold_s=self.hold_s, through=self.through, straight=self.straight)
         if self.speed is not None:
             data["speed"] = self.speed
         if self.keypoints:
@@ -52,7 +54,7 @@ def parse_keypoints_request(payload: bytes) -> KeypointsRequest:
     action = data.get("action")
     if action not in KEYPOINT_ACTIONS:
         raise MessageError(f"{what}: field 'action' must be one of {', '.join(KEYPOINT_ACTIONS)}, got {action!r}")
-    allowed = {"add": {"label", "hold_s", "speed"}, "list": set(), "clear": set(),
+    allowed = {"add": {"label", "hold_s", "speed", "through", "straight"}, "list": set(), "clear": set(),
                "follow": {"speed", "keypoints", "record"}}[action] | {"v", "action"}
     unknown = sorted(set(data) - allowed)
     if unknown:
@@ -61,8 +63,10 @@ def parse_keypoints_request(payload: bytes) -> KeypointsRequest:
         if action == "add":
             # the pose comes from the arm; the rest is checked as a key point file's would be
             point = keypoint_from_dict({"pose": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "fingers": 0.0,
-                                        **{k: data[k] for k in ("label", "hold_s", "speed") if k in data}}, what)
-            return KeypointsRequest("add", point.label, point.hold_s, point.speed)
+                                        **{k: data[k] for k in ("label", "hold_s", "speed", "through", "straight")
+                                           if k in data}}, what)
+            return KeypointsRequest("add", point.label, point.hold_s, point.speed, through=point.through,
+                                    straight=point.straight)
         if action != "follow":
             return KeypointsRequest(action)
         speed = speed_fraction(data["speed"], f"{what}: field 'speed'") if data.get("speed") is not None else None

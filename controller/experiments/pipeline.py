@@ -46,33 +46,33 @@ def _demo_name(scene: ExperimentScene, index: int) -> str:
 
 
 def generate_one(job: DemoJob) -> dict[str, Any]:
-    """One demonstration (runs in a worker process): teacher key points -> joint reference -> the simulated arm
-    follows it -> CSV + JSON. Returns what was recorded and the teacher's own figures."""
-    from drivers.jaco.kinematics import ee_pose
-    from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
-
+    """One demonstration (runs in a worker process): the teacher's key points, followed and recorded on the
+    service's key-point path in the simulator -> CSV + JSON. Returns what was recorded and the teacher's figures."""
     from controller.experiments import following, teacher
+    from controller.trajectory import ReplayError
 
     scene = EXPERIMENTS[job.scene]
     rng = np.random.default_rng(job.seed)
     spot = scene.demo_spots_xy_m[scene.demo_spot_of(job.index)]
-    # A key point the arm cannot reach (or not clear of the table) is placed again, as a teacher would nudge the
-    # joystick: new scatter, same task.
+    name = _demo_name(scene, job.index)
+    for quiet in ("wmra.loop", "wmra.recorder"):   # each demonstration's mode changes: the summary has what matters
+        logging.getLogger(quiet).setLevel(logging.WARNING)
+    path = Path(job.directory) / f"{name}.csv"
+    # A key point the arm cannot follow is placed again, as a teacher would nudge the joystick: new scatter, same
+    # task.
     for attempt in range(1, TEACHER_ATTEMPTS + 1):
-        phases = teacher.teacher_phases(scene, spot, ee_pose(HOME_RAD), rng)
+        keypoints = teacher.teacher_keypoints(scene, spot, rng)
         try:
-            reference = following.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=rng)
+            recorded = following.record_demonstration(scene, spot, keypoints, path,
+                                                      str(scene.demo_spot_of(job.index) + 1))
             break
-        except ValueError:
+        except ReplayError:
             if attempt == TEACHER_ATTEMPTS:
                 raise
-    name = _demo_name(scene, job.index)
-    path = Path(job.directory) / f"{name}.csv"
-    recorded = following.record_demonstration(scene, spot, reference, path, str(scene.demo_spot_of(job.index) + 1))
     return {"name": name, "path": str(path), "duration_s": round(recorded.duration_s, 2),
             "n_samples": recorded.n_samples, "outcome": recorded.outcome,
-            "speed_factors": [round(p.speed_factor, 3) for p in phases],
-            "pauses_s": [round(p.hold_s, 2) for p in phases], "teacher_attempts": attempt}
+            "speeds": [round(k.speed, 3) for k in keypoints if not k.through],
+            "holds_s": [round(k.hold_s, 2) for k in keypoints if not k.through], "teacher_attempts": attempt}
 
 
 def generate_demonstrations(out: Path, seed: int, workers: int) -> dict[str, list[dict]]:
@@ -173,18 +173,16 @@ def nominal_path(scene: ExperimentScene, spot_xy_m: tuple[float, float], directo
     """The teacher's nominal demonstration at a spot (no scatter, nominal speeds, no random pauses), recorded on the
     simulated arm into `directory` (nominal_file) for scoring only (never learned from); its hand positions at
     SCORING_RATE_HZ."""
-    from drivers.jaco.kinematics import ee_pose
-    from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
     from learning.demonstrations import read_demonstration, resample
 
     from controller.experiments import following, teacher
 
-    nominal = teacher.NominalDraws()
-    phases = teacher.teacher_phases(scene, spot_xy_m, ee_pose(HOME_RAD), nominal)
-    reference = following.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s)
+    keypoints = teacher.teacher_keypoints(scene, spot_xy_m, teacher.NominalDraws())
     directory.mkdir(parents=True, exist_ok=True)
     path = nominal_file(scene.name, directory)
-    following.record_demonstration(scene, spot_xy_m, reference, path, "nominal")
+    for old in (path, path.with_suffix(".json")):
+        old.unlink(missing_ok=True)
+    following.record_demonstration(scene, spot_xy_m, keypoints, path, "nominal")
     return resample(read_demonstration(path), SCORING_RATE_HZ).pose[:, :3]
 
 
@@ -225,8 +223,10 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None,
         world = driver.world
         scenes_mod.arrange_world(world, scene, scene.new_spot_xy_m if spot_xy_m is None else spot_xy_m)
         driver.advance(0.2)
-        # The simulated arm's perception, as `wmra serve` has it: the scene's objects where they now are.
-        objects = {name: pose for name, pose in driver.object_poses().items() if name in scene.objects}
+        # The simulated arm's perception, as `wmra serve` has it: the scene's objects where they now are, and the
+        # user's mouth (the safety profile's face zone, in every scene).
+        objects = {name: pose for name, pose in driver.object_poses().items()
+                   if name in scene.objects or name == "mouth"}
         state = driver.read_state()
         limits = safety.limits_from_config(config.settings.safety, driver.info, config.settings.control.rate_hz)
         settings = replace(PlanSettings.from_config(config), library=str(library))
@@ -246,7 +246,7 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None,
 
         loop = ControlLoop(driver, limits, LoopSettings.from_config(config), jacobian,
                            clock=lambda: driver.sim_time_s, publish_event=publish_event)
-        loop.mouth_m = world.mouth_position() if "mouth" in scene.objects else None
+        loop.mouth_m = world.mouth_position()
         loop.tick()                                   # disconnected -> idle
         driver.advance(driver.timing.control_period_s)
         loop.begin_task("demo", scene.task)

@@ -1,40 +1,35 @@
 """The seed paper's demonstration interface, simulated ("Task demonstrations": the teacher gathers a few key points
 of the trajectory, the arm follows them and the interface exports the motion).
 
-A teacher gives, per phase, a few key points of the hand (pose and fingers). Like a person placing them with a
-joystick, never exactly the same twice:
+A teacher gives, per phase, a few key points of the hand (pose and fingers), as `wmra keypoints` takes them: the
+phase's name as each point's label, a speed as a fraction of the safety profile, a hold where the arm waits. Like a
+person placing them with a joystick, never exactly the same twice:
 - key points are scattered: via points (the approach, the lift, the carry) by `VIA_SCATTER_M` in each axis; the
   points where the task needs precision by less, and only along the free directions: the grasp height along the
   bottle (+-2 cm), the straw at the mouth and the opening over the cup (<= 1 cm), the tilts (+-4 and +-8 deg);
-- every phase runs at its own speed, within +-20% of the teacher's nominal one;
+- every phase runs at its own speed, `SPEED_RANGE` of the safety profile (its limits, since the real arm could make
+  no faster demonstration), the last centimetres onto the bottle and the table at `CONTACT_SPEED` of that;
+- the arm stops at the end of every phase and passes the via points inside one;
 - the teacher pauses now and then between phases, holds the straw at the mouth while the user drinks, holds the
   pour while the water runs, and (pouring) leaves the recording running a few seconds at the end, as in the
   paper's Figure 10.
-The arm follows the key points and the motion is recorded in `controller.experiments.following`. Key points,
+The service's key-point path follows them and records the motion (`controller.experiments.following`). Key points,
 timings and labels stay in these modules and in the `phase` column: learning never reads them.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from controller.experiments.scenes import ExperimentScene, object_poses_base, point_world_to_base
+from controller.keypoints import KeyPoint
 
-# Nominal teacher speeds (scaled per phase by a factor in SPEED_RANGE).
-LINEAR_SPEED_M_S = 0.15            # under the controller's 0.2 m/s end-effector limit
-CONTACT_SPEED_M_S = 0.06           # the last centimetres onto the bottle and onto the table
-ANGULAR_SPEED_RAD_S = 0.7
-FINGER_SPEED_PER_S = 1.0            # fingers travel (0..1) per second
-NEAR_FACE_SPEED_M_S = 0.04          # under the controller's 0.05 m/s face-zone limit
-SPEED_RANGE = (0.8, 1.2)
-RAMP_S = 0.35                       # smooth start and stop of every phase
+SPEED_RANGE = (0.9, 1.0)            # of the safety profile, drawn per phase
+CONTACT_SPEED = 0.5                 # of the phase's speed: the last centimetres onto the bottle and onto the table
 VIA_SCATTER_M = 0.03                # +- per axis, uniform
-RATE_HZ = 100.0                     # the control rate the arm follows and the recording samples at
-JOINT_SPEED_FRACTION = 0.85         # of the arm's maximum joint speeds (the teacher's joystick profile)
 
 GRASP_HEIGHT_M = 0.165              # the tool centre point above the bottle's bottom (fingers round its top
 GRASP_HEIGHT_SCATTER_M = 0.015      # 6 cm, the palm above the cap)
@@ -46,28 +41,6 @@ POUR_TILT_DEG = 90.0
 POUR_DIRECTION_RADIAL = math.sqrt(0.5)
 POUR_DIRECTION_TANGENT = math.sqrt(0.5)
 POUR_CLEARANCE_M = 0.06             # the opening above the cup's rim while pouring
-
-
-@dataclass(frozen=True)
-class KeyPoint:
-    """A hand pose `[x y z qx qy qz qw]` (base frame) and finger target (0 open .. 1 closed); `max_speed_m_s`
-    caps the approach to it (None: the phase's speed)."""
-
-    pose: np.ndarray
-    fingers: float
-    max_speed_m_s: float | None = None
-
-
-@dataclass(frozen=True)
-class TeacherPhase:
-    label: str
-    keypoints: tuple[KeyPoint, ...]
-    speed_factor: float = 1.0
-    hold_s: float = 0.0                 # still at the end of the phase (same label)
-    # True: the hand moves in a straight line with its orientation slerped between the key points (the Kinova's
-    # Cartesian trajectory points), for moves where the hand's path matters: onto the bottle, lifting, lowering,
-    # the straw into the mouth, tilting about the hand. False: the arm moves joint by joint through them.
-    cartesian: bool = False
 
 
 # ----------------------------------------------------------------------------------------------- geometry
@@ -146,6 +119,17 @@ def _scatter(rng: np.random.Generator, magnitude_m: float) -> np.ndarray:
     return rng.uniform(-magnitude_m, magnitude_m, 3)
 
 
+def _phase(label: str, targets: list[tuple[np.ndarray, float]], speed: float, hold_s: float = 0.0,
+           contact: bool = False, straight: bool = False) -> list[KeyPoint]:
+    """A phase's key points: (pose, fingers) targets at `speed` (times CONTACT_SPEED where the hand meets the
+    bottle or the table), passed through up to the last, where the arm stops and holds `hold_s`; `straight`: a
+    move whose path matters (onto the bottle, the lift, the descent to the table, the tilt about the hand)."""
+    speed = min(1.0, speed * (CONTACT_SPEED if contact else 1.0))
+    last = len(targets) - 1
+    return [KeyPoint(np.asarray(pose, dtype=float), float(fingers), hold_s if k == last else 0.0, speed, label,
+                     through=k < last, straight=straight) for k, (pose, fingers) in enumerate(targets)]
+
+
 def _speed(rng: np.random.Generator) -> float:
     return float(rng.uniform(*SPEED_RANGE))
 
@@ -172,8 +156,8 @@ def _carry_via(a: np.ndarray, b: np.ndarray, rise_m: float, rng: np.random.Gener
     return _pose(position, mid)
 
 
-def drinking_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home_pose: np.ndarray,
-                    rng: np.random.Generator) -> list[TeacherPhase]:
+def drinking_keypoints(scene: ExperimentScene, spot_xy_m: tuple[float, float],
+                       rng: np.random.Generator) -> list[KeyPoint]:
     """The teacher's key points for one drinking demonstration (Figure 6: reach, grasp, pick up, move to the
     mouth, put down), with the bottle starting at `spot_xy_m` (world frame)."""
     lay = scene.layout
@@ -194,28 +178,25 @@ def drinking_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home
     near_mouth = _translated(drink, -0.08 * _horizontal_unit(user))
     put_spot = _translated(grasp, [*rng.uniform(-0.01, 0.01, 2), 0.003])
     above_spot = _translated(put_spot, [0.0, 0.0, lift] + _scatter(rng, 0.015) * [1, 1, 0])
-    # The arm stops only where the task needs it (closing and opening the hand, the straw at the mouth) and around
-    # the straight moves: down onto the bottle, the lift, the descent to the table (the hand must meet the bottle
-    # from above, and the bottle must leave and meet the table vertically).
+    # The arm stops at the end of each phase and passes the via points; the moves down onto the bottle, the lift and
+    # the descent to the table are straight (the hand meets the bottle from above, the bottle leaves and meets the
+    # table vertically). Near the mouth the safety profile's face speed slows the hand by itself.
     return [
-        TeacherPhase("reach", (KeyPoint(_pregrasp(grasp, rng), 0.0),), _speed(rng)),
-        TeacherPhase("reach", (KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S),), _speed(rng), _maybe_pause(rng),
-                     cartesian=True),
-        TeacherPhase("grasp", (KeyPoint(grasp, 1.0),), _speed(rng), _maybe_pause(rng), cartesian=True),
-        TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng), cartesian=True),
-        TeacherPhase("move to mouth", (KeyPoint(_carry_via(lifted, near_mouth, 0.04, rng), 1.0),
-                                       KeyPoint(near_mouth, 1.0), KeyPoint(drink, 1.0, NEAR_FACE_SPEED_M_S)),
-                     _speed(rng), float(rng.uniform(1.8, 2.5))),  # the user drinks
-        TeacherPhase("put down", (KeyPoint(near_mouth, 1.0, NEAR_FACE_SPEED_M_S),
-                                  KeyPoint(_carry_via(near_mouth, above_spot, 0.04, rng), 1.0),
-                                  KeyPoint(above_spot, 1.0)), _speed(rng)),
-        TeacherPhase("put down", (KeyPoint(put_spot, 1.0, CONTACT_SPEED_M_S), KeyPoint(put_spot, 0.0)),
-                     _speed(rng), float(rng.uniform(0.2, 0.6)), cartesian=True),
+        *_phase("reach", [(_pregrasp(grasp, rng), 0.0)], _speed(rng)),
+        *_phase("reach", [(grasp, 0.0)], _speed(rng), _maybe_pause(rng), contact=True, straight=True),
+        *_phase("grasp", [(grasp, 1.0)], _speed(rng), _maybe_pause(rng)),
+        *_phase("pick up", [(lifted, 1.0)], _speed(rng), straight=True),
+        *_phase("move to mouth", [(_carry_via(lifted, near_mouth, 0.04, rng), 1.0), (near_mouth, 1.0), (drink, 1.0)],
+                _speed(rng), float(rng.uniform(1.8, 2.5))),  # the user drinks
+        *_phase("put down", [(near_mouth, 1.0), (_carry_via(near_mouth, above_spot, 0.04, rng), 1.0),
+                             (above_spot, 1.0)], _speed(rng)),
+        *_phase("put down", [(put_spot, 1.0)], _speed(rng), contact=True, straight=True),
+        *_phase("put down", [(put_spot, 0.0)], _speed(rng), float(rng.uniform(0.2, 0.6))),
     ]
 
 
-def pouring_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home_pose: np.ndarray,
-                   rng: np.random.Generator) -> list[TeacherPhase]:
+def pouring_keypoints(scene: ExperimentScene, spot_xy_m: tuple[float, float],
+                      rng: np.random.Generator) -> list[KeyPoint]:
     """The teacher's key points for one pouring demonstration (Figure 9: grasp, pick up, move to the cup, pour,
     put down), the bottle starting at `spot_xy_m` (world frame)."""
     lay = scene.layout
@@ -240,26 +221,24 @@ def pouring_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home_
     put_spot = _translated(grasp, [*rng.uniform(-0.01, 0.01, 2), 0.003])
     above_spot = _translated(put_spot, [0.0, 0.0, lift + 0.03] + _scatter(rng, 0.015) * [1, 1, 0])
     return [
-        TeacherPhase("grasp", (KeyPoint(_pregrasp(grasp, rng), 0.0),), _speed(rng)),
-        TeacherPhase("grasp", (KeyPoint(grasp, 0.0, CONTACT_SPEED_M_S), KeyPoint(grasp, 1.0)), _speed(rng),
-                     _maybe_pause(rng), cartesian=True),
-        TeacherPhase("pick up", (KeyPoint(lifted, 1.0),), _speed(rng) * 1.2, 0.0, cartesian=True),
-        TeacherPhase("move to cup", (KeyPoint(_carry_via(lifted, stance, 0.05, rng), 1.0), KeyPoint(stance, 1.0)),
-                     _speed(rng)),
-        TeacherPhase("pour", (KeyPoint(pour, 1.0),), _speed(rng), float(rng.uniform(1.5, 2.5)),
-                     cartesian=True),  # the water runs
-        TeacherPhase("pour", (KeyPoint(stance, 1.0),), _speed(rng), cartesian=True),
-        TeacherPhase("put down", (KeyPoint(_carry_via(stance, above_spot, 0.03, rng), 1.0),
-                                  KeyPoint(above_spot, 1.0)), _speed(rng)),
-        TeacherPhase("put down", (KeyPoint(put_spot, 1.0, CONTACT_SPEED_M_S), KeyPoint(put_spot, 0.0)),
-                     _speed(rng), float(rng.uniform(2.0, 3.0)), cartesian=True),  # still: the paper's last bar
+        *_phase("grasp", [(_pregrasp(grasp, rng), 0.0)], _speed(rng)),
+        *_phase("grasp", [(grasp, 0.0)], _speed(rng), contact=True, straight=True),
+        *_phase("grasp", [(grasp, 1.0)], _speed(rng), _maybe_pause(rng)),
+        *_phase("pick up", [(lifted, 1.0)], _speed(rng) * 1.2, straight=True),
+        *_phase("move to cup", [(_carry_via(lifted, stance, 0.05, rng), 1.0), (stance, 1.0)], _speed(rng)),
+        *_phase("pour", [(pour, 1.0)], _speed(rng), float(rng.uniform(1.5, 2.5)), straight=True),  # the water runs
+        *_phase("pour", [(stance, 1.0)], _speed(rng), straight=True),
+        *_phase("put down", [(_carry_via(stance, above_spot, 0.03, rng), 1.0), (above_spot, 1.0)], _speed(rng)),
+        *_phase("put down", [(put_spot, 1.0)], _speed(rng), contact=True, straight=True),
+        *_phase("put down", [(put_spot, 0.0)], _speed(rng), float(rng.uniform(2.0, 3.0))),  # the paper's last bar
     ]
 
 
-def teacher_phases(scene: ExperimentScene, spot_xy_m: tuple[float, float], home_pose: np.ndarray,
-                   rng: np.random.Generator) -> list[TeacherPhase]:
+def teacher_keypoints(scene: ExperimentScene, spot_xy_m: tuple[float, float],
+                      rng: np.random.Generator) -> list[KeyPoint]:
+    """One demonstration's key points in the scene, the bottle starting at `spot_xy_m` (world frame)."""
     if scene.name == "drinking":
-        return drinking_phases(scene, spot_xy_m, home_pose, rng)
+        return drinking_keypoints(scene, spot_xy_m, rng)
     if scene.name == "pouring":
-        return pouring_phases(scene, spot_xy_m, home_pose, rng)
+        return pouring_keypoints(scene, spot_xy_m, rng)
     raise ValueError(f"no teacher for scene {scene.name!r}")

@@ -126,10 +126,13 @@ def _quat_multiply(a, b) -> tuple[float, float, float, float]:
 
 
 def _quat_rotate(q, v) -> np.ndarray:
-    """v rotated by the unit quaternion q: v + 2 w (u x v) + 2 u x (u x v), u = (qx, qy, qz)."""
-    u = np.array(q[:3], dtype=float)
-    t = 2.0 * np.cross(u, v)
-    return np.asarray(v, dtype=float) + q[3] * t + np.cross(u, t)
+    """v rotated by the unit quaternion q: v + w t + u x t with t = 2 u x v, u = (qx, qy, qz) (written out: numpy's
+    cross product of two 3-vectors costs 30 times more)."""
+    qx, qy, qz, qw = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
+    tx, ty, tz = 2.0 * (qy * vz - qz * vy), 2.0 * (qz * vx - qx * vz), 2.0 * (qx * vy - qy * vx)
+    return np.array([vx + qw * tx + (qy * tz - qz * ty), vy + qw * ty + (qz * tx - qx * tz),
+                     vz + qw * tz + (qx * ty - qy * tx)])
 
 
 def _compose(a: Pose, b: Pose) -> Pose:

@@ -7,7 +7,9 @@ learned from demonstrations that travel at least TRAVEL_FLOOR_M, so that a reach
 same reach over 13 cm or in another heading. The orientation follows Ude, Nemec,
 Petric, Morimoto (2014), "Orientation in Cartesian space dynamic movement primitives", ICRA, Eq. 17-18, with the
 goal error 2 log(g * conj(q)) (quaternion.py), the same start term and gate as the linear channels, and the
-exponential-map integration of transformation.py.
+exponential-map integration of transformation.py; it has a travel profile of its own (the turn profile, file
+format 4), scaled by the turn 2 log(g * conj(q0)) from demonstrations turning at least TURN_FLOOR_RAD, so that a
+turn learned over 30 degrees ends on its goal at tau when replayed over 10 or 60.
 
 Columns (scalar-last, the project's convention): x y z qx qy qz qw e0 .. e{n_extra-1}. Quaternions given as
 input (Y, start, goal, y_measured) must have norm 1 within quaternion.UNIT_NORM_TOLERANCE; they are
@@ -22,6 +24,7 @@ from learning.dmp import arguments
 from learning.dmp.primitive import MovementPrimitive
 
 TRAVEL_FLOOR_M = 0.02   # shorter moves are the sensor's jitter and small corrections: no travel profile from them
+TURN_FLOOR_RAD = 0.05   # the same for turns
 
 
 class CartesianDMP(MovementPrimitive):
@@ -35,7 +38,8 @@ class CartesianDMP(MovementPrimitive):
 
     def __init__(self, n_basis=50, n_extra=0, K=100.0, D=20.0, *, phase_stop_gain=2500.0):
         n_extra = arguments.count(n_extra, "n_extra", 0)
-        super().__init__(3 + n_extra, True, n_basis, K, D, phase_stop_gain, travel_floor=TRAVEL_FLOOR_M)
+        super().__init__(3 + n_extra, True, n_basis, K, D, phase_stop_gain, travel_floor=TRAVEL_FLOOR_M,
+                         turn_floor=TURN_FLOOR_RAD)
 
     @property
     def n_extra(self) -> int:

@@ -8,7 +8,9 @@ The basis functions are not stored: they follow from n_basis, the phase constant
 change to those constants must bump FORMAT_VERSION. Version 1 (weights fitted by LWR on narrower basis functions,
 forcing.py) is still read, with its own basis, and a primitive loaded from it is saved as version 1 until it is
 fitted again. Version 3 adds a CartesianDMP's "travel_profile" (primitive.py); a version-2 CartesianDMP has none
-(Pastor's forcing term alone) and is saved as version 2 until it is fitted again. A file of another format,
+(Pastor's forcing term alone) and is saved as version 2 until it is fitted again. Version 4 adds a CartesianDMP's
+"turn_profile" (the orientation's); a version-3 CartesianDMP has none and is saved as version 3 until it is fitted
+again. A file of another format,
 version or kind is refused with a ValueError naming the file and what was found.
 """
 
@@ -20,9 +22,9 @@ from pathlib import Path
 from learning.textfiles import write_atomic
 
 FORMAT = "wmra.dmp"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 #: The versions `decode` accepts.
-READABLE_VERSIONS = (1, 2, 3)
+READABLE_VERSIONS = (1, 2, 3, 4)
 
 
 def encode(kind: str, fields: dict, version: int = FORMAT_VERSION) -> bytes:

@@ -48,7 +48,7 @@ class MovementPrimitive:
     _size_field: str = ""   # the constructor argument that sets the number of channels (n_dims, n_extra)
 
     def __init__(self, n_lin: int, with_orientation: bool, n_basis, K, D, phase_stop_gain,
-                 travel_floor: float | None = None):
+                 travel_floor: float | None = None, turn_floor: float | None = None):
         self._n_basis = arguments.count(n_basis, "n_basis", 2)
         self.K = arguments.positive(K, "K")
         self.D = arguments.positive(D, "D")
@@ -74,6 +74,10 @@ class MovementPrimitive:
         self._travel_floor = travel_floor
         self._travel_dims = 3 if travel_floor is not None else 0
         self._travel_profile = np.zeros(self._n_basis)
+        # The orientation's counterpart (format 4): the part of its forcing term that scales with the turn from
+        # start to goal, learned from demonstrations turning at least turn_floor (rad).
+        self._turn_floor = turn_floor if with_orientation else None
+        self._turn_profile = np.zeros(self._n_basis)
         self._run_weights: np.ndarray | None = None
         self._demo_start: np.ndarray | None = None
         self._demo_goal: np.ndarray | None = None
@@ -112,6 +116,13 @@ class MovementPrimitive:
         travel, goal - start (zeros for a DMP and a primitive loaded from a file before format version 3)."""
         self._require_fitted()
         return self._travel_profile.copy()
+
+    @property
+    def turn_profile(self) -> np.ndarray:
+        """The orientation's travel profile (n_basis,): the part of its forcing term that scales with the turn from
+        start to goal (zeros for a DMP and a primitive loaded from a file before format version 4)."""
+        self._require_fitted()
+        return self._turn_profile.copy()
 
     @property
     def demo_start(self) -> np.ndarray:
@@ -174,6 +185,7 @@ class MovementPrimitive:
         self._use_format(io.FORMAT_VERSION)  # a primitive loaded from a version-1 file moves to today's basis
         Ys = [Y for _, Y in checked]
         self._travel_profile = self._fit_travel_profile(phases, targets, Ys)
+        self._turn_profile = self._fit_turn_profile(phases, targets, Ys)
         s = np.concatenate(phases)
         F = np.concatenate(targets)
         along = self._along_travel(phases, Ys)
@@ -219,27 +231,61 @@ class MovementPrimitive:
         weights, _ = forcing.fit_weights(s, along[:, None], self._centres, self._widths)
         return weights[0].copy()
 
+    def _fit_turn_profile(self, phases, targets, Ys) -> np.ndarray:
+        """The orientation's travel profile, as `_fit_travel_profile` with the turn r = 2 log(g * conj(q0)) in place
+        of d, from demonstrations turning at least the turn floor and mostly one way (a net turn at least
+        TRAVEL_STRAIGHTNESS of the angle turned along the way). Without it a long step's orientation lags its
+        goal at tau wherever the turn differs from the demonstrations', and settles for seconds after."""
+        if self._turn_floor is None:
+            return np.zeros(self._n_basis)
+        rot = slice(self._n_lin, self._n_lin + 3)
+        picked = []
+        for s, F, Y in zip(phases, targets, Ys):
+            turn = self._turn(Y[0], Y[-1])
+            angle = float(np.linalg.norm(turn))
+            steps = quaternion.rotation_vectors_between(Y[1:, 3:7], Y[:-1, 3:7])
+            along_path = float(np.sum(np.linalg.norm(steps, axis=1)))
+            if angle >= self._turn_floor and angle >= TRAVEL_STRAIGHTNESS * along_path:
+                picked.append((s, F[:, rot] @ turn / angle**2))
+        if not picked:
+            return np.zeros(self._n_basis)
+        weights, _ = forcing.fit_weights(np.concatenate([p[0] for p in picked]),
+                                         np.concatenate([p[1] for p in picked])[:, None], self._centres, self._widths)
+        return weights[0].copy()
+
+    def _turn(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The world-frame rotation vector from the start's orientation to the goal's (rad)."""
+        return quaternion.rotation_vectors_between(goal[3:7], np.asarray(start[3:7], dtype=float)[None])[0]
+
     def _along_travel(self, phases, Ys) -> np.ndarray:
-        """d a(s) at every sample of the demonstrations (N, n_forcing), zero outside the position columns."""
+        """d a(s) and r a_turn(s) at every sample of the demonstrations (N, n_forcing), zero in the other
+        columns."""
         out = np.zeros((sum(s.shape[0] for s in phases), self._n_forcing))
         n = self._travel_dims
-        if not n or not np.any(self._travel_profile):
-            return out
+        rot = slice(self._n_lin, self._n_lin + 3)
         row = 0
         for s, Y in zip(phases, Ys):
-            profile = forcing.design_matrix(s, self._centres, self._widths) @ self._travel_profile
-            out[row:row + s.shape[0], :n] = profile[:, None] * (Y[-1, :n] - Y[0, :n])
+            design = forcing.design_matrix(s, self._centres, self._widths)
+            if n and np.any(self._travel_profile):
+                out[row:row + s.shape[0], :n] = (design @ self._travel_profile)[:, None] * (Y[-1, :n] - Y[0, :n])
+            if np.any(self._turn_profile):
+                out[row:row + s.shape[0], rot] = (design @ self._turn_profile)[:, None] * self._turn(Y[0], Y[-1])
             row += s.shape[0]
         return out
 
     def _forcing_weights(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """The forcing term's weights for a motion from start to goal: b, plus the travel times a on the
-        position."""
+        position and the turn times a_turn on the orientation."""
         n = self._travel_dims
-        if not n or not np.any(self._travel_profile):
+        travel = n and np.any(self._travel_profile)
+        turn = np.any(self._turn_profile)
+        if not travel and not turn:
             return self._weights
         weights = self._weights.copy()
-        weights[:n] += np.outer(goal[:n] - start[:n], self._travel_profile)
+        if travel:
+            weights[:n] += np.outer(goal[:n] - start[:n], self._travel_profile)
+        if turn:
+            weights[self._n_lin:self._n_lin + 3] += np.outer(self._turn(start, goal), self._turn_profile)
         return weights
 
     def _forcing_targets(self, t: np.ndarray, Y: np.ndarray):
@@ -444,6 +490,8 @@ class MovementPrimitive:
             "weights": self._weights.tolist(),
             **({"travel_profile": self._travel_profile.tolist()}
                if self._travel_dims and self._format_version >= 3 else {}),
+            **({"turn_profile": self._turn_profile.tolist()}
+               if self._turn_floor is not None and self._format_version >= 4 else {}),
             "demo_start": self._demo_start.tolist(),
             "demo_goal": self._demo_goal.tolist(),
             "demo_duration": self._demo_duration,
@@ -464,6 +512,11 @@ class MovementPrimitive:
         if self._travel_dims and self._format_version >= 3:
             self._travel_profile = arguments.finite_array(
                 field(record, "travel_profile", where), f"{where}: travel_profile", (self._n_basis,)
+            )
+        self._turn_profile = np.zeros(self._n_basis)
+        if self._turn_floor is not None and self._format_version >= 4:
+            self._turn_profile = arguments.finite_array(
+                field(record, "turn_profile", where), f"{where}: turn_profile", (self._n_basis,)
             )
         self._demo_start = self._position(field(record, "demo_start", where), f"{where}: demo_start")
         self._demo_goal = self._position(field(record, "demo_goal", where), f"{where}: demo_goal")

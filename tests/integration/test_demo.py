@@ -9,9 +9,11 @@ import math
 import numpy as np
 import pytest
 
+from controller import safety
+from controller.config import load_config
 from controller.experiments import following, scenes, scoring, teacher
-from drivers.jaco.kinematics import ee_pose
-from drivers.jaco.limits import HOME_RAD, JACO_LIMITS
+from controller.keypoints import follow_trajectory
+from drivers.jaco.limits import HOME_RAD, arm_info
 
 
 @pytest.mark.parametrize("scene", list(scenes.EXPERIMENTS.values()), ids=lambda s: s.name)
@@ -34,43 +36,65 @@ def test_scene_rejects_a_new_spot_too_close():
         scenes.check_scene(bad)
 
 
+def _profile():
+    config = load_config(None)
+    return safety.limits_from_config(config.settings.safety, arm_info(command_timeout_s=0.1),
+                                     config.settings.control.rate_hz)
+
+
+def _labels_in_order(keypoints) -> list[str]:
+    return list(dict.fromkeys(k.label for k in keypoints))
+
+
 @pytest.mark.parametrize("scene", list(scenes.EXPERIMENTS.values()), ids=lambda s: s.name)
-def test_teacher_varies_like_a_person(scene):
-    home = ee_pose(HOME_RAD)
+def test_teacher_varies_like_a_person_within_the_safety_profile(scene):
     spot = scene.demo_spots_xy_m[0]
-    a = teacher.teacher_phases(scene, spot, home, np.random.default_rng(1))
-    b = teacher.teacher_phases(scene, spot, home, np.random.default_rng(2))
-    assert list(dict.fromkeys(p.label for p in a)) == list(scene.phases)
-    for p in a + b:
-        assert 0.8 <= p.speed_factor <= 1.2 * 1.2 + 1e-9   # the quick pick-up of pouring runs 20% faster
+    a = teacher.teacher_keypoints(scene, spot, np.random.default_rng(1))
+    b = teacher.teacher_keypoints(scene, spot, np.random.default_rng(2))
+    assert _labels_in_order(a) == list(scene.phases)
+    low, high = teacher.SPEED_RANGE
+    for k in a + b:
+        assert teacher.CONTACT_SPEED * low - 1e-9 <= k.speed <= 1.0
+    assert any(k.through for k in a) and any(k.straight for k in a)
     # The via points of two demonstrations at the same spot differ by centimetres (never exact copies).
-    offsets = [np.linalg.norm(ka.pose[:3] - kb.pose[:3]) for pa, pb in zip(a, b)
-               for ka, kb in zip(pa.keypoints, pb.keypoints)]
-    assert max(offsets) >= 0.02
-    ref = following.joint_reference(scene, a, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=np.random.default_rng(1))
-    assert 20.0 <= ref.t[-1] <= 40.0
-    assert list(dict.fromkeys(ref.labels)) == list(scene.phases)
-    speed = np.abs(np.diff(ref.q_rad, axis=0)) / np.diff(ref.t)[:, None]
-    assert np.all(speed <= JACO_LIMITS.speed_max_rad_s + 1e-6)
+    assert max(np.linalg.norm(ka.pose[:3] - kb.pose[:3]) for ka, kb in zip(a, b)) >= 0.02
+    # The service's follow plans it within the default profile; the arm stops only at the ends of phases.
+    limits = _profile()
+    tr = follow_trajectory(a, HOME_RAD, 0.0, limits, 1.0, "t", mouth_m=scenes.object_poses_base(
+        scene, spot)["mouth"][:3] if "mouth" in scene.objects else None)
+    assert 30.0 <= tr.t_s[-1] <= 120.0
+    assert list(dict.fromkeys(tr.label[1:])) == list(scene.phases)
+    assert np.all(np.abs(tr.dq_rad_s) <= limits.speed_rad_s + 1e-9)
+    hand = np.linalg.norm(np.diff(tr.ee_position_m, axis=0), axis=1) / limits.dt_s
+    assert hand.max() <= limits.ee_speed_m_s
+    still = np.flatnonzero(np.max(np.abs(tr.dq_rad_s), axis=1) == 0.0)
+    passed = [i for i, k in enumerate(a) if k.through]
+    for i in passed:   # no stop where a via point is passed: the joints keep moving near it
+        near = np.argmin(np.linalg.norm(tr.ee_position_m - a[i].pose[:3], axis=1))
+        assert near not in still and np.max(np.abs(tr.dq_rad_s[near])) > 0.01
 
 
-def test_one_drinking_demonstration_in_the_simulator(tmp_path):
+def test_one_drinking_demonstration_on_the_services_key_point_path(tmp_path):
     from learning.demonstrations import read_demonstration, resample
 
     scene = scenes.DRINKING
     spot = scene.demo_spots_xy_m[0]
-    rng = np.random.default_rng(7)
-    phases = teacher.teacher_phases(scene, spot, ee_pose(HOME_RAD), rng)
-    ref = following.joint_reference(scene, phases, HOME_RAD, JACO_LIMITS.speed_max_rad_s, rng=rng)
-    recorded = following.record_demonstration(scene, spot, ref, tmp_path / "d.csv", "1")
+    keypoints = teacher.teacher_keypoints(scene, spot, np.random.default_rng(7))
+    recorded = following.record_demonstration(scene, spot, keypoints, tmp_path / "d.csv", "1")
     outcome = recorded.outcome
     assert outcome["drank"], outcome
     assert outcome["success"], outcome
     demo = read_demonstration(tmp_path / "d.csv")
     assert demo.task == "drink water" and set(demo.objects) == {"bottle", "mouth"}
+    assert demo.meta["recorded_by"] == "wmra keypoints follow"
     assert demo.phase is not None and list(dict.fromkeys(demo.phase)) == list(scene.phases)
-    assert 200 <= resample(demo, 10.0).n_samples <= 400
+    assert abs(resample(demo, 10.0).n_samples - 10 * recorded.duration_s) <= 2
     assert "q1" in demo.extra
+    # what the arm did stays within the default safety profile (the filter's limits, with its tracking)
+    limits = _profile()
+    q = np.column_stack([demo.extra[f"q{i}"] for i in range(1, 7)])
+    speed = np.abs(np.diff(q, axis=0)) / np.diff(demo.t)[:, None]
+    assert np.all(speed <= limits.speed_rad_s * 1.05)
 
 
 def test_matched_hamming_counts_after_the_best_matching():
@@ -124,15 +148,14 @@ def test_path_distance_aligns_paths_that_differ_in_timing_only():
 
 @pytest.mark.parametrize("scene", list(scenes.EXPERIMENTS.values()), ids=lambda s: s.name)
 def test_the_nominal_teacher_has_no_scatter_no_pause_and_nominal_speeds(scene):
-    home = ee_pose(HOME_RAD)
     spot = scene.demo_spots_xy_m[0]
-    a = teacher.teacher_phases(scene, spot, home, teacher.NominalDraws())
-    b = teacher.teacher_phases(scene, spot, home, teacher.NominalDraws())
-    assert [k.pose.tolist() for p in a for k in p.keypoints] == [k.pose.tolist() for p in b for k in p.keypoints]
+    a = teacher.teacher_keypoints(scene, spot, teacher.NominalDraws())
+    b = teacher.teacher_keypoints(scene, spot, teacher.NominalDraws())
+    assert [k.pose.tolist() for k in a] == [k.pose.tolist() for k in b]
     nominal_speed = sum(teacher.SPEED_RANGE) / 2
-    assert all(p.speed_factor in (pytest.approx(nominal_speed), pytest.approx(1.2 * nominal_speed)) for p in a)
-    random = teacher.teacher_phases(scene, spot, home, np.random.default_rng(3))
-    assert sum(p.hold_s for p in a) <= sum(p.hold_s for p in random) + 1.0   # no chance pauses, nominal holds
+    assert {round(k.speed, 9) for k in a} <= {round(f * nominal_speed, 9) for f in (1.0, teacher.CONTACT_SPEED)} | {1.0}
+    random = teacher.teacher_keypoints(scene, spot, np.random.default_rng(3))
+    assert sum(k.hold_s for k in a) <= sum(k.hold_s for k in random) + 1.0   # no chance pauses, nominal holds
 
 
 def test_results_table_puts_this_run_beside_the_paper():

@@ -35,7 +35,7 @@ def test_key_points_are_followed_within_the_safety_profile_and_recorded(running,
     aside[1] += 0.04
     points = [{"pose": up.tolist(), "fingers": 0.0, "label": "lift"},
               {"pose": up.tolist(), "fingers": 0.6, "hold_s": 0.3, "label": "close"},
-              {"pose": aside.tolist(), "fingers": 0.6, "speed": 1.0, "label": "carry"}]
+              {"pose": aside.tolist(), "fingers": 0.6, "speed": 1.0, "label": "carry", "straight": True}]
     file = tmp_path / "points.json"
     file.write_text(json.dumps(points))
     follow = wmra("keypoints", "follow", "--file", str(file), "--speed", "1.0", "--record", "kp-1", "--task", "lift",
@@ -65,10 +65,13 @@ def test_key_points_are_followed_within_the_safety_profile_and_recorded(running,
     hand = np.linalg.norm(np.diff(demo.pose[:, :3], axis=0), axis=1) / np.diff(demo.t)
     assert hand.max() <= safety["ee_speed_max_m_s"] * 1.1
     assert demo.fingers[-1] > 0.4 and demo.fingers[0] < 0.1   # the fingers closed on the way
+    via = wmra("keypoints", "add", "--through", "--straight", "--label", "via", "--connect", endpoint, "--json")
+    assert via.returncode == 0 and json.loads(via.stdout)["keypoint"]["through"] is True, via.stderr
     listed = wmra("keypoints", "list", "--connect", endpoint)
     assert listed.returncode == 0 and "'start'" in listed.stdout, listed.stdout
+    assert "hold 0 s, through, straight, 'via'" in listed.stdout, listed.stdout
     cleared = wmra("keypoints", "clear", "--connect", endpoint)
-    assert cleared.returncode == 0 and "cleared 1 key points" in cleared.stdout
+    assert cleared.returncode == 0 and "cleared 2 key points" in cleared.stdout
 
 
 def test_the_joystick_preempts_a_follow_and_bad_key_points_are_refused(running, tmp_path):

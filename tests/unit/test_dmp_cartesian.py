@@ -207,3 +207,45 @@ def test_an_out_and_back_motion_learns_no_travel_profile():
     dmp = CartesianDMP(n_basis=30, n_extra=1)
     dmp.fit(t, Y)
     assert not np.any(dmp.travel_profile)
+
+
+def even_turn(rotvec, n=400, duration=4.0):
+    """A hand that stays put while turning by `rotvec` (rad, world frame) with a smooth start and stop."""
+    from scipy.spatial.transform import Rotation
+    t = np.linspace(0.0, duration, n)
+    Q = Rotation.from_rotvec(np.outer(progress(t, duration), rotvec)).as_quat()
+    return t, np.concatenate([np.tile([0.3, -0.3, 0.3], (n, 1)), Q, np.zeros((n, 1))], axis=1)
+
+
+def test_a_turn_learned_over_other_angles_and_axes_ends_on_its_goal_at_tau():
+    from scipy.spatial.transform import Rotation
+    dmp = CartesianDMP(n_basis=30, n_extra=1)
+    dmp.fit_many([even_turn(r) for r in ([0.0, 0.0, 0.5], [0.0, 0.45, 0.2], [0.4, 0.0, 0.3])])
+    assert np.any(dmp.turn_profile)
+    start = np.array([0.3, -0.3, 0.3, 0.0, 0.0, 0.0, 1.0, 0.0])
+    for rotvec in ([0.0, 0.0, 0.15], [0.0, -1.0, 0.0]):   # smaller, larger, another axis
+        goal = start.copy()
+        goal[3:7] = Rotation.from_rotvec(rotvec).as_quat()
+        _, Y = dmp.rollout(start, goal, tau=4.0, dt=0.01)
+        lag = (Rotation.from_quat(Y[-1, 3:7]).inv() * Rotation.from_quat(goal[3:7])).magnitude()
+        assert lag < 0.003, (rotvec, lag)
+        # the turn stays about the goal's axis (no swing out to other orientations on the way)
+        axis = np.asarray(rotvec) / np.linalg.norm(rotvec)
+        turned = Rotation.from_quat(Y[:, 3:7]).as_rotvec()
+        assert np.max(np.linalg.norm(turned - np.outer(turned @ axis, axis), axis=1)) < 0.01
+    # without the turn profile (the same primitive as format version 3 had it), it lags the larger turn at tau
+    import json
+    document = json.loads(dmp.to_bytes())
+    document["format_version"] = 3
+    document.pop("turn_profile")
+    old = CartesianDMP.from_bytes(json.dumps(document).encode())
+    goal = start.copy()
+    goal[3:7] = Rotation.from_rotvec([0.0, -1.0, 0.0]).as_quat()
+    _, Y = old.rollout(start, goal, tau=4.0, dt=0.01)
+    assert (Rotation.from_quat(Y[-1, 3:7]).inv() * Rotation.from_quat(goal[3:7])).magnitude() > 0.02
+
+
+def test_turns_under_the_floor_learn_no_turn_profile():
+    dmp = CartesianDMP(n_basis=20, n_extra=1)
+    dmp.fit(*even_turn([0.0, 0.0, 0.02]))
+    assert not np.any(dmp.turn_profile)

@@ -52,7 +52,7 @@ def test_file_states_its_format_and_version(tmp_path):
     dmp.fit(*demo())
     dmp.save(tmp_path / "a.json")
     document = json.loads((tmp_path / "a.json").read_text())
-    assert document["format"] == "wmra.dmp" and document["format_version"] == io.FORMAT_VERSION == 3
+    assert document["format"] == "wmra.dmp" and document["format_version"] == io.FORMAT_VERSION == 4
     assert document["kind"] == "DMP" and document["n_dims"] == 4
     assert not list(tmp_path.glob(".*tmp"))
 
@@ -66,7 +66,7 @@ def edit(path, change):
 @pytest.mark.parametrize(
     "change, message",
     [
-        (lambda d: d.update(format_version=4), "format_version 4, this wmra reads 1, 2, 3"),
+        (lambda d: d.update(format_version=5), "format_version 5, this wmra reads 1, 2, 3, 4"),
         (lambda d: d.update(format_version=True), "format_version True"),
         (lambda d: d.update(format="other"), "not a wmra.dmp file"),
         (lambda d: d.update(kind="CartesianDMP"), "holds a 'CartesianDMP'"),
@@ -113,7 +113,7 @@ def test_a_version_1_file_replays_exactly_as_before_and_is_saved_as_version_1(tm
     # Refitted, it moves to today's basis and format.
     t = np.linspace(0.0, 0.7, 8)
     old.fit(t, 0.2 * (t / 0.7)[:, None] ** 2)
-    assert json.loads(old.to_bytes())["format_version"] == io.FORMAT_VERSION == 3
+    assert json.loads(old.to_bytes())["format_version"] == io.FORMAT_VERSION == 4
     fresh = DMP(1, n_basis=5)
     fresh.fit(t, 0.2 * (t / 0.7)[:, None] ** 2)
     assert np.array_equal(old.rollout(dt=0.01)[1], fresh.rollout(dt=0.01)[1])
@@ -196,7 +196,48 @@ def test_a_version_2_pose_primitive_replays_as_before_without_a_travel_profile(t
     fresh = CartesianDMP(n_extra=1)
     fresh.fit(*pose_demo())
     document = json.loads(fresh.to_bytes())
-    assert document["format_version"] == 3 and len(document["travel_profile"]) == fresh.n_basis
-    document.pop("travel_profile")
-    with pytest.raises(ValueError, match="here: missing field 'travel_profile'"):
-        CartesianDMP.from_bytes(json.dumps(document).encode(), "here")
+    assert document["format_version"] == 4 and len(document["travel_profile"]) == fresh.n_basis
+    assert len(document["turn_profile"]) == fresh.n_basis and np.any(fresh.turn_profile)
+    for name in ("travel_profile", "turn_profile"):
+        broken = {k: v for k, v in document.items() if k != name}
+        with pytest.raises(ValueError, match=f"here: missing field '{name}'"):
+            CartesianDMP.from_bytes(json.dumps(broken).encode(), "here")
+
+
+# Written by format version 3's code (a travel profile, no turn profile): a CartesianDMP fitted on 6 samples over
+# 0.5 s turning 0.6 rad about z, n_basis=4; V3_ROLLOUT is that code's rollout(goal=V3_GOAL, tau=0.8, dt=0.2).
+V3_FILE = {
+    "format": "wmra.dmp", "format_version": 3, "kind": "CartesianDMP", "n_extra": 1, "n_basis": 4, "K": 100.0,
+    "D": 20.0, "phase_stop_gain": 2500.0,
+    "weights": [[2.1656740815245078e-12, -2.3480355566012772e-11, -3.76312122506653e-10, 1.1277737224148865e-09],
+                [-1.0828370407622539e-12, 1.1740177783006386e-11, 1.881560612533265e-10, -5.638868612074433e-10],
+                [0.0, 0.0, 0.0, 0.0],
+                [0.036689353748704884, -0.6442992362641454, -1.4650540438496837, 5.16294310895835],
+                [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0],
+                [0.07337870749740975, -1.2885984725282906, -2.9301080876993613, 10.32588621791668]],
+    "travel_profile": [0.12229784582901625, -2.147664120880484, -4.883513479498955, 17.209810363194507],
+    "demo_start": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+    "demo_goal": [0.1, -0.05, 0.0, 0.0, 0.0, 0.2955202066613396, 0.9553364891256061, 0.3], "demo_duration": 0.5,
+    "demo_time": [0.0, 0.1, 0.2, 0.30000000000000004, 0.4, 0.5],
+    "fit_residual": {"channels": ["x", "y", "z", "orientation", "extra0"],
+                     "rmse": [[0.004274979182741483, 0.0021374895913707417, 0.0, 0.025649875093673072,
+                               0.012824937546836536]],
+                     "forcing_rms": [0.0035138325722777145, 0.0017569162861388573, 0.0, 0.01054149771683313, 0.0, 0.0,
+                                     0.021082995433666263]}}
+V3_GOAL = [0.2, 0.05, 0.1, 0.0, 0.0, 0.5646424733950354, 0.8253356149096783, 0.5]
+V3_ROLLOUT = [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+              [0.048878883208875, 0.01221972080237, 0.024439441604538, 0.0, 0.0, 0.160078564719275,
+               0.987104276719242, 0.131619603966191],
+              [0.098103324700111, 0.02452583117691, 0.04905166235131, 0.0, 0.0, 0.352044484950282,
+               0.935983269410352, 0.288888013461973],
+              [0.166336245531765, 0.041584061383896, 0.083168122766519, 0.0, 0.0, 0.497826278489288,
+               0.867276770382734, 0.430561850513384],
+              [0.200343832518237, 0.050085958127898, 0.100171916258011, 0.0, 0.0, 0.559087729716943,
+               0.829108503442073, 0.495695308681689]]
+
+
+def test_a_version_3_pose_primitive_replays_as_before_without_a_turn_profile():
+    old = CartesianDMP.from_bytes(json.dumps(V3_FILE).encode(), "v3")
+    assert not np.any(old.turn_profile) and np.any(old.travel_profile)
+    np.testing.assert_allclose(old.rollout(goal=V3_GOAL, tau=0.8, dt=0.2)[1], V3_ROLLOUT, atol=1e-13)
+    assert json.loads(old.to_bytes()) == V3_FILE
