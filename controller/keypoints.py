@@ -312,6 +312,10 @@ def _follow_chain(points: list[KeyPoint], names: list[str], q_start: np.ndarray,
 
 STRAIGHT_STEP_M = 0.005      # the straight line's samples, at most this far apart ...
 STRAIGHT_STEP_RAD = 0.02     # ... and turning at most this much
+STRAIGHT_RAMP_S = 0.5        # a straight move's first timing speeds up and slows down over this (retiming then
+                             # slows what the limits need): a slower ramp, as a minimum-jerk profile's, leaves a
+                             # long move's first and last seconds almost still
+STRAIGHT_TURN_RAD_S = 1.0    # the first timing's turning speed at the full profile
 
 
 def _straight_move(pose_from: np.ndarray, q_from: np.ndarray, f_from: float, kp: KeyPoint, limits: SafetyLimits,
@@ -322,22 +326,31 @@ def _straight_move(pose_from: np.ndarray, q_from: np.ndarray, f_from: float, kp:
     the start."""
     from scipy.spatial.transform import Rotation, Slerp
 
-    from controller.trajectory import ruckig_trajectory, retime
+    from controller.trajectory import path_trajectory
 
     goal = np.asarray(kp.pose, dtype=float)
     rotations = Rotation.from_quat(np.array([pose_from[3:7], goal[3:7]]))
     distance = float(np.linalg.norm(goal[:3] - pose_from[:3]))
     angle = float((rotations[1] * rotations[0].inv()).magnitude())
-    n = max(3, int(math.ceil(max(distance / STRAIGHT_STEP_M, angle / STRAIGHT_STEP_RAD))) + 1)
-    u = np.linspace(0.0, 1.0, n)
-    s = u ** 3 * (10.0 - 15.0 * u + 6.0 * u ** 2)     # from rest to rest
-    poses = np.hstack([pose_from[:3] + s[:, None] * (goal[:3] - pose_from[:3]),
-                       Slerp([0.0, 1.0], rotations)(s).as_quat()])
-    # a first timing quicker than any limit allows: retiming only slows it down
-    fingers_s = abs(kp.fingers - f_from) / (FINGERS_PER_S * scale)
-    t = u * max(1.875 * distance / (scale * limits.ee_speed_m_s), fingers_s, 0.05)
-    q = joint_path(poses, q_from, t, limits)
-    t = retime(t, q, poses[:, :3], limits, mouth_m, scale)
-    fingers = f_from + (kp.fingers - f_from) * s
-    trajectory = ruckig_trajectory(t, q, fingers, np.full(n, -1), limits, 0.2, 0.003, scale)
+    # A first timing quicker than any limit allows, with smooth ramps and a steady middle; retiming only slows it
+    # down, and judges accelerations over the keypoint interval of this timing, so where it slows the move much
+    # the timing is made again over the duration the limits gave (else the ramps grow with the slowing).
+    duration = max(distance / (scale * limits.ee_speed_m_s), angle / (scale * STRAIGHT_TURN_RAD_S),
+                   abs(kp.fingers - f_from) / (FINGERS_PER_S * scale), 0.05)
+    for _ in range(2):
+        ramp = min(STRAIGHT_RAMP_S, duration / 3.0)
+        # samples by the path's length: denser ones would let the IK's tolerance ripple read as jerk
+        n = max(3, int(math.ceil(max(distance / STRAIGHT_STEP_M, angle / STRAIGHT_STEP_RAD, ramp / 0.05))) + 1)
+        t = np.linspace(0.0, duration + ramp, n)
+        speed = 0.5 - 0.5 * np.cos(np.pi * np.minimum(1.0, np.minimum(t, t[-1] - t) / ramp))
+        s = np.concatenate([[0.0], np.cumsum((speed[1:] + speed[:-1]) / 2)])
+        s /= s[-1]
+        poses = np.hstack([pose_from[:3] + s[:, None] * (goal[:3] - pose_from[:3]),
+                           Slerp([0.0, 1.0], rotations)(s).as_quat()])
+        q = joint_path(poses, q_from, t, limits)
+        fingers = f_from + (kp.fingers - f_from) * s
+        trajectory = path_trajectory(t, q, poses[:, :3], fingers, np.full(n, -1), limits, mouth_m, scale)
+        if trajectory.t_s[-1] <= 1.2 * t[-1]:
+            break
+        duration = float(trajectory.t_s[-1]) - ramp
     return (trajectory.q_rad[1:], trajectory.dq_rad_s[1:], trajectory.fingers[1:], trajectory.ee_position_m[1:])

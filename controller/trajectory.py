@@ -72,14 +72,16 @@ MAX_SLOWDOWNS = 8
 
 
 PLANNER_POLICIES = ("idle", "normal")
+KEYPOINT_INTERVAL_S = 0.2    # the ruckig segments join keypoints of the path about this far apart ...
+PATH_TOLERANCE_M = 0.003     # ... and stray from it by at most this
 
 
 @dataclass(frozen=True)
 class PlanSettings:
     library: str
     plan_timeout_s: float = 60.0
-    keypoint_interval_s: float = 0.2
-    path_tolerance_m: float = 0.003
+    keypoint_interval_s: float = KEYPOINT_INTERVAL_S
+    path_tolerance_m: float = PATH_TOLERANCE_M
     limit_fraction: float = 0.9
     planner_policy: str = "idle"   # CPU scheduling of the planning process: "idle" (SCHED_IDLE) or "normal"
 
@@ -403,11 +405,20 @@ def plan_trajectory(job: PlanJob) -> JointTrajectory:
     except (PlanningError, ValueError) as e:
         raise ReplayError(str(e)) from None
     q = joint_path(plan.pose, job.q_start_rad, plan.t, job.limits)
-    positions = plan.pose[:, :3]
     mouth = job.objects.get("mouth")
     mouth_m = None if mouth is None else np.asarray(mouth, float)[:3]
-    t = retime(plan.t, q, positions, job.limits, mouth_m, job.settings.limit_fraction,
-               window=_stride(plan.t, job.settings.keypoint_interval_s))
-    return ruckig_trajectory(t, q, plan.fingers, plan.primitive, job.limits, job.settings.keypoint_interval_s,
-                             job.settings.path_tolerance_m, job.settings.limit_fraction, run=job.run,
-                             task=plan.task)
+    s = job.settings
+    return path_trajectory(plan.t, q, plan.pose[:, :3], plan.fingers, plan.primitive, job.limits, mouth_m,
+                           s.limit_fraction, s.keypoint_interval_s, s.path_tolerance_m, run=job.run, task=plan.task)
+
+
+def path_trajectory(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, fingers: np.ndarray,
+                    primitive: np.ndarray, limits: SafetyLimits, mouth_m: np.ndarray | None, fraction: float,
+                    keypoint_interval_s: float = KEYPOINT_INTERVAL_S, path_tolerance_m: float = PATH_TOLERANCE_M,
+                    run: str = "", task: str = "") -> JointTrajectory:
+    """Steps 3-5 of the module docstring: a joint path (with the hand's positions on it) retimed within `fraction`
+    of the limits, its accelerations and jerks judged over the keypoint interval, then joined by ruckig
+    segments and sampled at the control period."""
+    t = retime(t_s, q, positions_m, limits, mouth_m, fraction, window=_stride(t_s, keypoint_interval_s))
+    return ruckig_trajectory(t, q, fingers, primitive, limits, keypoint_interval_s, path_tolerance_m, fraction,
+                             run=run, task=task)
