@@ -5,10 +5,13 @@ A sample is still under a StillRule applied to speeds measured over a short wind
 is not motion). A move is a run of moving samples that gets somewhere: the hand travels at least `min_span_m` or
 turns at least `min_turn_rad`, or the fingers change by at least `min_fingers`; a shorter run (a sensor blip, a
 settling twitch) belongs to the rest around it. A move has one peak of speed: where the hand slows almost to rest
-between two peaks (under `dip_fraction` of both), it is two moves. A rest of at least `hold_s` between two moves is
-a hold, a stroke of its own (the user drinks, the water runs); a shorter pause belongs to the move before it, the
-rest before the first move to that move, and the rest after the last stroke to it. So the strokes tile the
-demonstration.
+between two peaks (under `dip_fraction` of both), it is two moves; so it is where the hand turns a corner slowly
+(under `corner_fraction` of both peaks and `corner_speed_m_s`, its path turning by at least `corner_rad`): a move
+that stops for an instant and goes on another way (a carry, then the slow descent onto the table) dips only to
+about half the slower move's speed at 10 Hz, the stop lying between two samples. A rest of at least `hold_s`
+between two moves is a hold, a stroke of its own (the user drinks, the water runs); a shorter pause belongs to the
+move before it, the rest before the first move to that move, and the rest after the last stroke to it. So the
+strokes tile the demonstration.
 
 Each stroke is described by what it does, not where: how far the hand travels along each axis of the base frame,
 how far it turns about each, how much the fingers change, every magnitude saturating (x / (x + scale)), so that
@@ -39,13 +42,18 @@ class StrokeRule:
     # a move whose hand slows to under this share of its peak speeds before and after is two moves (one speed
     # peak per move); the hand's speed counts its turning as that of a point `turn_radius_m` away
     dip_fraction: float = 0.1
+    corner_fraction: float = 0.7
+    corner_speed_m_s: float = 0.02
+    corner_rad: float = 0.5
+    corner_window_s: float = 0.3   # the path's way in and out of a corner: over this before and after it
     turn_radius_m: float = 0.1
     travel_scale_m: float = 0.02    # the saturation scales of the description
     turn_scale_rad: float = 0.09
     fingers_scale: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("window_s", "min_span_m", "min_turn_rad", "min_fingers", "hold_s", "dip_fraction", "turn_radius_m",
+        for name in ("window_s", "min_span_m", "min_turn_rad", "min_fingers", "hold_s", "dip_fraction",
+                     "corner_fraction", "corner_speed_m_s", "corner_rad", "corner_window_s", "turn_radius_m",
                      "travel_scale_m", "turn_scale_rad", "fingers_scale"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -93,15 +101,31 @@ def hand_speed(demo: Demonstration, rule: StrokeRule) -> np.ndarray:
     return np.concatenate([step[:1], step])
 
 
-def _split_at_dips(speed: np.ndarray, a: int, b: int, fraction: float) -> list[tuple[int, int]]:
-    """[a, b) cut at every sample where the speed has a local minimum under `fraction` of the highest speed on
-    each side of it (within the run)."""
+def _corner_rad(positions: np.ndarray, k: int, a: int, b: int, reach: int) -> float:
+    """How far the path turns at sample k: the angle between its way in (from `reach` samples before, within
+    [a, b)) and its way out (to `reach` after); 0 where either is under a millimetre."""
+    way_in = positions[k] - positions[max(a, k - reach)]
+    way_out = positions[min(b - 1, k + reach)] - positions[k]
+    n_in, n_out = float(np.linalg.norm(way_in)), float(np.linalg.norm(way_out))
+    if n_in < 1e-3 or n_out < 1e-3:
+        return 0.0
+    return float(np.arccos(np.clip(np.dot(way_in, way_out) / (n_in * n_out), -1.0, 1.0)))
+
+
+def _split_at_dips(speed: np.ndarray, a: int, b: int, rule: StrokeRule, positions: np.ndarray,
+                   rate_hz: float) -> list[tuple[int, int]]:
+    """[a, b) cut at every sample where the speed has a local minimum under `dip_fraction` of the highest speed on
+    each side of it (within the run), or a slow corner (see the module docstring)."""
     cuts = []
     lo = a
+    reach = max(1, int(round(rule.corner_window_s * rate_hz)))
     for k in range(a + 1, b - 1):
         if speed[k] <= speed[k - 1] and speed[k] < speed[k + 1]:
             before, after = float(speed[lo:k].max()), float(speed[k + 1:b].max())
-            if speed[k] < fraction * min(before, after):
+            slowest = min(before, after)
+            corner = (speed[k] < rule.corner_fraction * slowest and speed[k] < rule.corner_speed_m_s
+                      and _corner_rad(positions, k, a, b, reach) >= rule.corner_rad)
+            if speed[k] < rule.dip_fraction * slowest or corner:
                 cuts.append(k)
                 lo = k
     edges = [a] + cuts + [b]
@@ -132,7 +156,7 @@ def strokes_of(demo: Demonstration, rule: StrokeRule, rate_hz: float) -> list[St
     n = demo.n_samples
     moving = moving_over_window(demo, rule)
     speed = hand_speed(demo, rule)
-    moves = [(c, d) for a, b in _runs(moving) for c, d in _split_at_dips(speed, a, b, rule.dip_fraction)
+    moves = [(c, d) for a, b in _runs(moving) for c, d in _split_at_dips(speed, a, b, rule, demo.pose[:, :3], rate_hz)
              if _gets_somewhere(demo, c, d, rule)]
     if not moves:
         return [Stroke(0, n, True)]

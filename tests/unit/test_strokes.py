@@ -94,7 +94,7 @@ def test_a_move_that_slows_almost_to_rest_between_two_speed_peaks_is_two_moves()
     assert len(strokes) == 2
     assert moving_samples(d, rule.still)[8:35].all()    # never still between them
     assert speed[strokes[1].start] < 0.1 * speed.max()
-    assert len(strokes_of(d, StrokeRule(dip_fraction=1e-9), RATE)) == 1
+    assert len(strokes_of(d, StrokeRule(dip_fraction=1e-9, corner_fraction=1e-9), RATE)) == 1
 
 
 def test_the_same_move_anywhere_in_either_direction_has_the_same_description():
@@ -185,3 +185,34 @@ def test_the_strokes_model_refuses_channels_it_does_not_read():
     settings = LearnSettings(model="strokes", channels=("position", "velocity"))
     with pytest.raises(ValueError, match="strokes model describes the hand's pose and fingers itself"):
         segment_strokes(_task_demos(1, 2), settings, StrokeRule(), bparhmm_segmenter(settings))
+
+
+def _trapezoid(t, start, duration, ramp=0.25):
+    """Progress 0..1 of a move from rest to rest with smooth ramps of `ramp` s and a steady middle (as ruckig's)."""
+    u = np.clip(t - start, 0.0, duration)
+    speed = lambda x: 0.5 - 0.5 * np.cos(np.pi * np.minimum(1.0, np.minimum(x, duration - x) / ramp))  # noqa: E731
+    grid = np.linspace(0.0, duration, 2001)
+    progress = np.concatenate([[0.0], np.cumsum((speed(grid)[1:] + speed(grid)[:-1]) / 2)])
+    return np.interp(u, grid, progress / progress[-1])
+
+
+def test_a_move_that_stops_for_an_instant_and_goes_on_another_way_is_two_moves():
+    """A carry at about 6 cm/s, then the slow descent onto the table (2 cm/s) starting as the carry's last 0.15 s
+    runs (as the arm's tracking blends a stop): at 10 Hz the hand is never still and dips to about 60% of the
+    descent's speed only; but it turns."""
+    t = np.arange(0.0, 12.0, 1.0 / RATE)
+    carry = _trapezoid(t, 0.5, 4.05)[:, None] * [0.2, 0.1, 0.0]
+    descent = _trapezoid(t, 4.4, 3.0)[:, None] * [0.0, 0.0, -0.06]
+    q = np.tile(DOWN.as_quat(), (t.size, 1))
+    d = Demonstration("corner", t, np.column_stack([0.3 + carry + descent, q]), np.zeros(t.size), "task")
+    rule = StrokeRule()
+    assert moving_samples(d, rule.still)[8:74].all()               # never still between them
+    speed = hand_speed(d, rule)
+    assert speed[46] > rule.dip_fraction * speed[50:70].max()      # no dip as the dip rule sees one
+    strokes = strokes_of(d, rule, RATE)
+    assert [s.hold for s in strokes] == [False, False] and abs(strokes[1].start - 46) <= 1
+    assert len(strokes_of(d, StrokeRule(corner_fraction=1e-9), RATE)) == 1    # the dip rule alone: one move
+    # the same slow-down with the way on along the carry stays one move
+    on = _trapezoid(t, 4.4, 3.0)[:, None] * [0.04, 0.02, 0.0]
+    d2 = Demonstration("on", t, np.column_stack([0.3 + carry + on, q]), np.zeros(t.size), "task")
+    assert len(strokes_of(d2, rule, RATE)) == 1
