@@ -164,18 +164,14 @@ def segmentation_report(library: Path) -> dict[str, dict[str, Any]]:
     return report
 
 
-def nominal_file(scene_name: str, directory: Path) -> Path:
-    """Where nominal_path records the teacher's nominal demonstration of a scene in `directory`."""
-    return directory / f"{scene_name}_nominal_at_new_spot.csv"
-
-
 def nominal_path(scene: ExperimentScene, spot_xy_m: tuple[float, float], directory: Path) -> np.ndarray:
     """The teacher's nominal demonstration at a spot (no scatter, nominal speeds, no random pauses), recorded on the
-    simulated arm into `directory` (nominal_file) for scoring only (never learned from); its hand positions at
+    simulated arm into `directory` (scoring.nominal_file) for scoring only (never learned from); its hand positions at
     SCORING_RATE_HZ."""
     from learning.demonstrations import read_demonstration, resample
 
     from controller.experiments import following, teacher
+    from controller.experiments.scoring import nominal_file
 
     keypoints = teacher.teacher_keypoints(scene, spot_xy_m, teacher.NominalDraws())
     directory.mkdir(parents=True, exist_ok=True)

@@ -89,7 +89,7 @@ def write_outputs(out: Path, summary: dict[str, Any], seg: dict[str, Any] | None
     from learning.demonstrations import read_demonstration, read_demonstration_dir
     from learning.plan_plot import plot_plan
 
-    from controller.experiments.pipeline import nominal_file
+    from controller.experiments.scoring import nominal_file
 
     outputs: dict[str, Any] = {"figures": [], "errors": []}
     for task, scene in EXPERIMENTS.items():

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -35,6 +36,12 @@ BOUNDARY_TOLERANCE_S = 1.0
 PURE_SHARE = 0.9               # a segment is pure with at least this share of its samples in one teacher phase
 MOVING_SPAN_M = 0.01           # a segment moves when the hand's path spans this much ...
 MOVING_FINGERS = 0.05          # ... or the fingers change this much
+
+
+def nominal_file(scene_name: str, directory: Path) -> Path:
+    """Where the teacher's nominal demonstration of a scene at a new spot is recorded in `directory` (for scoring a
+    replay, never learned from)."""
+    return directory / f"{scene_name}_nominal_at_new_spot.csv"
 
 
 def _tilt_rad(pose: np.ndarray) -> float:

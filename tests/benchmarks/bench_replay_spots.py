@@ -141,7 +141,7 @@ def _figure(directory: Path, scene: str, replay: dict, content, task: str) -> Pa
     from learning.demonstrations import read_demonstration
     from learning.plan_plot import plot_plan
 
-    from controller.experiments.pipeline import nominal_file
+    from controller.experiments.scoring import nominal_file
 
     nominal = nominal_file(scene, directory)
     return plot_plan(directory / "replay.png", replay["plan"], _demonstrations(content, task), replay["objects"],
