@@ -1,17 +1,17 @@
 """A demonstration as strokes: its moves from rest to rest and the holds between them (the `strokes` model,
 docs/segmentation.md, "Strokes").
 
-A sample is still under a StillRule applied to speeds measured over a short window (sensor noise sample to sample
-is not motion). A move is a run of moving samples that gets somewhere: the hand travels at least `min_span_m` or
-turns at least `min_turn_rad`, or the fingers change by at least `min_fingers`; a shorter run (a sensor blip, a
-settling twitch) belongs to the rest around it. A move has one peak of speed: where the hand slows almost to rest
-between two peaks (under `dip_fraction` of both), it is two moves; so it is where the hand turns a corner slowly
-(under `corner_fraction` of both peaks and `corner_speed_m_s`, its path turning by at least `corner_rad`): a move
-that stops for an instant and goes on another way (a carry, then the slow descent onto the table) dips only to
-about half the slower move's speed at 10 Hz, the stop lying between two samples. A rest of at least `hold_s`
-between two moves is a hold, a stroke of its own (the user drinks, the water runs); a shorter pause belongs to the
-move before it, the rest before the first move to that move, and the rest after the last stroke to it. So the
-strokes tile the demonstration.
+A sample is still under a StillRule applied to speeds measured over a short window (sensor noise sample to sample is
+not motion). A move is a run of moving samples that gets somewhere: the hand travels at least `min_span_m` or turns
+at least `min_turn_rad`, or the fingers change by at least `min_fingers`; a shorter run (a sensor blip, a settling
+twitch) belongs to the rest around it. A move has one peak of speed: where the hand slows almost to rest between two
+peaks (under `dip_fraction` of both), it is two moves; so it is where the hand turns a corner slowly (under
+`corner_fraction` of both peaks and `corner_speed_m_s`, its path turning by at least `corner_rad` between ways in
+and out of at least `corner_min_m`): a move that stops for an instant and goes on another way (a carry, then the
+slow descent onto the table) dips only to about half the slower move's speed at 10 Hz, the stop lying between two
+samples. A rest of at least `hold_s` between two moves is a hold, a stroke of its own (the user drinks, the water
+runs); a shorter pause belongs to the move before it, the rest before the first move to that move, and the rest
+after the last stroke to it. So the strokes tile the demonstration.
 
 Each stroke is described by what it does, not where: how far the hand travels along each axis of the base frame,
 how far it turns about each, how much the fingers change, every magnitude saturating (x / (x + scale)), so that
@@ -45,7 +45,8 @@ class StrokeRule:
     corner_fraction: float = 0.7
     corner_speed_m_s: float = 0.02
     corner_rad: float = 0.5
-    corner_window_s: float = 0.3   # the path's way in and out of a corner: over this before and after it
+    corner_window_s: float = 0.3   # the path's way in and out of a corner: over this before and after it, ...
+    corner_min_m: float = 0.003    # ... each at least this long (a sensor's noise at a rest turns every way)
     turn_radius_m: float = 0.1
     travel_scale_m: float = 0.02    # the saturation scales of the description
     turn_scale_rad: float = 0.09
@@ -53,8 +54,8 @@ class StrokeRule:
 
     def __post_init__(self) -> None:
         for name in ("window_s", "min_span_m", "min_turn_rad", "min_fingers", "hold_s", "dip_fraction",
-                     "corner_fraction", "corner_speed_m_s", "corner_rad", "corner_window_s", "turn_radius_m",
-                     "travel_scale_m", "turn_scale_rad", "fingers_scale"):
+                     "corner_fraction", "corner_speed_m_s", "corner_rad", "corner_window_s", "corner_min_m",
+                     "turn_radius_m", "travel_scale_m", "turn_scale_rad", "fingers_scale"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"stroke rule: {name} must be a positive number (got {value!r})")
@@ -101,13 +102,13 @@ def hand_speed(demo: Demonstration, rule: StrokeRule) -> np.ndarray:
     return np.concatenate([step[:1], step])
 
 
-def _corner_rad(positions: np.ndarray, k: int, a: int, b: int, reach: int) -> float:
+def _corner_rad(positions: np.ndarray, k: int, a: int, b: int, reach: int, shortest_m: float) -> float:
     """How far the path turns at sample k: the angle between its way in (from `reach` samples before, within
-    [a, b)) and its way out (to `reach` after); 0 where either is under a millimetre."""
+    [a, b)) and its way out (to `reach` after); 0 where either is shorter than `shortest_m`."""
     way_in = positions[k] - positions[max(a, k - reach)]
     way_out = positions[min(b - 1, k + reach)] - positions[k]
     n_in, n_out = float(np.linalg.norm(way_in)), float(np.linalg.norm(way_out))
-    if n_in < 1e-3 or n_out < 1e-3:
+    if n_in < shortest_m or n_out < shortest_m:
         return 0.0
     return float(np.arccos(np.clip(np.dot(way_in, way_out) / (n_in * n_out), -1.0, 1.0)))
 
@@ -124,7 +125,7 @@ def _split_at_dips(speed: np.ndarray, a: int, b: int, rule: StrokeRule, position
             before, after = float(speed[lo:k].max()), float(speed[k + 1:b].max())
             slowest = min(before, after)
             corner = (speed[k] < rule.corner_fraction * slowest and speed[k] < rule.corner_speed_m_s
-                      and _corner_rad(positions, k, a, b, reach) >= rule.corner_rad)
+                      and _corner_rad(positions, k, a, b, reach, rule.corner_min_m) >= rule.corner_rad)
             if speed[k] < rule.dip_fraction * slowest or corner:
                 cuts.append(k)
                 lo = k

@@ -216,3 +216,11 @@ def test_a_move_that_stops_for_an_instant_and_goes_on_another_way_is_two_moves()
     on = _trapezoid(t, 4.4, 3.0)[:, None] * [0.04, 0.02, 0.0]
     d2 = Demonstration("on", t, np.column_stack([0.3 + carry + on, q]), np.zeros(t.size), "task")
     assert len(strokes_of(d2, rule, RATE)) == 1
+
+
+def test_a_sensors_noise_while_the_fingers_move_makes_no_corner():
+    """The hand still at a grasp (0.5 mm of noise per axis, its path turning every way) while the fingers close and
+    open: no corner, where ways in and out of 1 mm would find one or two."""
+    d = demo([CLOSE, ((0, 0, 0), 0.0, 0.0, 1.2, 0.3), CLOSE], noise=5e-4, seed=4)
+    assert strokes_of(d, StrokeRule(), RATE) == strokes_of(d, StrokeRule(corner_fraction=1e-9), RATE)
+    assert len(strokes_of(d, StrokeRule(corner_min_m=0.001), RATE)) > len(strokes_of(d, StrokeRule(), RATE))
