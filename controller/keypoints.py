@@ -21,7 +21,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from controller.safety import SafetyLimits, ee_speed_allowed
-from controller.trajectory import JointTrajectory, ReplayError, joint_path, within_position_limits
+from controller.trajectory import (JointTrajectory, ReplayError, ik_limits, joint_path, path_trajectory,
+                                   within_position_limits)
 
 FINGERS_PER_S = 1.0          # finger travel (0..1) per second at full speed
 MAX_KEYPOINTS = 100
@@ -146,12 +147,10 @@ def nearest_configuration(pose: np.ndarray, q_from: np.ndarray, limits: SafetyLi
     from `q_from` and from the IK's fixed restart table, inside the joint limits (with the margin); continuous
     joints within half a turn of `q_from`. (Weighting the travels by the joints' profile speeds favours turning the
     wrist over, which bows the hand's path out.) ReplayError when none reaches the pose."""
-    from drivers.base import JointLimits
     from drivers.jaco.kinematics import RESTART_FRACTIONS, solve_ik
 
     q_from = np.asarray(q_from, dtype=float)
-    joint_limits = JointLimits(limits.lower_rad, limits.upper_rad, limits.speed_rad_s, limits.speed_rad_s,
-                               limits.accel_rad_s2)
+    joint_limits = ik_limits(limits)
     unbounded = ~(np.isfinite(limits.lower_rad) | np.isfinite(limits.upper_rad))
     low = np.where(np.isfinite(limits.lower_rad), limits.lower_rad, -math.pi)
     high = np.where(np.isfinite(limits.upper_rad), limits.upper_rad, math.pi)
@@ -325,8 +324,6 @@ def _straight_move(pose_from: np.ndarray, q_from: np.ndarray, f_from: float, kp:
     that keep to the line): joint positions, velocities, fingers and hand positions, one row per period after
     the start."""
     from scipy.spatial.transform import Rotation, Slerp
-
-    from controller.trajectory import path_trajectory
 
     goal = np.asarray(kp.pose, dtype=float)
     rotations = Rotation.from_quat(np.array([pose_from[3:7], goal[3:7]]))

@@ -120,17 +120,23 @@ MAX_JOINT_STEP_RAD = 0.2
 IK_SUBSTEPS = 8
 
 
+def ik_limits(limits: SafetyLimits):
+    """The safety profile's joint position limits (with the margin) as the IK takes them."""
+    from drivers.base import JointLimits
+
+    return JointLimits(limits.lower_rad, limits.upper_rad, limits.speed_rad_s, limits.speed_rad_s,
+                       limits.accel_rad_s2)
+
+
 def joint_path(poses: np.ndarray, q_seed: np.ndarray, t_s: np.ndarray, limits) -> np.ndarray:
     """IK of every pose (N, 7), each seeded from the previous solution; raises ReplayError at the first sample
     the IK cannot reach, or where it would jump to another arm configuration (a joint step above
     MAX_JOINT_STEP_RAD between neighbouring samples even when approached in IK_SUBSTEPS smaller steps: the plan
     passes too close to a singular configuration). `limits` are the joint position limits (with the margin)."""
-    from drivers.base import JointLimits
     from drivers.jaco.kinematics import solve_ik
     from scipy.spatial.transform import Rotation, Slerp
 
-    joint_limits = JointLimits(limits.lower_rad, limits.upper_rad, limits.speed_rad_s, limits.speed_rad_s,
-                               limits.accel_rad_s2)
+    joint_limits = ik_limits(limits)
     unbounded = ~(np.isfinite(limits.lower_rad) | np.isfinite(limits.upper_rad))
 
     def solve(pose: np.ndarray, seed: np.ndarray, i: int) -> np.ndarray:
