@@ -24,7 +24,7 @@ SETTLE_S = 1.0                      # after the follow, before the task monitor'
 class RecordedDemonstration:
     path: str                           # the CSV written
     n_samples: int
-    duration_s: float
+    duration_s: float                   # the follow's, as the task monitor sampled it (the recording's)
     outcome: dict                       # the task monitor's verdict on what the arm really did
 
 
@@ -91,8 +91,7 @@ def record_demonstration(scene: ExperimentScene, spot_xy_m: tuple[float, float],
         if failures or loop.mode is not Mode.IDLE:
             outcome = {**outcome, "success": False,
                        "follow": failures[0] if failures else f"ended in mode '{loop.mode.value}'"}
-        duration = float(trajectory.t_s[-1])
-        return RecordedDemonstration(str(csv_path), info.rows if info else 0, duration, outcome)
+        return RecordedDemonstration(str(csv_path), info.rows if info else 0, float(outcome["duration_s"]), outcome)
     finally:
         recorder.stop()
         driver.disconnect()

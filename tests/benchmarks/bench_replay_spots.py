@@ -120,7 +120,8 @@ def main(argv: list[str]) -> int:
                   f"{'' if ok else ': ' + _why(r['verdict'])}; {figure}", flush=True)
     scored = [f for _, _, f in rows if f is not None]
     if scored:
-        print(f"over {len(scored)} of {len(rows)} replays: mean of means {np.mean([f['mean_m'] for f in scored]) * 100:.1f} "
+        mean_of_means = np.mean([f['mean_m'] for f in scored])
+        print(f"over {len(scored)} of {len(rows)} replays: mean of means {mean_of_means * 100:.1f} "
               f"cm, worst max {max(f['max_m'] for f in scored) * 100:.1f} cm; "
               f"{sum(f['mean_m'] <= 0.03 and f['max_m'] <= 0.08 for f in scored)} within 3 / 8 cm")
     print(json.dumps({"replays": [{"task": t, "spot_xy_m": list(s), "replay_vs_teacher": f} for t, s, f in rows]}))
