@@ -17,7 +17,6 @@ from controller.experiments.scenes import ExperimentScene
 from controller.keypoints import KeyPoint
 
 FOLLOW_SPEED = 1.0                  # the follow's speed where a key point gives none (the teacher's always do)
-SETTLE_S = 1.0                      # after the follow, before the task monitor's verdict: the bottle settles
 
 
 @dataclass(frozen=True)
@@ -34,65 +33,36 @@ def record_demonstration(scene: ExperimentScene, spot_xy_m: tuple[float, float],
     and record it to `csv_path` (which must not exist): the service's columns and `phase`; the JSON gives the task,
     its phrases and the object poses at the start (base frame). ReplayError where the key points cannot be
     followed (controller.keypoints names the point)."""
-    from drivers.jaco.kinematics import jacobian
-    from drivers.sim.driver import SimDriver
-
-    from controller import safety
     from controller.config import load_config
-    from controller.experiments.scenes import arrange_world, object_poses_base
+    from controller.experiments.scene_arm import SceneArm
+    from controller.experiments.scenes import object_poses_base
     from controller.experiments.scoring import TaskMonitor
     from controller.keypoints import follow_trajectory
-    from controller.loop import ControlLoop
-    from controller.loop_settings import LoopSettings
     from controller.modes import Mode
     from controller.recorder import Recorder
 
     csv_path = Path(csv_path)
-    config = load_config(None)
-    driver = SimDriver(clock="batch", scene=scene.name)
-    driver.connect()
     recorder = Recorder(csv_path.parent)
     try:
-        world = driver.world
-        arrange_world(world, scene, spot_xy_m)
-        driver.advance(0.2)  # let the objects settle on the table
-        limits = safety.limits_from_config(config.settings.safety, driver.info, config.settings.control.rate_hz)
-        failures: list[str] = []
-
-        def publish_event(kind: str, **fields) -> None:
-            if kind == "follow_failed":
-                failures.append(str(fields.get("error")))
-
-        loop = ControlLoop(driver, limits, LoopSettings.from_config(config), jacobian,
-                           clock=lambda: driver.sim_time_s, publish_event=publish_event,
-                           record_sample=recorder.sample)
-        loop.mouth_m = world.mouth_position()     # the face zone, in every scene (as `wmra serve` has it)
-        dt = driver.timing.control_period_s
-        loop.tick()                                   # disconnected -> idle
-        driver.advance(dt)
-        state = loop.state
-        trajectory = follow_trajectory(keypoints, np.asarray(state.q_rad, float), float(np.mean(state.fingers)),
-                                       limits, FOLLOW_SPEED, f"teacher-{name}", mouth_m=loop.mouth_m)
-        recorder.start(scene.task, tuple(scene.phrases), object_poses_base(scene, spot_xy_m),
-                       {"recorded_by": "wmra keypoints follow",
-                        "source": f"simulated teacher, {scene.name} scene, bottle spot {name}"},
-                       name=csv_path.stem, phases=True)
-        loop.begin_follow(trajectory, len(keypoints), str(csv_path))
-        monitor = TaskMonitor(scene.task, dt)
-        t0 = driver.sim_time_s
-        while loop.mode is Mode.FOLLOWING:
-            loop.tick()
-            driver.advance(dt)
-            monitor.sample(world, driver.sim_time_s - t0)
-        info = recorder.stop()
-        driver.send_joint_velocity(np.zeros(6))
-        driver.advance(SETTLE_S)
-        outcome = monitor.result(world, driver.held_object)
-        if failures or loop.mode is not Mode.IDLE:
-            outcome = {**outcome, "success": False,
-                       "follow": failures[0] if failures else f"ended in mode '{loop.mode.value}'"}
+        with SceneArm(scene, spot_xy_m, load_config(None), record_sample=recorder.sample) as arm:
+            loop = arm.loop
+            arm.step()                                   # disconnected -> idle
+            state = loop.state
+            trajectory = follow_trajectory(keypoints, np.asarray(state.q_rad, float), float(np.mean(state.fingers)),
+                                           arm.limits, FOLLOW_SPEED, f"teacher-{name}", mouth_m=loop.mouth_m)
+            recorder.start(scene.task, tuple(scene.phrases), object_poses_base(scene, spot_xy_m),
+                           {"recorded_by": "wmra keypoints follow",
+                            "source": f"simulated teacher, {scene.name} scene, bottle spot {name}"},
+                           name=csv_path.stem, phases=True)
+            loop.begin_follow(trajectory, len(keypoints), str(csv_path))
+            monitor = TaskMonitor(scene.task, arm.driver.timing.control_period_s)
+            arm.run(Mode.FOLLOWING, monitor)
+            info = recorder.stop()
+            outcome = arm.verdict(monitor)
+            failures = [e.get("error") for e in arm.events if e["event"] == "follow_failed"]
+            if failures or loop.mode is not Mode.IDLE:
+                outcome = {**outcome, "success": False,
+                           "follow": failures[0] if failures else f"ended in mode '{loop.mode.value}'"}
         return RecordedDemonstration(str(csv_path), info.rows if info else 0, float(outcome["duration_s"]), outcome)
     finally:
         recorder.stop()
-        driver.disconnect()
-

@@ -28,7 +28,6 @@ log = logging.getLogger("wmra.demo")
 
 REPLAY_TIMEOUT_S = 240.0            # simulated seconds a replay may take before it counts as failed
 SCORING_RATE_HZ = 10.0              # the replay and the teacher's nominal path are compared at this rate
-SETTLE_S = 1.0
 TEACHER_ATTEMPTS = 5
 
 
@@ -201,77 +200,52 @@ def replay(scene: ExperimentScene, library: Path, config, on_step=None,
     """Replay the task with the bottle at `spot_xy_m` (world frame; default the scene's new spot) through the
     controller's replay path, on a fresh simulated arm; returns the monitor's verdict, the plan's summary and the
     executed path."""
-    from drivers.jaco.kinematics import jacobian
-    from drivers.sim.driver import SimDriver
     from learning.library import read_library
     from learning.planner import plan_task
 
-    from controller import safety
+    from controller.experiments.scene_arm import SceneArm
     from controller.experiments.scoring import TaskMonitor
-    from controller.loop import ControlLoop
-    from controller.loop_settings import LoopSettings
     from controller.modes import Mode
     from controller.trajectory import PlanJob, PlanSettings, plan_trajectory
 
-    driver = SimDriver(clock="batch", scene=scene.name)
-    driver.connect()
-    try:
-        world = driver.world
-        scenes_mod.arrange_world(world, scene, scene.new_spot_xy_m if spot_xy_m is None else spot_xy_m)
-        driver.advance(0.2)
+    with SceneArm(scene, scene.new_spot_xy_m if spot_xy_m is None else spot_xy_m, config) as arm:
+        driver, loop = arm.driver, arm.loop
         # The simulated arm's perception, as `wmra serve` has it: the scene's objects where they now are, and the
         # user's mouth (the safety profile's face zone, in every scene).
         objects = {name: pose for name, pose in driver.object_poses().items()
                    if name in scene.objects or name == "mouth"}
         state = driver.read_state()
-        limits = safety.limits_from_config(config.settings.safety, driver.info, config.settings.control.rate_hz)
         settings = replace(PlanSettings.from_config(config), library=str(library))
         job = PlanJob("demo", scene.task, objects, np.asarray(state.q_rad, float), np.asarray(state.ee_pose, float),
-                      float(np.mean(state.fingers)), limits, settings)
+                      float(np.mean(state.fingers)), arm.limits, settings)
         t_plan = time.perf_counter()
         trajectory = plan_trajectory(job)
         plan_s = time.perf_counter() - t_plan
         content = read_library(library)
         plan = plan_task(content, scene.task, objects,
                          start=np.concatenate([state.ee_pose, [float(np.mean(state.fingers))]]))
-        events: list[dict[str, Any]] = []
-
-        def publish_event(kind: str, **fields) -> None:
-            events.append({"t_s": round(driver.sim_time_s, 2), "event": kind,
-                           **{k: v for k, v in fields.items() if isinstance(v, (str, int, float, bool, list))}})
-
-        loop = ControlLoop(driver, limits, LoopSettings.from_config(config), jacobian,
-                           clock=lambda: driver.sim_time_s, publish_event=publish_event)
-        loop.mouth_m = world.mouth_position()
-        loop.tick()                                   # disconnected -> idle
-        driver.advance(driver.timing.control_period_s)
+        arm.step()                                    # disconnected -> idle
         loop.begin_task("demo", scene.task)
         loop.start_trajectory(trajectory)
         monitor = TaskMonitor(scene.task, driver.timing.control_period_s)
         executed, primitives = [], []
-        t0 = driver.sim_time_s
-        while loop.mode is Mode.REPLAYING and driver.sim_time_s - t0 < REPLAY_TIMEOUT_S:
-            loop.tick()
-            driver.advance(driver.timing.control_period_s)
+
+        def each(t_s: float) -> None:
             s = driver.read_state()
-            monitor.sample(world, driver.sim_time_s - t0)
-            executed.append([driver.sim_time_s - t0, *s.ee_pose, float(np.mean(s.fingers))])
+            executed.append([t_s, *s.ee_pose, float(np.mean(s.fingers))])
             primitives.append(-1 if loop.primitive is None else int(loop.primitive))
             if on_step is not None:
-                on_step(driver, driver.sim_time_s - t0, loop)
-        finished = loop.mode is not Mode.REPLAYING
-        driver.send_joint_velocity(np.zeros(6))
-        driver.advance(SETTLE_S)
-        result = monitor.result(world, driver.held_object)
+                on_step(driver, t_s, loop)
+
+        finished = arm.run(Mode.REPLAYING, monitor, REPLAY_TIMEOUT_S, each)
+        result = arm.verdict(monitor)
         result["replay_finished"] = bool(finished)
         result["success"] = bool(result["success"] and finished)
-        result["events"] = [e for e in events if e["event"] != "mode" or e.get("mode") != "replaying"]
+        result["events"] = [e for e in arm.events if e["event"] != "mode" or e.get("mode") != "replaying"]
         result["stats"] = {"planning_s": round(plan_s, 2), "trajectory_s": round(float(trajectory.t_s[-1]), 2),
                            "plan_s": round(float(plan.duration_s), 2)}
         return {"verdict": result, "plan": plan, "objects": objects, "executed": np.array(executed),
                 "executed_primitive": np.array(primitives)}
-    finally:
-        driver.disconnect()
 
 
 def run_pipeline(out: Path, config, chains: int, iterations: int, seed: int, workers: int) -> dict[str, Any]:
