@@ -9,14 +9,17 @@ peaks (under `dip_fraction` of both), it is two moves; so it is where the hand t
 `corner_fraction` of both peaks and `corner_speed_m_s`, its path turning by at least `corner_rad` between ways in
 and out of at least `corner_min_m`): a move that stops for an instant and goes on another way (a carry, then the
 slow descent onto the table) dips only to about half the slower move's speed at 10 Hz, the stop lying between two
-samples. A rest of at least `hold_s` between two moves is a hold, a stroke of its own (the user drinks, the water
-runs); a shorter pause belongs to the move before it, the rest before the first move to that move, and the rest
-after the last stroke to it. So the strokes tile the demonstration.
+samples. A move is also two where what moves changes: the hand arrives at the bottle and the fingers close at once
+(the dips and corners look at the hand alone, so they never split a closing of the fingers). A rest of at least
+`hold_s` between two moves is a hold, a stroke of its own (the user drinks, the water runs); a shorter pause
+belongs to the move before it, the rest before the first move to that move, and the rest after the last stroke to
+it. So the strokes tile the demonstration.
 
 Each stroke is described by what it does, not where: how far the hand travels along each axis of the base frame,
 how far it turns about each, how much the fingers change, every magnitude saturating (x / (x + scale)), so that
 the same move at another place, a little longer or shorter, or in the other direction along the same axes (a
-lift and a put-down, the way to the mouth and back) has nearly the same description. A hold is all zeros.
+lift and a put-down, the way to the mouth and back) has nearly the same description; what does not get somewhere
+(a few millimetres of settling as the fingers let go) is taken off first. A hold is all zeros.
 """
 
 from __future__ import annotations
@@ -124,6 +127,8 @@ def _split_at_dips(speed: np.ndarray, a: int, b: int, rule: StrokeRule, position
         if speed[k] <= speed[k - 1] and speed[k] < speed[k + 1]:
             before, after = float(speed[lo:k].max()), float(speed[k + 1:b].max())
             slowest = min(before, after)
+            if slowest < rule.still.speed_m_s:   # not between two moves of the hand (the fingers move alone)
+                continue
             corner = (speed[k] < rule.corner_fraction * slowest and speed[k] < rule.corner_speed_m_s
                       and _corner_rad(positions, k, a, b, reach, rule.corner_min_m) >= rule.corner_rad)
             if speed[k] < rule.dip_fraction * slowest or corner:
@@ -133,13 +138,13 @@ def _split_at_dips(speed: np.ndarray, a: int, b: int, rule: StrokeRule, position
     return list(zip(edges[:-1], edges[1:]))
 
 
-def moving_over_window(demo: Demonstration, rule: StrokeRule) -> np.ndarray:
-    """(N,) bool: the samples around which the hand moves or turns, or the fingers change, at least as fast as
-    `rule.still` says, measured from `window_s` / 2 before the sample to `window_s` / 2 after it (the ends
-    clipped), so that sensor noise sample to sample does not read as motion."""
+def moving_parts(demo: Demonstration, rule: StrokeRule) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) bool twice: the samples around which the hand moves or turns, and those around which the fingers
+    change, at least as fast as `rule.still` says, measured from `window_s` / 2 before the sample to `window_s` / 2
+    after it (the ends clipped), so that sensor noise sample to sample does not read as motion."""
     n = demo.n_samples
     if n < 2:
-        return np.ones(n, dtype=bool)
+        return np.ones(n, dtype=bool), np.ones(n, dtype=bool)
     dt = float(np.median(np.diff(demo.t)))
     k = max(1, int(round(rule.window_s / 2 / dt)))
     lo, hi = np.maximum(np.arange(n) - k, 0), np.minimum(np.arange(n) + k, n - 1)
@@ -148,19 +153,81 @@ def moving_over_window(demo: Demonstration, rule: StrokeRule) -> np.ndarray:
     turn = _turn_angle(demo.pose[hi, 3:7], demo.pose[lo, 3:7]) / span
     fingers = np.abs(demo.fingers[hi] - demo.fingers[lo]) / span
     still = rule.still
-    return (speed >= still.speed_m_s) | (turn >= still.turn_rad_s) | (fingers >= still.fingers_1_s)
+    return (speed >= still.speed_m_s) | (turn >= still.turn_rad_s), fingers >= still.fingers_1_s
+
+
+def _step_rates(demo: Demonstration, rule: StrokeRule) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) twice: per sample how fast the hand and the fingers moved over the step to it, in units of
+    `rule.still` (the hand's the larger of its speed and its turning; the first sample as its successor)."""
+    if demo.n_samples < 2:
+        return np.zeros(demo.n_samples), np.zeros(demo.n_samples)
+    dt = np.diff(demo.t)
+    still = rule.still
+    hand = np.maximum(np.linalg.norm(np.diff(demo.pose[:, :3], axis=0), axis=1) / (dt * still.speed_m_s),
+                      _turn_angle(demo.pose[1:, 3:7], demo.pose[:-1, 3:7]) / (dt * still.turn_rad_s))
+    fingers = np.abs(np.diff(demo.fingers)) / (dt * still.fingers_1_s)
+    return np.concatenate([hand[:1], hand]), np.concatenate([fingers[:1], fingers])
+
+
+def _split_where_parts_change(demo: Demonstration, a: int, b: int, hand: np.ndarray, fingers: np.ndarray,
+                              rates: tuple[np.ndarray, np.ndarray], rule: StrokeRule) -> list[tuple[int, int]]:
+    """[a, b) cut where what moves changes: between a sample where only the hand moves and a later one where only
+    the fingers do (or the other way round), at the first sample whose step moves the part that takes over more
+    than the other (`rates`: `_step_rates`), provided the pieces on both sides get somewhere (the hand arriving
+    at the bottle runs on into closing the fingers)."""
+    alone = np.where(hand[a:b] & ~fingers[a:b], 1, np.where(fingers[a:b] & ~hand[a:b], 2, 0))
+    at = np.flatnonzero(alone) + a                 # the samples where one part moves alone, and which part
+    kinds = alone[at - a]
+    hand_rate, fingers_rate = rates
+    changes = np.flatnonzero(kinds[1:] != kinds[:-1])
+    candidates = []
+    for m, c in enumerate(changes):
+        # from the last sample the old part moved alone to the last the new one does before the next change
+        i, j = int(at[c]), int(at[changes[m + 1]]) if m + 1 < len(changes) else b - 1
+        new, old = (fingers_rate, hand_rate) if kinds[c + 1] == 2 else (hand_rate, fingers_rate)
+        ahead = new[i + 1:j + 1] > old[i + 1:j + 1]
+        candidates.append(i + 1 + int(np.argmax(ahead)) if ahead.any() else int(at[c + 1]))
+    cuts, lo = [], a
+    for m, cut in enumerate(candidates):
+        nxt = candidates[m + 1] if m + 1 < len(candidates) else b
+        if _gets_somewhere(demo, lo, cut, rule) and _gets_somewhere(demo, cut, nxt, rule):
+            cuts.append(cut)
+            lo = cut
+    edges = [a] + cuts + [b]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def _onset(rate: np.ndarray, a: int, rest_start: int, end: int, reach: int) -> int:
+    """The first sample of a move [a, end) that follows a rest [rest_start, a): the first whose step moves clearly
+    above the rest's own noise (3 times its median step rate, and at least a tenth of the still rule), looked for
+    within `reach` samples of `a` (the windowed rule starts a move up to that early, and a slow start that late)."""
+    floor = max(3.0 * float(np.median(rate[rest_start:a])), 0.1)
+    if rate[a] <= floor:
+        later = np.flatnonzero(rate[a + 1:min(a + reach, end - 1) + 1] > floor)
+        return a + 1 + int(later[0]) if later.size else a
+    first = a
+    while first - 1 > rest_start and first > a - reach and rate[first - 1] > floor:
+        first -= 1
+    return first
 
 
 def strokes_of(demo: Demonstration, rule: StrokeRule, rate_hz: float) -> list[Stroke]:
     """The demonstration's strokes in order, tiling samples 0 .. N (see the module docstring); `rate_hz` is the
     demonstration's sample rate (it has been resampled to it). A demonstration without a move is one hold."""
     n = demo.n_samples
-    moving = moving_over_window(demo, rule)
+    hand, fingers = moving_parts(demo, rule)
     speed = hand_speed(demo, rule)
-    moves = [(c, d) for a, b in _runs(moving) for c, d in _split_at_dips(speed, a, b, rule, demo.pose[:, :3], rate_hz)
-             if _gets_somewhere(demo, c, d, rule)]
+    rates = _step_rates(demo, rule)
+    moves = [(e, f) for a, b in _runs(hand | fingers)
+             for c, d in _split_where_parts_change(demo, a, b, hand, fingers, rates, rule)
+             for e, f in _split_at_dips(speed, c, d, rule, demo.pose[:, :3], rate_hz)
+             if _gets_somewhere(demo, e, f, rule)]
     if not moves:
         return [Stroke(0, n, True)]
+    rate = np.maximum(*rates)
+    reach = max(1, int(round(rule.window_s / 2 * rate_hz)))
+    moves = moves[:1] + [(_onset(rate, a, p, b, reach) if a > p else a, b)
+                         for (_, p), (a, b) in zip(moves, moves[1:])]
     strokes: list[Stroke] = []
     hold_samples = rule.hold_s * rate_hz
     for k, (a, b) in enumerate(moves):
@@ -177,10 +244,21 @@ def strokes_of(demo: Demonstration, rule: StrokeRule, rate_hz: float) -> list[St
     return strokes
 
 
+def _saturated(v: np.ndarray, dead: float, scale: float) -> np.ndarray:
+    """v's magnitude less `dead` (never below 0), as m / (m + scale), split over v's axes in proportion to |v|'s
+    components."""
+    v = np.atleast_1d(np.abs(np.asarray(v, dtype=float)))
+    norm = float(np.linalg.norm(v))
+    m = max(norm - dead, 0.0)
+    return np.zeros_like(v) if m == 0.0 else v / norm * m / (m + scale)
+
+
 def stroke_descriptors(demo: Demonstration, strokes: list[Stroke], rule: StrokeRule) -> np.ndarray:
     """(len(strokes), 7): per stroke, from the sample before it to its last sample, the hand's travel along x, y,
     z and its turn about x, y, z of the base frame (the rotation vector of q_end q_start^-1) and the fingers'
-    change, each as |v| / (|v| + scale) split over the axes in proportion to |v|'s components (DESCRIPTOR_NAMES)."""
+    change (DESCRIPTOR_NAMES), each saturating (`_saturated`) with what does not get somewhere taken off its
+    magnitude (`min_span_m`, `min_turn_rad`, `min_fingers`): the hand settling by a few millimetres as the
+    fingers let go is not a move of the hand."""
     out = np.zeros((len(strokes), len(DESCRIPTOR_NAMES)))
     for k, s in enumerate(strokes):
         if s.hold:
@@ -188,10 +266,9 @@ def stroke_descriptors(demo: Demonstration, strokes: list[Stroke], rule: StrokeR
         a, b = max(s.start - 1, 0), s.end - 1     # from the rest before it
         travel = demo.pose[b, :3] - demo.pose[a, :3]
         turn = (Rotation.from_quat(demo.pose[b, 3:7]) * Rotation.from_quat(demo.pose[a, 3:7]).inv()).as_rotvec()
-        fingers = abs(float(demo.fingers[b] - demo.fingers[a]))
-        out[k, 0:3] = np.abs(travel) / (np.linalg.norm(travel) + rule.travel_scale_m)
-        out[k, 3:6] = np.abs(turn) / (np.linalg.norm(turn) + rule.turn_scale_rad)
-        out[k, 6] = fingers / (fingers + rule.fingers_scale)
+        out[k, 0:3] = _saturated(travel, rule.min_span_m, rule.travel_scale_m)
+        out[k, 3:6] = _saturated(turn, rule.min_turn_rad, rule.turn_scale_rad)
+        out[k, 6] = _saturated(demo.fingers[b] - demo.fingers[a], rule.min_fingers, rule.fingers_scale)[0]
     return out
 
 

@@ -122,7 +122,7 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
     if switch_points is not None and settings.min_duration > 1:
         raise ValueError("segment: a minimum duration and switch points cannot be combined (a block is one run)")
     if preprocessing is None:
-        pre = fit_preprocessing(series, settings.smooth_radius)
+        pre = fit_preprocessing(series, settings.smooth_radius, rescale=settings.behaviour_spread == 0)
     else:
         pre = preprocessing_from_dict(preprocessing, series[0].shape[1], "segment: the preprocessing given")
     scaled = pre.apply(series)

@@ -1,6 +1,7 @@
 """Preprocessing as in the seed paper (and Niekum's code it modified), after one step of its own: channels that do
 not move are dropped; then optional moving-average smoothing, then subtract the mean pooled over all series and
-divide each channel by the standard deviation of its first differences, pooled over all series. Recorded so that
+divide each channel by the standard deviation of its first differences, pooled over all series (or by 1, where the
+rows are observations in units of their own, a stroke's description, rather than a time series). Recorded so that
 it can be inverted: raw = scaled * scale + offset for the kept channels (the smoothing itself is not inverted; the
 raw data stay with the caller)."""
 
@@ -19,7 +20,7 @@ CONSTANT_SPREAD = 1e-6
 @dataclass(frozen=True)
 class Preprocessing:
     offset: np.ndarray          # (d,) pooled mean, subtracted (kept channels)
-    scale: np.ndarray           # (d,) pooled std of first differences, divided by (kept channels)
+    scale: np.ndarray           # (d,) pooled std of first differences (or 1), divided by (kept channels)
     smooth_radius: int          # moving-average radius applied first (0: none)
     dropped_channels: tuple[int, ...]   # indices into the input's channels, left out as constant
     n_channels: int             # channels of the input, dropped ones included
@@ -40,8 +41,8 @@ class Preprocessing:
     def to_dict(self) -> dict:
         return {"method": "channels whose first differences spread less than "
                           f"{CONSTANT_SPREAD:g} in their unit dropped; moving average, then (y - offset) / scale; "
-                          "offset = pooled mean, scale = pooled std of first differences; invert: y = scaled * "
-                          "scale + offset (kept channels)",
+                          "offset = pooled mean, scale = pooled std of first differences (1 for observations in "
+                          "units of their own); invert: y = scaled * scale + offset (kept channels)",
                 "smooth_radius": int(self.smooth_radius), "offset": [float(v) for v in self.offset],
                 "scale": [float(v) for v in self.scale],
                 "dropped_channels": [int(c) for c in self.dropped_channels],
@@ -87,8 +88,9 @@ def constant_channels(series: list[np.ndarray]) -> tuple[int, ...]:
     return tuple(int(j) for j in np.flatnonzero(spread < CONSTANT_SPREAD))
 
 
-def fit_preprocessing(series: list[np.ndarray], smooth_radius: int = 0) -> Preprocessing:
-    """Raises ValueError when no channel moves."""
+def fit_preprocessing(series: list[np.ndarray], smooth_radius: int = 0, rescale: bool = True) -> Preprocessing:
+    """`rescale` False: the scale is 1 (the rows are in units of their own). Raises ValueError when no channel
+    moves."""
     n_channels = np.asarray(series[0]).shape[1]
     dropped = constant_channels(series)
     if len(dropped) == n_channels:
@@ -101,7 +103,7 @@ def fit_preprocessing(series: list[np.ndarray], smooth_radius: int = 0) -> Prepr
     diffs = np.vstack([np.diff(y, axis=0) for y in smoothed])
     scale = np.sqrt(np.mean((diffs - diffs.mean(axis=0)) ** 2, axis=0))
     # A kept channel moves, but smoothing a single step of it can leave its differences almost flat: never 0.
-    scale = np.maximum(scale, CONSTANT_SPREAD)
+    scale = np.maximum(scale, CONSTANT_SPREAD) if rescale else np.ones_like(offset)
     return Preprocessing(offset=offset, scale=scale, smooth_radius=int(smooth_radius), dropped_channels=dropped,
                          n_channels=int(n_channels))
 

@@ -25,19 +25,24 @@ RECOMPUTE_EVERY = 25   # iterations between from-scratch statistics (running sum
 
 def make_prior(scaled: list[np.ndarray], settings: SegmentationSettings) -> mniw.MNIWPrior:
     """nu0 = d + nu0_extra; S0 = s0_scale x pooled covariance of first differences (scaled data; a flat channel
-    gets unit variance there so S0 stays positive definite); K0 = k0_scale I over the lags, and k0_intercept for the
-    intercept of an affine model; M = 0."""
+    gets unit variance there so S0 stays positive definite), or with a `behaviour_spread` that spread squared
+    times (nu0 - d - 1) I; K0 = k0_scale I over the lags, and k0_intercept for the intercept of an affine model;
+    M = 0."""
     d = scaled[0].shape[1]
-    diffs = np.vstack([np.diff(y, axis=0) for y in scaled])
-    cov = np.atleast_2d(np.cov(diffs, rowvar=False, bias=True)) if diffs.shape[0] > 1 else np.eye(d)
-    flat = np.diag(cov) <= 1e-12
-    cov[flat, :] = 0.0
-    cov[:, flat] = 0.0
-    cov[flat, flat] = 1.0
-    S0 = settings.s0_scale * cov + 1e-6 * np.eye(d)
+    nu0 = d + settings.nu0_extra
+    if settings.behaviour_spread > 0:
+        S0 = settings.behaviour_spread ** 2 * (nu0 - d - 1) * np.eye(d)
+    else:
+        diffs = np.vstack([np.diff(y, axis=0) for y in scaled])
+        cov = np.atleast_2d(np.cov(diffs, rowvar=False, bias=True)) if diffs.shape[0] > 1 else np.eye(d)
+        flat = np.diag(cov) <= 1e-12
+        cov[flat, :] = 0.0
+        cov[:, flat] = 0.0
+        cov[flat, flat] = 1.0
+        S0 = settings.s0_scale * cov + 1e-6 * np.eye(d)
     precisions = [settings.k0_scale] * (d * settings.ar_order) + ([settings.k0_intercept] if settings.intercept
                                                                     else [])
-    return mniw.MNIWPrior(nu0=d + settings.nu0_extra, S0=S0, K0=np.diag(precisions), M=np.zeros((d, len(precisions))))
+    return mniw.MNIWPrior(nu0=nu0, S0=S0, K0=np.diag(precisions), M=np.zeros((d, len(precisions))))
 
 
 def initial_state(data: SeriesData, prior: mniw.MNIWPrior, settings: SegmentationSettings,

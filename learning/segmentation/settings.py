@@ -35,6 +35,10 @@ class SegmentationSettings:
     sticky_kappa: float = 25.0
     nu0_extra: float = 2.0              # nu0 = d + nu0_extra (must be > 1)
     s0_scale: float = 0.5               # S0 = s0_scale x covariance of first differences (after scaling)
+    # > 0: the rows are observations in units of their own (a stroke's description), not a time series: they are
+    # not rescaled (the offset only), and S0 = spread^2 (nu0 - d - 1) I, a behaviour's rows spreading by about this
+    # much per channel a priori (the first differences of such rows are steps between behaviours, not within one)
+    behaviour_spread: float = 0.0
     k0_scale: float = 0.5               # K0 = k0_scale x I over the lagged values
     # affine emissions y_t = A x_t + b + e_t: a move at a velocity, or towards a point, is one behaviour wherever it
     # happens; b ~ N(0, Sigma / k0_intercept) given Sigma
@@ -91,6 +95,7 @@ class SegmentationSettings:
         for name in ("ibp_mass", "ibp_conc", "trans_alpha", "s0_scale", "k0_scale", "k0_intercept", "hyper_step"):
             need(getattr(self, name) > 0, f"{name} must be > 0 (got {getattr(self, name)})")
         need(self.sticky_kappa >= 0, f"sticky_kappa must be >= 0 (got {self.sticky_kappa})")
+        need(self.behaviour_spread >= 0, f"behaviour_spread must be >= 0 (got {self.behaviour_spread})")
         need(self.nu0_extra > 1, f"nu0_extra must be > 1 so that E[Sigma] exists (got {self.nu0_extra})")
         need(1 <= self.window_min <= self.window_max, "need 1 <= window_min <= window_max")
         need(self.split_merge >= 0 and self.births_per_series >= 0 and self.anneal_iterations >= 0,

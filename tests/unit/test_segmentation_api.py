@@ -219,3 +219,30 @@ def test_held_labels_and_a_given_preprocessing_are_checked():
         segment(series, settings, held=[np.zeros(40, dtype=int)] * 2)
     with pytest.raises(ValueError, match="the preprocessing given: made for other channels"):
         segment(series, settings, preprocessing=fit_preprocessing([s[:, :1] for s in series]).to_dict())
+
+
+def test_observations_in_their_own_units_get_a_prior_of_their_spread_and_are_not_rescaled():
+    """Rows that are observations (stroke descriptions, AR order 0), not a time series: three kinds in the same
+    order in every series, two of them alternating, each row within 0.03 of its kind. Consecutive rows are
+    different kinds, so the first differences' covariance is a prior stretched along the steps between the
+    alternating kinds, and it merges them;
+    with `behaviour_spread` S0 = spread^2 (nu0 - d - 1) I, the rows keep their unit, and each kind is one
+    behaviour."""
+    from learning.segmentation.sampler import make_prior
+
+    rng = np.random.default_rng(5)
+    kinds = np.array([[0.8, 0.0, 0.0], [0.0, 0.8, 0.0], [0.0, 0.0, 0.8]])
+    series = [kinds[[2, 0, 1, 0, 1, 2]] + rng.uniform(-0.03, 0.03, (6, 3)) for _ in range(6)]
+    base = dict(ar_order=0, intercept=True, sticky_kappa=0.0, sample_sticky_kappa=False, chains=2,
+                iterations=150, seed=0, workers=1)
+    spread = SegmentationSettings(**base, behaviour_spread=0.1)
+    prior = make_prior(series, spread)
+    np.testing.assert_allclose(prior.S0 / (prior.nu0 - 3 - 1), 0.01 * np.eye(3))
+    result = segment(series, spread)
+    assert result.preprocessing["scale"] == [1.0, 1.0, 1.0]
+    assert all(lab.tolist() == result.labels[0].tolist() for lab in result.labels)
+    assert len(set(result.labels[0].tolist())) == 3
+    stretched = segment(series, SegmentationSettings(**base))
+    assert len({v for lab in stretched.labels for v in lab.tolist()}) < 3
+    with pytest.raises(ValueError, match="behaviour_spread must be >= 0"):
+        SegmentationSettings(behaviour_spread=-0.1)

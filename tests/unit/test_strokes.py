@@ -108,7 +108,8 @@ def test_the_same_move_anywhere_in_either_direction_has_the_same_description():
     e = demo([REACH, down, back])
     desc = stroke_descriptors(e, strokes_of(e, rule, RATE), rule)
     np.testing.assert_allclose(desc[1:], here[1:], atol=1e-12)   # a put-down is a lift, the way back a carry
-    assert desc[1, 2] == pytest.approx(0.08 / 0.10, rel=3e-3) and desc[1, [0, 1, 3, 4, 5, 6]].max() < 0.01
+    # the first centimetre gets nowhere: 7 cm of travel at the 2 cm scale
+    assert desc[1, 2] == pytest.approx(0.07 / 0.09, rel=3e-3) and desc[1, [0, 1, 3, 4, 5, 6]].max() < 0.01
     assert here[0, 5] > 0.5 and here[0, 3:5].max() < 1e-9           # the reach turns about z
 
 
@@ -144,17 +145,16 @@ def _task_demos(seed: int, n: int) -> list[Demonstration]:
 
 def test_the_strokes_model_gives_a_repeated_move_one_behaviour_wherever_it_happens():
     """Six demonstrations from six places: every one gets the same sequence of behaviours, the lift and the
-    put-down one behaviour, the fingers' closing and opening one (not the lift's), the way to the hold and back
-    one. (With six demonstrations the reach and the carry, the hold and the lift share behaviours too; the demo's
-    fourteen tell them apart.)"""
+    put-down one behaviour, the fingers' closing and opening one, the way to the hold and back one, and the reach,
+    the fingers, the vertical moves, the carries and the hold five different ones."""
     demos = _task_demos(3, 6)
-    settings = LearnSettings(model="strokes", chains=2, iterations=150, seed=0, workers=1)
+    settings = LearnSettings(model="strokes", chains=2, iterations=300, seed=0, workers=1)
     out = segment_strokes(demos, settings, StrokeRule(), bparhmm_segmenter(settings))
     rule = StrokeRule()
     sequences = [tuple(stroke_labels(lab, strokes_of(d, rule, RATE))) for lab, d in zip(out.labels, demos)]
     assert len(set(sequences)) == 1, sequences
     r, f, v, c, h, c2, v2, f2 = sequences[0]
-    assert (v, f, c) == (v2, f2, c2) and f not in (v, c)
+    assert (v, f, c) == (v2, f2, c2) and len({r, f, v, c, h}) == 5
     assert out.summary["preprocessing"]["strokes"]["holds"] == 6
 
 
@@ -224,3 +224,34 @@ def test_a_sensors_noise_while_the_fingers_move_makes_no_corner():
     d = demo([CLOSE, ((0, 0, 0), 0.0, 0.0, 1.2, 0.3), CLOSE], noise=5e-4, seed=4)
     assert strokes_of(d, StrokeRule(), RATE) == strokes_of(d, StrokeRule(corner_fraction=1e-9), RATE)
     assert len(strokes_of(d, StrokeRule(corner_min_m=0.001), RATE)) > len(strokes_of(d, StrokeRule(), RATE))
+
+
+def test_a_descent_that_runs_on_into_the_fingers_closing_is_two_strokes():
+    """The hand arrives at the bottle and the fingers start closing at once, with no rest between: the stroke
+    changes where what moves changes, at the first sample the fingers move; the hand's settling while they close
+    (noise of 0.02 mm) neither cuts the closing nor counts as travel."""
+    descent = ((0.0, 0.0, -0.06), 0.0, 0.0, 1.5, 0.0)
+    d = demo([REACH, descent, CLOSE, LIFT], noise=2e-5, seed=1)
+    rule = StrokeRule()
+    strokes = strokes_of(d, rule, RATE)
+    assert [s.hold for s in strokes] == [False] * 4
+    close_start = int(round((0.8 + 2.0 + 0.3 + 1.5) * RATE)) + 1     # the first sample of the closing leg
+    assert close_start - 1 <= strokes[2].start <= close_start        # (a move's window looks a sample ahead)
+    desc = stroke_descriptors(d, strokes, rule)
+    assert desc[2, :6].max() == 0.0 and desc[2, 6] > 0.9             # the closing: the fingers alone
+    assert desc[1, 6] == 0.0 and desc[1, 2] > 0.6                      # the descent: the hand alone
+    # a closing while the hand rests, after a pause, is the same stroke
+    paused = demo([REACH, descent[:4] + (0.3,), CLOSE, LIFT], noise=2e-5, seed=1)
+    again = stroke_descriptors(paused, strokes_of(paused, rule, RATE), rule)
+    np.testing.assert_allclose(again, desc, atol=0.02)
+
+
+def test_a_few_millimetres_of_travel_are_no_travel():
+    """What does not get somewhere (under min_span_m, min_turn_rad, min_fingers) is taken off each magnitude:
+    a 4 mm settling as the fingers open adds no travel, an 11 mm move a little."""
+    rule = StrokeRule()
+    for travel, expected in ((0.004, 0.0), (0.011, 0.001 / 0.021)):
+        d = demo([((0.0, 0.0, -travel), 0.0, 1.0, 0.8, 0.5)])
+        desc = stroke_descriptors(d, strokes_of(d, rule, RATE), rule)
+        assert desc[-1, 2] == pytest.approx(expected, abs=1e-9)
+        assert desc[-1, 6] == pytest.approx(0.95 / 1.0, rel=1e-9)
