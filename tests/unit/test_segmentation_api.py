@@ -234,7 +234,7 @@ def test_observations_in_their_own_units_get_a_prior_of_their_spread_and_are_not
     kinds = np.array([[0.8, 0.0, 0.0], [0.0, 0.8, 0.0], [0.0, 0.0, 0.8]])
     series = [kinds[[2, 0, 1, 0, 1, 2]] + rng.uniform(-0.03, 0.03, (6, 3)) for _ in range(6)]
     base = dict(ar_order=0, intercept=True, sticky_kappa=0.0, sample_sticky_kappa=False, chains=2,
-                iterations=150, seed=0, workers=1)
+                iterations=150, seed=0, workers=2)
     spread = SegmentationSettings(**base, behaviour_spread=0.1)
     prior = make_prior(series, spread)
     np.testing.assert_allclose(prior.S0 / (prior.nu0 - 3 - 1), 0.01 * np.eye(3))

@@ -148,7 +148,7 @@ def test_the_strokes_model_gives_a_repeated_move_one_behaviour_wherever_it_happe
     put-down one behaviour, the fingers' closing and opening one, the way to the hold and back one, and the reach,
     the fingers, the vertical moves, the carries and the hold five different ones."""
     demos = _task_demos(3, 6)
-    settings = LearnSettings(model="strokes", chains=2, iterations=300, seed=0, workers=1)
+    settings = LearnSettings(model="strokes", chains=2, iterations=300, seed=0, workers=2)
     out = segment_strokes(demos, settings, StrokeRule(), bparhmm_segmenter(settings))
     rule = StrokeRule()
     sequences = [tuple(stroke_labels(lab, strokes_of(d, rule, RATE))) for lab, d in zip(out.labels, demos)]
