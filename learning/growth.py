@@ -12,6 +12,7 @@ import numpy as np
 
 from learning.demonstrations import Demonstration
 from learning.library import LibraryContent, StoredSegment
+from learning.strokes import STROKES_VERSION
 
 if TYPE_CHECKING:
     from learning.skills import LearnSettings
@@ -54,6 +55,10 @@ class HeldTasks:
         if not isinstance(pre, dict) or previous.orientation_reference is None:
             raise ValueError("learn: the library does not keep the scaling its behaviours were learned in (learned "
                              "by an older wmra); re-learn every task once (wmra learn --relearn)")
+        version = (pre.get("strokes") or {}).get("version")
+        if settings.model == "strokes" and version != STROKES_VERSION:
+            raise ValueError(f"learn: the library's strokes were cut by an older wmra (strokes version {version}, "
+                             f"now {STROKES_VERSION}); re-learn every task once (wmra learn --relearn)")
         names = {d.name for d in demos if d.task in held_tasks}
         ids = {s.primitive_id for s in previous.segments if s.demonstration in names}
         ids |= {p for t in held_tasks for p in previous.tasks[t].primitives}

@@ -51,7 +51,8 @@ from learning.library import LibraryContent, Primitive, StoredDemonstration, Sto
 from learning.growth import HeldTasks
 from learning.library_edit import PHRASE_EDITS, apply_phrase_edits
 from learning.segmentation.models import DEFAULT_MODEL
-from learning.strokes import DESCRIPTOR_NAMES, StrokeRule, sample_labels, stroke_descriptors, stroke_labels, strokes_of
+from learning.strokes import (DESCRIPTOR_NAMES, STROKES_VERSION, StrokeRule, sample_labels, stroke_descriptors,
+                              stroke_labels, strokes_of)
 from learning.textfiles import read_text
 
 log = logging.getLogger("wmra.learn")
@@ -190,7 +191,8 @@ def segment_strokes(resampled: Sequence[Demonstration], settings: LearnSettings,
     labels = [sample_labels(lab, s, d.n_samples) for lab, s, d in zip(outcome.labels, strokes, resampled)]
     summary = dict(outcome.summary)
     summary["preprocessing"] = {**summary.get("preprocessing", {}),
-                                "strokes": {**rule.to_dict(), "descriptors": list(DESCRIPTOR_NAMES),
+                                "strokes": {**rule.to_dict(), "version": STROKES_VERSION,
+                                            "descriptors": list(DESCRIPTOR_NAMES),
                                             "moves": int(n_strokes - n_holds), "holds": int(n_holds)}}
     return SegmentationOutcome(labels, summary)
 

@@ -163,3 +163,14 @@ def test_a_strokes_library_grows_keeping_the_stored_task_and_reusing_its_behavio
     move = content.tasks["move bottle"]
     closes = [s for s in move.steps if s.frame.frame == "bottle" and s.fingers_goal > 0.9]
     assert closes and closes[0].primitive in stored, [(s.primitive, s.frame.frame) for s in move.steps]
+    # a library whose strokes an older wmra cut (no version stored) cannot grow: it says how to re-learn it
+    older = tmp_path / "older.sqlite"
+    older.write_bytes(lib.read_bytes())
+    with sqlite3.connect(older) as conn:
+        value = json.loads(conn.execute("SELECT value FROM meta WHERE key = 'settings'").fetchone()[0])
+        del value["segmentation"]["preprocessing"]["strokes"]["version"]
+        conn.execute("UPDATE meta SET value = ? WHERE key = 'settings'", (json.dumps(value),))
+    write_demos(tmp_path / "again", per_location=1, seed=7, task="other")
+    with pytest.raises(ValueError, match=r"strokes were cut by an older wmra \(strokes version None, now \d+\); "
+                                         r"re-learn every task once \(wmra learn --relearn\)"):
+        learn(older, [tmp_path / "again"], settings)
