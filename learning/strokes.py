@@ -32,8 +32,8 @@ from scipy.spatial.transform import Rotation
 from learning.demonstrations import Demonstration, StillRule
 
 DESCRIPTOR_NAMES = ("travel_x", "travel_y", "travel_z", "turn_x", "turn_y", "turn_z", "fingers")
-# How strokes are cut and described, stored with a library learned from them: a library grows only with the same
-# (2: cuts where what moves changes, onsets after rests, what does not get somewhere taken off the descriptions).
+# How strokes are cut and described, stored with a library learned from them (a library grows only with the same);
+# raised whenever the cutting or the description changes.
 STROKES_VERSION = 2
 
 
