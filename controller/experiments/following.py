@@ -7,6 +7,8 @@ packaged defaults (the `[safety]` profile a new arm has) and the clock is the si
 
 from __future__ import annotations
 
+import logging
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -17,6 +19,21 @@ from controller.experiments.scenes import ExperimentScene
 from controller.keypoints import KeyPoint
 
 FOLLOW_SPEED = 1.0                  # the follow's speed where a key point gives none (the teacher's always do)
+# A teacher's recording's mode changes and the recorder's close: the demo's summary has what matters.
+QUIET_LOGGERS = ("wmra.loop", "wmra.recorder")
+
+
+@contextmanager
+def _quiet():
+    loggers = [logging.getLogger(name) for name in QUIET_LOGGERS]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(max(lg.getEffectiveLevel(), logging.WARNING))
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
 
 
 @dataclass(frozen=True)
@@ -44,7 +61,7 @@ def record_demonstration(scene: ExperimentScene, spot_xy_m: tuple[float, float],
     csv_path = Path(csv_path)
     recorder = Recorder(csv_path.parent)
     try:
-        with SceneArm(scene, spot_xy_m, load_config(None), record_sample=recorder.sample) as arm:
+        with _quiet(), SceneArm(scene, spot_xy_m, load_config(None), record_sample=recorder.sample) as arm:
             loop = arm.loop
             arm.step()                                   # disconnected -> idle
             state = loop.state

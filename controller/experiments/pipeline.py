@@ -54,8 +54,6 @@ def generate_one(job: DemoJob) -> dict[str, Any]:
     rng = np.random.default_rng(job.seed)
     spot = scene.demo_spots_xy_m[scene.demo_spot_of(job.index)]
     name = _demo_name(scene, job.index)
-    for quiet in ("wmra.loop", "wmra.recorder"):   # each demonstration's mode changes: the summary has what matters
-        logging.getLogger(quiet).setLevel(logging.WARNING)
     path = Path(job.directory) / f"{name}.csv"
     # A key point the arm cannot follow is placed again, as a teacher would nudge the joystick: new scatter, same
     # task.

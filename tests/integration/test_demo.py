@@ -4,6 +4,7 @@ The whole `wmra demo` takes minutes and is run by `make demo`, not here."""
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -74,13 +75,19 @@ def test_teacher_varies_like_a_person_within_the_safety_profile(scene):
         assert near not in still and np.max(np.abs(tr.dq_rad_s[near])) > 0.01
 
 
-def test_one_drinking_demonstration_on_the_services_key_point_path(tmp_path):
+def test_one_drinking_demonstration_on_the_services_key_point_path(tmp_path, caplog):
     from learning.demonstrations import read_demonstration, resample
 
     scene = scenes.DRINKING
     spot = scene.demo_spots_xy_m[0]
     keypoints = teacher.teacher_keypoints(scene, spot, np.random.default_rng(7))
-    recorded = following.record_demonstration(scene, spot, keypoints, tmp_path / "d.csv", "1")
+    loop_log = logging.getLogger("wmra.loop")
+    level = loop_log.level
+    with caplog.at_level(logging.INFO):
+        recorded = following.record_demonstration(scene, spot, keypoints, tmp_path / "d.csv", "1")
+    # the teacher's recording keeps its mode changes and the recorder's close to itself, and leaves the levels
+    assert not [r for r in caplog.records if r.name in ("wmra.loop", "wmra.recorder") and r.levelno < logging.WARNING]
+    assert loop_log.level == level
     outcome = recorded.outcome
     assert outcome["drank"], outcome
     assert outcome["success"], outcome
