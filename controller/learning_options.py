@@ -5,7 +5,7 @@
 from __future__ import annotations
 
 from learning.frames import FrameSettings
-from learning.skills import LearnSettings
+from learning.settings import LearnSettings
 
 
 def _at_least(value, low: int, flag: str):

@@ -6,16 +6,14 @@ tasks' rows stay as they are (learning.skills.learn_library's `hold`)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from learning.demonstrations import Demonstration
 from learning.library import LibraryContent, StoredSegment
+from learning.settings import LearnSettings
 from learning.strokes import STROKES_VERSION
-
-if TYPE_CHECKING:
-    from learning.skills import LearnSettings
 
 
 # What a growing library must share with the library it grows: the rows (rate), the channels and the model.

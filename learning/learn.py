@@ -18,7 +18,8 @@ from typing import Callable, Sequence
 from learning.demonstrations import Demonstration, read_demonstration_dir
 from learning.growth import check_growable
 from learning.library import LibraryContent, read_library, write_library, writing
-from learning.skills import LearnSettings, bparhmm_segmenter, learn_library, merge_demonstrations, parse_stored, \
+from learning.settings import LearnSettings
+from learning.skills import bparhmm_segmenter, learn_library, merge_demonstrations, parse_stored, \
     stored_from_files
 
 log = logging.getLogger("wmra.learn")

@@ -34,23 +34,22 @@ import json
 import logging
 import math
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
-from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, StillRule, channel_names, check_channels,
-                                     demonstration_csv_text, fill_still_labels, orientation_reference,
-                                     parse_demonstration, resample, sample_at, segmentation_channels)
-from learning.frames import (ROBOT_FRAME, FrameChoice, FrameSettings, SegmentEnd, estimate_along_move, goal_in_base,
-                             infer_frame)
-from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
+from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, StillRule, demonstration_csv_text,
+                                     fill_still_labels, orientation_reference, parse_demonstration, resample,
+                                     sample_at, segmentation_channels)
+from learning.frames import ROBOT_FRAME, FrameChoice, SegmentEnd, estimate_along_move, goal_in_base, infer_frame
 from learning.growth import HeldTasks
+from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
 from learning.library_edit import PHRASE_EDITS, apply_phrase_edits
-from learning.segmentation.models import DEFAULT_MODEL
+from learning.settings import LearnSettings
 from learning.strokes import (DESCRIPTOR_NAMES, STROKES_VERSION, StrokeRule, sample_labels, stroke_descriptors,
                               stroke_labels, strokes_of)
 from learning.textfiles import read_text
@@ -58,43 +57,6 @@ from learning.textfiles import read_text
 log = logging.getLogger("wmra.learn")
 
 DMP_FORMAT = "json"
-
-
-@dataclass(frozen=True)
-class LearnSettings:
-    rate_hz: float = 10.0            # segmentation rate (every demonstration is resampled to it)
-    chains: int = 15                 # the seed paper's budget
-    iterations: int = 1500
-    seed: int = 0
-    workers: int | None = None       # None: one per CPU core
-    model: str = DEFAULT_MODEL       # the segmentation model (learning.segmentation.models)
-    channels: tuple[str, ...] = DEFAULT_CHANNELS   # the channel groups the segmenter sees (learning.demonstrations)
-    segmentation_overrides: Mapping[str, Any] = field(default_factory=dict)   # settings that override the model's
-    dmp_n_basis: int = 50
-    dmp_rate_hz: float = 100.0       # segments are sampled at this rate from the raw demonstration to fit DMPs
-    frames: FrameSettings = field(default_factory=FrameSettings)
-
-    def __post_init__(self) -> None:
-        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
-            raise ValueError(f"rate_hz must be a positive number (got {self.rate_hz!r})")
-        if not (self.dmp_rate_hz > 0 and math.isfinite(self.dmp_rate_hz)):
-            raise ValueError(f"dmp_rate_hz must be a positive number (got {self.dmp_rate_hz!r})")
-        if not (isinstance(self.dmp_n_basis, int) and self.dmp_n_basis >= 2):
-            raise ValueError(f"dmp_n_basis must be an integer >= 2 (got {self.dmp_n_basis!r})")
-        check_channels(self.channels)
-        if not self.frames.cluster_distance_m > 0:
-            raise ValueError(f"frame cluster distance must be > 0 m (got {self.frames.cluster_distance_m!r})")
-
-    def to_json_dict(self) -> dict:
-        return {"rate_hz": self.rate_hz, "channels": list(channel_names(self.channels)),
-                "channel_groups": list(self.channels),
-                "segmentation": {"chains": self.chains, "iterations": self.iterations, "seed": self.seed,
-                                 "model": self.model, "overrides": dict(self.segmentation_overrides)},
-                "dmp": {"n_basis": self.dmp_n_basis, "rate_hz": self.dmp_rate_hz, "K": 100.0, "D": 20.0},
-                "frames": {"method": "single-linkage on end positions",
-                           "cluster_distance_m": self.frames.cluster_distance_m,
-                           "tie_spread_m": self.frames.tie_spread_m,
-                           "nearest_object_max_m": self.frames.nearest_object_max_m}}
 
 
 @dataclass(frozen=True)

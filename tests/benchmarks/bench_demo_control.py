@@ -57,7 +57,8 @@ def main(argv: list[str]) -> int:
     from controller.experiments import pipeline, scenes
     from learning.demonstrations import read_demonstration_dir, resample
     from learning.library import write_library
-    from learning.skills import LearnSettings, SegmentationOutcome, learn_library, parse_stored, stored_from_files
+    from learning.settings import LearnSettings
+    from learning.skills import SegmentationOutcome, learn_library, parse_stored, stored_from_files
 
     experiments = dict(scenes.EXPERIMENTS)
     temporary = None

@@ -52,7 +52,8 @@ def build_library(directory, path):
     """"touch marker": reach above a marker, then retreat to a fixed point, demonstrated at three markers."""
     from learning.demonstrations import DemonstrationWriter, read_demonstration_dir
     from learning.library import write_library
-    from learning.skills import LearnSettings, SegmentationOutcome, learn_library, stored_from_files
+    from learning.settings import LearnSettings
+    from learning.skills import SegmentationOutcome, learn_library, stored_from_files
 
     directory.mkdir(parents=True)
     for i, marker in enumerate(DEMO_MARKERS):
@@ -281,7 +282,8 @@ ABOVE_CUP = np.array([0.0, 0.0, 0.12])
 def build_cup_library(directory, path, cup_pose):
     from learning.demonstrations import DemonstrationWriter, read_demonstration_dir
     from learning.library import write_library
-    from learning.skills import LearnSettings, SegmentationOutcome, learn_library, stored_from_files
+    from learning.settings import LearnSettings
+    from learning.skills import SegmentationOutcome, learn_library, stored_from_files
 
     start = ee_pose(np.array(CUP_START_Q))
     retreat = start[:3] + np.array([0.0, 0.05, 0.03])

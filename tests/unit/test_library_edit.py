@@ -113,7 +113,7 @@ def test_a_phrase_edit_is_kept_by_a_real_learn(tmp_path):
     """learn_library with the previous library's phrase edits: the learned task has them."""
     from synthetic_tasks import write_demos
     from learning.learn import learn
-    from learning.skills import LearnSettings
+    from learning.settings import LearnSettings
 
     demos = tmp_path / "demos"
     write_demos(demos, per_location=1)

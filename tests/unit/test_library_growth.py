@@ -13,7 +13,7 @@ from synthetic_tasks import write_demos, write_move_demos
 from controller.cli import main
 from learning.learn import learn
 from learning.library import SCHEMA_VERSION, read_library
-from learning.skills import LearnSettings
+from learning.settings import LearnSettings
 
 # var1, whose behaviours are pieces of moves, so that the new task makes behaviours of its own beside the stored
 # ones; a strokes library grows too (the last test).

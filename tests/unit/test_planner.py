@@ -10,8 +10,8 @@ from scipy.spatial.transform import Rotation
 from learning.demonstrations import read_demonstration, read_demonstration_dir
 from learning.library import read_library, write_library
 from learning.planner import PLAN_COLUMNS, PlanningError, plan_task, write_plan_csv
-from learning.skills import (LearnSettings, SegmentationOutcome, learn_library, merge_demonstrations,
-                             stored_from_files)
+from learning.settings import LearnSettings
+from learning.skills import SegmentationOutcome, learn_library, merge_demonstrations, stored_from_files
 from synthetic_tasks import EXPECTED_FRAMES, goals, object_pose, true_labels, write_demos
 
 SETTINGS = LearnSettings(chains=1, iterations=1, model="var1")   # labels given per sample: var1 takes every sample

@@ -15,7 +15,8 @@ from learning.demonstrations import read_demonstration_dir
 from learning.frames import goal_in_base
 from learning.library import export_library, import_library, read_library, write_library
 from learning.planner import plan_task
-from learning.skills import LearnSettings, SegmentationOutcome, align_to_order, learn_library, stored_from_files
+from learning.settings import LearnSettings
+from learning.skills import SegmentationOutcome, align_to_order, learn_library, stored_from_files
 from synthetic_tasks import (ABOVE_BOTTLE, ABOVE_CUP, ABOVE_CUP_HIGH, GRASP_IN_BOTTLE, MOVE_FINGERS, MOVE_FRAMES,
                              MOVE_LABELS, RETREAT, move_goals, move_labels, object_pose, write_move_demos)
 

@@ -77,7 +77,8 @@ def test_the_moves_model_segments_the_moving_samples_and_a_pause_belongs_to_the_
     behaviour (the real sampler, a small budget)."""
     from learning.segmentation.synthetic import minimum_jerk
     from learning.demonstrations import Demonstration
-    from learning.skills import LearnSettings, bparhmm_segmenter, learn_library, stored_from_files
+    from learning.settings import LearnSettings
+    from learning.skills import bparhmm_segmenter, learn_library, stored_from_files
 
     rate = 10.0
     rng = np.random.default_rng(4)
@@ -119,7 +120,8 @@ def test_the_rests_model_gives_each_move_from_rest_to_rest_one_behaviour():
     behaviour (the real sampler, a small budget)."""
     from learning.segmentation.synthetic import minimum_jerk
     from learning.demonstrations import Demonstration, StillRule, move_starts, moving_samples
-    from learning.skills import LearnSettings, bparhmm_segmenter, learn_library, stored_from_files
+    from learning.settings import LearnSettings
+    from learning.skills import bparhmm_segmenter, learn_library, stored_from_files
 
     rate = 10.0
     rng = np.random.default_rng(5)

@@ -9,7 +9,8 @@ from scipy.spatial.transform import Rotation
 
 from learning.demonstrations import Demonstration, moving_samples
 from learning.segmentation import SegmentationSettings, segment
-from learning.skills import LearnSettings, bparhmm_segmenter, segment_strokes
+from learning.settings import LearnSettings
+from learning.skills import bparhmm_segmenter, segment_strokes
 from learning.strokes import (StrokeRule, Stroke, hand_speed, sample_labels, stroke_descriptors, stroke_labels,
                               strokes_of)
 
