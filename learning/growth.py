@@ -12,6 +12,7 @@ import numpy as np
 
 from learning.demonstrations import Demonstration
 from learning.library import LibraryContent, StoredSegment
+from learning.segmentation.models import model_named
 from learning.settings import LearnSettings
 from learning.strokes import STROKES_VERSION
 
@@ -54,7 +55,7 @@ class HeldTasks:
             raise ValueError("learn: the library does not keep the scaling its behaviours were learned in (learned "
                              "by an older wmra); re-learn every task once (wmra learn --relearn)")
         version = (pre.get("strokes") or {}).get("version")
-        if settings.model == "strokes" and version != STROKES_VERSION:
+        if model_named(settings.model).strokes is not None and version != STROKES_VERSION:
             raise ValueError(f"learn: the library's strokes were cut by an older wmra (strokes version {version}, "
                              f"now {STROKES_VERSION}); re-learn every task once (wmra learn --relearn)")
         names = {d.name for d in demos if d.task in held_tasks}

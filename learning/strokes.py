@@ -96,16 +96,24 @@ def _gets_somewhere(demo: Demonstration, a: int, b: int, rule: StrokeRule) -> bo
     return span >= rule.min_span_m or turn >= rule.min_turn_rad or float(np.ptp(demo.fingers[lo:b])) >= rule.min_fingers
 
 
+def _steps(demo: Demonstration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N - 1,) three times: per step its duration (s), the hand's travel (m) and its turn (rad)."""
+    q = demo.pose[:, 3:7]
+    return np.diff(demo.t), np.linalg.norm(np.diff(demo.pose[:, :3], axis=0), axis=1), _turn_angle(q[1:], q[:-1])
+
+
+def _per_sample(step: np.ndarray) -> np.ndarray:
+    """Per-step values as per sample, the step to each sample (the first sample as its successor)."""
+    return np.concatenate([step[:1], step])
+
+
 def hand_speed(demo: Demonstration, rule: StrokeRule) -> np.ndarray:
     """(N,) per sample the hand's speed over the step to it (m/s; the first sample as its successor), its turning
     counted as the speed of a point `turn_radius_m` from the tool centre point."""
     if demo.n_samples < 2:
         return np.zeros(demo.n_samples)
-    dt = np.diff(demo.t)
-    q = demo.pose[:, 3:7]
-    turn = _turn_angle(q[1:], q[:-1])
-    step = (np.linalg.norm(np.diff(demo.pose[:, :3], axis=0), axis=1) + rule.turn_radius_m * turn) / dt
-    return np.concatenate([step[:1], step])
+    dt, travel, turn = _steps(demo)
+    return _per_sample((travel + rule.turn_radius_m * turn) / dt)
 
 
 def _corner_rad(positions: np.ndarray, k: int, a: int, b: int, reach: int, shortest_m: float) -> float:
@@ -164,12 +172,10 @@ def _step_rates(demo: Demonstration, rule: StrokeRule) -> tuple[np.ndarray, np.n
     `rule.still` (the hand's the larger of its speed and its turning; the first sample as its successor)."""
     if demo.n_samples < 2:
         return np.zeros(demo.n_samples), np.zeros(demo.n_samples)
-    dt = np.diff(demo.t)
+    dt, travel, turn = _steps(demo)
     still = rule.still
-    hand = np.maximum(np.linalg.norm(np.diff(demo.pose[:, :3], axis=0), axis=1) / (dt * still.speed_m_s),
-                      _turn_angle(demo.pose[1:, 3:7], demo.pose[:-1, 3:7]) / (dt * still.turn_rad_s))
-    fingers = np.abs(np.diff(demo.fingers)) / (dt * still.fingers_1_s)
-    return np.concatenate([hand[:1], hand]), np.concatenate([fingers[:1], fingers])
+    hand = np.maximum(travel / (dt * still.speed_m_s), turn / (dt * still.turn_rad_s))
+    return _per_sample(hand), _per_sample(np.abs(np.diff(demo.fingers)) / (dt * still.fingers_1_s))
 
 
 def _split_where_parts_change(demo: Demonstration, a: int, b: int, hand: np.ndarray, fingers: np.ndarray,
