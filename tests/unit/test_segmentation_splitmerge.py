@@ -16,15 +16,27 @@ from learning.segmentation.settings import SegmentationSettings
 from learning.segmentation.synthetic import switching_var
 
 
-def _state(seed: int = 0, lumped: bool = False) -> ChainState:
+def _state(seed: int = 0, lumped: bool = False, block: int = 0, min_duration: int = 1) -> ChainState:
     """Three series of a 3-behaviour switching VAR (d = 2), labelled by the truth except that series 1's steps of
     behaviour 0 have a feature of their own (something to merge); lumped: behaviours 1 and 2 also share one feature
-    (something to split)."""
+    (something to split). block > 0: behaviours change only every `block` rows (each block takes its first row's
+    label); min_duration: runs shorter than that take the label before them."""
     rng = np.random.default_rng(seed)
     dyn = [np.array([[0.9, 0.2], [-0.2, 0.9]]), np.array([[0.5, 0.0], [0.0, 1.1]]), np.array([[1.0, -0.4], [0.3, 0.6]])]
     series, labels = switching_var([60, 70, 80], dyn, 0.3, 12, [[0, 1, 2], [0, 1], [1, 2]], rng)
     settings = SegmentationSettings()
-    data = SeriesData.from_scaled(series, 1)
+    for lab in labels:                              # the modelled rows lab[1:]; a short run joins the one before
+        while True:
+            edges = np.flatnonzero(np.diff(lab[1:])) + 2
+            runs = np.diff(np.concatenate([edges, [len(lab)]]))
+            short = [e for e, n in zip(edges, runs) if n < min_duration]
+            if not short:
+                break
+            lab[short[0]:short[0] + runs[list(edges).index(short[0])]] = lab[short[0] - 1]
+    switch = [np.arange(1, len(y), block) for y in series] if block else None
+    if block:
+        labels = [np.concatenate([lab[:1], np.repeat(lab[1::block], block)[:len(lab) - 1]]) for lab in labels]
+    data = SeriesData.from_scaled(series, 1, switch_points=switch)
     z = np.concatenate([lab[1:] for lab in labels]).astype(np.int64)
     F = np.zeros((3, 4), dtype=bool)
     for i, lab in enumerate(labels):
@@ -40,12 +52,14 @@ def _state(seed: int = 0, lumped: bool = False) -> ChainState:
         F[:, 2] = False
         F = F[:, [0, 1, 3]]
         z[z == 3] = 2
-    return ChainState(data, make_prior(series, settings), F, z, Hyperparameters(2.0, 1.0, 1.0, 10.0))
+    return ChainState(data, make_prior(series, settings), F, z, Hyperparameters(2.0, 1.0, 1.0, 10.0),
+                      min_duration=min_duration)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_split_allocation_target_mode_scores_what_sample_mode_drew(seed):
-    state = _state()
+@pytest.mark.parametrize("seed, block, min_duration", [(0, 0, 1), (1, 0, 1), (2, 0, 1), (3, 5, 1), (4, 0, 3)])
+def test_split_allocation_target_mode_scores_what_sample_mode_drew(seed, block, min_duration):
+    """Also where behaviours change only at block starts, and with a minimum duration."""
+    state = _state(block=block, min_duration=min_duration)
     rng = np.random.default_rng(seed)
     z = [state.z(l).copy() for l in range(3)]
     K = state.K
@@ -57,6 +71,8 @@ def test_split_allocation_target_mode_scores_what_sample_mode_drew(seed):
         off = z[l] != km
         assert np.array_equal(zl[off], z[l][off])
         assert set(np.unique(zl[~off])) <= {K + n for n, f in enumerate(pairs[l]) if f}
+        if block:                                   # and every block keeps one label
+            assert all(len(set(zl[s:s + block])) == 1 for s in range(0, zl.size, block))
     target = {l: (pairs[l], new_z[l]) for l in new_z}
     again, *_ = splitmerge.allocate(state, state.F, z, km, i, j, [1], rng, target)
     assert again == pytest.approx(log_q, abs=1e-9)

@@ -16,6 +16,8 @@ proposed about that often, mixed with 1% uniform so no reverse probability vanis
 Accepted by the collapsed joint ratio times the annealed Hastings factor.
 With held series (SeriesData.held) the move lives on the others: anchors among the free series, ki and kj among
 their free features (ChainState.free_features), whose owners are all free; a held behaviour is never split or merged.
+One series' placement is one compiled kernel (`_place`); the loop over series keeps the order and the draws (one
+uniform for the pair, then one per row for its steps).
 """
 
 from __future__ import annotations
@@ -23,10 +25,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
+from learning.segmentation import hmm, mniw
 from learning.segmentation.model import ChainState, log_ibp_labelled
 
 PAIRS = ((1, 0), (0, 1), (1, 1))
+_ANCHOR_PAIRS = (((1, 0), (1, 1)), ((0, 1), (1, 1)))   # anchor i, anchor j: each keeps its own new feature
+_PAIR_ARRAYS = {pairs: np.array(pairs, dtype=np.int64) for pairs in (PAIRS,) + _ANCHOR_PAIRS}
 MIX_UNIFORM = 0.01
 SPLIT_WEIGHT = 2.0 / 3.0
 
@@ -74,37 +80,175 @@ def _accept(state: ChainState, F: np.ndarray, raw: np.ndarray, counts: np.ndarra
     state.drop_unowned()
 
 
+@njit(cache=True)
+def _blocked(ll, starts):
+    """ll summed over the blocks that begin at `starts` (ll itself when there are none)."""
+    if starts.size == 0:
+        return ll
+    T, C = ll.shape
+    out = np.zeros((starts.size, C))
+    b = 0
+    for t in range(T):
+        if b + 1 < starts.size and t >= starts[b + 1]:
+            b += 1
+        for c in range(C):
+            out[b, c] += ll[t, c]
+    return out
+
+
+@njit(cache=True)
+def _pair_loglik(ll_ab, z, km, lookup, n_base, pair, power):
+    """Series l's per-row log-likelihoods over (base features, the pair's new features): a step off km keeps its
+    label (0 there, -inf elsewhere), a km step may take either feature of the pair."""
+    T = z.size
+    n_new = pair[0] + pair[1]
+    llp = np.full((T, n_base + n_new), -np.inf)
+    for t in range(T):
+        if z[t] != km:
+            llp[t, lookup[z[t]]] = 0.0
+        else:
+            c = n_base
+            for f in range(2):
+                if pair[f]:
+                    llp[t, c] = ll_ab[t, f] * power
+                    c += 1
+    return llp
+
+
+@njit(cache=True)
+def _place(W, z, km, base, ka, kb, aux_raw, aux_n, P0, const, power, trans_alpha, sticky_kappa, dmin, starts,
+           pairs, prior, u_pick, u, sample, target_pick, target_z, zn, raw_out, counts_out):
+    """One series' step of the sequential allocation (see `allocate`): the pair of new features it takes (drawn
+    with the uniform u_pick, or target_pick scored) and its km steps relabelled between them (drawn with the
+    uniforms u, or target_z scored), written into zn, and the statistics of its steps on ka and kb into raw_out
+    (2, D, D) and counts_out (2,). Returns (log q of both choices, the pick, status): status 0
+    done, 1 the proposal fails (nothing can be drawn, or the target is impossible), 2 the auxiliary statistics are
+    not positive definite."""
+    T = z.size
+    d = int(const[1])
+    dr = int(const[2])
+    A = np.empty((2, d, dr))
+    L = np.empty((2, d, d))
+    for f in range(2):
+        if not mniw.posterior_mean(aux_raw[f] * power, aux_n[f] * power, P0, const, A[f], L[f]):
+            return -np.inf, -1, 2
+    ll_ab = np.empty((T, 2))
+    hmm.emission_loglik(W, A, L, ll_ab)
+    n_base = base.size
+    lookup = np.full(max(kb, km) + 1, -1, dtype=np.int64)
+    for c in range(n_base):
+        lookup[base[c]] = c
+    n_pairs = pairs.shape[0]
+    scores = np.empty(n_pairs)
+    for p in range(n_pairs):
+        llp = _blocked(_pair_loglik(ll_ab, z, km, lookup, n_base, pairs[p], power), starts)
+        n = llp.shape[1]
+        eta = np.full((n, n), trans_alpha) + sticky_kappa * np.eye(n)
+        scores[p] = prior[p] + hmm.forward_loglik(llp, np.arange(n), eta, dmin)
+    top = scores.max()
+    if top == -np.inf:
+        return -np.inf, -1, 1
+    logp = scores - top
+    logp -= math.log(np.exp(logp).sum())
+    if sample:   # as Generator.choice(p=...): the first index whose cumulative probability exceeds u_pick
+        cdf = np.cumsum(np.exp(logp))
+        cdf /= cdf[-1]
+        pick = 0
+        while pick < n_pairs - 1 and cdf[pick] <= u_pick:
+            pick += 1
+    else:
+        pick = target_pick
+    pair = pairs[pick]
+    feats = np.empty(n_base + pair[0] + pair[1], dtype=np.int64)
+    feats[:n_base] = base
+    c = n_base
+    if pair[0]:
+        feats[c] = ka
+        c += 1
+    if pair[1]:
+        feats[c] = kb
+    n = feats.size
+    llp = _blocked(_pair_loglik(ll_ab, z, km, lookup, n_base, pair, power), starts)
+    eta = np.full((n, n), trans_alpha) + sticky_kappa * np.eye(n)
+    act = np.arange(n)
+    n_steps = llp.shape[0]
+    zloc = np.empty(n_steps, dtype=np.int64)
+    if sample:
+        lq, _ = hmm.ffbs(llp, act, eta, u[:n_steps], zloc, True, dmin)
+        if lq == -np.inf:
+            return -np.inf, pick, 1
+    else:
+        pos = np.full(max(kb, km) + 1, -1, dtype=np.int64)
+        for c in range(n):
+            pos[feats[c]] = c
+        for b in range(n_steps):
+            t = b if starts.size == 0 else starts[b]
+            if target_z[t] < 0 or target_z[t] >= pos.size or pos[target_z[t]] < 0:
+                return -np.inf, pick, 1
+            zloc[b] = pos[target_z[t]]
+        if starts.size:   # a target that changes inside a block has probability 0
+            b = 0
+            for t in range(T):
+                if b + 1 < starts.size and t >= starts[b + 1]:
+                    b += 1
+                if target_z[t] != feats[zloc[b]]:
+                    return -np.inf, pick, 1
+        lq, _ = hmm.ffbs(llp, act, eta, np.zeros(n_steps), zloc, False, dmin)
+    b = 0
+    for t in range(T):
+        if starts.size and b + 1 < starts.size and t >= starts[b + 1]:
+            b += 1
+        zn[t] = feats[zloc[b if starts.size else t]]
+    log_q = logp[pick] + lq
+    if not math.isfinite(log_q):
+        return -np.inf, pick, 1
+    new = np.full(zn.size, 2, dtype=np.int64)   # 0: ka, 1: kb, 2: neither
+    for t in range(T):
+        if zn[t] == ka:
+            new[t] = 0
+        elif zn[t] == kb:
+            new[t] = 1
+    raw3 = np.empty((3,) + raw_out.shape[1:])
+    counts3 = np.empty(3, dtype=np.int64)
+    mniw.accumulate_stats(W, new, 3, raw3, counts3)
+    raw_out[:] = raw3[:2]
+    counts_out[:] = counts3[:2]
+    return log_q, pick, 0
+
+
+def _bernoulli(m: int, n_seen: int, c: float, f: int) -> float:
+    """log of f under Bernoulli(m / (n_seen + c)): a new feature's prior given the series placed so far."""
+    p1 = m / (n_seen + c)
+    return math.log(p1) if f else math.log1p(-p1)
+
+
 def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: int, j: int, order: list[int],
              rng: np.random.Generator, target: dict[int, tuple[tuple[int, int], np.ndarray]] | None):
     """Sequential allocation of km's owners to (ka, kb) = ids (K, K + 1), on the split-start state (F, z). Sample
     mode (target None) returns (log q, pairs, new z per series, raw_a, n_a, raw_b, n_b); target mode scores
-    target[l] = (pair, z_l in the extended ids) and returns the same tuple for it."""
+    target[l] = (pair, z_l in the extended ids) and returns the same tuple for it. Each series' step is `_place`,
+    compiled."""
     K = F.shape[1]
     ka, kb = K, K + 1
     D = state.P0.shape[0]
     h = state.hyper
+    no_blocks = np.zeros(0, dtype=np.int64)
+    failed = (-np.inf, None, None, None, None, None, None)
 
-    def km_stats(l: int, zl: np.ndarray) -> tuple[np.ndarray, int, np.ndarray, int]:
-        Wl = state.data.W[l]
-        ra, rb = np.zeros((D, D)), np.zeros((D, D))
-        sa, sb = zl == ka, zl == kb
-        if sa.any():
-            ra = Wl[sa].T @ Wl[sa]
-        if sb.any():
-            rb = Wl[sb].T @ Wl[sb]
-        return ra, int(sa.sum()), rb, int(sb.sum())
-
-    # seeds: anchor i's km steps start ka, anchor j's start kb
-    def seed(l: int, label: int) -> tuple[np.ndarray, int]:
-        Wl = state.data.W[l]
-        s = z[l] == km
-        return (Wl[s].T @ Wl[s] if s.any() else np.zeros((D, D))), int(s.sum())
-
-    raw_a, n_a = seed(i, ka)
-    raw_b, n_b = seed(j, kb)
+    # seeds: anchor i's km steps start ka, anchor j's start kb; stats[0] is ka's, stats[1] kb's
+    stats, counts = np.zeros((2, D, D)), np.zeros(2, dtype=np.int64)
+    contrib: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for f, anchor in enumerate((i, j)):
+        Wl = state.data.W[anchor]
+        s = z[anchor] == km
+        stats[f] = Wl[s].T @ Wl[s] if s.any() else 0.0
+        counts[f] = int(s.sum())
+        own_raw, own_n = np.zeros((2, D, D)), np.zeros(2, dtype=np.int64)
+        own_raw[f], own_n[f] = stats[f], counts[f]
+        contrib[anchor] = (own_raw, own_n)
     placed: dict[int, tuple[int, int]] = {i: (1, 0), j: (0, 1)}
-    contrib: dict[int, tuple[np.ndarray, int, np.ndarray, int]] = {
-        i: (raw_a.copy(), n_a, np.zeros((D, D)), 0), j: (np.zeros((D, D)), 0, raw_b.copy(), n_b)}
+    m_a = m_b = 1
+    c = h.ibp_conc
     new_z: dict[int, np.ndarray] = {}
     log_q = 0.0
     for l in order + [i, j]:
@@ -112,85 +256,44 @@ def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: 
         # anchor's seed leaves the statistics first (so it is not counted twice) but still informs the means it is
         # judged by, as in NPBayesHMM: fitted without its own steps, ka or kb would often be the prior mean, which
         # predicts nothing, and the anchor's steps would then be allocated almost at random.
-        aux_a, aux_na, aux_b, aux_nb = raw_a, n_a, raw_b, n_b
+        aux_raw, aux_n = stats.copy(), counts.astype(np.float64)
         if l in contrib:
-            ca, cna, cb, cnb = contrib.pop(l)
-            raw_a, n_a, raw_b, n_b = raw_a - ca, n_a - cna, raw_b - cb, n_b - cnb
-            placed.pop(l)
-        allowed = PAIRS if l not in (i, j) else (((1, 0), (1, 1)) if l == i else ((0, 1), (1, 1)))
+            own_raw, own_n = contrib.pop(l)
+            stats, counts = stats - own_raw, counts - own_n
+            fa, fb = placed.pop(l)
+            m_a, m_b = m_a - fa, m_b - fb
+        allowed = PAIRS if l not in (i, j) else _ANCHOR_PAIRS[l == j]
         n_seen = len(placed)
-        m_a = sum(p[0] for p in placed.values())
-        m_b = sum(p[1] for p in placed.values())
-        c = h.ibp_conc
-
-        def bern(m: int, f: int) -> float:
-            p1 = m / (n_seen + c)
-            return math.log(p1) if f else math.log1p(-p1)
-
+        # an anchor's own new feature is forced, so only the other one carries a prior term
+        prior = np.array([(0.0 if l == i else _bernoulli(m_a, n_seen, c, pair[0]))
+                          + (0.0 if l == j else _bernoulli(m_b, n_seen, c, pair[1])) for pair in allowed])
         base = np.flatnonzero(F[l]).astype(np.int64)
         base = base[base != km]
         zl = z[l]
-        on_km = zl == km
-        # Steps off km keep their labels, so their emission terms are the same factor for every choice below and
-        # cancel from the pair probabilities and from q(z): they enter as 0, and only ka and kb are evaluated.
-        A, L = state.posterior_means(np.stack([aux_a, aux_b]), np.array([aux_na, aux_nb]))
-        ll_ab = np.empty((zl.size, 2))
-        state.emission_loglik(l, A, L, ll_ab)
-        feats_all = np.concatenate([base, [ka, kb]])
-        col_lookup = np.full(K + 2, -1, dtype=np.int64)
-        col_lookup[feats_all] = np.arange(feats_all.size)
-        off = np.flatnonzero(~on_km)
-        off_cols = col_lookup[zl[off]]
-        masked: list[np.ndarray] = []
-        feats_pair: list[np.ndarray] = []
-        scores = []
-        for pair in allowed:
-            cols = list(range(base.size)) + [base.size + c_ for c_, f in enumerate(pair) if f]
-            llp = np.full((zl.size, len(cols)), -np.inf)
-            # steps off km keep their label (base columns keep their position); km steps take the chosen pair
-            llp[off, off_cols] = 0.0
-            for n_, cc in enumerate(cols[base.size:]):
-                llp[on_km, base.size + n_] = ll_ab[on_km, cc - base.size]
-            eta = np.full((len(cols), len(cols)), h.trans_alpha) + h.sticky_kappa * np.eye(len(cols))
-            lik = state.forward_loglik(l, llp, np.arange(len(cols), dtype=np.int64), eta)
-            # an anchor's own new feature is forced, so only the other one carries a prior term
-            prior_a = 0.0 if l == i else bern(m_a, pair[0])
-            prior_b = 0.0 if l == j else bern(m_b, pair[1])
-            scores.append(prior_a + prior_b + lik)
-            masked.append(llp)
-            feats_pair.append(feats_all[cols])
-        scores = np.array(scores)
-        logp = scores - scores.max()
-        logp -= math.log(np.exp(logp).sum())
+        starts = state.starts(l)
+        zn = np.empty(zl.size, dtype=np.int64)
+        raw_ab, n_ab = np.empty((2, D, D)), np.empty(2, dtype=np.int64)
         if target is None:
-            pick = int(rng.choice(len(allowed), p=np.exp(logp)))
+            u_pick, u, target_pick, target_z = rng.random(), rng.random(zl.size), 0, zl
         else:
-            pick = allowed.index(target[l][0])
-        log_q += logp[pick]
-        llp, feats = masked[pick], feats_pair[pick]
-        eta = np.full((feats.size, feats.size), h.trans_alpha) + h.sticky_kappa * np.eye(feats.size)
-        act = np.arange(feats.size, dtype=np.int64)
-        if target is None:
-            zloc = np.empty(zl.size, dtype=np.int64)
-            lq, _ = state.ffbs(l, llp, act, eta, rng.random(zl.size), zloc, True)
-            if lq == -math.inf:   # no sequence drawn: the proposal fails
-                return -np.inf, None, None, None, None, None, None
-            zn = feats[zloc]
-        else:
-            zn = target[l][1]
-            pos = np.full(K + 2, -1, dtype=np.int64)
-            pos[feats] = np.arange(feats.size)
-            zloc = pos[zn]
-            if (zloc < 0).any():
-                return -np.inf, None, None, None, None, None, None
-            lq, _ = state.ffbs(l, llp, act, eta, np.zeros(zl.size), zloc, False)
+            u_pick, u, target_pick, target_z = 0.0, np.zeros(0), allowed.index(target[l][0]), target[l][1]
+        # Steps off km keep their labels, so their emission terms are the same factor for every choice and cancel
+        # from the pair probabilities and from q(z): only ka and kb are evaluated (state.power tempers them).
+        lq, pick, status = _place(state.data.W[l], zl, km, base, ka, kb, aux_raw, aux_n, state.P0, state.const,
+                                  state.power, h.trans_alpha, h.sticky_kappa, state.dmin,
+                                  no_blocks if starts is None else starts, _PAIR_ARRAYS[allowed], prior,
+                                  u_pick, u, target is None, target_pick, np.asarray(target_z, dtype=np.int64), zn,
+                                  raw_ab, n_ab)
+        if status == 2:
+            raise FloatingPointError("auxiliary statistics are not positive definite")
+        if status:
+            return failed
         log_q += lq
-        if not math.isfinite(log_q):
-            return -np.inf, None, None, None, None, None, None
-        ra, na, rb, nb = km_stats(l, zn)
-        raw_a, n_a, raw_b, n_b = raw_a + ra, n_a + na, raw_b + rb, n_b + nb
+        stats, counts = stats + raw_ab, counts + n_ab
         placed[l] = allowed[pick]
+        m_a, m_b = m_a + allowed[pick][0], m_b + allowed[pick][1]
         new_z[l] = zn
+    raw_a, n_a, raw_b, n_b = stats[0], int(counts[0]), stats[1], int(counts[1])
     return log_q, placed, new_z, raw_a, n_a, raw_b, n_b
 
 
