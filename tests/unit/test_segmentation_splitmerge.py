@@ -56,10 +56,13 @@ def _state(seed: int = 0, lumped: bool = False, block: int = 0, min_duration: in
                       min_duration=min_duration)
 
 
-@pytest.mark.parametrize("seed, block, min_duration", [(0, 0, 1), (1, 0, 1), (2, 0, 1), (3, 5, 1), (4, 0, 3)])
-def test_split_allocation_target_mode_scores_what_sample_mode_drew(seed, block, min_duration):
-    """Also where behaviours change only at block starts, and with a minimum duration."""
+@pytest.mark.parametrize("seed, block, min_duration, power", [(0, 0, 1, 1.0), (1, 0, 1, 1.0), (2, 0, 1, 0.4),
+                                                             (3, 5, 1, 1.0), (4, 0, 3, 1.0), (5, 4, 1, 0.4)])
+def test_split_allocation_target_mode_scores_what_sample_mode_drew(seed, block, min_duration, power):
+    """Also where behaviours change only at block starts, with a minimum duration and tempered."""
     state = _state(block=block, min_duration=min_duration)
+    state.power = power
+    state.recompute_stats()
     rng = np.random.default_rng(seed)
     z = [state.z(l).copy() for l in range(3)]
     K = state.K
@@ -81,6 +84,13 @@ def test_split_allocation_target_mode_scores_what_sample_mode_drew(seed, block, 
         missing = K + 1 if pairs[1] == (1, 0) else K
         bad = {**target, 1: (pairs[1], np.where(z[1] == km, missing, z[1]))}
         assert splitmerge.allocate(state, state.F, z, km, i, j, [1], rng, bad)[0] == -math.inf
+    both = [l for l in new_z if pairs[l] == (1, 1)]
+    if block and both:   # a target whose label changes inside a block (both labels its own): -inf
+        l = both[0]
+        inside = int(np.flatnonzero(z[l] == km)[0]) // block * block + 1
+        zl = new_z[l].copy()
+        zl[inside] = K if zl[inside] == K + 1 else K + 1
+        assert splitmerge.allocate(state, state.F, z, km, i, j, [1], rng, {**target, l: (pairs[l], zl)})[0] == -math.inf
 
 
 @pytest.mark.parametrize("power", [1.0, 0.4])

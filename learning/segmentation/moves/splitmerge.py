@@ -16,8 +16,8 @@ proposed about that often, mixed with 1% uniform so no reverse probability vanis
 Accepted by the collapsed joint ratio times the annealed Hastings factor.
 With held series (SeriesData.held) the move lives on the others: anchors among the free series, ki and kj among
 their free features (ChainState.free_features), whose owners are all free; a held behaviour is never split or merged.
-One series' placement is one compiled kernel (`_place`); the loop over series keeps the order and the draws (one
-uniform for the pair, then one per row for its steps).
+One series' placement is one compiled kernel (`_place`); the Python loop draws, per series, one uniform for the pair
+(as `Generator.choice(p=...)` consumes it), then `rng.random(T_l)` for its steps.
 """
 
 from __future__ import annotations
@@ -121,9 +121,9 @@ def _place(W, z, km, base, ka, kb, aux_raw, aux_n, P0, const, power, trans_alpha
     """One series' step of the sequential allocation (see `allocate`): the pair of new features it takes (drawn
     with the uniform u_pick, or target_pick scored) and its km steps relabelled between them (drawn with the
     uniforms u, or target_z scored), written into zn, and the statistics of its steps on ka and kb into raw_out
-    (2, D, D) and counts_out (2,). Returns (log q of both choices, the pick, status): status 0
-    done, 1 the proposal fails (nothing can be drawn, or the target is impossible), 2 the auxiliary statistics are
-    not positive definite."""
+    (2, D, D) and counts_out (2,). Returns (log q of both choices, the pick, status). Status 0: done; 1: the
+    proposal fails (nothing can be drawn, or the target is impossible); 2: the auxiliary statistics are not
+    positive definite; 3: no pair has any probability when sampling (a state the model gives probability 0)."""
     T = z.size
     d = int(const[1])
     dr = int(const[2])
@@ -146,8 +146,8 @@ def _place(W, z, km, base, ka, kb, aux_raw, aux_n, P0, const, power, trans_alpha
         eta = np.full((n, n), trans_alpha) + sticky_kappa * np.eye(n)
         scores[p] = prior[p] + hmm.forward_loglik(llp, np.arange(n), eta, dmin)
     top = scores.max()
-    if top == -np.inf:
-        return -np.inf, -1, 1
+    if not top > -np.inf:
+        return -np.inf, -1, 3 if sample else 1
     logp = scores - top
     logp -= math.log(np.exp(logp).sum())
     if sample:   # as Generator.choice(p=...): the first index whose cumulative probability exceeds u_pick
@@ -256,7 +256,7 @@ def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: 
         # anchor's seed leaves the statistics first (so it is not counted twice) but still informs the means it is
         # judged by, as in NPBayesHMM: fitted without its own steps, ka or kb would often be the prior mean, which
         # predicts nothing, and the anchor's steps would then be allocated almost at random.
-        aux_raw, aux_n = stats.copy(), counts.astype(np.float64)
+        aux_raw, aux_n = stats, counts.astype(np.float64)   # stats is rebound below, never changed in place
         if l in contrib:
             own_raw, own_n = contrib.pop(l)
             stats, counts = stats - own_raw, counts - own_n
@@ -274,7 +274,7 @@ def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: 
         zn = np.empty(zl.size, dtype=np.int64)
         raw_ab, n_ab = np.empty((2, D, D)), np.empty(2, dtype=np.int64)
         if target is None:
-            u_pick, u, target_pick, target_z = rng.random(), rng.random(zl.size), 0, zl
+            u_pick, u, target_pick, target_z = rng.random(), rng.random(zl.size), 0, zl   # no target: unused
         else:
             u_pick, u, target_pick, target_z = 0.0, np.zeros(0), allowed.index(target[l][0]), target[l][1]
         # Steps off km keep their labels, so their emission terms are the same factor for every choice and cancel
@@ -286,6 +286,9 @@ def allocate(state: ChainState, F: np.ndarray, z: list[np.ndarray], km: int, i: 
                                   raw_ab, n_ab)
         if status == 2:
             raise FloatingPointError("auxiliary statistics are not positive definite")
+        if status == 3:
+            raise AssertionError(f"split-merge: series {l} has no allocation of any probability (its labels break "
+                                 "the model)")
         if status:
             return failed
         log_q += lq
