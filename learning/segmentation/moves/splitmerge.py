@@ -81,18 +81,30 @@ def _accept(state: ChainState, F: np.ndarray, raw: np.ndarray, counts: np.ndarra
 
 
 @njit(cache=True)
-def _blocked(ll, starts):
-    """ll summed over the blocks that begin at `starts` (ll itself when there are none)."""
-    if starts.size == 0:
-        return ll
-    T, C = ll.shape
-    out = np.zeros((starts.size, C))
+def _block_of(starts, T):
+    """Per row, the block it lies in (blocks begin at `starts`; without blocks every row is its own)."""
+    out = np.empty(T, dtype=np.int64)
     b = 0
     for t in range(T):
+        if starts.size == 0:
+            out[t] = t
+            continue
         if b + 1 < starts.size and t >= starts[b + 1]:
             b += 1
+        out[t] = b
+    return out
+
+
+@njit(cache=True)
+def _blocked(ll, block, n_steps):
+    """ll summed over each row's block (ChainState.blocked_ll, compiled); ll itself when every row is its own."""
+    T, C = ll.shape
+    if n_steps == T:
+        return ll
+    out = np.zeros((n_steps, C))
+    for t in range(T):
         for c in range(C):
-            out[b, c] += ll[t, c]
+            out[block[t], c] += ll[t, c]
     return out
 
 
@@ -134,6 +146,8 @@ def _place(W, z, km, base, ka, kb, aux_raw, aux_n, P0, const, power, trans_alpha
             return -np.inf, -1, 2
     ll_ab = np.empty((T, 2))
     hmm.emission_loglik(W, A, L, ll_ab)
+    block = _block_of(starts, T)
+    n_steps = starts.size if starts.size else T
     n_base = base.size
     lookup = np.full(max(kb, km) + 1, -1, dtype=np.int64)
     for c in range(n_base):
@@ -141,7 +155,7 @@ def _place(W, z, km, base, ka, kb, aux_raw, aux_n, P0, const, power, trans_alpha
     n_pairs = pairs.shape[0]
     scores = np.empty(n_pairs)
     for p in range(n_pairs):
-        llp = _blocked(_pair_loglik(ll_ab, z, km, lookup, n_base, pairs[p], power), starts)
+        llp = _blocked(_pair_loglik(ll_ab, z, km, lookup, n_base, pairs[p], power), block, n_steps)
         n = llp.shape[1]
         eta = np.full((n, n), trans_alpha) + sticky_kappa * np.eye(n)
         scores[p] = prior[p] + hmm.forward_loglik(llp, np.arange(n), eta, dmin)
@@ -168,10 +182,9 @@ def _place(W, z, km, base, ka, kb, aux_raw, aux_n, P0, const, power, trans_alpha
     if pair[1]:
         feats[c] = kb
     n = feats.size
-    llp = _blocked(_pair_loglik(ll_ab, z, km, lookup, n_base, pair, power), starts)
+    llp = _blocked(_pair_loglik(ll_ab, z, km, lookup, n_base, pair, power), block, n_steps)
     eta = np.full((n, n), trans_alpha) + sticky_kappa * np.eye(n)
     act = np.arange(n)
-    n_steps = llp.shape[0]
     zloc = np.empty(n_steps, dtype=np.int64)
     if sample:
         lq, _ = hmm.ffbs(llp, act, eta, u[:n_steps], zloc, True, dmin)
@@ -181,24 +194,18 @@ def _place(W, z, km, base, ka, kb, aux_raw, aux_n, P0, const, power, trans_alpha
         pos = np.full(max(kb, km) + 1, -1, dtype=np.int64)
         for c in range(n):
             pos[feats[c]] = c
-        for b in range(n_steps):
-            t = b if starts.size == 0 else starts[b]
-            if target_z[t] < 0 or target_z[t] >= pos.size or pos[target_z[t]] < 0:
+        for t in range(T):
+            v = target_z[t]
+            if v < 0 or v >= pos.size or pos[v] < 0:
                 return -np.inf, pick, 1
-            zloc[b] = pos[target_z[t]]
-        if starts.size:   # a target that changes inside a block has probability 0
-            b = 0
-            for t in range(T):
-                if b + 1 < starts.size and t >= starts[b + 1]:
-                    b += 1
-                if target_z[t] != feats[zloc[b]]:
-                    return -np.inf, pick, 1
+            b = block[t]
+            if t == 0 or block[t - 1] != b:
+                zloc[b] = pos[v]
+            elif pos[v] != zloc[b]:   # a target that changes inside a block has probability 0
+                return -np.inf, pick, 1
         lq, _ = hmm.ffbs(llp, act, eta, np.zeros(n_steps), zloc, False, dmin)
-    b = 0
     for t in range(T):
-        if starts.size and b + 1 < starts.size and t >= starts[b + 1]:
-            b += 1
-        zn[t] = feats[zloc[b if starts.size else t]]
+        zn[t] = feats[zloc[block[t]]]
     log_q = logp[pick] + lq
     if not math.isfinite(log_q):
         return -np.inf, pick, 1
