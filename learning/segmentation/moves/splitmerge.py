@@ -154,8 +154,10 @@ def _place(W, z, km, base, ka, kb, aux_raw, aux_n, P0, const, power, trans_alpha
         lookup[base[c]] = c
     n_pairs = pairs.shape[0]
     scores = np.empty(n_pairs)
+    tables = []   # each pair's (blocked) log-likelihoods, kept for the pair that is taken
     for p in range(n_pairs):
         llp = _blocked(_pair_loglik(ll_ab, z, km, lookup, n_base, pairs[p], power), block, n_steps)
+        tables.append(llp)
         n = llp.shape[1]
         eta = np.full((n, n), trans_alpha) + sticky_kappa * np.eye(n)
         scores[p] = prior[p] + hmm.forward_loglik(llp, np.arange(n), eta, dmin)
@@ -182,7 +184,7 @@ def _place(W, z, km, base, ka, kb, aux_raw, aux_n, P0, const, power, trans_alpha
     if pair[1]:
         feats[c] = kb
     n = feats.size
-    llp = _blocked(_pair_loglik(ll_ab, z, km, lookup, n_base, pair, power), block, n_steps)
+    llp = tables[pick]
     eta = np.full((n, n), trans_alpha) + sticky_kappa * np.eye(n)
     act = np.arange(n)
     zloc = np.empty(n_steps, dtype=np.int64)
