@@ -1,7 +1,8 @@
 """`wmra segment`: BP-AR-HMM segmentation of CSV demonstrations into shared motion primitives.
 
     wmra segment FILE.csv [FILE.csv ...] [--columns a,b,c] [--model NAME] [--chains N] [--iterations N]
-                 [--seed S] [--workers W] [--select joint|loglik] [--smooth RADIUS] --out RESULT.json [--plot PNG]
+                 [--seed S] [--workers W] [--select joint|loglik|consensus] [--smooth RADIUS] --out RESULT.json
+                 [--plot PNG]
 
 Channels: the columns named by --columns, else every column except t, time, label and phase; rows are taken to be
 at [learning] rate_hz (a model's minimum duration is in seconds). Any bad input (a missing, empty, non-numeric,

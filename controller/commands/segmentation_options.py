@@ -5,6 +5,7 @@ from __future__ import annotations
 
 def add_segmentation_options(p) -> None:
     from learning.segmentation.models import MODELS
+    from learning.segmentation.settings import SELECT_RULES
 
     p.add_argument("--model", choices=tuple(MODELS), metavar="NAME",
                    help=f"segmentation model: {', '.join(MODELS)} (default [learning] model)")
@@ -12,9 +13,9 @@ def add_segmentation_options(p) -> None:
     p.add_argument("--iterations", type=int, help="iterations per chain (default [learning] iterations, 1500)")
     p.add_argument("--seed", type=int, help="random seed (default [learning] seed, 0)")
     p.add_argument("--workers", type=int, help="worker processes (default [learning] workers; 0: one per core)")
-    p.add_argument("--select", choices=("joint", "loglik"),
-                   help="chain selection: collapsed joint probability or the paper's final log likelihood "
-                        "(default: the model's)")
+    p.add_argument("--select", choices=SELECT_RULES,
+                   help="the sample reported: the highest collapsed joint probability, the paper's final log "
+                        "likelihood, or the consensus of every chain's samples (default: the model's)")
     p.add_argument("--smooth", type=int, metavar="RADIUS",
                    help="moving-average smoothing radius in rows before scaling (default: the model's)")
 

@@ -114,7 +114,7 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
     are segmented conditioned on them, free to use the held behaviours (which keep their labels in the result) or
     new ones (labelled above every held label). preprocessing: a previous result's, applied instead of fitting one
     (a library grown with the scaling its behaviours were learned in)."""
-    from learning.segmentation.chains import run_chains, select_chain
+    from learning.segmentation.chains import run_chains, select_sample
     from learning.segmentation.preprocess import fit_preprocessing, preprocessing_from_dict
 
     settings = settings or SegmentationSettings()
@@ -133,15 +133,14 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
     values, held_z = _held_rows(held, series, settings.ar_order, switch_points)
     outputs = run_chains(scaled, settings, progress, resume=resume["chains"] if resume is not None else None,
                          switch_points=switch_points, held_z=held_z)
-    best, which = select_chain(outputs, settings.select)
+    chosen = select_sample(outputs, settings.select)
+    best, z, it = chosen.chain, chosen.z, chosen.iteration
     out = outputs[best]
-    z = out.best_z if which == "best" else out.final_z
     labels = (compact_labels(z, settings.ar_order) if held_z is None
               else _labels_keeping_held(z, values, held, settings.ar_order))
     segs = [segments_of(lab) for lab in labels]
     n_primitives = len({int(v) for lab in labels for v in lab})
-    log_joint = out.best_log_joint if which == "best" else out.final_log_joint
-    it = out.best_iteration if which == "best" else settings.iterations - 1   # index into this run's traces
+    log_joint = chosen.log_joint
     log_lik = out.traces.log_likelihood[it]
     chains = [{"chain": o.chain, "final_log_joint": o.final_log_joint,
                "final_log_likelihood": o.final_log_likelihood, "best_log_joint": o.best_log_joint,
@@ -150,7 +149,7 @@ def segment(series: list[np.ndarray], settings: SegmentationSettings | None = No
                                "hyperparameters": o.final_hyper},
                "rng_state": o.rng_state, "iterations_done": o.iterations_done} for o in outputs]
     selected = {"rule": settings.select, "chain": best,
-                "sample": "best post-warm-up sample by collapsed joint" if which == "best" else "final sample",
+                "sample": chosen.sample,
                 "iteration": int(it), "annealing_ended_at_iteration": int(settings.anneal_iterations),
                 "warmup_ended_at_iteration": int(out.warmup_end),   # an index into this run's traces, as `iteration`
                 "initialisation": (f"{settings.init_blocks} contiguous unique blocks per series"

@@ -1,5 +1,5 @@
 """Many chains in parallel processes, each with its own Generator spawned from one seed (SeedSequence.spawn), so
-the same seed gives the same result whatever the number of workers; then chain selection."""
+the same seed gives the same result whatever the number of workers; then the choice of the sample reported."""
 
 from __future__ import annotations
 
@@ -7,10 +7,12 @@ import multiprocessing as mp
 import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
+from learning.segmentation.consensus import central_sample
 from learning.segmentation.sampler import ChainOutput, run_chain
 from learning.segmentation.settings import SegmentationSettings
 
@@ -72,11 +74,34 @@ def run_chains(scaled: list[np.ndarray], settings: SegmentationSettings,
     return outputs
 
 
-def select_chain(outputs: list[ChainOutput], rule: str) -> tuple[int, str]:
-    """'joint': the chain whose best post-annealing sample has the highest collapsed joint (that sample is used);
-    'loglik': the seed paper's rule, the chain with the highest final log-likelihood (its final sample is used)."""
+@dataclass(frozen=True)
+class Selected:
+    chain: int
+    z: list[np.ndarray]          # per series its modelled rows' labels
+    log_joint: float
+    iteration: int               # an index into the chain's traces of this run
+    sample: str                  # how it was chosen, in words
+
+
+def select_sample(outputs: list[ChainOutput], rule: str) -> Selected:
+    """'joint': the chain whose best post-warm-up sample has the highest collapsed joint, and that sample;
+    'loglik': the seed paper's rule, the chain with the highest final log-likelihood, and its final sample;
+    'consensus': of every chain's kept samples, the one with the least mean matched Hamming distance to the others."""
     if rule == "joint":
-        best = max(range(len(outputs)), key=lambda c: (outputs[c].best_log_joint, -c))
-        return best, "best"
-    best = max(range(len(outputs)), key=lambda c: (outputs[c].final_log_likelihood, -c))
-    return best, "final"
+        c = max(range(len(outputs)), key=lambda k: (outputs[k].best_log_joint, -k))
+        o = outputs[c]
+        return Selected(c, o.best_z, o.best_log_joint, o.best_iteration,
+                        "best post-warm-up sample by collapsed joint")
+    if rule == "consensus":
+        pool = [(c, k) for c, o in enumerate(outputs) for k in range(len(o.kept))]
+        index, _ = central_sample([outputs[c].kept[k][2] for c, k in pool])
+        c, k = pool[index]
+        o = outputs[c]
+        iteration, joint, z_all = o.kept[k]
+        cuts = np.cumsum([len(zz) for zz in o.final_z])[:-1]
+        return Selected(c, np.split(z_all, cuts), joint, iteration,
+                        f"of {len(pool)} samples kept after the warm-up ({len(outputs)} chains), the one with the "
+                        f"least mean matched Hamming distance to the others")
+    c = max(range(len(outputs)), key=lambda k: (outputs[k].final_log_likelihood, -k))
+    o = outputs[c]
+    return Selected(c, o.final_z, o.final_log_joint, len(o.traces.log_joint) - 1, "final sample")

@@ -113,12 +113,15 @@ RESTS = SegmentationModel(
 # The descriptions keep their unit (0 .. 1), a behaviour's strokes spreading by about 0.1 a priori (the same move
 # elsewhere, 20% longer or 15 degrees off, moves each by 0.05-0.15); births are proposed from 1-3 strokes (a
 # window of 15 rows is a whole demonstration's strokes) and splits and merges ten times per iteration, so that
-# chains find the best grouping rather than one merging two kinds. Other series are segmented as by `var1`.
+# chains find the best grouping rather than one merging two kinds; the sample reported is the best grouping found
+# (the highest joint). Other series are segmented as by `var1`, but the sample reported is the consensus of every
+# chain's samples: on a long time series the highest joint is one of many modes that each add a few behaviours.
 STROKES = SegmentationModel(
-    "strokes", "one observation per move or hold, what it does wherever it happens; var1 on other series",
-    {}, strokes=StrokeRule(),
+    "strokes", "one observation per move or hold, what it does wherever it happens; var1 on other series, the "
+               "consensus sample reported",
+    dict(select="consensus"), strokes=StrokeRule(),
     at_rests=dict(ar_order=0, intercept=True, sticky_kappa=0.0, sample_sticky_kappa=False, behaviour_spread=0.1,
-                  window_min=1, window_max=3, split_merge=10))
+                  window_min=1, window_max=3, split_merge=10, select="joint"))
 
 MODELS: dict[str, SegmentationModel] = {m.name: m for m in (PAPER, VAR1, AFFINE2, MOVES, RESTS, STROKES)}
 DEFAULT_MODEL = "strokes"

@@ -196,6 +196,8 @@ class ChainOutput:
     final_hyper: dict
     rng_state: dict
     iterations_done: int = 0
+    # select = "consensus": the kept post-warm-up samples, (iteration in this run, collapsed joint, z over all rows)
+    kept: list[tuple[int, float, np.ndarray]] = field(default_factory=list)
 
 
 def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettings, seed_seq: np.random.SeedSequence,
@@ -229,6 +231,9 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
     # Annealing goes on by absolute iteration numbers; tempering belongs to the first run only (its length is a
     # fraction of that run's budget, always shorter than the run, so a saved chain has finished it).
     warmup_end = settings.warmup_iterations if resume is None else settings.anneal_iterations
+    keep = kept_iterations(max(warmup_end, first), first + settings.iterations, settings.consensus_samples) \
+        if settings.select == "consensus" else set()
+    kept: list[tuple[int, float, np.ndarray]] = []
     for it in range(first, first + settings.iterations):
         loglik = sweep(state, settings, rng, it, traces, temper=resume is None)
         joint = state.log_joint() + hyper.log_hyperprior(state, settings)
@@ -239,6 +244,8 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
             traces.hyper[name].append(float(v))
         if it >= warmup_end and joint > best[0]:
             best = (joint, state.z_all.copy(), state.F.copy(), it - first)
+        if it in keep:
+            kept.append((it - first, float(joint), state.z_all.copy()))
         done = it + 1 - first
         if progress is not None and (done % progress_every == 0 or done == settings.iterations):
             progress(f"chain {chain}: iteration {done}/{settings.iterations}, features {state.K}, "
@@ -250,4 +257,13 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
                        final_log_joint=traces.log_joint[-1], final_log_likelihood=traces.log_likelihood[-1],
                        best_z=split(best[1]), best_F=best[2], best_log_joint=float(best[0]), best_iteration=best[3],
                        warmup_end=max(warmup_end - first, 0), final_hyper=state.hyper.as_dict(),
-                       rng_state=rng.bit_generator.state, iterations_done=first + settings.iterations)
+                       rng_state=rng.bit_generator.state, iterations_done=first + settings.iterations,
+                       kept=kept)
+
+
+def kept_iterations(start: int, stop: int, count: int) -> set[int]:
+    """At most `count` iterations spread evenly over [start, stop), the last one included (none before start; the
+    last iteration alone when the warm-up takes the whole run)."""
+    if start >= stop:
+        return {stop - 1}
+    return {int(v) for v in np.round(np.linspace(stop - 1, start, num=min(count, stop - start)))}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-SELECT_RULES = ("joint", "loglik")
+SELECT_RULES = ("joint", "loglik", "consensus")
 BIRTH_MOVES = ("data", "prior", "none")
 INIT_RULES = ("blocks", "shared")
 
@@ -24,8 +24,10 @@ class SegmentationSettings:
     workers: int | None = None          # None: os.cpu_count()
     # "joint": highest collapsed joint log p(y, F, z) (docs/segmentation.md, mathematics section 4), the best
     # post-annealing sample of the best chain; "loglik": the seed paper's rule, the chain with the highest final
-    # log p(y | F, eta, theta).
+    # log p(y | F, eta, theta); "consensus": of `consensus_samples` post-warm-up samples kept evenly in each chain,
+    # the one with the least mean matched Hamming distance to all the others (learning.segmentation.consensus).
     select: str = "joint"
+    consensus_samples: int = 20
     # preprocessing and model
     smooth_radius: int = 0
     ar_order: int = 1
@@ -101,6 +103,8 @@ class SegmentationSettings:
         need(self.split_merge >= 0 and self.births_per_series >= 0 and self.anneal_iterations >= 0,
              "move counts must be >= 0")
         need(self.init_blocks >= 1, "init_blocks must be >= 1")
+        need(isinstance(self.consensus_samples, int) and self.consensus_samples >= 1,
+             f"consensus_samples must be an integer >= 1 (got {self.consensus_samples})")
         need(0.0 <= self.temper_fraction < 1.0, f"temper_fraction must be in [0, 1) (got {self.temper_fraction})")
         need(0.0 < self.temper_start <= 1.0, f"temper_start must be in (0, 1] (got {self.temper_start})")
         need(self.temper_iterations < self.iterations,

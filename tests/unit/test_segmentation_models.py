@@ -35,6 +35,14 @@ def test_a_model_is_settings_with_its_minimum_duration_in_seconds():
                                                                                            1)
 
 
+def test_strokes_reports_the_best_grouping_of_strokes_and_the_consensus_of_a_time_series():
+    strokes = model_named("strokes")
+    on_series, on_strokes = strokes.settings(10.0), strokes.settings(10.0, at_rests=True)
+    assert on_series == SegmentationSettings(select="consensus")     # var1 otherwise
+    assert (on_strokes.select, on_strokes.ar_order, on_strokes.split_merge) == ("joint", 0, 10)
+    assert strokes.settings(10.0, at_rests=True, select="consensus").select == "consensus"
+
+
 def test_explicit_settings_override_the_model_and_bad_names_are_refused():
     assert model_named("paper").settings(10.0, select="joint", smooth_radius=4).select == "joint"
     with pytest.raises(ValueError, match="unknown segmentation model 'fancy' \\(known: "):
@@ -50,7 +58,7 @@ def test_every_model_builds_valid_settings():
         model.settings(10.0)   # SegmentationSettings checks every value
 
 
-@pytest.mark.parametrize("flags,model,select", [([], "strokes", "joint"), (["--model", "paper"], "paper", "loglik"),
+@pytest.mark.parametrize("flags,model,select", [([], "strokes", "consensus"), (["--model", "paper"], "paper", "loglik"),
                                                 (["--model", "paper", "--select", "joint"], "paper", "joint")])
 def test_wmra_segment_takes_the_model_and_flags_override_it(demos, tmp_path, flags, model, select):
     out = tmp_path / "r.json"
