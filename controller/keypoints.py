@@ -21,8 +21,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from controller.safety import SafetyLimits, ee_speed_allowed
-from controller.trajectory import (JointTrajectory, ReplayError, ik_limits, joint_path, path_trajectory,
-                                   within_position_limits)
+from controller.trajectory import (JointTrajectory, ReplayError, joint_path, nearest_configuration,
+                                   path_trajectory, within_position_limits)
 
 FINGERS_PER_S = 1.0          # finger travel (0..1) per second at full speed
 MAX_KEYPOINTS = 100
@@ -140,35 +140,6 @@ def _move(q0: np.ndarray, v0: np.ndarray, q1: np.ndarray, v1: np.ndarray, limits
     if result not in (Result.Working, Result.Finished):
         raise ReplayError(f"ruckig found no move ({result})")
     return trajectory
-
-
-def nearest_configuration(pose: np.ndarray, q_from: np.ndarray, limits: SafetyLimits) -> np.ndarray:
-    """The arm configuration at `pose` nearest to `q_from` (the smallest largest joint travel) among the IK solutions
-    from `q_from` and from the IK's fixed restart table, inside the joint limits (with the margin); continuous
-    joints within half a turn of `q_from`. (Weighting the travels by the joints' profile speeds favours turning the
-    wrist over, which bows the hand's path out.) ReplayError when none reaches the pose."""
-    from drivers.jaco.kinematics import RESTART_FRACTIONS, solve_ik
-
-    q_from = np.asarray(q_from, dtype=float)
-    joint_limits = ik_limits(limits)
-    unbounded = ~(np.isfinite(limits.lower_rad) | np.isfinite(limits.upper_rad))
-    low = np.where(np.isfinite(limits.lower_rad), limits.lower_rad, -math.pi)
-    high = np.where(np.isfinite(limits.upper_rad), limits.upper_rad, math.pi)
-    best, best_cost, first = None, math.inf, None
-    for seed in [q_from, *(low + RESTART_FRACTIONS * (high - low))]:
-        solution = solve_ik(np.asarray(pose, dtype=float), seed, limits=joint_limits, restarts=0)
-        first = first or solution
-        if not solution.ok:
-            continue
-        step = solution.q_rad - q_from
-        step[unbounded] = (step[unbounded] + math.pi) % (2 * math.pi) - math.pi
-        cost = float(np.max(np.abs(step)))
-        if cost < best_cost:
-            best, best_cost = q_from + step, cost
-    if best is None:
-        raise ReplayError(f"out of the arm's reach (position {np.round(np.asarray(pose)[:3], 3).tolist()} m): IK "
-                          f"{first.reason}, error {first.position_error_m * 1000:.1f} mm")
-    return best
 
 
 def _through_velocities(starts: list[np.ndarray], goals: list[np.ndarray], durations: list[float],

@@ -4,9 +4,10 @@ control loop can stream. Pure numerics; the planning process (`controller.planni
 Steps of `plan_trajectory`:
 1. `learning.planner.plan_task`: the task's primitives chained for the current object poses, starting at the
    arm's current pose, sampled at 100 Hz (t x y z qx qy qz qw fingers primitive).
-2. `joint_path`: IK of every sample with `drivers.jaco.kinematics.solve_ik`, each seeded from the previous
+2. `plan_joint_path`: IK of every sample with `drivers.jaco.kinematics.solve_ik`, each seeded from the previous
    solution (the first from the arm's configuration), so the arm follows one continuous branch; a sample the
-   IK cannot reach fails the plan with its time.
+   IK cannot reach fails the plan with its time. A step the teacher made joint by joint (`path` "joint") is a
+   straight line in joint space to the configuration at its goal instead, at its DMP's pace.
 3. `retime`: the path is slowed down where it would exceed the joint speeds of the safety profile or the
    end-effector speed limit (slower near the face), then where its joint accelerations or jerks, over the
    keypoint interval, would exceed theirs, each scaled by `limit_fraction` to leave the safety filter headroom for
@@ -23,6 +24,7 @@ Steps of `plan_trajectory`:
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
@@ -170,6 +172,68 @@ def joint_path(poses: np.ndarray, q_seed: np.ndarray, t_s: np.ndarray, limits) -
         seed = candidate
         q[i] = seed
     return q
+
+
+def nearest_configuration(pose: np.ndarray, q_from: np.ndarray, limits: SafetyLimits) -> np.ndarray:
+    """The arm configuration at `pose` nearest to `q_from` (the smallest largest joint travel) among the IK solutions
+    from `q_from` and from the IK's fixed restart table, inside the joint limits (with the margin); continuous
+    joints within half a turn of `q_from`. (Weighting the travels by the joints' profile speeds favours turning the
+    wrist over, which bows the hand's path out.) ReplayError when none reaches the pose."""
+    from drivers.jaco.kinematics import RESTART_FRACTIONS, solve_ik
+
+    q_from = np.asarray(q_from, dtype=float)
+    joint_limits = ik_limits(limits)
+    unbounded = ~(np.isfinite(limits.lower_rad) | np.isfinite(limits.upper_rad))
+    low = np.where(np.isfinite(limits.lower_rad), limits.lower_rad, -math.pi)
+    high = np.where(np.isfinite(limits.upper_rad), limits.upper_rad, math.pi)
+    best, best_cost, first = None, math.inf, None
+    for seed in [q_from, *(low + RESTART_FRACTIONS * (high - low))]:
+        solution = solve_ik(np.asarray(pose, dtype=float), seed, limits=joint_limits, restarts=0)
+        first = first or solution
+        if not solution.ok:
+            continue
+        step = solution.q_rad - q_from
+        step[unbounded] = (step[unbounded] + math.pi) % (2 * math.pi) - math.pi
+        cost = float(np.max(np.abs(step)))
+        if cost < best_cost:
+            best, best_cost = q_from + step, cost
+    if best is None:
+        raise ReplayError(f"out of the arm's reach (position {np.round(np.asarray(pose)[:3], 3).tolist()} m): IK "
+                          f"{first.reason}, error {first.position_error_m * 1000:.1f} mm")
+    return best
+
+
+def plan_joint_path(plan, q_start_rad: np.ndarray, limits: SafetyLimits) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions for every row of a learning.planner Plan and the hand's positions on them. A Cartesian step's
+    rows: IK of its poses (`joint_path`, seeded from where the step before it ended). A joint step's rows
+    (`PlannedStep.path == "joint"`): the straight line in joint space from where the step starts to the arm's
+    configuration at its goal nearest to that start (`nearest_configuration`, as the key-point follower takes it),
+    each row as far along the line as the DMP's hand has come along its own path (share of its length), so the
+    step keeps its demonstrated pace."""
+    from drivers.jaco.kinematics import forward_kinematics
+
+    q = np.empty((plan.t.shape[0], np.asarray(q_start_rad).shape[0]))
+    positions = np.array(plan.pose[:, :3], dtype=float)
+    q_prev = np.asarray(q_start_rad, dtype=float)
+    for step in plan.steps:
+        rows = np.flatnonzero(plan.step == step.step)
+        if rows.size == 0:
+            continue
+        if step.path != "joint":
+            q[rows] = joint_path(plan.pose[rows], q_prev, plan.t[rows], limits)
+        else:
+            q_from = q[rows[0] - 1] if rows[0] > 0 else q_prev
+            try:
+                q_goal = nearest_configuration(plan.pose[rows[-1]], q_from, limits)
+            except ReplayError as e:
+                raise ReplayError(f"step {step.step} (primitive {step.primitive}), moved joint by joint: {e}") from None
+            hand = plan.pose[np.concatenate([[max(rows[0] - 1, 0)], rows]), :3]
+            travelled = np.cumsum(np.linalg.norm(np.diff(hand, axis=0), axis=1))
+            share = travelled / travelled[-1] if travelled[-1] > 0 else np.linspace(0.0, 1.0, rows.size)
+            q[rows] = q_from + share[:, None] * (q_goal - q_from)
+            positions[rows] = forward_kinematics(q[rows])[:, :3, 3]
+        q_prev = q[rows[-1]]
+    return q, positions
 
 
 def retime(t_s: np.ndarray, q: np.ndarray, positions_m: np.ndarray, limits: SafetyLimits,
@@ -410,11 +474,11 @@ def plan_trajectory(job: PlanJob) -> JointTrajectory:
                          arm=IKReach([job.q_start_rad, HOME_RAD]))
     except (PlanningError, ValueError) as e:
         raise ReplayError(str(e)) from None
-    q = joint_path(plan.pose, job.q_start_rad, plan.t, job.limits)
+    q, positions = plan_joint_path(plan, job.q_start_rad, job.limits)
     mouth = job.objects.get("mouth")
     mouth_m = None if mouth is None else np.asarray(mouth, float)[:3]
     s = job.settings
-    return path_trajectory(plan.t, q, plan.pose[:, :3], plan.fingers, plan.primitive, job.limits, mouth_m,
+    return path_trajectory(plan.t, q, positions, plan.fingers, plan.primitive, job.limits, mouth_m,
                            s.limit_fraction, s.keypoint_interval_s, s.path_tolerance_m, run=job.run, task=plan.task)
 
 

@@ -18,8 +18,8 @@ Safety of the store:
   with its last descriptor; a second writer is refused. The writer that takes the lock removes what a killed one
   left: `.LIB.tmpPID` and its -journal/-wal/-shm (never `LIB-journal`: SQLite rolls that hot journal back).
 
-Schema (version 3; version 2 is read and migrated by the next write, version 1 stored a task as primitive ids only
-and is refused with a request to re-learn):
+Schema (version 4; versions 2 and 3 are read and migrated by the next write, version 1 stored a task as primitive
+ids only and is refused with a request to re-learn):
   meta(key, value)                       JSON values: format, schema_version, created_at, updated_at, settings,
                                          orientation_reference, next_primitive_id; from version 3 settings carry
                                          segmentation.preprocessing, the scaling the stored behaviours were learned
@@ -28,7 +28,9 @@ and is refused with a request to re-learn):
   segments(demonstration_id, position, start_row, end_row, t_start, t_end, primitive_id)
   primitives(id, frame, frame_choice, dmp_format, dmp, stats)       the DMP as its serialized file (JSON text)
   tasks(id, name, phrases, start, info)
-  task_steps(task_id, position, primitive_id, frame, frame_choice, fingers_goal, duration_s, stats)
+  task_steps(task_id, position, primitive_id, frame, frame_choice, fingers_goal, duration_s, stats, path)
+                                         path (from version 4; before: "cartesian"): how the step's hand gets to
+                                         its goal, "cartesian" along its DMP or "joint" (learning.joint_lines)
   learn_runs(id, at, settings, summary)  one row per learn, with the primitive id mapping it applied
 """
 
@@ -54,8 +56,8 @@ from learning.phrases import matching_tasks, normalise_phrase
 from learning.frames import ROBOT_FRAME, FrameChoice
 from learning.textfiles import read_json, read_text
 
-SCHEMA_VERSION = 3
-MIGRATED_VERSIONS = (2,)   # read as they are; the next write makes them SCHEMA_VERSION
+SCHEMA_VERSION = 4
+MIGRATED_VERSIONS = (2, 3)   # read as they are; the next write makes them SCHEMA_VERSION
 APPLICATION_ID = 0x574D5241  # "WMRA"
 FORMAT_NAME = "wmra-library"
 EXPORT_FORMAT = "wmra-library-export"
@@ -79,7 +81,8 @@ CREATE TABLE tasks(id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, phrases TE
 CREATE TABLE task_steps(
     task_id INTEGER NOT NULL REFERENCES tasks(id), position INTEGER NOT NULL,
     primitive_id INTEGER NOT NULL REFERENCES primitives(id), frame TEXT NOT NULL, frame_choice TEXT NOT NULL,
-    fingers_goal REAL NOT NULL, duration_s REAL NOT NULL, stats TEXT NOT NULL, PRIMARY KEY(task_id, position));
+    fingers_goal REAL NOT NULL, duration_s REAL NOT NULL, stats TEXT NOT NULL, path TEXT NOT NULL,
+    PRIMARY KEY(task_id, position));
 CREATE TABLE learn_runs(id INTEGER PRIMARY KEY, at TEXT NOT NULL, settings TEXT NOT NULL, summary TEXT NOT NULL);
 """
 
@@ -131,6 +134,11 @@ class Primitive:
     stats: Mapping[str, Any] = field(default_factory=dict)  # duration_s, n_segments, fit residual, fingers goal
 
 
+# How a step's hand gets to its goal: along its DMP's Cartesian path, or joint by joint along a straight line in
+# joint space to the arm's configuration at the goal, where every demonstration of the step moved so.
+STEP_PATHS = ("cartesian", "joint")
+
+
 @dataclass(frozen=True)
 class TaskStep:
     """One occurrence of a primitive in a task: the primitive's DMP gives the shape; the frame, the goal in that
@@ -142,16 +150,17 @@ class TaskStep:
     fingers_goal: float      # 0 open .. 1 closed, mean of the step's segments' final fingers
     duration_s: float        # mean duration of the step's segments
     stats: Mapping[str, Any] = field(default_factory=dict)  # n_segments, duration_range_s, demonstrations
+    path: str = "cartesian"  # one of STEP_PATHS: along the DMP's Cartesian path, or joint by joint to the goal
 
     def to_json_dict(self) -> dict:
         return {"primitive": int(self.primitive), "frame_choice": self.frame.to_json_dict(),
                 "fingers_goal": float(self.fingers_goal), "duration_s": float(self.duration_s),
-                "stats": _plain(self.stats)}
+                "stats": _plain(self.stats), "path": self.path}
 
     @classmethod
     def from_json_dict(cls, d: Mapping) -> "TaskStep":
         return cls(int(d["primitive"]), FrameChoice.from_json_dict(d["frame_choice"]), float(d["fingers_goal"]),
-                   float(d["duration_s"]), dict(d.get("stats", {})))
+                   float(d["duration_s"]), dict(d.get("stats", {})), str(d.get("path", "cartesian")))
 
 
 @dataclass(frozen=True)
@@ -210,6 +219,9 @@ class LibraryContent:
                 if not 0.0 <= step.fingers_goal <= 1.0:
                     raise LibraryError(f"{where}: task '{t.name}' step {k}: fingers_goal must be in 0..1 "
                                        f"(got {step.fingers_goal!r})")
+                if step.path not in STEP_PATHS:
+                    raise LibraryError(f"{where}: task '{t.name}' step {k}: path must be one of "
+                                       f"{', '.join(STEP_PATHS)} (got {step.path!r})")
                 along = step.frame.along
                 if along is not None and not (
                         not step.frame.holds and -1 <= along.from_step < k < along.to_step < len(t.steps)
@@ -337,6 +349,8 @@ class Library:
         with writing(self.path), self.transaction() as conn:
             for table in ("task_steps", "tasks", "segments", "primitives", "demonstrations"):
                 conn.execute(f"DELETE FROM {table}")
+            if not _has_step_paths(conn):   # versions 2 and 3
+                conn.execute("ALTER TABLE task_steps ADD COLUMN path TEXT NOT NULL DEFAULT 'cartesian'")
             _write_content(conn, content, learned)
             if self.version != SCHEMA_VERSION:   # the content read from an older schema is this one's
                 conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
@@ -364,12 +378,14 @@ class Library:
     def _read_tasks(self) -> dict[str, Task]:
         c = self._conn
         tasks = {}
+        path_column = "path" if _has_step_paths(c) else "'cartesian'"
         for tid, name, phrases, start, info in c.execute(
                 "SELECT id, name, phrases, start, info FROM tasks ORDER BY id"):
             steps = tuple(TaskStep(p, FrameChoice.from_json_dict(json.loads(choice)), float(fingers),
-                                   float(duration), json.loads(stats)) for p, choice, fingers, duration, stats in
-                          c.execute("SELECT primitive_id, frame_choice, fingers_goal, duration_s, stats "
-                                    "FROM task_steps WHERE task_id = ? ORDER BY position", (tid,)))
+                                   float(duration), json.loads(stats), path)
+                          for p, choice, fingers, duration, stats, path in
+                          c.execute(f"SELECT primitive_id, frame_choice, fingers_goal, duration_s, stats, "
+                                    f"{path_column} FROM task_steps WHERE task_id = ? ORDER BY position", (tid,)))
             tasks[name] = Task(name, tuple(json.loads(phrases)), steps, np.asarray(json.loads(start), dtype=float),
                                json.loads(info))
         return tasks
@@ -563,9 +579,11 @@ def _write_content(conn: sqlite3.Connection, content: LibraryContent, learned: b
                            (t.name, json.dumps(list(t.phrases)), json.dumps([float(v) for v in t.start]),
                             json.dumps(_plain(t.info))))
         for k, step in enumerate(t.steps):
-            conn.execute("INSERT INTO task_steps VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            conn.execute("INSERT INTO task_steps(task_id, position, primitive_id, frame, frame_choice, fingers_goal, "
+                         "duration_s, stats, path) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                          (cur.lastrowid, k, step.primitive, step.frame.frame, json.dumps(step.frame.to_json_dict()),
-                          float(step.fingers_goal), float(step.duration_s), json.dumps(_plain(step.stats))))
+                          float(step.fingers_goal), float(step.duration_s), json.dumps(_plain(step.stats)),
+                          step.path))
     _write_meta(conn, "settings", _plain(content.settings))
     _write_meta(conn, "orientation_reference",
                 None if content.orientation_reference is None else [float(v) for v in content.orientation_reference])
@@ -575,6 +593,11 @@ def _write_content(conn: sqlite3.Connection, content: LibraryContent, learned: b
     if content.last_run and learned:
         conn.execute("INSERT INTO learn_runs(at, settings, summary) VALUES (?, ?, ?)",
                      (now, json.dumps(_plain(content.settings)), json.dumps(_plain(content.last_run))))
+
+
+def _has_step_paths(conn: sqlite3.Connection) -> bool:
+    """Whether the task_steps table has its `path` column (version 4 on)."""
+    return any(row[1] == "path" for row in conn.execute("PRAGMA table_info(task_steps)"))
 
 
 def _plain(value: Any) -> Any:

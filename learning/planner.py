@@ -57,12 +57,15 @@ class PlannedStep:
     t_end: float
     goal_error_m: float        # distance from the step's last sample to its goal
     goal_error_rad: float
+    # "cartesian": the arm follows the step's poses; "joint": it moves joint by joint to the arm's configuration
+    # at the goal, as far along as the poses have come (learning.joint_lines; the controller turns it into joints)
+    path: str = "cartesian"
 
     def to_json_dict(self) -> dict:
         return {"step": self.step, "primitive": self.primitive, "frame": self.frame,
                 "start": [float(v) for v in self.start],
                 "goal": [float(v) for v in self.goal], "t_start": self.t_start, "t_end": self.t_end,
-                "goal_error_m": self.goal_error_m, "goal_error_rad": self.goal_error_rad}
+                "goal_error_m": self.goal_error_m, "goal_error_rad": self.goal_error_rad, "path": self.path}
 
 
 @dataclass(frozen=True)
@@ -244,7 +247,8 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
         step_labels.append(np.full(Y.shape[0] - first, k, dtype=int))
         t1 = t0 + (Y.shape[0] - 1) * dt
         steps.append(PlannedStep(k, step.primitive, step.frame.frame, state.copy(), goal, t0, t1,
-                                 float(np.linalg.norm(Y[-1, :3] - goal[:3])), _angle_between(Y[-1, 3:7], goal[3:7])))
+                                 float(np.linalg.norm(Y[-1, :3] - goal[:3])), _angle_between(Y[-1, 3:7], goal[3:7]),
+                                 step.path))
         state = Y[-1].copy()
         t0 = t1
     Y = np.concatenate(chunks)

@@ -47,6 +47,7 @@ from learning.demonstrations import (DEFAULT_CHANNELS, Demonstration, StillRule,
                                      sample_at, segmentation_channels)
 from learning.frames import ROBOT_FRAME, FrameChoice, SegmentEnd, estimate_along_move, goal_in_base, infer_frame
 from learning.growth import HeldTasks
+from learning.joint_lines import step_path
 from learning.library import LibraryContent, Primitive, StoredDemonstration, StoredSegment, Task, TaskStep
 from learning.library_edit import PHRASE_EDITS, apply_phrase_edits
 from learning.settings import LearnSettings
@@ -401,7 +402,8 @@ def _task_steps(order: Sequence[int], exemplar: int, members: Sequence[int], seg
         fingers = float(np.clip(np.mean([samples[k][1][-1, 7] for k in ks]), 0.0, 1.0))
         stats = {"n_segments": len(ks), "duration_range_s": [float(min(durations)), float(max(durations))],
                  "demonstrations": [demos[segments[k].demo].name for k in ks]}
-        steps.append(TaskStep(pid, choice, fingers, float(np.mean(durations)), stats))
+        path = step_path([(demos[segments[k].demo], segments[k].t_start, segments[k].t_end) for k in ks])
+        steps.append(TaskStep(pid, choice, fingers, float(np.mean(durations)), stats, path))
     return _place_unanchored_goals(steps, filling, segments, samples, demos), alignment
 
 

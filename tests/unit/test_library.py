@@ -22,16 +22,16 @@ from learning.library import (APPLICATION_ID, SCHEMA_VERSION, Library, LibraryCo
                               import_library, read_library, read_tasks, write_library)
 
 
-def step(pid, frame="robot", x=0.0, fingers=0.5, duration_s=1.0):
+def step(pid, frame="robot", x=0.0, fingers=0.5, duration_s=1.0, path="cartesian"):
     return TaskStep(pid, FrameChoice(frame, np.array([x, 0, 0, 0, 0, 0, 1.0]), "largest-cluster"), fingers,
-                    duration_s, {"n_segments": 1})
+                    duration_s, {"n_segments": 1}, path)
 
 
 def assert_same_steps(got, want):
     assert len(got) == len(want)
     for g, w in zip(got, want):
-        assert (g.primitive, g.frame.frame, g.frame.method, g.fingers_goal, g.duration_s, dict(g.stats)) == \
-            (w.primitive, w.frame.frame, w.frame.method, w.fingers_goal, w.duration_s, dict(w.stats))
+        assert (g.primitive, g.frame.frame, g.frame.method, g.fingers_goal, g.duration_s, dict(g.stats), g.path) == \
+            (w.primitive, w.frame.frame, w.frame.method, w.fingers_goal, w.duration_s, dict(w.stats), w.path)
         np.testing.assert_array_equal(g.frame.goal_in_frame, w.frame.goal_in_frame)
 
 
@@ -43,7 +43,8 @@ def content(n_prims=2, tag="v1"):
              for i in range(n_prims)}
     segs = [StoredSegment("demo_00", 0, 5, 0.0, 0.5, 0), StoredSegment("demo_00", 5, 9, 0.5, 0.9, n_prims - 1)]
     # primitive 0 recurs in "drink water" with another frame, goal, finger goal and duration
-    drink = tuple(step(i, "bottle" if i else "robot", 0.1 * i, duration_s=1.0 + i) for i in range(n_prims))
+    drink = tuple(step(i, "bottle" if i else "robot", 0.1 * i, duration_s=1.0 + i, path="joint" if i == 0 else
+                       "cartesian") for i in range(n_prims))
     drink += (step(0, "mouth", 0.05, fingers=1.0, duration_s=2.5),)
     tasks = {"drink water": Task("drink water", ("drink", "I am thirsty!"), drink,
                                  np.array([0.3, 0, 0.4, 0, 0, 0, 1, 0.0]), {"n_demonstrations": 1}),
@@ -66,7 +67,7 @@ def test_create_read_replace_roundtrip(tmp_path):
     got = read_library(path)
     assert sorted(got.primitives) == [0, 1, 2] and got.settings["tag"] == "v2"
     with sqlite3.connect(path) as conn:
-        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
         assert conn.execute("SELECT COUNT(*) FROM learn_runs").fetchone()[0] == 2
     with pytest.raises(LibraryError, match="exists"):
         Library.create(path, content())
@@ -148,7 +149,7 @@ def _corrupt_pages(path):
     (lambda p: p.write_bytes(b""), "empty file"),
     (_sqlite_of_another_app, "another application"),
     (_newer_schema, "schema version 99 (newer)"),
-    (_older_schema, "schema version 1 (older); this wmra reads version 3 (tasks as steps"),
+    (_older_schema, "schema version 1 (older); this wmra reads version 4 (tasks as steps"),
     (_corrupt_pages, "corrupt"),
 ])
 def test_foreign_or_corrupt_files_are_reported_and_never_overwritten(tmp_path, make, needle):
@@ -193,6 +194,26 @@ def test_sigkill_inside_a_write_transaction_leaves_the_old_library(tmp_path):
     assert got.settings["tag"] == "old" and set(got.tasks) == {"drink water", "pour water"}
     with sqlite3.connect(path) as conn:
         assert conn.execute("SELECT COUNT(*) FROM learn_runs").fetchone()[0] == 1
+
+
+def test_a_version_3_library_reads_its_steps_as_cartesian_and_its_next_write_stores_their_paths(tmp_path):
+    path = tmp_path / "lib.sqlite"
+    write_library(path, content())
+    assert read_library(path).tasks["drink water"].steps[0].path == "joint"
+    with sqlite3.connect(path) as conn:      # as version 3 stored it: no path column
+        conn.execute("ALTER TABLE task_steps DROP COLUMN path")
+        conn.execute("PRAGMA user_version = 3")
+    assert {s.path for t in read_library(path).tasks.values() for s in t.steps} == {"cartesian"}
+    assert read_tasks(path)["drink water"].steps[0].path == "cartesian"
+    write_library(path, content(tag="v2"))
+    assert [s.path for s in read_library(path).tasks["drink water"].steps] == ["joint", "cartesian", "cartesian"]
+    with sqlite3.connect(path) as conn:
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    bad = content()
+    bad.tasks["pour water"] = replace(bad.tasks["pour water"], steps=(replace(bad.tasks["pour water"].steps[0],
+                                                                              path="teleport"),))
+    with pytest.raises(LibraryError, match="step 0: path must be one of cartesian, joint \\(got 'teleport'\\)"):
+        write_library(tmp_path / "bad.sqlite", bad)
 
 
 def test_export_import_roundtrip_and_checks(tmp_path):

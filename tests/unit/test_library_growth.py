@@ -29,8 +29,8 @@ def task_rows(path, name: str) -> tuple[list, list]:
     """The task's row (without its id) and its steps' rows (without the task id)."""
     with sqlite3.connect(path) as conn:
         tid, *task = conn.execute("SELECT id, name, phrases, start, info FROM tasks WHERE name = ?", (name,)).fetchone()
-        steps = conn.execute("SELECT position, primitive_id, frame, frame_choice, fingers_goal, duration_s, stats "
-                             "FROM task_steps WHERE task_id = ? ORDER BY position", (tid,)).fetchall()
+        steps = conn.execute("SELECT position, primitive_id, frame, frame_choice, fingers_goal, duration_s, stats, "
+                             "path FROM task_steps WHERE task_id = ? ORDER BY position", (tid,)).fetchall()
     return task, steps
 
 
@@ -132,7 +132,7 @@ def test_an_older_library_is_read_migrated_by_its_next_write_or_asked_to_re_lear
     write_demos(tmp_path / "more", per_location=1, seed=7, task="other")
     learn(old, [tmp_path / "more"], SETTINGS)
     with sqlite3.connect(old) as conn:
-        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
+        assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
     # a version 2 library whose learn kept no scaling cannot grow: it says how to re-learn it
     older = tmp_path / "older.sqlite"
     older.write_bytes(lib.read_bytes())
