@@ -28,7 +28,7 @@ def run(args, config) -> int:
                           "duration_s": step.duration_s, "fingers_goal": step.fingers_goal,
                           "n_segments": step.stats.get("n_segments"),
                           "primitive_frame": content.primitives[step.primitive].frame.frame,
-                          "placed": _placement(step.frame)})
+                          "placed": _placement(step.frame), "path": step.path})
         tasks.append({"name": t.name, "phrases": list(t.phrases), "objects": list(t.objects),
                       "n_demonstrations": t.info.get("n_demonstrations"),
                       "removed_demonstrations": list(t.info.get("removed_demonstrations", [])), "primitives": prims})
@@ -50,7 +50,8 @@ def run(args, config) -> int:
             tie = f", cannot be told apart from {', '.join(p['tied_with'])}" if p["tied_with"] else ""
             print(f"  step {p['step']:>2}  primitive {p['id']:>3}  frame {p['frame']:<10} {p['duration_s']:6.2f} s  "
                   f"fingers {p['fingers_goal']:.2f}  {p['n_segments']} segments ({p['frame_method']}{tie})"
-                  f"{'' if p['placed'] == 'by frame' else ', goal ' + p['placed']}")
+                  f"{'' if p['placed'] == 'by frame' else ', goal ' + p['placed']}"
+                  f"{', joint by joint' if p['path'] == 'joint' else ''}")
     if shared:
         print(f"shared by several tasks: primitives {', '.join(map(str, shared))}")
     return 0

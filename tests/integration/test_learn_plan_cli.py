@@ -68,6 +68,7 @@ def test_learn_stores_demonstrations_primitives_and_tasks(learned):
     assert [p["frame"] for p in task["primitives"]] == [s["frame"] for s in summary["steps"]["place bottle"]]
     assert all(p["placed"] == "by frame" or p["placed"] == "held" or p["placed"].startswith("along the move from")
                for p in task["primitives"])
+    assert {p["path"] for p in task["primitives"]} == {"cartesian"}    # no joint angles in these demonstrations
     text = wmra("tasks", "--library", lib)
     assert text.returncode == 0 and "place bottle" in text.stdout and "primitive" in text.stdout
     # the library keeps what it was learned with: the model, every setting it resolved to, the preprocessing
