@@ -40,8 +40,11 @@ def plot_plan(path: str | os.PathLike, plan: Plan, demonstrations: Sequence[Demo
         idx = np.flatnonzero(plan.step == k)
         idx = np.append(idx, min(idx[-1] + 1, plan.t.shape[0] - 1))   # join to the next step's first sample
         pid = step.primitive
-        ax3.plot(plan.pose[idx, 0], plan.pose[idx, 1], plan.pose[idx, 2], color=colour_of[pid], lw=2.2,
-                 label=None if pid in labelled else f"replayed: primitive {pid}")
+        # a step moved joint by joint: its DMP gives the pace, the arm's joints the path (the executed one)
+        joint = step.path == "joint"
+        name = f"replayed: primitive {pid}" + (" (dotted: its DMP's path; moved joint by joint)" if joint else "")
+        ax3.plot(plan.pose[idx, 0], plan.pose[idx, 1], plan.pose[idx, 2], color=colour_of[pid],
+                 lw=1.4 if joint else 2.2, ls=":" if joint else "-", label=None if pid in labelled else name)
         labelled.add(pid)
     if executed is not None:
         ax3.plot(executed[:, 1], executed[:, 2], executed[:, 3], color="k", lw=0.9, label="executed")
