@@ -27,11 +27,14 @@ import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
 from controller.safety import SafetyLimits, ee_speed_allowed
+
+if TYPE_CHECKING:
+    from learning.planner import Plan
 
 log = logging.getLogger("wmra.trajectory")
 
@@ -203,36 +206,59 @@ def nearest_configuration(pose: np.ndarray, q_from: np.ndarray, limits: SafetyLi
     return best
 
 
-def plan_joint_path(plan, q_start_rad: np.ndarray, limits: SafetyLimits) -> tuple[np.ndarray, np.ndarray]:
-    """Joint positions for every row of a learning.planner Plan and the hand's positions on them. A Cartesian step's
-    rows: IK of its poses (`joint_path`, seeded from where the step before it ended). A joint step's rows
-    (`PlannedStep.path == "joint"`): the straight line in joint space from where the step starts to the arm's
-    configuration at its goal nearest to that start (`nearest_configuration`, as the key-point follower takes it),
-    each row as far along the line as the DMP's hand has come along its own path (share of its length), so the
-    step keeps its demonstrated pace."""
+def plan_joint_path(plan: "Plan", q_start_rad: np.ndarray, limits: SafetyLimits) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions for every row of a learning.planner Plan and the hand's positions on them. Cartesian steps'
+    rows: IK of their poses (`joint_path`), one call over each run of consecutive Cartesian steps, started at the
+    row before the run where a joint step ends there, so the check against jumps between configurations covers
+    every row. A joint step's rows (`PlannedStep.path == "joint"`): the straight line in joint space from where
+    the step starts to the arm's configuration at the step's last pose (its DMP's end, within `goal_error_m` of
+    its goal) nearest to that start (`nearest_configuration`, as the key-point follower takes it), each row as far
+    along the line as the DMP's hand has come along its own path (its share of the path's length, else of the
+    rows), so the step keeps its pace."""
     from drivers.jaco.kinematics import forward_kinematics
 
-    q = np.empty((plan.t.shape[0], np.asarray(q_start_rad).shape[0]))
+    n = plan.t.shape[0]
+    q = np.full((n, np.asarray(q_start_rad).shape[0]), np.nan)
     positions = np.array(plan.pose[:, :3], dtype=float)
-    q_prev = np.asarray(q_start_rad, dtype=float)
+    q_prev = np.asarray(q_start_rad, dtype=float)     # the arm's configuration where the next rows start from
+    run: list[np.ndarray] = []                        # the rows of Cartesian steps not yet solved
+
+    def solve_run() -> None:
+        rows = np.concatenate(run)
+        lead = np.concatenate([[rows[0] - 1], rows]) if rows[0] > 0 else rows
+        q[rows] = joint_path(plan.pose[lead], q_prev, plan.t[lead], limits)[lead.size - rows.size:]
+        run.clear()
+
     for step in plan.steps:
         rows = np.flatnonzero(plan.step == step.step)
         if rows.size == 0:
             continue
         if step.path != "joint":
-            q[rows] = joint_path(plan.pose[rows], q_prev, plan.t[rows], limits)
-        else:
-            q_from = q[rows[0] - 1] if rows[0] > 0 else q_prev
-            try:
-                q_goal = nearest_configuration(plan.pose[rows[-1]], q_from, limits)
-            except ReplayError as e:
-                raise ReplayError(f"step {step.step} (primitive {step.primitive}), moved joint by joint: {e}") from None
-            hand = plan.pose[np.concatenate([[max(rows[0] - 1, 0)], rows]), :3]
-            travelled = np.cumsum(np.linalg.norm(np.diff(hand, axis=0), axis=1))
-            share = travelled / travelled[-1] if travelled[-1] > 0 else np.linspace(0.0, 1.0, rows.size)
-            q[rows] = q_from + share[:, None] * (q_goal - q_from)
-            positions[rows] = forward_kinematics(q[rows])[:, :3, 3]
+            run.append(rows)
+            continue
+        if run:
+            solve_run()
+            q_prev = q[rows[0] - 1]
+        try:
+            q_goal = nearest_configuration(plan.pose[rows[-1]], q_prev, limits)
+        except ReplayError as e:
+            raise ReplayError(f"step {step.step} (primitive {step.primitive}), moved joint by joint: {e}") from None
+        if rows[0] > 0:      # from the step's start, the row before it
+            travelled = np.cumsum(np.linalg.norm(np.diff(plan.pose[rows[0] - 1:rows[-1] + 1, :3], axis=0), axis=1))
+            fallback = np.linspace(0.0, 1.0, rows.size + 1)[1:]
+        else:                # its first row is the start
+            travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(plan.pose[rows, :3], axis=0),
+                                                                        axis=1))])
+            fallback = np.linspace(0.0, 1.0, rows.size)
+        share = travelled / travelled[-1] if travelled[-1] > 0 else fallback
+        q[rows] = q_prev + share[:, None] * (q_goal - q_prev)
+        positions[rows] = forward_kinematics(q[rows])[:, :3, 3]
         q_prev = q[rows[-1]]
+    if run:
+        solve_run()
+    if not np.all(np.isfinite(q)):
+        first = int(np.flatnonzero(~np.all(np.isfinite(q), axis=1))[0])
+        raise ReplayError(f"the plan's row {first} (t = {plan.t[first]:.2f} s) belongs to none of its steps")
     return q, positions
 
 

@@ -160,7 +160,7 @@ class TaskStep:
     @classmethod
     def from_json_dict(cls, d: Mapping) -> "TaskStep":
         return cls(int(d["primitive"]), FrameChoice.from_json_dict(d["frame_choice"]), float(d["fingers_goal"]),
-                   float(d["duration_s"]), dict(d.get("stats", {})), str(d.get("path", "cartesian")))
+                   float(d["duration_s"]), dict(d.get("stats", {})), d.get("path", "cartesian"))
 
 
 @dataclass(frozen=True)

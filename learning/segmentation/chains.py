@@ -100,8 +100,9 @@ def select_sample(outputs: list[ChainOutput], rule: str) -> Selected:
         iteration, joint, z_all = o.kept[k]
         cuts = np.cumsum([len(zz) for zz in o.final_z])[:-1]
         return Selected(c, np.split(z_all, cuts), joint, iteration,
-                        f"of {len(pool)} samples kept after the warm-up ({len(outputs)} chains), the one with the "
-                        f"least mean matched Hamming distance to the others")
+                        f"of {len(pool)} samples kept after the warm-up ({len(outputs)} chains; a run shorter than "
+                        f"its warm-up keeps its last), the one with the least mean matched Hamming distance to the "
+                        f"others")
     c = max(range(len(outputs)), key=lambda k: (outputs[k].final_log_likelihood, -k))
     o = outputs[c]
     return Selected(c, o.final_z, o.final_log_joint, len(o.traces.log_joint) - 1, "final sample")

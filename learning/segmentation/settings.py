@@ -103,7 +103,8 @@ class SegmentationSettings:
         need(self.split_merge >= 0 and self.births_per_series >= 0 and self.anneal_iterations >= 0,
              "move counts must be >= 0")
         need(self.init_blocks >= 1, "init_blocks must be >= 1")
-        need(isinstance(self.consensus_samples, int) and self.consensus_samples >= 1,
+        need(isinstance(self.consensus_samples, int) and not isinstance(self.consensus_samples, bool)
+             and self.consensus_samples >= 1,
              f"consensus_samples must be an integer >= 1 (got {self.consensus_samples})")
         need(0.0 <= self.temper_fraction < 1.0, f"temper_fraction must be in [0, 1) (got {self.temper_fraction})")
         need(0.0 < self.temper_start <= 1.0, f"temper_start must be in (0, 1] (got {self.temper_start})")

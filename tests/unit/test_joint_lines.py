@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from controller import safety
 from controller.config import load_config
-from controller.trajectory import joint_path, nearest_configuration, plan_joint_path
+from controller.trajectory import ReplayError, joint_path, nearest_configuration, plan_joint_path
 from drivers.jaco.kinematics import ee_pose
 from drivers.jaco.limits import HOME_RAD, arm_info
 from learning.demonstrations import Demonstration
@@ -91,7 +91,7 @@ def test_a_joint_step_is_replayed_on_the_joint_line_to_its_goal_at_the_pace_of_i
     assert np.all(np.diff(share) >= 0) and share[60] == pytest.approx(0.5, abs=0.02)   # the poses' own pace
     np.testing.assert_allclose(positions[:120], np.array([ee_pose(row)[:3] for row in q[:120]]), atol=1e-9)
     # the Cartesian step after it: IK of its poses from where the joint move ended, its positions the plan's
-    np.testing.assert_allclose(q[120:], joint_path(plan.pose[120:], q[119], plan.t[120:], limits), atol=1e-12)
+    np.testing.assert_allclose(q[120:], joint_path(plan.pose[119:], q[119], plan.t[119:], limits)[1:], atol=1e-12)
     np.testing.assert_array_equal(positions[120:], plan.pose[120:, :3])
     # all Cartesian: the IK of every pose, as before steps had paths (a straight line from home to this goal would
     # pass a singular configuration: the joint step is what makes that reach)
@@ -99,3 +99,37 @@ def test_a_joint_step_is_replayed_on_the_joint_line_to_its_goal_at_the_pace_of_i
     cartesian = _plan(poses, [(20, "cartesian"), (40, "cartesian")])
     np.testing.assert_allclose(plan_joint_path(cartesian, q_goal, limits)[0],
                                joint_path(poses, q_goal, cartesian.t, limits), atol=1e-12)
+
+
+def test_a_jump_between_configurations_is_caught_at_a_step_boundary_too(limits):
+    """The straight hand line from home to the goal passes a singular configuration: split into two Cartesian
+    steps at any row, the plan is still refused there, as in one piece."""
+    home, goal = ee_pose(HOME_RAD), ee_pose(Q_GOAL)
+    s = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, 120))
+    turn = Slerp([0.0, 1.0], Rotation.from_quat([home[3:], goal[3:]]))
+    line = np.column_stack([(1 - s)[:, None] * home[:3] + s[:, None] * goal[:3], turn(s).as_quat()])
+    whole = _plan(line, [(119, "cartesian")])
+    with pytest.raises(ReplayError, match="singular") as e:
+        plan_joint_path(whole, HOME_RAD, limits)
+    at = float(str(e.value).split("t = ")[1].split(" s")[0])
+    row = int(round(at * 100))
+    for split in (row - 1, row, row + 1):       # the jump's row first in the second step, or next to it
+        with pytest.raises(ReplayError, match="singular"):
+            plan_joint_path(_plan(line, [(split - 1, "cartesian"), (119, "cartesian")]), HOME_RAD, limits)
+
+
+def test_a_joint_step_whose_hand_stays_put_is_paced_by_its_rows(limits):
+    """Its DMP only turns the hand: the rows share the line evenly, and the last one reaches the goal's
+    configuration."""
+    home = ee_pose(HOME_RAD)
+    turned = ee_pose(HOME_RAD + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.8]))
+    turn = Slerp([0.0, 1.0], Rotation.from_quat([home[3:], turned[3:]]))
+    f = np.linspace(0.0, 1.0, 30)
+    poses = np.column_stack([np.tile(turned[:3], (30, 1)), turn(f).as_quat()])
+    poses[0] = home
+    lead = np.vstack([np.tile(home, (10, 1)), poses[1:]])        # a Cartesian hold, then the joint turn
+    q, _ = plan_joint_path(_plan(lead, [(9, "cartesian"), (38, "joint")]), HOME_RAD, limits)
+    q_goal = nearest_configuration(lead[-1], q[9], limits)
+    np.testing.assert_allclose(q[38], q_goal, atol=1e-12)
+    steps = np.linalg.norm(np.diff(q[9:39], axis=0), axis=1)
+    assert steps.min() > 0 and steps.max() - steps.min() < 1e-9 + 0.05 * steps.max()

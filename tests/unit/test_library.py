@@ -209,6 +209,20 @@ def test_a_version_3_library_reads_its_steps_as_cartesian_and_its_next_write_sto
     assert [s.path for s in read_library(path).tasks["drink water"].steps] == ["joint", "cartesian", "cartesian"]
     with sqlite3.connect(path) as conn:
         assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    # an export of version 3, whose steps have no path: imported as Cartesian; a path that is not one is refused
+    out = export_library(read_library(path), tmp_path / "export")
+    manifest = json.loads((out / "library.json").read_text())
+    manifest["schema_version"] = 3
+    for t in manifest["tasks"]:
+        for s in t["steps"]:
+            del s["path"]
+    (out / "library.json").write_text(json.dumps(manifest))
+    assert {s.path for t in import_library(out).tasks.values() for s in t.steps} == {"cartesian"}
+    manifest["tasks"][0]["steps"][0]["path"] = None
+    (out / "library.json").write_text(json.dumps(manifest))
+    with pytest.raises(LibraryError, match="library.json: task '.*' step 0: path must be one of cartesian, joint "
+                                           "\\(got None\\)"):
+        import_library(out)
     bad = content()
     bad.tasks["pour water"] = replace(bad.tasks["pour water"], steps=(replace(bad.tasks["pour water"].steps[0],
                                                                               path="teleport"),))

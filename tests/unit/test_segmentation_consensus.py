@@ -77,7 +77,7 @@ def test_consensus_reports_one_of_the_kept_samples_and_is_the_same_with_two_work
     a, b = (r.to_json_dict() for r in runs)
     assert a["labels"] == b["labels"] and a["selected"] == b["selected"]
     sel = a["selected"]
-    assert sel["rule"] == "consensus" and "18 samples kept after the warm-up (3 chains)" in sel["sample"]
+    assert sel["rule"] == "consensus" and "18 samples kept after the warm-up (3 chains;" in sel["sample"]
     # the reported sample: at a kept iteration (6 per chain, evenly after the warm-up, the last included), and its
     # joint is the chain's trace there
     warmup = SegmentationSettings(**settings).warmup_iterations
