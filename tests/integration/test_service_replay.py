@@ -170,6 +170,88 @@ def test_joystick_preempts_a_replay_but_streaming_zeros_does_not(running):
     client.wait_for(lambda s: s.mode == "idle", 3.0)  # released joystick: watchdog, soft stop
 
 
+# Far from home, so that a joint move's hand path bows off the straight line by 17-24 cm (the goal 5 cm above each)
+JOINT_MARKERS = [HOME[:3] + np.array(d) for d in ([0.38, -0.10, -0.38], [0.48, -0.06, -0.40], [0.42, -0.14, -0.36])]
+NEW_JOINT_MARKER = np.array([*(HOME[:3] + np.array([0.44, -0.08, -0.38])), 0.0, 0.0, 0.0, 1.0])
+LIFT = np.array([0.0, 0.0, 0.06])
+
+
+def build_joint_library(directory, path):
+    """"touch marker" as a key-point teacher makes it: the reach joint by joint (a straight line in joint space from
+    home, its hand path bowing), then a straight lift of the hand; the joint angles recorded."""
+    from controller.trajectory import joint_path, nearest_configuration
+    from learning.demonstrations import REQUIRED_COLUMNS, DemonstrationWriter, read_demonstration_dir
+    from learning.joint_lines import JOINT_COLUMNS
+    from learning.library import write_library
+    from learning.settings import LearnSettings
+    from learning.skills import SegmentationOutcome, learn_library, stored_from_files
+
+    limits, rate_hz = _limits(), 50.0
+    directory.mkdir(parents=True)
+    for i, marker in enumerate(JOINT_MARKERS):
+        pose = [*map(float, marker), 0.0, 0.0, 0.0, 1.0]
+        meta = {"task": "touch marker", "phrases": ["touch"], "objects": {"marker": pose}}
+        above = np.concatenate([marker + ABOVE_MARKER, HOME[3:]])
+        q_goal = nearest_configuration(above, np.array(HOME_RAD), limits)
+        s = _min_jerk(np.linspace(0.0, 1.0, int(REACH_S * rate_hz) + 1))
+        reach = np.array(HOME_RAD) + s[:, None] * (q_goal - np.array(HOME_RAD))
+        end = ee_pose(reach[-1])
+        lift = np.array([np.concatenate([end[:3] + f * LIFT, end[3:]]) for f in s[1:]])
+        lifted = joint_path(lift, reach[-1], np.arange(len(lift)) / rate_hz, limits)
+        with DemonstrationWriter(directory / f"touch_{i}.csv", meta, columns=(*REQUIRED_COLUMNS, *JOINT_COLUMNS)) \
+                as writer:
+            for k, q in enumerate(np.vstack([reach, lifted])):
+                writer.append([k / rate_hz, *ee_pose(q), 0.0, *q])
+    demos = read_demonstration_dir(directory)
+
+    def known_segments(series):  # the reach ends at REACH_S in every demonstration
+        return SegmentationOutcome([(np.arange(s.shape[0]) / 10.0 >= REACH_S).astype(int) for s in series],
+                                   {"given": True})
+
+    content = learn_library([stored_from_files(d) for d in demos], demos,
+                            LearnSettings(chains=1, iterations=1, model=GIVEN_LABELS_MODEL),
+                            segmenter=known_segments)
+    write_library(path, content)
+    return content
+
+
+def test_a_step_made_joint_by_joint_is_replayed_joint_by_joint(tmp_path):
+    """The reach was a joint move, its hand path bowing: replayed at a new marker, the hand follows the joint line
+    to the configuration there, not a straight or DMP-shaped Cartesian path, within 5 mm of the plan."""
+    from controller.trajectory import distance_to_polyline, nearest_configuration
+    from drivers.jaco.kinematics import forward_kinematics
+
+    content = build_joint_library(tmp_path / "demos", tmp_path / "joint.sqlite")
+    assert [s.path for s in content.tasks["touch marker"].steps] == ["joint", "cartesian"]
+    limits = _limits()
+    p = PlanningProcess(PlanSettings(library=str(tmp_path / "joint.sqlite")), limits)
+    p.start()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    service = ControllerService(service_config(tmp_path), create_driver("sim"), listen=[endpoint], planner=p)
+    service.start()
+    client = Client(endpoint)
+    try:
+        client.wait_for(lambda s: s.mode == "idle", 5.0)
+        reply = client.query("task", msg.TaskRequest("touch", {"marker": NEW_JOINT_MARKER}).encode(), timeout_s=60)
+        assert reply["ok"], reply
+        client.wait_for(lambda s: s.mode == "replaying" and s.run == reply["run"], 2.0)
+        client.wait_for(lambda s: s.mode == "idle", reply["duration_s"] + 10.0)
+        finished = client.wait_event("task_finished", 3.0, run=reply["run"])
+        assert finished["max_path_error_m"] < 0.005
+        states = [s for s in client.states if s.run == reply["run"] and s.primitive is not None]
+    finally:
+        client.close()
+        service.close()
+        p.close()
+    reach = np.array([s.pose[:3] for s in states if s.primitive == states[0].primitive])
+    goal = NEW_JOINT_MARKER[:3] + ABOVE_MARKER
+    assert np.linalg.norm(reach[-1] - goal) < 0.01
+    q_goal = nearest_configuration(np.concatenate([reach[-1], HOME[3:]]), np.array(HOME_RAD), limits)
+    line = forward_kinematics(np.array(HOME_RAD) + np.linspace(0, 1, 400)[:, None] * (q_goal - np.array(HOME_RAD)))
+    assert np.max(distance_to_polyline(reach, line[:, :3, 3])) < 0.01              # on the joint line's path
+    assert np.max(distance_to_polyline(reach, np.array([reach[0], goal]))) > 0.1   # which bows off the straight one
+
+
 # ----- the replay pipeline's pure steps ------------------------------------------------------------------------
 
 def _limits():
