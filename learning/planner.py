@@ -184,7 +184,8 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
 
     start: x y z qx qy qz qw [fingers]; default the task's demonstrated start (its mean).
     arm: checked at every step's goal (all before any roll-out) and every `path_check_interval_s` along the
-    plan; an unreachable pose is a PlanningError naming the primitive, step and time. dmps: already loaded DMPs
+    plan, except along a joint step (its hand takes the arm's joint line between its ends); an unreachable pose
+    is a PlanningError naming the primitive, step and time. dmps: already loaded DMPs
     by primitive id (else loaded; a DMP is reset before each step, so steps of one primitive share it).
     """
     from learning.skills import load_dmp
@@ -257,8 +258,10 @@ def plan_task(content: LibraryContent, instruction: str, objects: Mapping[str, n
     t = np.arange(Y.shape[0]) * dt
     if arm is not None and path_check_interval_s > 0:
         stride = max(1, int(round(path_check_interval_s * rate_hz)))
+        # a joint step's hand takes the arm's joint line between its two reachable ends, not these poses
+        joint = np.array([s.path == "joint" for s in steps])[step_col]
         for i in range(0, Y.shape[0], stride):
-            if not arm.reachable(Y[i, :7]):
+            if not joint[i] and not arm.reachable(Y[i, :7]):
                 raise PlanningError(f"the plan leaves the arm's reach at t = {t[i]:.2f} s (primitive "
                                     f"{prim_col[i]}, step {step_col[i]}, position {np.round(Y[i, :3], 4).tolist()} m)")
     return Plan(task.name, t, Y[:, :7], np.clip(Y[:, 7], 0.0, 1.0), prim_col, tuple(steps), step_col, rate_hz)

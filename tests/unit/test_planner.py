@@ -132,6 +132,37 @@ def test_planning_errors_are_clear(library):
         plan_task(content, "place", objects, start=[0, 0, 0.5, 0, 0, 0, 2])
 
 
+class ArmWithAHole(SphereArm):
+    """Reaches everything within its sphere except a ball around `hole`."""
+
+    def __init__(self, radius, hole, hole_radius):
+        super().__init__(radius)
+        self.hole, self.hole_radius = np.asarray(hole), hole_radius
+
+    def reachable(self, pose):
+        return super().reachable(pose) and float(np.linalg.norm(pose[:3] - self.hole)) > self.hole_radius
+
+
+def test_the_path_of_a_joint_step_is_not_checked_by_its_poses_and_a_cartesian_one_is(library):
+    from dataclasses import replace
+
+    _, content = library
+    objects = {"bottle": np.array(NEW_BOTTLE), "cup": np.array(NEW_CUP)}
+    plan = plan_task(content, "place", objects)
+    rows = np.flatnonzero(plan.step == 0)
+    checked = rows[len(rows) // 2] // 10 * 10       # a pose half way along step 0 that the 0.1 s check looks at
+    assert plan.step[checked] == 0
+    arm = ArmWithAHole(0.9, plan.pose[checked, :3], 0.005)
+    with pytest.raises(PlanningError, match="leaves the arm's reach .*step 0"):
+        plan_task(content, "place", objects, arm=arm)
+    task = content.tasks["place bottle"]
+    joint_first = replace(task, steps=(replace(task.steps[0], path="joint"), *task.steps[1:]))
+    planned = plan_task(replace(content, tasks={**content.tasks, "place bottle": joint_first}), "place", objects,
+                        arm=arm)
+    assert planned.steps[0].path == "joint" and {s.path for s in planned.steps[1:]} == {"cartesian"}
+    assert planned.to_json_dict()["goals"][0]["path"] == "joint"      # as `wmra plan --json` gives it
+
+
 def test_relearning_with_added_demonstrations_keeps_primitive_ids(library, tmp_path):
     root, first = library
     # the segmenter of the second run numbers the same primitives differently (ids 0..4 permuted)
