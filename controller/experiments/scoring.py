@@ -24,7 +24,8 @@ from typing import Any, Sequence
 
 import numpy as np
 from numba import njit
-from scipy.optimize import linear_sum_assignment
+
+from learning.segmentation.consensus import label_matching
 
 STRAW_TOLERANCE_M = 0.03
 DRINK_MIN_S = 1.0
@@ -139,13 +140,8 @@ def matched_hamming(predicted: Sequence[Sequence[int]], truth: Sequence[Sequence
     true = np.concatenate([np.array([index[str(x)] for x in seq], dtype=int) for seq in truth])
     if pred.shape != true.shape:
         raise ValueError(f"matched_hamming: {pred.size} predicted labels for {true.size} teacher labels")
-    pred_ids = np.unique(pred)
-    overlap = np.zeros((len(pred_ids), len(true_names)))
-    for i, p in enumerate(pred_ids):
-        mask = pred == p
-        overlap[i] = np.bincount(true[mask], minlength=len(true_names))
-    rows, cols = linear_sum_assignment(-overlap)
-    agree = float(overlap[rows, cols].sum())
+    pred_ids, pred_codes = np.unique(pred, return_inverse=True)
+    rows, cols, agree = label_matching(pred_codes, true, len(pred_ids), len(true_names))
     return {"hamming": round(1.0 - agree / pred.size, 4),
             "matching": {int(pred_ids[r]): true_names[c] for r, c in zip(rows, cols)}}
 

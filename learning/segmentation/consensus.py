@@ -15,12 +15,12 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 
-def matched_agreement(a: np.ndarray, b: np.ndarray, ka: int, kb: int) -> int:
-    """Rows on which labellings `a` (labels 0 .. ka - 1) and `b` (0 .. kb - 1) agree under their best one-to-one
-    matching of labels."""
-    overlap = np.bincount(a * kb + b, minlength=ka * kb).reshape(ka, kb)
+def label_matching(a: np.ndarray, b: np.ndarray, ka: int, kb: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """The one-to-one matching of labellings `a`'s labels (0 .. ka - 1) to `b`'s (0 .. kb - 1) that agrees on the
+    most rows (Hungarian algorithm): the matched pairs (a's labels, b's labels) and how many rows agree."""
+    overlap = np.bincount(np.asarray(a) * kb + np.asarray(b), minlength=ka * kb).reshape(ka, kb)
     rows, cols = linear_sum_assignment(overlap, maximize=True)
-    return int(overlap[rows, cols].sum())
+    return rows, cols, int(overlap[rows, cols].sum())
 
 
 def matched_distance(a: Sequence[int], b: Sequence[int]) -> float:
@@ -29,7 +29,7 @@ def matched_distance(a: Sequence[int], b: Sequence[int]) -> float:
     if a.shape != b.shape or a.ndim != 1 or a.size == 0:
         raise ValueError(f"matched_distance: two labellings of the same rows needed (got {a.shape} and {b.shape})")
     (ua, ia), (ub, ib) = (np.unique(x, return_inverse=True) for x in (a, b))
-    return 1.0 - matched_agreement(ia, ib, ua.size, ub.size) / a.size
+    return 1.0 - label_matching(ia, ib, ua.size, ub.size)[2] / a.size
 
 
 def central_sample(samples: Sequence[np.ndarray]) -> tuple[int, np.ndarray]:
@@ -47,6 +47,6 @@ def central_sample(samples: Sequence[np.ndarray]) -> tuple[int, np.ndarray]:
         ui, zi = coded[i]
         for j in range(i + 1, n):
             uj, zj = coded[j]
-            agree[i, j] = agree[j, i] = matched_agreement(zi, zj, ui.size, uj.size)
+            agree[i, j] = agree[j, i] = label_matching(zi, zj, ui.size, uj.size)[2]
     risk = 1.0 - agree.sum(axis=1) / (rows * max(n - 1, 1))
     return int(np.argmin(risk)), risk
