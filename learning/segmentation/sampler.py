@@ -244,8 +244,8 @@ def run_chain(chain: int, scaled: list[np.ndarray], settings: SegmentationSettin
             traces.hyper[name].append(float(v))
         if it >= warmup_end and joint > best[0]:
             best = (joint, state.z_all.copy(), state.F.copy(), it - first)
-        if it in keep:
-            kept.append((it - first, float(joint), state.z_all.copy()))
+        if it in keep:      # int32: half the memory of a chain's samples on long series
+            kept.append((it - first, float(joint), state.z_all.astype(np.int32)))
         done = it + 1 - first
         if progress is not None and (done % progress_every == 0 or done == settings.iterations):
             progress(f"chain {chain}: iteration {done}/{settings.iterations}, features {state.K}, "
