@@ -50,10 +50,7 @@ def _demo(marker: np.ndarray, rate_hz: float = 50.0):
 
 def build_library(directory, path):
     """"touch marker": reach above a marker, then retreat to a fixed point, demonstrated at three markers."""
-    from learning.demonstrations import DemonstrationWriter, read_demonstration_dir
-    from learning.library import write_library
-    from learning.settings import LearnSettings
-    from learning.skills import SegmentationOutcome, learn_library, stored_from_files
+    from learning.demonstrations import DemonstrationWriter
 
     directory.mkdir(parents=True)
     for i, marker in enumerate(DEMO_MARKERS):
@@ -62,17 +59,28 @@ def build_library(directory, path):
         with DemonstrationWriter(directory / f"touch_{i}.csv", meta) as writer:
             for row in _demo(np.array(pose)):
                 writer.append(row)
+    content = learn_known_steps(directory, path)
+    assert {p.frame.frame for p in content.primitives.values()} == {"marker", "robot"}
+
+
+def learn_known_steps(directory, path):
+    """The library of the demonstrations in `directory`, segmented where the reach ends (REACH_S) in each."""
+    from learning.demonstrations import read_demonstration_dir
+    from learning.library import write_library
+    from learning.settings import LearnSettings
+    from learning.skills import SegmentationOutcome, learn_library, stored_from_files
+
     demos = read_demonstration_dir(directory)
 
-    def known_segments(series):  # the reach ends at REACH_S in every demonstration
+    def known_segments(series):
         return SegmentationOutcome([(np.arange(s.shape[0]) / 10.0 >= REACH_S).astype(int) for s in series],
                                    {"given": True})
 
     content = learn_library([stored_from_files(d) for d in demos], demos,
                             LearnSettings(chains=1, iterations=1, model=GIVEN_LABELS_MODEL),
                             segmenter=known_segments)
-    assert {p.frame.frame for p in content.primitives.values()} == {"marker", "robot"}
     write_library(path, content)
+    return content
 
 
 @pytest.fixture(scope="module")
@@ -180,11 +188,8 @@ def build_joint_library(directory, path):
     """"touch marker" as a key-point teacher makes it: the reach joint by joint (a straight line in joint space from
     home, its hand path bowing), then a straight lift of the hand; the joint angles recorded."""
     from controller.trajectory import joint_path, nearest_configuration
-    from learning.demonstrations import REQUIRED_COLUMNS, DemonstrationWriter, read_demonstration_dir
+    from learning.demonstrations import REQUIRED_COLUMNS, DemonstrationWriter
     from learning.joint_lines import JOINT_COLUMNS
-    from learning.library import write_library
-    from learning.settings import LearnSettings
-    from learning.skills import SegmentationOutcome, learn_library, stored_from_files
 
     limits, rate_hz = _limits(), 50.0
     directory.mkdir(parents=True)
@@ -202,17 +207,7 @@ def build_joint_library(directory, path):
                 as writer:
             for k, q in enumerate(np.vstack([reach, lifted])):
                 writer.append([k / rate_hz, *ee_pose(q), 0.0, *q])
-    demos = read_demonstration_dir(directory)
-
-    def known_segments(series):  # the reach ends at REACH_S in every demonstration
-        return SegmentationOutcome([(np.arange(s.shape[0]) / 10.0 >= REACH_S).astype(int) for s in series],
-                                   {"given": True})
-
-    content = learn_library([stored_from_files(d) for d in demos], demos,
-                            LearnSettings(chains=1, iterations=1, model=GIVEN_LABELS_MODEL),
-                            segmenter=known_segments)
-    write_library(path, content)
-    return content
+    return learn_known_steps(directory, path)
 
 
 def test_a_step_made_joint_by_joint_is_replayed_joint_by_joint(tmp_path):
