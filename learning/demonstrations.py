@@ -35,7 +35,8 @@ from learning.textfiles import read_json, read_text, write_atomic
 
 POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 REQUIRED_COLUMNS = ("t",) + POSE_COLUMNS + ("fingers",)
-OPTIONAL_NUMERIC_COLUMNS = (("finger1", "finger2", "finger3") + tuple(f"q{i}" for i in range(1, 7))
+JOINT_COLUMNS = tuple(f"q{i}" for i in range(1, 7))      # joint angles (rad)
+OPTIONAL_NUMERIC_COLUMNS = (("finger1", "finger2", "finger3") + JOINT_COLUMNS
                             + tuple(f"tau{i}" for i in range(1, 7)))
 LABEL_COLUMN = "phase"
 KNOWN_COLUMNS = REQUIRED_COLUMNS + OPTIONAL_NUMERIC_COLUMNS + (LABEL_COLUMN,)

@@ -14,9 +14,8 @@ from typing import Sequence
 
 import numpy as np
 
-from learning.demonstrations import Demonstration
+from learning.demonstrations import JOINT_COLUMNS, Demonstration
 
-JOINT_COLUMNS = ("q1", "q2", "q3", "q4", "q5", "q6")
 # The joints stray from the line between the segment's ends by at most this share of its length, and by a smaller
 # share than the hand strays from the line between its ends (a straight Cartesian move's joints bow a little too).
 JOINT_LINE_TOLERANCE = 0.02

@@ -188,8 +188,7 @@ def build_joint_library(directory, path):
     """"touch marker" as a key-point teacher makes it: the reach joint by joint (a straight line in joint space from
     home, its hand path bowing), then a straight lift of the hand; the joint angles recorded."""
     from controller.trajectory import joint_path, nearest_configuration
-    from learning.demonstrations import REQUIRED_COLUMNS, DemonstrationWriter
-    from learning.joint_lines import JOINT_COLUMNS
+    from learning.demonstrations import JOINT_COLUMNS, REQUIRED_COLUMNS, DemonstrationWriter
 
     limits, rate_hz = _limits(), 50.0
     directory.mkdir(parents=True)

@@ -10,8 +10,8 @@ from controller.config import load_config
 from controller.trajectory import ReplayError, joint_path, nearest_configuration, plan_joint_path
 from drivers.jaco.kinematics import ee_pose
 from drivers.jaco.limits import HOME_RAD, arm_info
-from learning.demonstrations import Demonstration
-from learning.joint_lines import JOINT_COLUMNS, line_deviation, moved_along_joint_line, step_path
+from learning.demonstrations import JOINT_COLUMNS, Demonstration
+from learning.joint_lines import line_deviation, moved_along_joint_line, step_path
 from learning.planner import Plan, PlannedStep
 
 Q_GOAL = HOME_RAD + np.array([0.6, -0.3, 0.4, 0.2, -0.2, 0.3])
